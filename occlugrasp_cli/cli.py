@@ -1,0 +1,168 @@
+"""The ``occlugrasp`` command: a thin click shell over the library.
+
+Each command parses its options, calls one library function, and turns an
+:class:`~occlugrasp_cli.errors.OcclugraspError` into one line ``Error: ...`` with exit code 2
+(1 for internal failures).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+from . import __version__
+from .errors import OcclugraspError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def handle_errors(fn: F) -> F:
+    """Run a command body; an OcclugraspError becomes ``Error: <message>`` and its exit code."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except OcclugraspError as err:
+            click.echo(f"Error: {' '.join(str(err).split())}", err=True)
+            sys.exit(err.exit_code)
+        except KeyboardInterrupt:
+            click.echo("Interrupted; nothing half-written was kept.", err=True)
+            sys.exit(130)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def session_argument(fn: F) -> F:
+    """The SESSION argument: a rosbag2 folder or a .mcap file (existence is checked by the library)."""
+    return click.argument("session", type=click.Path(path_type=Path))(fn)
+
+
+def session_options(fn: F) -> F:
+    """Options that say how to read a session; shared by every command that opens one."""
+    options = [
+        click.option("--depth-topic", help="Depth image topic (default: found by message type and encoding)."),
+        click.option("--camera-info-topic", help="CameraInfo topic (default: the one with the depth frame id)."),
+        click.option("--joints-topic", help="JointState topic (default: the one with the robot's joints)."),
+        click.option(
+            "--robot",
+            help="Robot model instead of the recording's /robot_description: panda, pr2 or a URDF path.",
+        ),
+        click.option("--world-frame", help="World frame for sessions posed by tf (default: the tf root)."),
+        click.option(
+            "--pose-tolerance",
+            type=float,
+            default=20.0,
+            show_default=True,
+            help="Max distance [ms] from an image stamp to the nearest joint/tf sample.",
+        ),
+    ]
+    for option in reversed(options):
+        fn = option(fn)
+    return fn
+
+
+def json_option(fn: F) -> F:
+    return click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")(fn)
+
+
+def workdir_option(fn: F) -> F:
+    return click.option(
+        "--workdir",
+        type=click.Path(path_type=Path, file_okay=False),
+        help="Work folder for artifacts (default: occlugrasp-out/<session name>/).",
+    )(fn)
+
+
+def _open(session: Path, kw: dict[str, Any]) -> Any:
+    from .session import SessionOptions, open_session
+
+    options = SessionOptions(
+        depth_topic=kw.pop("depth_topic"),
+        camera_info_topic=kw.pop("camera_info_topic"),
+        joints_topic=kw.pop("joints_topic"),
+        robot=kw.pop("robot"),
+        world_frame=kw.pop("world_frame"),
+        pose_tolerance_ms=kw.pop("pose_tolerance"),
+    )
+    return open_session(session, options)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, prog_name="occlugrasp")
+def cli() -> None:
+    """Find and grasp objects hidden behind other objects, with a wrist depth camera.
+
+    Stages run on a recorded session (a rosbag2 folder in MCAP storage, or a .mcap file) and
+    cache their artifacts in occlugrasp-out/<session>/.
+
+    \b
+    Example:
+      occlugrasp info sample_sessions/kitchen
+    """
+
+
+@cli.command()
+@session_argument
+@session_options
+@json_option
+@handle_errors
+def info(session: Path, as_json: bool, **kw: Any) -> None:
+    """What a session holds and what occlugrasp understood of it.
+
+    Like `ros2 bag info`, plus the topics used for depth, intrinsics, joints and poses, the
+    frame count and rate, resolution, encoding, depth range, robot, camera mount, and how many
+    frames get a pose (and why the others don't).
+
+    \b
+    Example:
+      occlugrasp info sample_sessions/kitchen --json
+    """
+    from .report.text import format_info
+
+    desc = _open(session, kw).describe()
+    click.echo(json.dumps(desc, indent=2) if as_json else format_info(desc))
+
+
+@cli.command()
+@session_argument
+@workdir_option
+@json_option
+@handle_errors
+def status(session: Path, workdir: Path | None, as_json: bool) -> None:
+    """Which stages of a session are up to date, stale (and why) or missing.
+
+    \b
+    Example:
+      occlugrasp status sample_sessions/kitchen
+    """
+    from .cache import WorkFolder, default_workdir
+    from .errors import SessionError
+
+    if not session.exists():
+        raise SessionError(f"{session} does not exist; give a rosbag2 folder or a .mcap file")
+    work = WorkFolder(workdir or default_workdir(session))
+    rows = work.status()
+    if as_json:
+        out = [{"stage": r.stage, "state": r.state, "reason": r.reason} for r in rows]
+        click.echo(json.dumps({"workdir": str(work.root), "stages": out}, indent=2))
+        return
+    click.echo(f"work folder: {work.root}")
+    width = max(len(r.stage) for r in rows)
+    for r in rows:
+        line = f"  {r.stage:<{width}}  {r.state}"
+        click.echo(line + (f" ({r.reason})" if r.reason and r.state != "up to date" else ""))
+
+
+def main() -> None:
+    cli(prog_name="occlugrasp")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,283 @@
+"""rosbag2 recordings in MCAP storage: locate the files, list topics, stream raw messages.
+
+A recording is a folder with ``metadata.yaml`` and ``*.mcap`` files, or a bare ``.mcap``. Files
+with an intact summary are read through their chunk indexes; a file cut short (a crashed
+recorder, a partial copy) is read record by record up to the cut, and the loss is reported in
+:attr:`Bag.truncation` rather than raised.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader, SeekingReader
+from mcap_ros2._dynamic import generate_dynamic
+
+from ..errors import SessionError
+
+__all__ = ["Bag", "RawMessage", "TopicInfo", "Truncation", "open_bag"]
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a recording: ``name``, message ``type``, message ``count``, channel ``metadata``."""
+
+    name: str
+    type: str
+    count: int
+    metadata: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Truncation:
+    """What was lost from a file that ends inside a record.
+
+    ``bytes_read`` of ``file_size`` bytes were intact; ``messages_read`` messages were recovered
+    and ``messages_expected`` is what ``metadata.yaml`` lists for the file (None without it).
+    """
+
+    file: Path
+    bytes_read: int
+    file_size: int
+    messages_read: int
+    messages_expected: int | None
+
+    def describe(self) -> str:
+        lost = (
+            f"{self.messages_expected - self.messages_read} of {self.messages_expected} messages lost"
+            if self.messages_expected is not None
+            else f"{self.file_size - self.bytes_read} bytes after the cut lost"
+        )
+        return (
+            f"{self.file.name} is truncated: intact up to byte {self.bytes_read} of {self.file_size}; "
+            f"read {self.messages_read} messages, {lost}"
+        )
+
+
+class RawMessage(NamedTuple):
+    """A message as stored: ``topic``, ``log_time_ns``, CDR ``data``, the ``type`` name, and which
+    (file, schema) definition decodes it."""
+
+    topic: str
+    type: str
+    log_time_ns: int
+    data: bytes
+    schema_key: tuple[int, int]
+
+
+class _File:
+    """One MCAP file: its channels, schemas, counts, and whether its summary is usable."""
+
+    def __init__(self, path: Path, expected: int | None) -> None:
+        self.path = path
+        self.size = path.stat().st_size
+        self.truncation: Truncation | None = None
+        self.schemas: dict[int, tuple[str, str]] = {}  # schema id -> (type name, ros2msg text)
+        self.channels: dict[int, tuple[str, int, dict[str, str]]] = {}  # id -> (topic, schema id, meta)
+        self.counts: dict[int, int] = {}
+        with path.open("rb") as f:
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                raise SessionError(
+                    f"{path} is not an MCAP file (it lacks the MCAP magic bytes); "
+                    "give a rosbag2 folder with MCAP storage or a .mcap file"
+                )
+            f.seek(0)
+            summary = None
+            try:
+                summary = SeekingReader(f).get_summary()
+            except (McapError, ValueError, OSError, EOFError):
+                summary = None
+            if summary is not None and summary.statistics is not None and summary.chunk_indexes:
+                self.indexed = True
+                for sid, s in summary.schemas.items():
+                    self.schemas[sid] = (s.name, s.data.decode(errors="replace"))
+                for cid, c in summary.channels.items():
+                    self.channels[cid] = (c.topic, c.schema_id, dict(c.metadata))
+                self.counts = dict(summary.statistics.channel_message_counts)
+                return
+        # No usable summary: scan the file once to learn channels and counts, and where it ends.
+        self.indexed = False
+        for _ in self._scan(None):
+            pass
+        if self.truncation is not None:
+            self.truncation = Truncation(
+                path, self.truncation.bytes_read, self.size, sum(self.counts.values()), expected
+            )
+
+    def _scan(self, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
+        counts: dict[int, int] = {}
+        with self.path.open("rb") as f:
+            reader = NonSeekingReader(f, record_size_limit=self.size + 1)
+            it = reader.iter_messages(log_time_order=False)
+            while True:
+                try:
+                    schema, channel, message = next(it)
+                except StopIteration:
+                    break
+                except (McapError, ValueError, EOFError):
+                    # The file ends inside a record: everything before it was intact.
+                    self.truncation = Truncation(self.path, f.tell(), self.size, 0, None)
+                    break
+                if channel.id not in self.channels:
+                    self.channels[channel.id] = (channel.topic, channel.schema_id, dict(channel.metadata))
+                    if schema is not None:
+                        self.schemas[schema.id] = (schema.name, schema.data.decode(errors="replace"))
+                counts[channel.id] = counts.get(channel.id, 0) + 1
+                if channel_ids is None or channel.id in channel_ids:
+                    yield channel.id, message.log_time, message.data
+        if channel_ids is None:
+            self.counts = counts
+
+    def iter_raw(self, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
+        if not self.indexed:
+            yield from self._scan(channel_ids)
+            return
+        topics = [self.channels[c][0] for c in channel_ids]
+        with self.path.open("rb") as f:
+            reader = SeekingReader(f, record_size_limit=self.size + 1)
+            try:
+                for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
+                    if channel.id in channel_ids:
+                        yield channel.id, message.log_time, message.data
+            except (McapError, ValueError, EOFError) as err:
+                raise SessionError(f"{self.path} is corrupt: {err}") from err
+
+
+class Bag:
+    """A rosbag2 recording opened for reading.
+
+    ``topics`` maps topic name → :class:`TopicInfo` (counts over all files); ``truncation`` lists
+    the files that end inside a record, with what was lost.
+    """
+
+    def __init__(self, path: Path, files: list[Path], metadata: dict[str, Any] | None) -> None:
+        self.path = path
+        self.metadata = metadata
+        expected = _expected_counts(metadata)
+        self._files = [_File(p, expected.get(p.name)) for p in files]
+        self.files = files
+        self.truncation = [f.truncation for f in self._files if f.truncation is not None]
+        topics: dict[str, TopicInfo] = {}
+        for f in self._files:
+            for cid, (topic, sid, meta) in f.channels.items():
+                type_name = f.schemas.get(sid, ("", ""))[0]
+                old = topics.get(topic)
+                count = f.counts.get(cid, 0) + (old.count if old else 0)
+                topics[topic] = TopicInfo(topic, type_name, count, meta if old is None else old.metadata)
+        # metadata.yaml may name QoS profiles the MCAP channels lack (older recorders).
+        for entry in (metadata or {}).get("topics_with_message_count", []) or []:
+            tm = entry.get("topic_metadata", {})
+            name = tm.get("name")
+            if name in topics and "offered_qos_profiles" not in topics[name].metadata:
+                qos = tm.get("offered_qos_profiles")
+                if qos:
+                    meta = dict(topics[name].metadata, offered_qos_profiles=_yaml_text(qos))
+                    t = topics[name]
+                    topics[name] = TopicInfo(t.name, t.type, t.count, meta)
+        self.topics = dict(sorted(topics.items()))
+        self._decoders: dict[tuple[int, int], Any] = {}
+
+    @property
+    def message_count(self) -> int:
+        return sum(t.count for t in self.topics.values())
+
+    def topics_of_type(self, *types: str) -> list[str]:
+        return [t.name for t in self.topics.values() if t.type in types]
+
+    def raw(self, topics: Iterable[str]) -> Iterator[RawMessage]:
+        """Raw messages of the given topics, file by file, in storage order (not sorted by time)."""
+        wanted = set(topics)
+        for fi, f in enumerate(self._files):
+            ids = {cid for cid, (topic, _, _) in f.channels.items() if topic in wanted}
+            if not ids:
+                continue
+            for cid, log_time, data in f.iter_raw(ids):
+                topic, sid, _ = f.channels[cid]
+                yield RawMessage(topic, f.schemas.get(sid, ("", ""))[0], log_time, data, (fi, sid))
+
+    def decode(self, raw: RawMessage) -> Any:
+        """Decode a raw message with the definition the recording carries for its type."""
+        return self._decoder(raw.schema_key)(raw.data)
+
+    def _decoder(self, key: tuple[int, int]) -> Any:
+        dec = self._decoders.get(key)
+        if dec is None:
+            if key[1] not in self._files[key[0]].schemas:
+                raise SessionError(f"{self._files[key[0]].path} has a channel without a message definition")
+            name, text = self._files[key[0]].schemas[key[1]]
+            try:
+                dec = generate_dynamic(name, text)[name]
+            except Exception as err:  # the recording's own schema text is malformed
+                raise SessionError(f"can't parse the message definition of {name}: {err}") from err
+            self._decoders[key] = dec
+        return dec
+
+    def messages(self, topics: Iterable[str]) -> Iterator[tuple[RawMessage, Any]]:
+        """(raw, decoded) pairs for the given topics."""
+        for raw in self.raw(topics):
+            try:
+                msg = self.decode(raw)
+            except SessionError:
+                raise
+            except Exception as err:
+                raise SessionError(f"a {raw.type} message on {raw.topic} does not decode: {err}") from err
+            yield raw, msg
+
+
+def _yaml_text(value: Any) -> str:
+    return value if isinstance(value, str) else yaml.safe_dump(value, sort_keys=False)
+
+
+def _expected_counts(metadata: dict[str, Any] | None) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for entry in (metadata or {}).get("files", []) or []:
+        if isinstance(entry, dict) and "path" in entry and "message_count" in entry:
+            out[Path(entry["path"]).name] = int(entry["message_count"])
+    if not out and metadata:
+        files = metadata.get("relative_file_paths") or []
+        if len(files) == 1 and "message_count" in metadata:
+            out[Path(files[0]).name] = int(metadata["message_count"])
+    return out
+
+
+def open_bag(path: str | Path) -> Bag:
+    """Open a rosbag2 folder (``metadata.yaml`` + ``*.mcap``) or a bare ``.mcap`` file."""
+    path = Path(path)
+    if not path.exists():
+        raise SessionError(f"{path} does not exist; give a rosbag2 folder or a .mcap file")
+    metadata: dict[str, Any] | None = None
+    if path.is_dir():
+        meta_path = path / "metadata.yaml"
+        if meta_path.exists():
+            try:
+                doc = yaml.safe_load(meta_path.read_text())
+            except yaml.YAMLError as err:
+                raise SessionError(f"{meta_path} is not valid YAML: {str(err).splitlines()[0]}") from err
+            info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+            if not isinstance(info, dict):
+                raise SessionError(f"{meta_path} lacks rosbag2_bagfile_information")
+            metadata = info
+            storage = info.get("storage_identifier", "mcap")
+            if storage != "mcap":
+                raise SessionError(
+                    f"{path} uses storage '{storage}'; occlugrasp reads MCAP storage "
+                    "(record with 'ros2 bag record -s mcap' or convert with 'ros2 bag convert')"
+                )
+            files = [path / p for p in info.get("relative_file_paths") or []]
+            missing = [p.name for p in files if not p.exists()]
+            if missing:
+                raise SessionError(f"{path}: files listed in metadata.yaml are missing: {', '.join(missing)}")
+        else:
+            files = sorted(path.glob("*.mcap"))
+        if not files:
+            raise SessionError(f"{path} holds no .mcap file; give a rosbag2 folder in MCAP storage")
+    else:
+        files = [path]
+    return Bag(path, files, metadata)

@@ -1,0 +1,138 @@
+"""A transform buffer built from ``/tf_static`` and ``/tf``: a tree of frames, lookup at a time.
+
+Each frame has one parent (the tf tree). Static edges hold one transform; dynamic edges hold a
+time series, looked up by interpolation between the samples around the query time (linear in
+translation, slerp in rotation) — never extrapolated beyond ``tolerance_ns`` from a sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..transforms import interpolate_transforms, invert, make_transform
+
+__all__ = ["LookupFailure", "TransformBuffer"]
+
+
+class LookupFailure(Exception):
+    """A transform isn't available: the frames aren't connected, or no sample is near the time."""
+
+
+@dataclass
+class _Edge:
+    parent: str
+    static: bool
+    stamps: list[int] = field(default_factory=list)
+    transforms: list[NDArray[np.float64]] = field(default_factory=list)
+    _sorted: bool = True
+
+
+class TransformBuffer:
+    """Frames and the transforms between them. ``T_parent_child`` per edge, times in ns."""
+
+    def __init__(self) -> None:
+        self._edges: dict[str, _Edge] = {}
+        self.conflicts: list[str] = []  # children seen with more than one parent (later ones ignored)
+
+    def add(self, parent: str, child: str, stamp_ns: int, T_parent_child: NDArray[np.float64], static: bool) -> None:
+        parent, child = parent.lstrip("/"), child.lstrip("/")
+        edge = self._edges.get(child)
+        if edge is None:
+            edge = self._edges[child] = _Edge(parent, static)
+        elif edge.parent != parent:
+            msg = f"{child} has parents {edge.parent} and {parent}"
+            if msg not in self.conflicts:
+                self.conflicts.append(msg)
+            return
+        if static or edge.static:
+            edge.static = True
+            edge.stamps, edge.transforms = [stamp_ns], [np.asarray(T_parent_child, dtype=float)]
+            return
+        if edge.stamps and stamp_ns < edge.stamps[-1]:
+            edge._sorted = False
+        edge.stamps.append(int(stamp_ns))
+        edge.transforms.append(np.asarray(T_parent_child, dtype=float))
+
+    def add_message(self, msg: object, static: bool) -> None:
+        """Add every transform of a decoded ``tf2_msgs/msg/TFMessage``."""
+        for ts in msg.transforms:  # type: ignore[attr-defined]
+            tr, q = ts.transform.translation, ts.transform.rotation
+            stamp = int(ts.header.stamp.sec) * 1_000_000_000 + int(ts.header.stamp.nanosec)
+            T = make_transform([tr.x, tr.y, tr.z], [q.x, q.y, q.z, q.w])
+            self.add(ts.header.frame_id, ts.child_frame_id, stamp, T, static)
+
+    @property
+    def frames(self) -> set[str]:
+        out = set(self._edges)
+        out.update(e.parent for e in self._edges.values())
+        return out
+
+    def parent(self, frame: str) -> str | None:
+        edge = self._edges.get(frame)
+        return edge.parent if edge else None
+
+    def is_static(self, frame: str) -> bool:
+        """Whether the edge from ``frame`` to its parent is static."""
+        edge = self._edges.get(frame)
+        return bool(edge and edge.static)
+
+    def ancestors(self, frame: str) -> list[str]:
+        """``frame`` and its ancestors up to the root of its tree."""
+        out = [frame]
+        while (p := self.parent(out[-1])) is not None and p not in out:
+            out.append(p)
+        return out
+
+    def root(self, frame: str) -> str:
+        return self.ancestors(frame)[-1]
+
+    def _edge_at(self, child: str, stamp_ns: int | None, tolerance_ns: int) -> NDArray[np.float64]:
+        edge = self._edges[child]
+        if edge.static:
+            return edge.transforms[0]
+        if not edge._sorted:
+            order = np.argsort(edge.stamps, kind="stable")
+            edge.stamps = [edge.stamps[i] for i in order]
+            edge.transforms = [edge.transforms[i] for i in order]
+            edge._sorted = True
+        if stamp_ns is None:
+            raise LookupFailure(f"{edge.parent} → {child} changes over time; a time is needed")
+        stamps = edge.stamps
+        i = int(np.searchsorted(stamps, stamp_ns))
+        near = min(
+            (abs(stamps[j] - stamp_ns) for j in (i - 1, i) if 0 <= j < len(stamps)),
+            default=None,
+        )
+        if near is None or near > tolerance_ns:
+            gap = "no sample" if near is None else f"nearest {near / 1e6:.0f} ms away"
+            raise LookupFailure(
+                f"no /tf sample of {edge.parent} → {child} within {tolerance_ns / 1e6:g} ms ({gap})"
+            )
+        if 0 < i < len(stamps):
+            t0, t1 = stamps[i - 1], stamps[i]
+            s = 0.0 if t1 == t0 else (stamp_ns - t0) / (t1 - t0)
+            return interpolate_transforms(edge.transforms[i - 1], edge.transforms[i], s)
+        return edge.transforms[min(i, len(stamps) - 1)]
+
+    def lookup(
+        self, target: str, source: str, stamp_ns: int | None = None, tolerance_ns: int = 20_000_000
+    ) -> NDArray[np.float64]:
+        """``T_target_source`` (4, 4) at ``stamp_ns``; ``stamp_ns=None`` only through static edges.
+
+        Raises :class:`LookupFailure` with the reason when the frames aren't connected or a
+        dynamic edge has no sample within ``tolerance_ns``.
+        """
+        up_s, up_t = self.ancestors(source), self.ancestors(target)
+        common = next((f for f in up_s if f in up_t), None)
+        if common is None:
+            raise LookupFailure(f"{source} and {target} are not connected in tf")
+        T_common_source = np.eye(4)
+        for child in up_s[: up_s.index(common)]:
+            T_common_source = self._edge_at(child, stamp_ns, tolerance_ns) @ T_common_source
+        T_common_target = np.eye(4)
+        for child in up_t[: up_t.index(common)]:
+            T_common_target = self._edge_at(child, stamp_ns, tolerance_ns) @ T_common_target
+        return invert(T_common_target) @ T_common_source
