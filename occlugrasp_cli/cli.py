@@ -47,8 +47,12 @@ def session_argument(fn: F) -> F:
 def session_options(fn: F) -> F:
     """Options that say how to read a session; shared by every command that opens one."""
     options = [
-        click.option("--depth-topic", help="Depth image topic (default: found by message type and encoding)."),
-        click.option("--camera-info-topic", help="CameraInfo topic (default: the one with the depth frame id)."),
+        click.option(
+            "--depth-topic", help="Depth image topic (default: found by message type and encoding)."
+        ),
+        click.option(
+            "--camera-info-topic", help="CameraInfo topic (default: the one with the depth frame id)."
+        ),
         click.option("--joints-topic", help="JointState topic (default: the one with the robot's joints)."),
         click.option(
             "--robot",

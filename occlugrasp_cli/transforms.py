@@ -50,13 +50,13 @@ def matrix_to_quat_xyzw(R: ArrayLike) -> NDArray[np.float64]:
             out[i] = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
         else:
             k = int(np.argmax(np.diag(m)))
-            j, l = (k + 1) % 3, (k + 2) % 3
-            s = 2.0 * np.sqrt(1.0 + m[k, k] - m[j, j] - m[l, l])
+            j, m_ = (k + 1) % 3, (k + 2) % 3
+            s = 2.0 * np.sqrt(1.0 + m[k, k] - m[j, j] - m[m_, m_])
             v = np.empty(3)
             v[k] = s / 4
             v[j] = (m[j, k] + m[k, j]) / s
-            v[l] = (m[l, k] + m[k, l]) / s
-            out[i] = [*v, (m[l, j] - m[j, l]) / s]
+            v[m_] = (m[m_, k] + m[k, m_]) / s
+            out[i] = [*v, (m[m_, j] - m[j, m_]) / s]
     out *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
     return out.reshape(*batch, 4)
 

@@ -67,6 +67,7 @@ def make_session(tmp_path: Path) -> Callable[..., SyntheticSession]:
         joint_gap: tuple[float, float] | None = None,
         extra: Callable[[SessionWriter], Any] | None = None,
         name: str | None = None,
+        chunk_size: int = 4 * 1024 * 1024,
     ) -> SyntheticSession:
         robot = builtin_robot("panda").with_camera("panda_link8", MOUNT, name=CAMERA_FRAME)
         out = tmp_path / (name or f"session{next(counter)}")
@@ -80,7 +81,7 @@ def make_session(tmp_path: Path) -> Callable[..., SyntheticSession]:
         T = robot.T_world_camera(q_frames)
         depths = [plane_depth(T[k], SMALL, height=-0.05) for k in range(frames)]
         names = joint_names or [*robot.joint_names, "panda_finger_joint1", "panda_finger_joint2"]
-        with SessionWriter(out) as w:
+        with SessionWriter(out, chunk_size=chunk_size) as w:
             if with_description:
                 w.write_robot_description(robot.urdf, t0)
             if with_mount:

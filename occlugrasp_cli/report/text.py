@@ -35,11 +35,17 @@ def format_info(d: dict[str, Any]) -> str:
         lines.append(f"  {t['name']:<{w}}  {t['type']:<{tw}}  {t['count']:>6}  {t['serialization_format']}")
     dep, ci = d["depth"], d["camera_info"]
     rate = f"{dep['rate_hz']:.1f} Hz" if dep["rate_hz"] else "-"
-    rng = "-" if dep["range_m"] is None else f"{dep['range_m'][0]:.2f}–{dep['range_m'][1]:.2f} m (1st–99th pct)"
+    rng = (
+        "-" if dep["range_m"] is None else f"{dep['range_m'][0]:.2f}–{dep['range_m'][1]:.2f} m (1st–99th pct)"
+    )
     lines.append("")
     lines.append("occlugrasp understood:")
-    lines.append(f"  depth:          {dep['topic']} ({dep['type']}, {dep['encoding']}, frame {dep['frame_id']})")
-    lines.append(f"                  {dep['frames']} frames at {rate}, {dep['width']}×{dep['height']}, range {rng}")
+    lines.append(
+        f"  depth:          {dep['topic']} ({dep['type']}, {dep['encoding']}, frame {dep['frame_id']})"
+    )
+    lines.append(
+        f"                  {dep['frames']} frames at {rate}, {dep['width']}×{dep['height']}, range {rng}"
+    )
     if dep["other_depth_topics"]:
         lines.append(f"                  other depth topics: {', '.join(dep['other_depth_topics'])}")
     lines.append(
@@ -48,7 +54,9 @@ def format_info(d: dict[str, Any]) -> str:
     )
     if d["robot"]:
         r = d["robot"]
-        lines.append(f"  robot:          {r['name']} (from {r['source']}), base {r['base_frame']}, {len(r['joints'])} joints")
+        lines.append(
+            f"  robot:          {r['name']} (from {r['source']}), base {r['base_frame']}, {len(r['joints'])} joints"
+        )
     if d["joints"]:
         j = d["joints"]
         jr = f"{j['rate_hz']:.1f} Hz" if j["rate_hz"] else "-"
@@ -61,7 +69,9 @@ def format_info(d: dict[str, Any]) -> str:
     src = {"joints": "forward kinematics of the joints × camera mount", "tf": "tf chain"}[d["pose_source"]]
     lines.append(f"  poses:          {src}, world frame {d['world_frame']}")
     p = d["poses"]
-    lines.append(f"                  {p['posed']} of {p['frames']} frames posed (tolerance {p['tolerance_ms']:g} ms)")
+    lines.append(
+        f"                  {p['posed']} of {p['frames']} frames posed (tolerance {p['tolerance_ms']:g} ms)"
+    )
     for reason, n in p["skipped"].items():
         lines.append(f"                  skipped {n}: {reason}")
     for w_ in d["warnings"]:

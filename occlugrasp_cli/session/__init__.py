@@ -3,7 +3,7 @@
 from .bag import Bag, TopicInfo, Truncation, open_bag
 from .depth import Intrinsics, decode_compressed_depth, decode_image
 from .reader import DepthFrame, PoseTable, Session, SessionOptions, open_session
-from .tf import LookupFailure, TransformBuffer
+from .tf import TransformBuffer, TransformLookupError
 from .writer import DEFAULT_TOPICS, SessionWriter
 
 __all__ = [
@@ -11,13 +11,13 @@ __all__ = [
     "Bag",
     "DepthFrame",
     "Intrinsics",
-    "LookupFailure",
     "PoseTable",
     "Session",
     "SessionOptions",
     "SessionWriter",
     "TopicInfo",
     "TransformBuffer",
+    "TransformLookupError",
     "Truncation",
     "decode_compressed_depth",
     "decode_image",

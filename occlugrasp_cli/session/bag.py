@@ -116,15 +116,17 @@ class _File:
         with self.path.open("rb") as f:
             reader = NonSeekingReader(f, record_size_limit=self.size + 1)
             it = reader.iter_messages(log_time_order=False)
+            intact = len(MCAP_MAGIC)
             while True:
                 try:
                     schema, channel, message = next(it)
                 except StopIteration:
                     break
                 except (McapError, ValueError, EOFError):
-                    # The file ends inside a record: everything before it was intact.
-                    self.truncation = Truncation(self.path, f.tell(), self.size, 0, None)
+                    # The file ends inside a record: what was read before it is intact.
+                    self.truncation = Truncation(self.path, intact, self.size, 0, None)
                     break
+                intact = f.tell()
                 if channel.id not in self.channels:
                     self.channels[channel.id] = (channel.topic, channel.schema_id, dict(channel.metadata))
                     if schema is not None:

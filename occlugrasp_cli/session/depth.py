@@ -61,7 +61,9 @@ class Intrinsics:
         if self.width <= 0 or self.height <= 0:
             raise SessionError(f"camera intrinsics have a non-positive image size {self.width}×{self.height}")
         if not (self.fx > 0 and self.fy > 0):
-            raise SessionError(f"camera intrinsics have non-positive focal lengths fx={self.fx}, fy={self.fy}")
+            raise SessionError(
+                f"camera intrinsics have non-positive focal lengths fx={self.fx}, fy={self.fy}"
+            )
 
     @property
     def K(self) -> NDArray[np.float64]:
@@ -136,7 +138,7 @@ def decode_image(msg: Any, topic: str = "") -> NDArray[np.float32]:
 def encode_image(depth_m: NDArray[np.floating], encoding: str = "16UC1") -> tuple[int, bytes]:
     """(H, W) depth [m], 0 or NaN = no return → (step, data) for an Image of ``encoding``."""
     depth = _clean(depth_m)
-    h, w = depth.shape
+    w = depth.shape[1]
     if encoding in ("16UC1", "mono16"):
         mm = np.rint(depth * 1000.0)
         mm[(mm > 65535)] = 0  # beyond what 16 bits hold: no return rather than a wrong range
@@ -175,7 +177,9 @@ def decode_compressed_depth(msg: Any, topic: str = "") -> NDArray[np.float32]:
     if codec != "png":
         raise SessionError(f"compressedDepth codec '{codec}'{where} is not supported; supported: png")
     if encoding not in ("16UC1", "32FC1"):
-        raise SessionError(f"compressedDepth encoding '{encoding}'{where} is not supported; supported: 16UC1, 32FC1")
+        raise SessionError(
+            f"compressedDepth encoding '{encoding}'{where} is not supported; supported: 16UC1, 32FC1"
+        )
     data = bytes(msg.data)
     if len(data) <= _CONFIG_HEADER.size:
         raise SessionError(f"a compressedDepth image{where} is empty")
@@ -195,7 +199,10 @@ def decode_compressed_depth(msg: Any, topic: str = "") -> NDArray[np.float32]:
 
 
 def encode_compressed_depth(
-    depth_m: NDArray[np.floating], encoding: str = "16UC1", depth_max: float = 10.0, quantization: float = 100.0
+    depth_m: NDArray[np.floating],
+    encoding: str = "16UC1",
+    depth_max: float = 10.0,
+    quantization: float = 100.0,
 ) -> tuple[str, bytes]:
     """(H, W) depth [m] → (format, data) of a compressedDepth ``CompressedImage``, as image_transport writes."""
     from PIL import Image as PILImage

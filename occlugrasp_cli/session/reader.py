@@ -14,6 +14,7 @@ A frame whose pose can't be had within the tolerance is skipped and counted with
 
 from __future__ import annotations
 
+import contextlib
 import struct
 from collections import Counter
 from collections.abc import Iterator
@@ -37,7 +38,7 @@ from .depth import (
     decode_compressed_depth,
     decode_image,
 )
-from .tf import LookupFailure, TransformBuffer
+from .tf import TransformBuffer, TransformLookupError
 
 __all__ = ["DepthFrame", "PoseTable", "Session", "SessionOptions", "open_session"]
 
@@ -190,7 +191,7 @@ class Session:
         _, self.depth_topic, self.depth_encoding = candidates[0]
         self.depth_type = bag.topics[self.depth_topic].type
         self.other_depth_topics = [c[1] for c in candidates[1:]]
-        raw, msg = first[self.depth_topic]
+        _, msg = first[self.depth_topic]
         self.camera_frame = str(msg.header.frame_id).lstrip("/")
 
     def _find_camera_info(self) -> None:
@@ -302,17 +303,16 @@ class Session:
             if link is not None:
                 try:
                     T_link_camera = self.tf.lookup(link, self.camera_frame, None)
-                except LookupFailure as err:
+                except TransformLookupError as err:
                     raise SessionError(
                         f"the camera frame '{self.camera_frame}' reaches robot link '{link}' only through "
                         f"changing transforms ({err}); occlugrasp needs a fixed camera mount in /tf_static"
                     ) from err
                 if opt.robot is None and self.urdf is not None:
                     # Build the arm as the chain up to the link the camera is mounted on.
-                    try:
+                    # A mount with no joint below it (a camera on the base) keeps the default arm.
+                    with contextlib.suppress(RobotError):
                         urdf_robot = RobotModel.from_urdf(self.urdf, name=urdf_robot.name, tip_link=link)
-                    except RobotError:
-                        pass
                 self._use_joints(urdf_robot, link, T_link_camera)
                 return
         if len(chain) > 1 or (opt.world_frame is not None and opt.world_frame != self.camera_frame):
@@ -330,7 +330,9 @@ class Session:
                 f"the session has joints ({', '.join(t for t, m in self._joint_msgs.items() if m)}) but no "
                 "/robot_description and the camera has no tf pose; give --robot panda|pr2|PATH.urdf"
             )
-        what = "connected to neither a robot link nor the world" if has_joints else "not connected to the world"
+        what = (
+            "connected to neither a robot link nor the world" if has_joints else "not connected to the world"
+        )
         raise SessionError(
             f"the camera frame '{self.camera_frame}' of {self.depth_topic} is {what}: "
             f"no /tf or /tf_static transform leads to it (tf frames: {known})"
@@ -356,7 +358,7 @@ class Session:
             try:
                 robot.joint_index(msgs[0][1])
             except RobotError as err:
-                best_err = best_err or err
+                best_err = best_err or RobotError(f"{topic}: {err} (robot from {self.robot_source})")
                 continue
             self.joints_topic = topic
             break
@@ -416,7 +418,7 @@ class Session:
                 try:
                     T[k] = self.tf.lookup(self.world_frame, self.camera_frame, int(stamp), tol)
                     valid[k] = True
-                except LookupFailure as err:
+                except TransformLookupError as err:
                     reasons[k] = str(err)
         return PoseTable(stamps, T, joints_out, valid, tuple(reasons))
 

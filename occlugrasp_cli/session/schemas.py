@@ -7,7 +7,7 @@ and ``MSG: pkg/msg/Type`` (the layout rosbag2's MCAP storage plugin writes).
 
 from __future__ import annotations
 
-__all__ = ["IMAGE", "CAMERA_INFO", "COMPRESSED_IMAGE", "JOINT_STATE", "STRING", "TF_MESSAGE", "schema_text"]
+__all__ = ["CAMERA_INFO", "COMPRESSED_IMAGE", "IMAGE", "JOINT_STATE", "STRING", "TF_MESSAGE", "schema_text"]
 
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"

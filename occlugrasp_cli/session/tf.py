@@ -14,10 +14,10 @@ from numpy.typing import NDArray
 
 from ..transforms import interpolate_transforms, invert, make_transform
 
-__all__ = ["LookupFailure", "TransformBuffer"]
+__all__ = ["TransformBuffer", "TransformLookupError"]
 
 
-class LookupFailure(Exception):
+class TransformLookupError(Exception):
     """A transform isn't available: the frames aren't connected, or no sample is near the time."""
 
 
@@ -37,7 +37,9 @@ class TransformBuffer:
         self._edges: dict[str, _Edge] = {}
         self.conflicts: list[str] = []  # children seen with more than one parent (later ones ignored)
 
-    def add(self, parent: str, child: str, stamp_ns: int, T_parent_child: NDArray[np.float64], static: bool) -> None:
+    def add(
+        self, parent: str, child: str, stamp_ns: int, T_parent_child: NDArray[np.float64], static: bool
+    ) -> None:
         parent, child = parent.lstrip("/"), child.lstrip("/")
         edge = self._edges.get(child)
         if edge is None:
@@ -99,7 +101,7 @@ class TransformBuffer:
             edge.transforms = [edge.transforms[i] for i in order]
             edge._sorted = True
         if stamp_ns is None:
-            raise LookupFailure(f"{edge.parent} → {child} changes over time; a time is needed")
+            raise TransformLookupError(f"{edge.parent} → {child} changes over time; a time is needed")
         stamps = edge.stamps
         i = int(np.searchsorted(stamps, stamp_ns))
         near = min(
@@ -108,7 +110,7 @@ class TransformBuffer:
         )
         if near is None or near > tolerance_ns:
             gap = "no sample" if near is None else f"nearest {near / 1e6:.0f} ms away"
-            raise LookupFailure(
+            raise TransformLookupError(
                 f"no /tf sample of {edge.parent} → {child} within {tolerance_ns / 1e6:g} ms ({gap})"
             )
         if 0 < i < len(stamps):
@@ -122,13 +124,13 @@ class TransformBuffer:
     ) -> NDArray[np.float64]:
         """``T_target_source`` (4, 4) at ``stamp_ns``; ``stamp_ns=None`` only through static edges.
 
-        Raises :class:`LookupFailure` with the reason when the frames aren't connected or a
+        Raises :class:`TransformLookupError` with the reason when the frames aren't connected or a
         dynamic edge has no sample within ``tolerance_ns``.
         """
         up_s, up_t = self.ancestors(source), self.ancestors(target)
         common = next((f for f in up_s if f in up_t), None)
         if common is None:
-            raise LookupFailure(f"{source} and {target} are not connected in tf")
+            raise TransformLookupError(f"{source} and {target} are not connected in tf")
         T_common_source = np.eye(4)
         for child in up_s[: up_s.index(common)]:
             T_common_source = self._edge_at(child, stamp_ns, tolerance_ns) @ T_common_source

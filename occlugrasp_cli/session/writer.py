@@ -103,7 +103,9 @@ class SessionWriter:
 
     # -- low level ---------------------------------------------------------------------
 
-    def write(self, topic: str, type_name: str, message: dict[str, Any], stamp_ns: int, *, latched: bool = False) -> None:
+    def write(
+        self, topic: str, type_name: str, message: dict[str, Any], stamp_ns: int, *, latched: bool = False
+    ) -> None:
         """Serialize ``message`` (a dict of the ROS 2 fields) as ``type_name`` on ``topic``."""
         if self._closed:
             raise SessionError("the session writer is closed")
@@ -185,12 +187,21 @@ class SessionWriter:
             inner = encoding.partition("-")[2] or "16UC1"
             fmt, data = encode_compressed_depth(depth, inner)
             topic = self.topics["depth"] + "/compressedDepth"
-            self.write(topic, schemas.COMPRESSED_IMAGE, {"header": header, "format": fmt, "data": data}, stamp_ns)
+            self.write(
+                topic, schemas.COMPRESSED_IMAGE, {"header": header, "format": fmt, "data": data}, stamp_ns
+            )
             return
         step, data = encode_image(depth, encoding)
         h, w = depth.shape
-        msg = {"header": header, "height": h, "width": w, "encoding": encoding, "is_bigendian": 0, "step": step,
-               "data": data}
+        msg = {
+            "header": header,
+            "height": h,
+            "width": w,
+            "encoding": encoding,
+            "is_bigendian": 0,
+            "step": step,
+            "data": data,
+        }
         self.write(self.topics["depth"], schemas.IMAGE, msg, stamp_ns)
 
     def write_joints(

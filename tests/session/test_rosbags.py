@@ -60,17 +60,39 @@ def test_we_read_sessions_written_by_rosbags(tmp_path, make_session, bare: bool)
             mm = rng.integers(400, 3000, size=(SMALL.height, SMALL.width)).astype("<u2")
             mm[0, :5] = 0
             depths.append(mm / 1000.0)
-            img = Image(header=hdr, height=SMALL.height, width=SMALL.width, encoding="16UC1", is_bigendian=0,
-                        step=SMALL.width * 2, data=np.frombuffer(mm.tobytes(), dtype=np.uint8))
+            img = Image(
+                header=hdr,
+                height=SMALL.height,
+                width=SMALL.width,
+                encoding="16UC1",
+                is_bigendian=0,
+                step=SMALL.width * 2,
+                data=np.frombuffer(mm.tobytes(), dtype=np.uint8),
+            )
             k_ = np.array([SMALL.fx, 0, SMALL.cx, 0, SMALL.fy, SMALL.cy, 0, 0, 1.0])
-            info = Info(header=hdr, height=SMALL.height, width=SMALL.width, distortion_model="plumb_bob",
-                        d=np.zeros(5), k=k_, r=np.eye(3).ravel(), p=np.zeros(12), binning_x=0, binning_y=0,
-                        roi=ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+            info = Info(
+                header=hdr,
+                height=SMALL.height,
+                width=SMALL.width,
+                distortion_model="plumb_bob",
+                d=np.zeros(5),
+                k=k_,
+                r=np.eye(3).ravel(),
+                p=np.zeros(12),
+                binning_x=0,
+                binning_y=0,
+                roi=ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+            )
             T = make_transform(rng.normal(size=3), rng.normal(size=4))
             poses.append(T)
             qx, qy, qz, qw = matrix_to_quat_xyzw(T[:3, :3])
-            ts = TS(header=Header(stamp=hdr.stamp, frame_id="map"), child_frame_id="cam_optical",
-                    transform=Tr(translation=V3(x=T[0, 3], y=T[1, 3], z=T[2, 3]), rotation=Q(x=qx, y=qy, z=qz, w=qw)))
+            ts = TS(
+                header=Header(stamp=hdr.stamp, frame_id="map"),
+                child_frame_id="cam_optical",
+                transform=Tr(
+                    translation=V3(x=T[0, 3], y=T[1, 3], z=T[2, 3]), rotation=Q(x=qx, y=qy, z=qz, w=qw)
+                ),
+            )
             w.write(c_tf, stamp, store.serialize_cdr(TFMessage(transforms=[ts]), TFMessage.__msgtype__))
             w.write(c_info, stamp, store.serialize_cdr(info, Info.__msgtype__))
             w.write(c_img, stamp, store.serialize_cdr(img, Image.__msgtype__))

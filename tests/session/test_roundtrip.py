@@ -12,8 +12,12 @@ from occlugrasp_cli.transforms import interpolate_transforms
 
 @pytest.mark.parametrize(
     ("encoding", "atol"),
-    [("16UC1", 0.5e-3 + 1e-6), ("32FC1", 1e-6), ("compressedDepth-16UC1", 0.5e-3 + 1e-6),
-     ("compressedDepth-32FC1", 2e-3)],
+    [
+        ("16UC1", 0.5e-3 + 1e-6),
+        ("32FC1", 1e-6),
+        ("compressedDepth-16UC1", 0.5e-3 + 1e-6),
+        ("compressedDepth-32FC1", 2e-3),
+    ],
 )
 def test_frames_round_trip(make_session, encoding: str, atol: float) -> None:
     truth = make_session(encoding=encoding)
