@@ -3,9 +3,10 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-DEMO_OUT := occlugrasp-out/demo
+SAMPLES := bathroom kitchen shelf
+DEMO_SESSION := sample_sessions/kitchen
 
-.PHONY: demo test lint setup clean
+.PHONY: demo test lint setup clean sample-sessions
 
 # The stamp is older than pyproject.toml when the dependencies changed: rebuild the venv.
 $(STAMP): pyproject.toml
@@ -17,8 +18,14 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# The main job on the embedded default: the committed kitchen sample session.
 demo: $(STAMP)
-	$(BIN)/occlugrasp demo --out $(DEMO_OUT)
+	$(BIN)/occlugrasp info $(DEMO_SESSION)
+	$(BIN)/occlugrasp status $(DEMO_SESSION)
+
+# Remake the committed sample sessions (same scene + seed => same content).
+sample-sessions: $(STAMP)
+	for s in $(SAMPLES); do $(BIN)/occlugrasp sim record --scene $$s --seed 0 --out sample_sessions/$$s --force; done
 
 lint: $(STAMP)
 	$(BIN)/ruff check occlugrasp_cli tests bench

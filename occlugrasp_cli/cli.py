@@ -7,10 +7,11 @@ Each command parses its options, calls one library function, and turns an
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -162,6 +163,110 @@ def status(session: Path, workdir: Path | None, as_json: bool) -> None:
     for r in rows:
         line = f"  {r.stage:<{width}}  {r.state}"
         click.echo(line + (f" ({r.reason})" if r.reason and r.state != "up to date" else ""))
+
+
+@cli.group()
+def sim() -> None:
+    """The simulator: built-in and hand-written scenes, recorded as sessions.
+
+    \b
+    Example:
+      occlugrasp sim record --scene kitchen --seed 3 --out kitchen-3
+    """
+
+
+@sim.command("scenes")
+@json_option
+@handle_errors
+def sim_scenes(as_json: bool) -> None:
+    """List the built-in scenes.
+
+    \b
+    Example:
+      occlugrasp sim scenes --json
+    """
+    from .sim import BUILTIN_SCENES, load_scene
+
+    rows = []
+    for name in BUILTIN_SCENES:
+        scene = load_scene(name)
+        roles: dict[str, list[str]] = {}
+        for obj in scene.objects:
+            roles.setdefault(obj.role, []).append(obj.name)
+        rows.append({"name": name, "robot": scene.robot, "objects": roles, "handles": len(scene.handles())})
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+        return
+    for r in rows:
+        hidden = ", ".join(r["objects"].get("graspable", []))
+        occl = ", ".join(r["objects"].get("occluder", []) + r["objects"].get("support", []))
+        click.echo(f"{r['name']:<9} {r['robot']}: graspable {hidden}; among {occl}")
+
+
+@sim.command("record")
+@click.option(
+    "--scene", "scene_spec", required=True, help="A built-in scene (see `sim scenes`) or a scene JSON file."
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Trial seed: perturbation and noise.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Session folder to write.")
+@click.option(
+    "--motion",
+    default="sweep",
+    show_default=True,
+    help="sweep (5 cm sideways and back at 5 cm/s), hold (1 s still) or a JSON waypoint file.",
+)
+@click.option("--force", is_flag=True, help="Replace --out if it exists.")
+@json_option
+@handle_errors
+def sim_record(scene_spec: str, seed: int, out: Path, motion: str, force: bool, as_json: bool) -> None:
+    """Record a simulated session of a scene: depth, camera info, joints, tf, URDF, and ground truth.
+
+    \b
+    Example:
+      occlugrasp sim record --scene kitchen --seed 0 --out sessions/kitchen-0
+      occlugrasp sim record --scene my_scene.json --motion waypoints.json --out sessions/mine
+    """
+    from .errors import SimError
+    from .sim import load_scene, record_session
+
+    scene = load_scene(scene_spec)
+    if out.exists() and not force:
+        raise SimError(f"{out} already exists; give --force to replace it")
+    with _progress("rendering", as_json) as tick:
+        rec = record_session(scene, out, seed=seed, motion=motion, overwrite=force, progress=tick)
+    summary = {
+        "session": str(rec.path),
+        "scene": scene.name,
+        "seed": seed,
+        "frames": rec.frames,
+        "duration_s": rec.duration_s,
+    }
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        click.echo(f"wrote {rec.path}: {rec.frames} frames over {rec.duration_s:.1f} s of scene {scene.name}")
+
+
+@contextlib.contextmanager
+def _progress(label: str, quiet: bool) -> Iterator[Callable[[int, int], None]]:
+    """A progress callback (done, total): a bar on a terminal, nothing otherwise."""
+    if quiet or not sys.stderr.isatty():
+        yield lambda done, total: None
+        return
+    bar: Any = None
+
+    def tick(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = click.progressbar(length=total, label=label, file=sys.stderr)
+            bar.__enter__()
+        bar.update(done - bar.pos)
+
+    try:
+        yield tick
+    finally:
+        if bar is not None:
+            bar.__exit__(None, None, None)
 
 
 def main() -> None:

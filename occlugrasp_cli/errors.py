@@ -12,6 +12,7 @@ __all__ = [
     "OcclugraspError",
     "RobotError",
     "SessionError",
+    "SimError",
 ]
 
 
@@ -27,6 +28,10 @@ class SessionError(OcclugraspError):
 
 class RobotError(OcclugraspError):
     """A robot description can't be loaded, or joints don't match it."""
+
+
+class SimError(OcclugraspError):
+    """A scene file is malformed or impossible, or a simulated recording can't be made."""
 
 
 class CacheError(OcclugraspError):

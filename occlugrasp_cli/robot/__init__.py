@@ -9,6 +9,7 @@ Example::
 from __future__ import annotations
 
 from occlugrasp_cli.robot.builtin import BUILTIN_ROBOTS, builtin_robot, load_robot, robot_data_dir
+from occlugrasp_cli.robot.ik import IKOptions, IKResult, look_at, solve_ik
 from occlugrasp_cli.robot.kinematics import FrameChain
 from occlugrasp_cli.robot.limits import JointLimits
 from occlugrasp_cli.robot.model import RobotModel
@@ -16,9 +17,13 @@ from occlugrasp_cli.robot.model import RobotModel
 __all__ = [
     "BUILTIN_ROBOTS",
     "FrameChain",
+    "IKOptions",
+    "IKResult",
     "JointLimits",
     "RobotModel",
     "builtin_robot",
     "load_robot",
+    "look_at",
     "robot_data_dir",
+    "solve_ik",
 ]

@@ -9,6 +9,7 @@ publisher records them, so ``ros2 bag play`` re-latches them.
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from collections.abc import Sequence
@@ -87,6 +88,9 @@ class SessionWriter:
             raise SessionError(f"{self.out} already exists; choose another folder or overwrite it")
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.tmp-", dir=self.out.parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        self._tmp.chmod(0o777 & ~umask)  # mkdtemp makes it owner-only; a session is a normal folder
         self._overwrite = overwrite
         self._file_name = f"{self.out.name}_0.mcap"
         self._fh = (self._tmp / self._file_name).open("wb")
@@ -215,6 +219,21 @@ class SessionWriter:
             "effort": [],
         }
         self.write(self.topics["joints"], schemas.JOINT_STATE, msg, stamp_ns)
+
+    def add_file(self, name: str, data: bytes | str) -> None:
+        """Put a file beside the recording (e.g. the simulator's ground truth); moved into place with it."""
+        if "/" in name or name in ("metadata.yaml", self._file_name) or name.startswith("."):
+            raise SessionError(f"can't add a file named {name!r} to a session folder")
+        target = self._tmp / name
+        if isinstance(data, str):
+            target.write_text(data)
+        else:
+            target.write_bytes(data)
+
+    @property
+    def staging_dir(self) -> Path:
+        """The folder being written (renamed to ``out`` by :meth:`close`)."""
+        return self._tmp
 
     # -- finishing ---------------------------------------------------------------------
 

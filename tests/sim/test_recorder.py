@@ -1,0 +1,115 @@
+"""`sim record`: sessions that the reader and rosbags open, every frame posed, reproducible."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+from click.testing import CliRunner
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from occlugrasp_cli.cli import cli
+from occlugrasp_cli.session import open_session
+from occlugrasp_cli.sim import SimWorld, load_scene, record_session
+
+from .test_scene import SMALL_SCENE, write_scene
+
+
+def frames_of(path: Path) -> list:
+    return list(open_session(path).frames())
+
+
+def test_recorded_session_opens_everywhere_and_is_posed(tmp_path: Path) -> None:
+    scene = load_scene(write_scene(tmp_path, SMALL_SCENE))
+    rec = record_session(scene, tmp_path / "s", seed=4)
+    session = open_session(rec.path)
+    assert session.pose_source == "joints" and session.mount_parent == "panda_link8"
+    assert session.poses.valid.all() and len(session.poses.valid) == rec.frames > 10
+    truth = json.loads((rec.path / "truth.json").read_text())
+    assert truth["schema"] == "occlugrasp/truth/1" and truth["seed"] == 4
+    (handle,) = truth["handles"]
+    assert handle["object"] == "can" and handle["radius"] == 0.03
+    # Frames carry the exact world pose of the simulated camera and its exact (noise-free) depth.
+    world = SimWorld(rec.scene)
+    for f in session.frames(max_frames=3):
+        np.testing.assert_allclose(f.T_world_camera, world.T_world_camera(f.joints), atol=1e-9)
+        np.testing.assert_allclose(f.depth, world.render(f.joints, None), atol=0.5e-3 + 1e-6)
+    mesh = o3d.io.read_triangle_mesh(str(rec.path / "truth_mesh.ply"))
+    assert len(mesh.triangles) > 0
+    lo, hi = mesh.get_min_bound(), mesh.get_max_bound()
+    assert lo[2] < -0.03 and hi[2] > 0.29  # table underside and wall top, in the world frame
+    with AnyReader([rec.path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts["/camera/camera/depth/image_rect_raw"] == rec.frames
+    assert counts["/joint_states"] >= 100 * rec.duration_s
+    assert counts["/tf_static"] == counts["/robot_description"] == 1
+
+
+def test_same_seed_same_content(tmp_path: Path) -> None:
+    scene = load_scene("kitchen")
+    a = record_session(scene, tmp_path / "a", seed=7, motion="hold")
+    b = record_session(scene, tmp_path / "b", seed=7, motion="hold")
+    c = record_session(scene, tmp_path / "c", seed=8, motion="hold")
+    fa, fb, fc = frames_of(a.path), frames_of(b.path), frames_of(c.path)
+    assert len(fa) == len(fb) == 11
+    for x, y in zip(fa, fb, strict=True):
+        assert x.stamp_ns == y.stamp_ns
+        np.testing.assert_array_equal(x.depth, y.depth)
+        np.testing.assert_array_equal(x.T_world_camera, y.T_world_camera)
+    assert (a.path / "truth.json").read_text() == (b.path / "truth.json").read_text()
+    assert (a.path / "truth.json").read_text() != (c.path / "truth.json").read_text()
+    assert not np.array_equal(fa[0].depth, fc[0].depth)
+    # Kinect noise: consecutive frames of a still camera differ.
+    assert not np.array_equal(fa[0].depth, fa[1].depth)
+
+
+def test_waypoint_motion_file(tmp_path: Path) -> None:
+    scene = load_scene(write_scene(tmp_path, SMALL_SCENE))
+    q0 = scene.start_joints
+    q1 = q0 + np.array([0.15, 0.1, 0, 0.1, 0, -0.1, 0])
+    motion = tmp_path / "motion.json"
+    motion.write_text(json.dumps({"waypoints": [q1.tolist(), q0.tolist()], "speed": 0.1}))
+    rec = record_session(scene, tmp_path / "w", seed=0, motion=str(motion))
+    session = open_session(rec.path)
+    joints = np.array([f.joints for f in session.frames()])
+    # The arm starts at the (perturbed) start, goes out to q1 and ends at the last waypoint.
+    np.testing.assert_allclose(joints[0], rec.scene.start_joints, atol=1e-9)
+    assert np.abs(joints - q1).min(axis=0).max() < 0.03
+    np.testing.assert_allclose(joints[-1], q0, atol=1e-9)
+    cams = np.array([f.T_world_camera[:3, 3] for f in session.frames()])
+    speed = np.linalg.norm(np.diff(cams, axis=0), axis=1) * 10.0  # 10 Hz frames
+    assert speed.max() <= 0.1 * 1.05
+
+
+def test_cli_record_and_bad_motion(tmp_path: Path) -> None:
+    scene = write_scene(tmp_path, SMALL_SCENE)
+    out = tmp_path / "rec"
+    result = CliRunner().invoke(
+        cli,
+        [
+            "sim",
+            "record",
+            "--scene",
+            str(scene),
+            "--seed",
+            "1",
+            "--out",
+            str(out),
+            "--motion",
+            "hold",
+            "--json",
+        ],
+    )
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.output)["frames"] == 11
+    again = CliRunner().invoke(cli, ["sim", "record", "--scene", str(scene), "--out", str(out)])
+    assert again.exit_code == 2 and "--force" in again.stderr
+    bad = CliRunner().invoke(
+        cli, ["sim", "record", "--scene", str(scene), "--out", str(tmp_path / "x"), "--motion", "zigzag"]
+    )
+    assert bad.exit_code == 2 and "sweep, hold" in bad.stderr and not (tmp_path / "x").exists()
+    unknown = CliRunner().invoke(cli, ["sim", "record", "--scene", "garage", "--out", str(tmp_path / "y")])
+    assert unknown.exit_code == 2 and "bathroom, kitchen, shelf" in unknown.stderr
