@@ -21,7 +21,9 @@ setup: $(STAMP)
 # The main job on the embedded default: the committed kitchen sample session.
 demo: $(STAMP)
 	$(BIN)/occlugrasp info $(DEMO_SESSION)
+	$(BIN)/occlugrasp fuse $(DEMO_SESSION)
 	$(BIN)/occlugrasp status $(DEMO_SESSION)
+	@echo "artifacts and figures: occlugrasp-out/$(notdir $(DEMO_SESSION))/"
 
 # Remake the committed sample sessions (same scene + seed => same content).
 sample-sessions: $(STAMP)

@@ -86,17 +86,9 @@ def workdir_option(fn: F) -> F:
 
 
 def _open(session: Path, kw: dict[str, Any]) -> Any:
-    from .session import SessionOptions, open_session
+    from .session import open_session
 
-    options = SessionOptions(
-        depth_topic=kw.pop("depth_topic"),
-        camera_info_topic=kw.pop("camera_info_topic"),
-        joints_topic=kw.pop("joints_topic"),
-        robot=kw.pop("robot"),
-        world_frame=kw.pop("world_frame"),
-        pose_tolerance_ms=kw.pop("pose_tolerance"),
-    )
-    return open_session(session, options)
+    return open_session(session, _session_options(kw))
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -133,6 +125,102 @@ def info(session: Path, as_json: bool, **kw: Any) -> None:
 
     desc = _open(session, kw).describe()
     click.echo(json.dumps(desc, indent=2) if as_json else format_info(desc))
+
+
+def _session_options(kw: dict[str, Any]) -> Any:
+    from .session import SessionOptions
+
+    return SessionOptions(
+        depth_topic=kw.pop("depth_topic"),
+        camera_info_topic=kw.pop("camera_info_topic"),
+        joints_topic=kw.pop("joints_topic"),
+        robot=kw.pop("robot"),
+        world_frame=kw.pop("world_frame"),
+        pose_tolerance_ms=kw.pop("pose_tolerance"),
+    )
+
+
+def force_option(fn: F) -> F:
+    return click.option(
+        "--force", is_flag=True, help="Rerun the stage even if its artifacts are up to date."
+    )(fn)
+
+
+@cli.command()
+@session_argument
+@session_options
+@workdir_option
+@click.option(
+    "--voxel-size", type=float, help="Voxel edge [m] (default: the longest side of the bounds / 224)."
+)
+@click.option(
+    "--bounds",
+    metavar="XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX",
+    help="Workspace box in the world frame [m] (default: what the frames observe, within the robot's reach).",
+)
+@click.option("--truncation", type=float, help="TSDF truncation distance [m] (default: 4 voxels).")
+@click.option("--max-frames", type=int, help="Fuse at most this many posed frames.")
+@force_option
+@json_option
+@handle_errors
+def fuse(
+    session: Path,
+    workdir: Path | None,
+    voxel_size: float | None,
+    bounds: str | None,
+    truncation: float | None,
+    max_frames: int | None,
+    force: bool,
+    as_json: bool,
+    **kw: Any,
+) -> None:
+    """Fuse the session's posed depth frames into a TSDF map (unknown / free / surface voxels).
+
+    Writes tsdf.npz, surface.ply, mesh.ply, poses.npz, summary.json and fuse.png into
+    <workdir>/fuse/; a rerun with the same inputs and options is a cache hit.
+
+    \b
+    Example:
+      occlugrasp fuse sample_sessions/kitchen
+      occlugrasp fuse room.mcap --bounds -3,-3,-1,3,3,2 --voxel-size 0.02
+    """
+    from .mapping import Bounds, FuseOptions
+    from .pipeline import run_fuse
+
+    options = FuseOptions(
+        voxel_size=voxel_size,
+        bounds=None if bounds is None else Bounds.parse(bounds),
+        truncation=truncation,
+        max_frames=max_frames,
+    )
+    with _progress("fusing", as_json) as tick:
+        out = run_fuse(
+            session,
+            session_options=_session_options(kw),
+            options=options,
+            workdir=workdir,
+            force=force,
+            progress=tick,
+        )
+    s = out.summary
+    if as_json:
+        click.echo(json.dumps({"dir": str(out.dir), "cached": out.cached, **s}, indent=2))
+        return
+    how = "up to date (cached)" if out.cached else f"fused at {s['fps']:.1f} frames/s"
+    f, v = s["frames"], s["voxels"]
+    click.echo(f"fuse: {out.dir} {how}")
+    click.echo(
+        f"  frames: {f['used']} used of {f['total']}"
+        + "".join(f"; {n} skipped: {r}" for r, n in f["skipped"].items())
+    )
+    click.echo(
+        f"  map: {s['shape'][0]}×{s['shape'][1]}×{s['shape'][2]} voxels of {s['voxel_size']['value'] * 1000:.1f} mm"
+        f" ({s['voxel_size']['why']})"
+    )
+    click.echo(
+        f"  voxels: {v['free']:,} free, {v['surface']:,} surface, {v['unknown']:,} unknown;"
+        f" {s['surface_points']:,} surface points"
+    )
 
 
 @cli.command()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 __all__ = [
     "CacheError",
+    "FusionError",
     "InternalError",
     "OcclugraspError",
     "RobotError",
@@ -28,6 +29,10 @@ class SessionError(OcclugraspError):
 
 class RobotError(OcclugraspError):
     """A robot description can't be loaded, or joints don't match it."""
+
+
+class FusionError(OcclugraspError):
+    """A map can't be built as asked: bad bounds or voxel size, too much memory, no usable frame."""
 
 
 class SimError(OcclugraspError):

@@ -68,6 +68,7 @@ def make_session(tmp_path: Path) -> Callable[..., SyntheticSession]:
         extra: Callable[[SessionWriter], Any] | None = None,
         name: str | None = None,
         chunk_size: int = 4 * 1024 * 1024,
+        blank_frames: tuple[int, ...] = (),
     ) -> SyntheticSession:
         robot = builtin_robot("panda").with_camera("panda_link8", MOUNT, name=CAMERA_FRAME)
         out = tmp_path / (name or f"session{next(counter)}")
@@ -79,7 +80,7 @@ def make_session(tmp_path: Path) -> Callable[..., SyntheticSession]:
         depth_t = 0.02 + 0.1 * np.arange(frames)
         q_frames = joint_path(depth_t)
         T = robot.T_world_camera(q_frames)
-        depths = [plane_depth(T[k], SMALL, height=-0.05) for k in range(frames)]
+        depths = [plane_depth(T[k], SMALL, height=-0.05) * (k not in blank_frames) for k in range(frames)]
         names = joint_names or [*robot.joint_names, "panda_finger_joint1", "panda_finger_joint2"]
         with SessionWriter(out, chunk_size=chunk_size) as w:
             if with_description:

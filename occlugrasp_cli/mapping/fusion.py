@@ -1,0 +1,244 @@
+"""Fuse a session into a TSDF map: choose the workspace, integrate every posed frame, summarize."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import FusionError
+from ..session import Session
+from .tsdf import BYTES_PER_VOXEL, MAX_MAP_BYTES, Bounds, TsdfMap
+
+__all__ = [
+    "DEFAULT_RESOLUTION",
+    "FuseOptions",
+    "FuseResult",
+    "choose_voxel_size",
+    "fuse_session",
+    "session_bounds",
+]
+
+# Voxels along the longest side of the workspace by default: 224³ voxels integrate a 640×480
+# frame in ~18 ms on 2 cores (≥ 30 frames/s end to end) and take 540 MB (< 1 GiB).
+DEFAULT_RESOLUTION = 224
+MIN_VOXEL = 0.002  # [m] finer than a depth camera resolves at tabletop range
+_BOUNDS_SAMPLE_FRAMES = 60
+
+
+@dataclass(frozen=True)
+class FuseOptions:
+    """How to fuse. ``None`` lets the session decide: bounds from the frusta, voxel size from the bounds.
+
+    ``voxel_size`` and ``truncation`` [m]; ``truncation`` defaults to 4 voxels; ``max_frames``
+    limits how many posed frames are fused; ``max_bytes`` caps the map's memory.
+    """
+
+    voxel_size: float | None = None
+    bounds: Bounds | None = None
+    truncation: float | None = None
+    max_frames: int | None = None
+    max_bytes: int = MAX_MAP_BYTES
+
+    def __post_init__(self) -> None:
+        if self.voxel_size is not None and not (self.voxel_size > 0 and math.isfinite(self.voxel_size)):
+            raise FusionError(f"voxel size must be a positive length [m], got {self.voxel_size}")
+        if self.truncation is not None and not (self.truncation > 0 and math.isfinite(self.truncation)):
+            raise FusionError(f"truncation must be a positive distance [m], got {self.truncation}")
+        if self.max_frames is not None and self.max_frames <= 0:
+            raise FusionError(f"max frames must be ≥ 1, got {self.max_frames}")
+
+    def params(self) -> dict[str, Any]:
+        """The options as cache parameters."""
+        return {
+            "voxel_size": self.voxel_size,
+            "bounds": None if self.bounds is None else self.bounds.to_list(),
+            "truncation": self.truncation,
+            "max_frames": self.max_frames,
+        }
+
+
+@dataclass(frozen=True)
+class FuseResult:
+    """The fused ``map``, the poses of the frames used (``stamps_ns`` (F,), ``T_world_camera`` (F, 4, 4),
+    ``joints`` (F, n) or None), and a JSON-ready ``summary``."""
+
+    map: TsdfMap
+    stamps_ns: NDArray[np.int64]
+    T_world_camera: NDArray[np.float64]
+    joints: NDArray[np.float64] | None
+    summary: dict[str, Any]
+
+
+def _reach_box(session: Session) -> tuple[NDArray[np.float64], NDArray[np.float64], float] | None:
+    """AABB of the sphere the camera can reach (from random joint samples), for sessions on a robot."""
+    robot = session.robot
+    if session.pose_source != "joints" or robot is None:
+        return None
+    rng = np.random.default_rng(0)
+    lo = np.where(np.isfinite(robot.limits.lower), robot.limits.lower, -np.pi)
+    hi = np.where(np.isfinite(robot.limits.upper), robot.limits.upper, np.pi)
+    q = rng.uniform(lo, hi, size=(4000, len(lo)))
+    p = robot.T_world_camera(q)[:, :3, 3]
+    centre = robot.T_world_frame(q[0], robot.joint_names[0])[:3, 3]  # the first joint doesn't move itself
+    radius = float(np.max(np.linalg.norm(p - centre, axis=1))) + 0.1
+    return centre - radius, centre + radius, radius
+
+
+def session_bounds(session: Session, truncation_hint: float = 0.02) -> tuple[Bounds, str]:
+    """The workspace a session observes: camera centres and returns of (up to 60 spread) frames,
+    without the 0.5 % outliers per axis, padded, clipped to the camera's reach on a robot."""
+    poses = session.poses
+    posed = np.flatnonzero(poses.valid)
+    if len(posed) == 0:
+        raise FusionError("no frame of the session has a pose; see `occlugrasp info` for why")
+    pick = set(
+        np.linspace(0, len(posed) - 1, min(_BOUNDS_SAMPLE_FRAMES, len(posed))).round().astype(int).tolist()
+    )
+    chosen = {int(posed[i]) for i in pick}
+    centres = poses.T_world_camera[posed, :3, 3]
+    pts = [centres]
+    index = -1
+    for frame in session.frames():
+        index += 1
+        k = int(posed[index])
+        if k not in chosen:
+            continue
+        d = frame.depth[::4, ::4]
+        v, u = np.nonzero(d > 0)
+        if len(v) == 0:
+            continue
+        z = d[v, u]
+        intr = frame.intrinsics
+        cam = np.stack([(u * 4 - intr.cx) / intr.fx * z, (v * 4 - intr.cy) / intr.fy * z, z], axis=1)
+        T = frame.T_world_camera
+        pts.append(cam @ T[:3, :3].T + T[:3, 3])
+    allp = np.concatenate(pts)
+    if len(allp) <= len(centres):
+        raise FusionError("no depth returns in the session's posed frames: nothing to fuse")
+    lo = np.minimum(np.percentile(allp, 0.5, axis=0), centres.min(axis=0))
+    hi = np.maximum(np.percentile(allp, 99.5, axis=0), centres.max(axis=0))
+    pad = 2 * truncation_hint
+    if len(chosen) < len(posed):
+        # Frames between the samples saw a little more: pad by the largest camera step between samples.
+        order = sorted(chosen)
+        steps = np.linalg.norm(np.diff(poses.T_world_camera[order, :3, 3], axis=0), axis=1)
+        pad += float(np.max(steps, initial=0.0))
+    lo, hi = lo - pad, hi + pad
+    why = "the camera centres and depth returns of the session's frames (0.5–99.5 percentile), padded"
+    reach = _reach_box(session)
+    if reach is not None:
+        r_lo, r_hi, radius = reach
+        lo, hi = np.maximum(lo, r_lo), np.minimum(hi, r_hi)
+        why += f", clipped to the camera's reach ({radius:.2f} m around the robot's first joint)"
+    return Bounds(tuple(lo.round(4)), tuple(hi.round(4))), why  # type: ignore[arg-type]
+
+
+def choose_voxel_size(bounds: Bounds, max_bytes: int = MAX_MAP_BYTES) -> tuple[float, str]:
+    """A voxel size for ``bounds``: the longest side over ``DEFAULT_RESOLUTION``, no finer than 2 mm,
+    coarser if the map would not fit ``max_bytes``."""
+    side = float(np.max(bounds.extent))
+    voxel = max(side / DEFAULT_RESOLUTION, MIN_VOXEL)
+    why = f"the longest side ({side:.3f} m) over {DEFAULT_RESOLUTION} voxels, the resolution that keeps ≥ 30 frames/s"
+    if voxel == MIN_VOXEL:
+        why = f"{MIN_VOXEL * 1000:.0f} mm, the finest useful for a depth camera (the workspace is small)"
+    max_res = int((max_bytes / BYTES_PER_VOXEL) ** (1 / 3))
+    if math.ceil(side / voxel) > max_res:
+        voxel = side / max_res
+        why = f"the longest side ({side:.3f} m) over {max_res} voxels, the most that fit in {max_bytes / 2**30:.2f} GiB"
+    return round(voxel, 6), why
+
+
+def fuse_session(
+    session: Session,
+    options: FuseOptions | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> FuseResult:
+    """Integrate every posed frame of ``session`` into a new :class:`TsdfMap`."""
+    options = options or FuseOptions()
+    t_start = time.perf_counter()
+    if options.bounds is not None:
+        bounds, bounds_why = options.bounds, "given with --bounds"
+    else:
+        bounds, bounds_why = session_bounds(session, options.truncation or 0.02)
+    if options.voxel_size is not None:
+        voxel, voxel_why = options.voxel_size, "given with --voxel-size"
+    else:
+        voxel, voxel_why = choose_voxel_size(bounds, options.max_bytes)
+    tsdf_map = TsdfMap(bounds, voxel, options.truncation, max_bytes=options.max_bytes)
+    t_bounds = time.perf_counter() - t_start
+
+    poses = session.poses
+    n_posed = int(poses.valid.sum())
+    total = n_posed if options.max_frames is None else min(n_posed, options.max_frames)
+    if total == 0:
+        raise FusionError(
+            "no usable frame: "
+            + ("; ".join(f"{n} skipped: {r}" for r, n in poses.skipped.items()) or "no frames")
+        )
+    skipped = Counter(poses.skipped)
+    stamps, Ts, joints = [], [], []
+    used = invalid = 0
+    t_int = 0.0
+    t0 = time.perf_counter()
+    for frame in session.frames(max_frames=total):
+        if not np.any(frame.depth > 0):
+            invalid += 1
+            skipped["no valid depth pixel"] += 1
+        else:
+            ti = time.perf_counter()
+            tsdf_map.integrate(frame)
+            t_int += time.perf_counter() - ti
+            used += 1
+            stamps.append(frame.stamp_ns)
+            Ts.append(frame.T_world_camera)
+            if frame.joints is not None:
+                joints.append(frame.joints)
+        if progress is not None:
+            progress(used + invalid, total)
+    t_loop = time.perf_counter() - t0
+    if used == 0:
+        raise FusionError(f"no usable frame: all {invalid} posed frames have no valid depth pixel")
+    if n_posed > total:
+        skipped["beyond --max-frames"] += n_posed - total
+    te = time.perf_counter()
+    counts = tsdf_map.class_counts()
+    t_extract = time.perf_counter() - te
+    summary: dict[str, Any] = {
+        "frames": {
+            "total": len(poses.valid),
+            "posed": n_posed,
+            "used": used,
+            "skipped": dict(skipped),
+        },
+        "fps": used / t_loop if t_loop > 0 else None,
+        "seconds": {
+            "bounds": round(t_bounds, 4),
+            "read_decode_pose": round(t_loop - t_int, 4),
+            "integrate": round(t_int, 4),
+            "extract": round(t_extract, 4),
+        },
+        "integrate_ms_per_frame": 1000 * t_int / used,
+        "bounds": {"value": bounds.to_list(), "why": bounds_why},
+        "voxel_size": {"value": voxel, "why": voxel_why},
+        "truncation": tsdf_map.truncation,
+        "shape": list(tsdf_map.shape),
+        "volume_resolution": tsdf_map.resolution,
+        "voxels": counts,
+        "memory_bytes": tsdf_map.nbytes,
+        "pose_source": session.pose_source,
+        "world_frame": session.world_frame,
+    }
+    return FuseResult(
+        tsdf_map,
+        np.asarray(stamps, dtype=np.int64),
+        np.asarray(Ts, dtype=float).reshape(-1, 4, 4),
+        np.asarray(joints, dtype=float) if joints else None,
+        summary,
+    )

@@ -1,0 +1,151 @@
+"""TsdfMap: voxel classes from synthetic views, incremental = batch, save/load, bounds and memory checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from occlugrasp_cli.errors import FusionError
+from occlugrasp_cli.mapping import Bounds, TsdfMap
+from occlugrasp_cli.session import Intrinsics
+from occlugrasp_cli.transforms import make_transform
+
+INTR = Intrinsics(96, 72, 80.0, 80.0, 47.5, 35.5)
+BOUNDS = Bounds((-0.6, -0.6, 0.0), (0.6, 0.6, 1.6))
+
+
+def box_scene_depth(T_world_camera: np.ndarray) -> np.ndarray:
+    """Ray-cast depth of a wall at z = 1.2 and a box [-0.1, 0.1]² × [0.6, 0.8] in front of it, by hand."""
+    u, v = np.meshgrid(np.arange(INTR.width), np.arange(INTR.height))
+    d_cam = np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones(u.shape)], -1)
+    R, p = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    d = d_cam @ R.T  # world ray per unit camera z
+    best = np.full(u.shape, np.inf)
+    t_wall = (1.2 - p[2]) / d[..., 2]
+    best = np.where(t_wall > 0, t_wall, best)
+    # Box front face z = 0.6 (the camera looks along +z), with x, y inside the box.
+    t_box = (0.6 - p[2]) / d[..., 2]
+    hit = p[:2] + t_box[..., None] * d[..., :2]
+    on_box = (t_box > 0) & np.all(np.abs(hit) <= 0.1, axis=-1)
+    best = np.where(on_box & (t_box < best), t_box, best)
+    return np.where(np.isfinite(best), best, 0.0).astype(np.float32)
+
+
+def views() -> list[np.ndarray]:
+    return [make_transform([x, 0.0, 0.0]) for x in (-0.03, 0.0, 0.03)]
+
+
+def fused(voxel: float = 0.02) -> TsdfMap:
+    m = TsdfMap(BOUNDS, voxel)
+    for T in views():
+        m.integrate_depth(box_scene_depth(T), INTR, T)
+    return m
+
+
+def classes_at(m: TsdfMap, points: list[list[float]]) -> list[str]:
+    ijk = m.world_to_index(points)
+    out = []
+    for i, j, k in ijk:
+        out.append("unknown" if m.unknown[i, j, k] else "free" if m.free[i, j, k] else "surface")
+    return out
+
+
+def test_free_surface_unknown_split() -> None:
+    m = fused()
+    got = classes_at(
+        m,
+        [
+            [0.0, 0.0, 0.3],  # between camera and box: free
+            [0.0, 0.0, 0.6],  # on the box face: surface
+            [0.0, 0.0, 0.7],  # inside the box, beyond the truncation band: unknown
+            [0.0, 0.0, 1.0],  # behind the box, in its shadow: unknown
+            [0.35, 0.0, 1.0],  # beside the box, in front of the wall: free
+            [0.35, 0.0, 1.2],  # on the wall: surface
+            [0.35, 0.0, 1.45],  # behind the wall: unknown
+            [0.55, 0.5, 0.1],  # outside every frustum: unknown
+        ],
+    )
+    assert got == ["free", "surface", "unknown", "unknown", "free", "surface", "unknown", "unknown"]
+    counts = m.class_counts()
+    assert sum(counts.values()) == np.prod(m.shape)
+    assert counts["free"] > counts["surface"] > 0
+
+
+def test_surface_points_lie_on_the_true_surfaces() -> None:
+    m = fused()
+    pts = m.surface_points()
+    assert len(pts) > 500
+    on_wall = np.abs(pts[:, 2] - 1.2)
+    on_box = np.where(np.all(np.abs(pts[:, :2]) <= 0.1 + 1e-6, axis=1), np.abs(pts[:, 2] - 0.6), np.inf)
+    err = np.minimum(on_wall, on_box)
+    assert np.median(err) < 0.25 * m.voxel_size
+    assert np.percentile(err, 95) < 1.0 * m.voxel_size
+
+
+def test_incremental_equals_batch_and_reset() -> None:
+    a = fused()
+    b = TsdfMap(BOUNDS, 0.02)
+    for T in views():
+        b.integrate_depth(box_scene_depth(T), INTR, T)
+        _ = b.class_counts()  # reading between integrations must not change the result
+    np.testing.assert_array_equal(a.tsdf, b.tsdf)
+    np.testing.assert_array_equal(a.weight, b.weight)
+    assert a.frames == b.frames == 3
+    b.reset()
+    assert b.frames == 0 and b.unknown.all()
+
+
+def test_save_load_round_trip_and_continue(tmp_path) -> None:
+    m = TsdfMap(BOUNDS, 0.02)
+    T0, T1, T2 = views()
+    m.integrate_depth(box_scene_depth(T0), INTR, T0)
+    m.save(tmp_path / "map.npz")
+    loaded = TsdfMap.load(tmp_path / "map.npz")
+    np.testing.assert_array_equal(loaded.tsdf, m.tsdf)
+    np.testing.assert_array_equal(loaded.weight, m.weight)
+    assert (loaded.voxel_size, loaded.truncation, loaded.bounds, loaded.frames) == (
+        m.voxel_size,
+        m.truncation,
+        m.bounds,
+        1,
+    )
+    for x in (m, loaded):
+        x.integrate_depth(box_scene_depth(T1), INTR, T1)
+        x.integrate_depth(box_scene_depth(T2), INTR, T2)
+    np.testing.assert_allclose(loaded.tsdf, m.tsdf, atol=1e-6)
+    np.testing.assert_allclose(loaded.weight, m.weight, atol=1e-6)
+    with pytest.raises(FusionError, match="not a saved TSDF map"):
+        (tmp_path / "junk.npz").write_bytes(b"junk")
+        TsdfMap.load(tmp_path / "junk.npz")
+
+
+def test_voxel_world_conversion() -> None:
+    m = TsdfMap(BOUNDS, 0.05)
+    ijk = np.array([[0, 0, 0], [3, 4, 5], [23, 23, 31]])
+    centres = m.index_to_world(ijk)
+    np.testing.assert_allclose(centres[0], [-0.575, -0.575, 0.025])
+    np.testing.assert_array_equal(m.world_to_index(centres), ijk)
+    assert m.in_map(ijk).all() and not m.in_map([[24, 0, 0]]).any()
+    assert m.shape == (24, 24, 32)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("0,0,0,1,1", "6 numbers"),
+        ("0,0,0,1,1,x", "6 numbers"),
+        ("0,0,0,1,-1,1", "inverted along y"),
+        ("0,0,0,0,1,1", "empty or inverted along x"),
+    ],
+)
+def test_bad_bounds(text: str, needle: str) -> None:
+    with pytest.raises(FusionError, match=needle):
+        Bounds.parse(text)
+
+
+def test_bad_voxel_and_memory() -> None:
+    for bad in (0.0, -0.01, float("nan")):
+        with pytest.raises(FusionError, match="voxel size"):
+            TsdfMap(BOUNDS, bad)
+    with pytest.raises(FusionError, match=r"would need 44\.70 GiB.*limit is 1\.00 GiB"):
+        TsdfMap(Bounds((0, 0, 0), (2, 2, 2)), 0.002)
