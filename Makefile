@@ -22,6 +22,7 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/occlugrasp info $(DEMO_SESSION)
 	$(BIN)/occlugrasp fuse $(DEMO_SESSION)
+	$(BIN)/occlugrasp frontiers $(DEMO_SESSION)
 	$(BIN)/occlugrasp status $(DEMO_SESSION)
 	@echo "artifacts and figures: occlugrasp-out/$(notdir $(DEMO_SESSION))/"
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import os
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -36,6 +37,16 @@ def handle_errors(fn: F) -> F:
         except KeyboardInterrupt:
             click.echo("Interrupted; nothing half-written was kept.", err=True)
             sys.exit(130)
+        except Exception as err:
+            # occlugrasp's own fault, not the input's: say so in one line; OCCLUGRASP_DEBUG=1 shows where.
+            if os.environ.get("OCCLUGRASP_DEBUG"):
+                raise
+            click.echo(
+                f"Internal error: {type(err).__name__}: {' '.join(str(err).split())} "
+                "(rerun with OCCLUGRASP_DEBUG=1 for the traceback, and please report it)",
+                err=True,
+            )
+            sys.exit(1)
 
     return wrapper  # type: ignore[return-value]
 
@@ -146,34 +157,46 @@ def force_option(fn: F) -> F:
     )(fn)
 
 
+def fuse_options(fn: F) -> F:
+    """Options of the fuse stage; every command that needs the map takes them."""
+    options = [
+        click.option(
+            "--voxel-size", type=float, help="Voxel edge [m] (default: the longest side of the bounds / 224)."
+        ),
+        click.option(
+            "--bounds",
+            metavar="XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX",
+            help="Workspace box in the world frame [m] (default: what the frames observe, within the robot's reach).",
+        ),
+        click.option("--truncation", type=float, help="TSDF truncation distance [m] (default: 4 voxels)."),
+        click.option("--max-frames", type=int, help="Fuse at most this many posed frames."),
+    ]
+    for option in reversed(options):
+        fn = option(fn)
+    return fn
+
+
+def _fuse_options(kw: dict[str, Any]) -> Any:
+    from .mapping import Bounds, FuseOptions
+
+    bounds = kw.pop("bounds")
+    return FuseOptions(
+        voxel_size=kw.pop("voxel_size"),
+        bounds=None if bounds is None else Bounds.parse(bounds),
+        truncation=kw.pop("truncation"),
+        max_frames=kw.pop("max_frames"),
+    )
+
+
 @cli.command()
 @session_argument
 @session_options
+@fuse_options
 @workdir_option
-@click.option(
-    "--voxel-size", type=float, help="Voxel edge [m] (default: the longest side of the bounds / 224)."
-)
-@click.option(
-    "--bounds",
-    metavar="XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX",
-    help="Workspace box in the world frame [m] (default: what the frames observe, within the robot's reach).",
-)
-@click.option("--truncation", type=float, help="TSDF truncation distance [m] (default: 4 voxels).")
-@click.option("--max-frames", type=int, help="Fuse at most this many posed frames.")
 @force_option
 @json_option
 @handle_errors
-def fuse(
-    session: Path,
-    workdir: Path | None,
-    voxel_size: float | None,
-    bounds: str | None,
-    truncation: float | None,
-    max_frames: int | None,
-    force: bool,
-    as_json: bool,
-    **kw: Any,
-) -> None:
+def fuse(session: Path, workdir: Path | None, force: bool, as_json: bool, **kw: Any) -> None:
     """Fuse the session's posed depth frames into a TSDF map (unknown / free / surface voxels).
 
     Writes tsdf.npz, surface.ply, mesh.ply, poses.npz, summary.json and fuse.png into
@@ -184,15 +207,9 @@ def fuse(
       occlugrasp fuse sample_sessions/kitchen
       occlugrasp fuse room.mcap --bounds -3,-3,-1,3,3,2 --voxel-size 0.02
     """
-    from .mapping import Bounds, FuseOptions
     from .pipeline import run_fuse
 
-    options = FuseOptions(
-        voxel_size=voxel_size,
-        bounds=None if bounds is None else Bounds.parse(bounds),
-        truncation=truncation,
-        max_frames=max_frames,
-    )
+    options = _fuse_options(kw)
     with _progress("fusing", as_json) as tick:
         out = run_fuse(
             session,
@@ -221,6 +238,95 @@ def fuse(
         f"  voxels: {v['free']:,} free, {v['surface']:,} surface, {v['unknown']:,} unknown;"
         f" {s['surface_points']:,} surface points"
     )
+
+
+@cli.command()
+@session_argument
+@session_options
+@fuse_options
+@click.option(
+    "--regions", "n_regions", type=int, default=2, show_default=True, help="Keep the M largest regions."
+)
+@click.option(
+    "--camera-from",
+    default="last",
+    show_default=True,
+    help="Where the camera is: 'last' (the last fused frame) or a fused frame index.",
+)
+@click.option(
+    "--box",
+    "box_method",
+    type=click.Choice(["upright", "minimal", "pca"]),
+    default="upright",
+    show_default=True,
+    help="How occluders' boxes are fitted.",
+)
+@workdir_option
+@force_option
+@json_option
+@handle_errors
+def frontiers(
+    session: Path,
+    n_regions: int,
+    camera_from: str,
+    box_method: str,
+    workdir: Path | None,
+    force: bool,
+    as_json: bool,
+    **kw: Any,
+) -> None:
+    """Find the frontiers (occluders' faces toward the camera) and the occluded regions behind them.
+
+    Runs fuse first when needed. Writes regions.json and frontiers.png into <workdir>/frontiers/.
+    An empty result (no table, no clusters, no unknown space) is not an error: it says why.
+
+    \b
+    Example:
+      occlugrasp frontiers sample_sessions/kitchen --regions 2
+    """
+    from .frontiers import FrontierOptions
+    from .pipeline import run_frontiers
+
+    options = FrontierOptions(regions=n_regions, box_method=box_method)
+    with _progress("fusing", as_json) as tick:
+        out = run_frontiers(
+            session,
+            session_options=_session_options(kw),
+            fuse_options=_fuse_options(kw),
+            options=options,
+            camera_from=camera_from,
+            workdir=workdir,
+            force=force,
+            progress=tick,
+        )
+    doc = out.summary
+    if as_json:
+        click.echo(json.dumps({"dir": str(out.dir), "cached": out.cached, **doc}, indent=2))
+        return
+    took = doc["seconds"].get("total", 0) * 1000
+    click.echo(
+        f"frontiers: {out.dir} " + ("up to date (cached)" if out.cached else f"extracted in {took:.0f} ms")
+    )
+    cam = doc["camera_position"]
+    click.echo(
+        f"  camera at ({cam[0]:.3f}, {cam[1]:.3f}, {cam[2]:.3f}) m (fused frame {doc['camera_frame_index']})"
+    )
+    t = doc["table"]
+    if t is None:
+        click.echo("  table: none")
+    else:
+        n = ", ".join(f"{v:.3f}" for v in t["normal"])
+        click.echo(f"  table: normal ({n}), {t['inliers']} points")
+    reason = f": {doc['reason']}" if doc["reason"] else ""
+    click.echo(f"  {len(doc['frontiers'])} occluders, {len(doc['regions'])} regions{reason}")
+    for i, r in enumerate(doc["regions"]):
+        m = r["mean"]
+        click.echo(
+            f"  region {i + 1}: mean ({m[0]:.3f}, {m[1]:.3f}, {m[2]:.3f}) m, trace {r['trace']:.4f} m², "
+            f"{r['voxels']} voxels"
+        )
+    for d in doc["dropped"]:
+        click.echo(f"  dropped: {d['reason']}")
 
 
 @cli.command()

@@ -15,11 +15,12 @@ import open3d as o3d
 
 from .cache import WorkFolder, default_workdir, write_json_atomic
 from .errors import FusionError, InternalError
+from .frontiers import FrontierError, FrontierOptions, extract_regions, frontier_set_to_dict
 from .mapping import FuseOptions, TsdfMap, fuse_session
 from .mapping.tsdf import BYTES_PER_VOXEL
 from .session import SessionOptions, open_session
 
-__all__ = ["FUSE_SCHEMA", "StageOutcome", "run_fuse"]
+__all__ = ["FRONTIERS_SCHEMA", "FUSE_SCHEMA", "StageOutcome", "run_frontiers", "run_fuse"]
 
 FUSE_SCHEMA = "occlugrasp/fuse/1"
 Progress = Callable[[int, int], None]
@@ -65,7 +66,7 @@ def run_fuse(
         res = int(np.ceil(side / options.voxel_size - 1e-9))
         if res**3 * BYTES_PER_VOXEL > options.max_bytes:
             TsdfMap(options.bounds, options.voxel_size, options.truncation, max_bytes=options.max_bytes)
-    params = {"session": asdict(session_options), **options.params()}
+    params = {"artifact_schema": FUSE_SCHEMA, "session": asdict(session_options), **options.params()}
     work = _work(session_path, workdir)
     with work.run("fuse", params, {"session": session_path}, force=force) as run:
         if not run.cached:
@@ -100,3 +101,79 @@ def run_fuse(
     if summary.get("schema") != FUSE_SCHEMA:
         raise FusionError(f"{run.dir / 'summary.json'} is not a fuse summary")
     return StageOutcome("fuse", run.dir, run.cached, summary)
+
+
+FRONTIERS_SCHEMA = "occlugrasp/frontiers/1"
+
+
+def run_frontiers(
+    session_path: str | Path,
+    *,
+    session_options: SessionOptions | None = None,
+    fuse_options: FuseOptions | None = None,
+    options: FrontierOptions | None = None,
+    camera_from: str = "last",
+    workdir: Path | None = None,
+    force: bool = False,
+    progress: Progress | None = None,
+) -> StageOutcome:
+    """The ``frontiers`` stage (runs ``fuse`` first when needed): ``regions.json`` and ``frontiers.png``.
+
+    ``camera_from`` is ``last`` (the last fused frame's camera) or the index of a fused frame.
+    """
+    options = options or FrontierOptions()
+    fused = run_fuse(
+        session_path,
+        session_options=session_options,
+        options=fuse_options,
+        workdir=workdir,
+        force=force,
+        progress=progress,
+    )
+    with np.load(fused.path("poses.npz")) as z:
+        T_all = z["T_world_camera"]
+    if camera_from == "last":
+        index = len(T_all) - 1
+    else:
+        try:
+            index = int(camera_from)
+        except ValueError:
+            index = -1
+        if not 0 <= index < len(T_all) or str(index) != camera_from.strip():
+            raise FrontierError(
+                f"--camera-from {camera_from!r}: give 'last' or a fused frame index 0..{len(T_all) - 1}"
+            )
+    T_wc = T_all[index]
+    params = {"artifact_schema": FRONTIERS_SCHEMA, **asdict(options), "camera_from": camera_from}
+    inputs = {
+        "tsdf": fused.path("tsdf.npz"),
+        "surface": fused.path("surface.ply"),
+        "poses": fused.path("poses.npz"),
+    }
+    work = _work(Path(session_path), workdir)
+    with work.run("frontiers", params, inputs, force=force) as run:
+        if not run.cached:
+            tsdf_map = TsdfMap.load(fused.path("tsdf.npz"))
+            surface = np.asarray(o3d.io.read_point_cloud(str(fused.path("surface.ply"))).points)
+            fs = extract_regions(tsdf_map, T_wc[:3, 3], options, surface_points=surface)
+            doc = frontier_set_to_dict(fs)
+            doc = {
+                "schema": FRONTIERS_SCHEMA,
+                "camera_from": camera_from,
+                "camera_frame_index": index,
+                "T_world_camera": T_wc.tolist(),
+                **doc,
+                "options": asdict(options),
+            }
+            write_json_atomic(run.path("regions.json"), doc)
+            from .report.figures import frontiers_figure
+
+            frontiers_figure(fs, surface, fused.summary["intrinsics"], T_wc, run.path("frontiers.png"))
+            run.summary = {
+                "regions": len(fs.regions),
+                "frontiers": len(fs.frontiers),
+                "reason": fs.reason,
+                "seconds": fs.seconds,
+            }
+    doc = json.loads(run.path("regions.json").read_text())
+    return StageOutcome("frontiers", run.dir, run.cached, doc)

@@ -232,6 +232,7 @@ def fuse_session(
         "volume_resolution": tsdf_map.resolution,
         "voxels": counts,
         "memory_bytes": tsdf_map.nbytes,
+        "intrinsics": session.intrinsics.to_dict(),
         "pose_source": session.pose_source,
         "world_frame": session.world_frame,
     }

@@ -10,7 +10,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ..mapping import FuseResult
 
-__all__ = ["fuse_figure"]
+__all__ = ["frontiers_figure", "fuse_figure"]
 
 
 def _pyplot():
@@ -78,6 +78,107 @@ def fuse_figure(result: FuseResult, path: str | Path, max_points: int = 60_000) 
         f"{c['free']:,} free / {c['surface']:,} surface / {c['unknown']:,} unknown voxels",
         fontsize=11,
     )
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _ellipse(ax, mean2: np.ndarray, cov2: np.ndarray, k: float = 2.0, **kw) -> None:
+    vals, vecs = np.linalg.eigh(cov2)
+    t = np.linspace(0, 2 * np.pi, 64)
+    circle = np.stack([np.cos(t), np.sin(t)], 1) * (k * np.sqrt(np.maximum(vals, 0)))
+    pts = mean2 + circle @ vecs.T
+    ax.plot(pts[:, 0], pts[:, 1], **kw)
+
+
+def frontiers_figure(
+    fs,
+    surface: np.ndarray,
+    intrinsics: dict,
+    T_world_camera: np.ndarray,
+    path: str | Path,
+    max_points: int = 40_000,
+) -> None:
+    """Top view and camera view: surface points, occluder boxes, frontier faces (red), the regions'
+    2σ ellipses (blue, numbered by rank) and the camera."""
+    plt = _pyplot()
+    rng = np.random.default_rng(0)
+    pts = (
+        surface
+        if len(surface) <= max_points
+        else surface[rng.choice(len(surface), max_points, replace=False)]
+    )
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(14, 5.8))
+    cam = fs.camera_position
+    ax0.scatter(pts[:, 0], pts[:, 1], c=pts[:, 2], s=0.2, cmap="Greys", alpha=0.6)
+    for box in fs.boxes:
+        c = box.corners()
+        top = c[np.argsort(c @ box.axes[:, 2])[-4:]]
+        order = np.argsort(np.arctan2(*(top[:, :2] - top[:, :2].mean(0)).T[::-1]))
+        loop = top[order][:, :2]
+        ax0.plot(*np.vstack([loop, loop[:1]]).T, color="orange", lw=1)
+    for f in fs.frontiers:
+        ax0.plot(*np.vstack([f.corners, f.corners[:1]])[:, :2].T, color="red", lw=2)
+    for i, r in enumerate(fs.regions):
+        _ellipse(ax0, r.mean[:2], r.covariance[:2, :2], color="blue", lw=1.5)
+        ax0.text(r.mean[0], r.mean[1], str(i + 1), color="blue", fontsize=12, ha="center", va="center")
+    ax0.plot(cam[0], cam[1], "r^", ms=9, label="camera")
+    ax0.set(
+        xlabel="x [m]",
+        ylabel="y [m]",
+        aspect="equal",
+        title="top view: boxes (orange), frontiers (red), regions 2σ (blue)",
+    )
+    ax0.legend(loc="upper right", fontsize=8)
+
+    # Camera view: pinhole projection with the session's intrinsics.
+    K = np.array(
+        [[intrinsics["fx"], 0, intrinsics["cx"]], [0, intrinsics["fy"], intrinsics["cy"]], [0, 0, 1.0]]
+    )
+    T_cw = np.linalg.inv(T_world_camera)
+
+    def project(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pc = p @ T_cw[:3, :3].T + T_cw[:3, 3]
+        z = pc[:, 2]
+        uv = (pc @ K.T)[:, :2] / np.where(z > 1e-6, z, np.nan)[:, None]
+        return uv, z
+
+    uv, z = project(pts)
+    ok = z > 0
+    ax1.scatter(uv[ok, 0], uv[ok, 1], c=z[ok], s=0.2, cmap="viridis")
+    for f in fs.frontiers:
+        fuv, fz = project(np.vstack([f.corners, f.corners[:1]]))
+        if np.all(fz > 0):
+            ax1.plot(fuv[:, 0], fuv[:, 1], color="red", lw=2)
+    for i, r in enumerate(fs.regions):
+        pc = T_cw[:3, :3] @ r.mean + T_cw[:3, 3]
+        if pc[2] <= 0:
+            continue
+        J = (
+            np.array(
+                [
+                    [K[0, 0] / pc[2], 0, -K[0, 0] * pc[0] / pc[2] ** 2],
+                    [0, K[1, 1] / pc[2], -K[1, 1] * pc[1] / pc[2] ** 2],
+                ]
+            )
+            @ T_cw[:3, :3]
+        )
+        m2 = (K @ pc)[:2] / pc[2]
+        _ellipse(ax1, m2, J @ r.covariance @ J.T, color="blue", lw=1.5)
+        ax1.text(m2[0], m2[1], str(i + 1), color="blue", fontsize=12, ha="center", va="center")
+    ax1.set(
+        xlim=(0, intrinsics["width"]),
+        ylim=(intrinsics["height"], 0),
+        aspect="equal",
+        title="camera view (surface coloured by depth)",
+        xlabel="u [px]",
+        ylabel="v [px]",
+    )
+    n = len(fs.regions)
+    title = f"frontiers: {len(fs.frontiers)} occluders, {n} occluded region{'s' * (n != 1)}"
+    if fs.reason:
+        title += f" ({fs.reason})"
+    fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

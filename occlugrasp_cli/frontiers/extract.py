@@ -1,0 +1,402 @@
+"""Alg. 1 of the paper: frontiers and occluded regions from the fused map.
+
+Surface points → the table (RANSAC plane, normal up) → points above it → Euclidean clusters →
+one oriented box per cluster → the box face toward the camera is the **frontier** → the unknown
+voxels in that face's shadow (the pyramid from the camera through the face's corners, behind the
+face, above the table, in the map, outside the box itself) → their mean and covariance: the
+**occluded region**. Regions are sorted by covariance trace, largest first.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import open3d as o3d
+from numpy.typing import NDArray
+
+from ..errors import OcclugraspError
+from ..mapping import TsdfMap
+from .geometry import BOX_METHODS, OrientedBox, Plane, fit_box, fit_plane
+
+__all__ = [
+    "Frontier",
+    "FrontierError",
+    "FrontierOptions",
+    "FrontierSet",
+    "Region",
+    "extract_regions",
+    "frontier_set_to_dict",
+]
+
+
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+class FrontierError(OcclugraspError):
+    """The camera position is unusable for extraction (inside an object, outside the map)."""
+
+
+@dataclass(frozen=True)
+class FrontierOptions:
+    """Alg. 1 parameters (lengths [m]); defaults follow the original system where it had one.
+
+    ``regions`` M kept (the paper used 2); ``cell`` the voxel filter for plane fit and clustering;
+    ``table_threshold`` RANSAC inlier distance; ``cluster_tolerance`` and ``min_cluster_points``
+    the Euclidean clustering; ``min_cluster_height`` drops clusters whose centroid is lower above the
+    table; ``min_region_height`` keeps occluded voxels at least this high above the table;
+    ``region_cell`` the sampling of unknown voxels; ``min_region_voxels`` drops tinier regions.
+    """
+
+    regions: int = 2
+    cell: float = 0.01
+    table_threshold: float = 0.02
+    table_max_tilt_deg: float = 10.0
+    cluster_tolerance: float = 0.02
+    min_cluster_points: int = 20
+    max_cluster_points: int = 25000
+    min_cluster_height: float = 0.03
+    min_region_height: float = 0.01
+    region_cell: float = 0.01
+    min_region_voxels: int = 20
+    box_method: str = "upright"
+
+    def __post_init__(self) -> None:
+        if self.regions < 1:
+            raise FrontierError(f"regions must be ≥ 1, got {self.regions}")
+        if self.box_method not in BOX_METHODS:
+            raise FrontierError(f"box method {self.box_method!r} is unknown; valid: {', '.join(BOX_METHODS)}")
+        for name in ("cell", "table_threshold", "cluster_tolerance", "region_cell"):
+            if not getattr(self, name) > 0:
+                raise FrontierError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class Frontier:
+    """The face of an occluder's box toward the camera: ``corners`` (4, 3) around it, ``centre`` (3,),
+    ``normal`` (3,) pointing toward the camera [m]."""
+
+    corners: NDArray[np.float64]
+    centre: NDArray[np.float64]
+    normal: NDArray[np.float64]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "corners": self.corners.tolist(),
+            "centre": self.centre.tolist(),
+            "normal": self.normal.tolist(),
+        }
+
+
+@dataclass(frozen=True)
+class Region:
+    """An occluded region as a Gaussian: ``mean`` (3,) [m], ``covariance`` (3, 3) [m²], ``voxels``
+    (unknown voxels in it, map resolution), with the ``box`` and ``frontier`` that hide it."""
+
+    mean: NDArray[np.float64]
+    covariance: NDArray[np.float64]
+    voxels: int
+    box: OrientedBox
+    frontier: Frontier
+    cluster_points: int
+
+    @property
+    def trace(self) -> float:
+        return float(np.trace(self.covariance))
+
+    def mahalanobis(self, p: NDArray[np.float64]) -> float:
+        d = np.asarray(p, float) - self.mean
+        return float(np.sqrt(d @ np.linalg.solve(self.covariance, d)))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "mean": self.mean.tolist(),
+            "covariance": self.covariance.tolist(),
+            "trace": self.trace,
+            "voxels": self.voxels,
+            "cluster_points": self.cluster_points,
+            "box": self.box.to_dict(),
+            "frontier": self.frontier.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
+class FrontierSet:
+    """What the planner needs: the camera ``camera_position`` (3,) it was extracted for, the ``table``,
+    the kept ``regions`` (largest trace first), every occluder's ``frontiers`` (also those whose region was
+    dropped or not kept), ``dropped`` (what was dropped and why), and ``reason`` when there is no region."""
+
+    camera_position: NDArray[np.float64]
+    table: Plane | None
+    regions: tuple[Region, ...]
+    frontiers: tuple[Frontier, ...]
+    boxes: tuple[OrientedBox, ...]
+    dropped: tuple[dict[str, Any], ...] = ()
+    reason: str = ""
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def empty(self) -> bool:
+        return not self.regions
+
+
+def _voxel_filter(points: NDArray[np.float64], cell: float) -> NDArray[np.float64]:
+    """One point (the mean) per occupied cell of ``cell`` [m]."""
+    if len(points) == 0:
+        return points
+    keys = np.floor(points / cell).astype(np.int64)
+    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    out = np.zeros((len(counts), 3))
+    np.add.at(out, inv, points)
+    return out / counts[:, None]
+
+
+def _front_face(box: OrientedBox, camera: NDArray[np.float64]) -> Frontier:
+    """The face whose axis is most aligned with the camera → box-centre ray, on the camera's side."""
+    ray = box.centre - camera
+    ray /= np.linalg.norm(ray) or 1.0
+    best = max(box.faces(), key=lambda f: float(-(f[1] @ ray)))
+    centre, normal, corners = best
+    return Frontier(corners, centre, normal)
+
+
+def _shadow_mask(
+    points: NDArray[np.float64], camera: NDArray[np.float64], face: Frontier
+) -> NDArray[np.bool_]:
+    """Points inside the pyramid from ``camera`` through the face's corners and behind the face."""
+    c = face.corners
+    inside = np.ones(len(points), dtype=bool)
+    rel = points - camera
+    for i in range(4):
+        n = np.cross(c[i] - camera, c[(i + 1) % 4] - camera)
+        if n @ (face.centre - camera) < 0:
+            n = -n
+        inside &= rel @ n >= 0
+    behind = (points - face.centre) @ face.normal < 0
+    return inside & behind
+
+
+def _occluded_points(
+    m: TsdfMap,
+    unknown: NDArray[np.bool_],
+    step: int,
+    camera: NDArray[np.float64],
+    face: Frontier,
+    table: Plane,
+    box: OrientedBox,
+    min_height: float,
+) -> NDArray[np.float64]:
+    """Centres (N, 3) of unknown voxels (every ``step``-th) in the face's shadow, above the table, outside the box.
+
+    Every test is a half-space (or the box's slab), so it is evaluated on the grid axes and
+    broadcast, instead of on a list of candidate points.
+    """
+    sx, sy, sz = _pyramid_slice(m, camera, face)
+    sub = unknown[sx, sy, sz][::step, ::step, ::step]
+    if not sub.any():
+        return np.zeros((0, 3))
+    axes = [
+        m.origin[a] + (np.arange(sl.start, sl.stop, step) + 0.5) * m.voxel_size
+        for a, sl in enumerate((sx, sy, sz))
+    ]
+    X, Y, Z = axes[0][:, None, None], axes[1][None, :, None], axes[2][None, None, :]
+
+    def half_space(n: NDArray[np.float64], offset: float) -> NDArray[np.bool_]:
+        return (n[0] * X + n[1] * Y + n[2] * Z + offset) >= 0
+
+    keep = sub.copy()
+    c = face.corners
+    for i in range(4):
+        n = np.cross(c[i] - camera, c[(i + 1) % 4] - camera)
+        if n @ (face.centre - camera) < 0:
+            n = -n
+        keep &= half_space(n, -float(n @ camera))
+    keep &= ~half_space(face.normal, -float(face.normal @ face.centre))  # behind the face
+    keep &= half_space(table.normal, table.d - min_height)
+    # Outside the box: not inside all three slabs.
+    inside = np.ones_like(keep)
+    for a in range(3):
+        ax = box.axes[:, a]
+        proj = ax[0] * X + ax[1] * Y + ax[2] * Z - float(ax @ box.centre)
+        inside &= np.abs(proj) <= 0.5 * box.extent[a]
+    keep &= ~inside
+    ijk = np.argwhere(keep)
+    return np.stack([axes[0][ijk[:, 0]], axes[1][ijk[:, 1]], axes[2][ijk[:, 2]]], axis=1)
+
+
+def _pyramid_slice(m: TsdfMap, camera: NDArray[np.float64], face: Frontier) -> tuple[slice, slice, slice]:
+    """Index ranges of the map holding the shadow pyramid of ``face`` (its hull's bounding box)."""
+    diag = float(np.linalg.norm(m.bounds.extent))
+    far = [camera + (c - camera) * (1.0 + diag / max(np.linalg.norm(c - camera), 1e-6)) for c in face.corners]
+    pts = np.vstack([face.corners, far])
+    lo = np.maximum(m.world_to_index(pts.min(axis=0, keepdims=True))[0], 0)
+    hi = np.minimum(m.world_to_index(pts.max(axis=0, keepdims=True))[0] + 1, np.asarray(m.shape))
+    return tuple(slice(int(a), int(max(a, b))) for a, b in zip(lo, hi, strict=True))  # type: ignore[return-value]
+
+
+def check_camera(m: TsdfMap, camera: NDArray[np.float64]) -> None:
+    """Refuse a camera outside the map or inside an object (behind a measured surface)."""
+    ijk = m.world_to_index(camera[None])[0]
+    where = f"({camera[0]:.3f}, {camera[1]:.3f}, {camera[2]:.3f}) m"
+    if not m.in_map(ijk[None])[0]:
+        lo, hi = m.bounds.lo, m.bounds.hi
+        raise FrontierError(
+            f"the camera position {where} is outside the map "
+            f"[{lo[0]:.2f}..{hi[0]:.2f}, {lo[1]:.2f}..{hi[1]:.2f}, {lo[2]:.2f}..{hi[2]:.2f}] m"
+        )
+    i, j, k = ijk
+    if m.weight[i, j, k] > 0 and m.tsdf[i, j, k] < 0:
+        raise FrontierError(f"the camera position {where} is inside an object (behind a measured surface)")
+
+
+def find_table(
+    pts: NDArray[np.float64],
+    options: FrontierOptions,
+    rng: np.random.Generator,
+    up: NDArray[np.float64] | None,
+) -> Plane | None:
+    """The table: the lowest of the large near-horizontal planes (the tops of occluders are planes
+    too, and from a camera looking down over them they can hold more points than the table).
+
+    Planes are peeled off by RANSAC one after another (up to 4); a plane counts as large with at
+    least 5 % of the points (and 30). Without ``up``, the largest plane.
+    """
+    if up is None:
+        return fit_plane(pts, options.table_threshold, rng)
+    planes: list[Plane] = []
+    rest = pts
+    for _ in range(4):
+        plane = fit_plane(rest, options.table_threshold, rng, up=up, max_tilt_deg=options.table_max_tilt_deg)
+        if plane is None or plane.inliers < max(30, 0.05 * len(pts)):
+            break
+        planes.append(plane)
+        rest = rest[np.abs(plane.height(rest)) >= options.table_threshold]
+        if len(rest) < 30:
+            break
+    if not planes:
+        return None
+    # Lowest along up: the plane's height at the origin is -d (normals point up).
+    return min(planes, key=lambda p: -p.d)
+
+
+def extract_regions(
+    m: TsdfMap,
+    camera_position: NDArray[np.float64],
+    options: FrontierOptions | None = None,
+    rng: np.random.Generator | None = None,
+    up: NDArray[np.float64] | None = _UP,
+    surface_points: NDArray[np.float64] | None = None,
+) -> FrontierSet:
+    """Frontiers and occluded regions of ``m`` seen from ``camera_position`` (3,) [m].
+
+    ``up`` is the world's up direction (the robot base frame's +z) used to find the table; None to
+    accept any plane. ``rng`` drives RANSAC (default: seeded 0, so results repeat).
+    ``surface_points`` (N, 3) are the map's surface points when already at hand (``surface.ply``).
+    """
+    options = options or FrontierOptions()
+    rng = rng if rng is not None else np.random.default_rng(0)
+    camera = np.asarray(camera_position, dtype=float)
+    check_camera(m, camera)
+    t0 = time.perf_counter()
+    seconds: dict[str, float] = {}
+
+    def lap(name: str, since: float) -> float:
+        now = time.perf_counter()
+        seconds[name] = round(now - since, 5)
+        return now
+
+    surface = m.surface_points() if surface_points is None else np.asarray(surface_points, dtype=float)
+    pts = _voxel_filter(surface, options.cell)
+    t = lap("surface", t0)
+    empty = FrontierSet(camera, None, (), (), (), reason="")
+    if len(pts) < 3:
+        return _with(empty, reason="the map has no surface", seconds=seconds)
+    table = find_table(pts, options, rng, up)
+    t = lap("table", t)
+    if table is None:
+        return _with(
+            empty, reason="no table plane (no near-horizontal plane in the surface)", seconds=seconds
+        )
+    if table.height(camera[None])[0] < 0:
+        table = Plane(-table.normal, -table.d, table.inliers)  # the camera is above the table
+    h = table.height(pts)
+    above = pts[h > options.table_threshold]
+    if len(above) < options.min_cluster_points:
+        return _with(
+            FrontierSet(camera, table, (), (), ()), reason="no clusters above the table", seconds=seconds
+        )
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above))
+    labels = np.asarray(cloud.cluster_dbscan(options.cluster_tolerance, 4))
+    t = lap("clusters", t)
+    unknown = m.unknown
+    step = max(1, round(options.region_cell / m.voxel_size))
+    scale = step**3
+    regions: list[Region] = []
+    frontiers: list[Frontier] = []
+    boxes: list[OrientedBox] = []
+    dropped: list[dict[str, Any]] = []
+    for label in range(int(labels.max(initial=-1)) + 1):
+        cluster = above[labels == label]
+        if not options.min_cluster_points <= len(cluster) <= options.max_cluster_points:
+            continue
+        centroid = cluster.mean(axis=0)
+        if table.height(centroid[None])[0] < options.min_cluster_height:
+            continue
+        box = fit_box(cluster, options.box_method, table)
+        if box is None:
+            dropped.append({"cluster_centroid": centroid.tolist(), "reason": "no box fits the cluster"})
+            continue
+        face = _front_face(box, camera)
+        boxes.append(box)
+        frontiers.append(face)
+        occ = _occluded_points(m, unknown, step, camera, face, table, box, options.min_region_height)
+        info = {"cluster_centroid": centroid.tolist(), "frontier_centre": face.centre.tolist()}
+        if len(occ) < options.min_region_voxels:
+            dropped.append({**info, "reason": f"too few occluded unknown voxels ({len(occ) * scale})"})
+            continue
+        mean = occ.mean(axis=0)
+        cov = np.cov(occ.T, bias=True)
+        if np.linalg.norm(mean - camera) <= np.linalg.norm(centroid - camera):
+            dropped.append({**info, "reason": "the region's mean is not behind the occluder"})
+            continue
+        if np.linalg.eigvalsh(cov)[0] < 1e-8:
+            dropped.append({**info, "reason": "degenerate covariance (a flat or thin region)"})
+            continue
+        regions.append(Region(mean, cov, len(occ) * scale, box, face, len(cluster)))
+    lap("regions", t)
+    seconds["total"] = round(time.perf_counter() - t0, 5)
+    regions.sort(key=lambda r: -r.trace)
+    for r in regions[options.regions :]:
+        dropped.append(
+            {"cluster_centroid": r.box.centre.tolist(), "reason": f"not among the {options.regions} largest"}
+        )
+    kept = tuple(regions[: options.regions])
+    reason = ""
+    if not kept:
+        reason = "no occluded unknown space behind the clusters" if boxes else "no clusters above the table"
+    return FrontierSet(camera, table, kept, tuple(frontiers), tuple(boxes), tuple(dropped), reason, seconds)
+
+
+def _with(fs: FrontierSet, *, reason: str, seconds: dict[str, float]) -> FrontierSet:
+    seconds = dict(seconds)
+    seconds.setdefault("total", round(sum(seconds.values()), 5))
+    return FrontierSet(
+        fs.camera_position, fs.table, fs.regions, fs.frontiers, fs.boxes, fs.dropped, reason, seconds
+    )
+
+
+def frontier_set_to_dict(fs: FrontierSet) -> dict[str, Any]:
+    """The JSON form of a frontier set (the body of ``regions.json``)."""
+    return {
+        "camera_position": fs.camera_position.tolist(),
+        "table": None if fs.table is None else fs.table.to_dict(),
+        "regions": [r.to_dict() for r in fs.regions],
+        "frontiers": [f.to_dict() for f in fs.frontiers],
+        "boxes": [b.to_dict() for b in fs.boxes],
+        "dropped": list(fs.dropped),
+        "reason": fs.reason,
+        "seconds": fs.seconds,
+    }

@@ -1,0 +1,206 @@
+"""Geometry for Alg. 1: a RANSAC plane, oriented boxes (upright, minimal, PCA), box faces."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import open3d as o3d
+from numpy.typing import NDArray
+from scipy.spatial import ConvexHull, QhullError
+
+__all__ = ["BOX_METHODS", "OrientedBox", "Plane", "fit_box", "fit_plane"]
+
+BOX_METHODS = ("upright", "minimal", "pca")
+
+
+@dataclass(frozen=True)
+class Plane:
+    """The plane n·x + d = 0 with unit ``normal`` (3,) pointing up (away from the floor side) [m]."""
+
+    normal: NDArray[np.float64]
+    d: float
+    inliers: int
+
+    def height(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Signed height [m] of points (N, 3) above the plane."""
+        return points @ self.normal + self.d
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"normal": self.normal.tolist(), "d": self.d, "inliers": self.inliers}
+
+
+@dataclass(frozen=True)
+class OrientedBox:
+    """A box: ``centre`` (3,) [m], ``axes`` (3, 3) with the box axes as columns, ``extent`` (3,) full sizes [m]."""
+
+    centre: NDArray[np.float64]
+    axes: NDArray[np.float64]
+    extent: NDArray[np.float64]
+    method: str
+
+    def corners(self) -> NDArray[np.float64]:
+        """The 8 corners (8, 3)."""
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+        return self.centre + (signs * 0.5 * self.extent) @ self.axes.T
+
+    def contains(self, points: NDArray[np.float64], margin: float = 0.0) -> NDArray[np.bool_]:
+        local = (points - self.centre) @ self.axes
+        return np.all(np.abs(local) <= 0.5 * self.extent + margin, axis=1)
+
+    @property
+    def volume(self) -> float:
+        return float(np.prod(self.extent))
+
+    def faces(self) -> list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
+        """(centre (3,), outward normal (3,), corners (4, 3) in order around the face) for the 6 faces."""
+        out = []
+        for axis in range(3):
+            u, v = [a for a in range(3) if a != axis]
+            for sign in (-1.0, 1.0):
+                n = sign * self.axes[:, axis]
+                c = self.centre + n * 0.5 * self.extent[axis]
+                du = self.axes[:, u] * 0.5 * self.extent[u]
+                dv = self.axes[:, v] * 0.5 * self.extent[v]
+                corners = np.array([c - du - dv, c + du - dv, c + du + dv, c - du + dv])
+                out.append((c, n, corners))
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "centre": self.centre.tolist(),
+            "axes": self.axes.tolist(),
+            "extent": self.extent.tolist(),
+            "method": self.method,
+            "corners": self.corners().tolist(),
+        }
+
+
+def fit_plane(
+    points: NDArray[np.float64],
+    threshold: float,
+    rng: np.random.Generator,
+    *,
+    up: NDArray[np.float64] | None = None,
+    max_tilt_deg: float = 30.0,
+    hypotheses: int = 400,
+) -> Plane | None:
+    """The plane with the most inliers (within ``threshold`` [m]) by RANSAC, refined by least squares.
+
+    With ``up`` given, only planes tilted less than ``max_tilt_deg`` from horizontal count, and the
+    normal is oriented toward ``up``. None when fewer than 3 points or no plane qualifies.
+    """
+    n_pts = len(points)
+    if n_pts < 3:
+        return None
+    idx = rng.integers(0, n_pts, size=(hypotheses, 3))
+    a, b, c = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norm = np.linalg.norm(normals, axis=1)
+    ok = norm > 1e-9
+    normals, a = normals[ok] / norm[ok, None], a[ok]
+    if up is not None:
+        flip = np.where(normals @ up < 0, -1.0, 1.0)
+        normals = normals * flip[:, None]
+        keep = normals @ up >= np.cos(np.radians(max_tilt_deg))
+        normals, a = normals[keep], a[keep]
+    if len(normals) == 0:
+        return None
+    d = -np.einsum("ij,ij->i", normals, a)
+    # Score hypotheses in blocks to bound memory: |n·p + d| < threshold.
+    scores = np.zeros(len(normals), dtype=np.int64)
+    for s in range(0, len(normals), 64):
+        dist = np.abs(points @ normals[s : s + 64].T + d[s : s + 64])
+        scores[s : s + 64] = np.count_nonzero(dist < threshold, axis=0)
+    best = int(np.argmax(scores))
+    inl = points[np.abs(points @ normals[best] + d[best]) < threshold]
+    if len(inl) < 3:
+        return None
+    centroid = inl.mean(axis=0)
+    _, _, vt = np.linalg.svd(inl - centroid, full_matrices=False)
+    n = vt[2]
+    ref = up if up is not None else normals[best]
+    if n @ ref < 0:
+        n = -n
+    dd = -float(n @ centroid)
+    count = int(np.count_nonzero(np.abs(points @ n + dd) < threshold))
+    return Plane(n, dd, count)
+
+
+def _min_area_rectangle(xy: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
+    """(centre (2,), angle [rad], size (2,)) of the smallest rectangle around 2-D points (rotating calipers)."""
+    try:
+        hull = xy[ConvexHull(xy).vertices]
+    except (QhullError, ValueError):
+        hull = xy
+    edges = np.diff(np.vstack([hull, hull[:1]]), axis=0)
+    angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2))
+    if len(angles) == 0:
+        angles = np.zeros(1)
+    best = None
+    for t in angles:
+        c, s = np.cos(t), np.sin(t)
+        R = np.array([[c, s], [-s, c]])  # world → rectangle frame
+        p = hull @ R.T
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        area = float(np.prod(hi - lo))
+        if best is None or area < best[0]:
+            best = (area, t, lo, hi, R)
+    assert best is not None
+    _, t, lo, hi, R = best
+    centre = ((lo + hi) / 2) @ R
+    return centre, float(t), hi - lo
+
+
+def fit_box(
+    points: NDArray[np.float64], method: str, table: Plane | None, min_size: float = 0.005
+) -> OrientedBox | None:
+    """An oriented box around a cluster (N, 3).
+
+    ``upright``: the table normal is an axis, the footprint is the smallest rectangle around the
+    points projected on the table, and the box reaches down to the table (objects stand on it) —
+    the best on partial views, where only the faces toward the camera were seen. ``minimal``:
+    open3d's smallest-volume box. ``pca``: open3d's principal-axes box.
+    """
+    if len(points) < 4:
+        return None
+    if method == "upright" and table is not None:
+        n = table.normal
+        e1 = np.cross(n, [1.0, 0.0, 0.0])
+        if np.linalg.norm(e1) < 1e-6:
+            e1 = np.cross(n, [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        xy = np.stack([points @ e1, points @ e2], axis=1)
+        centre2, t, size2 = _min_area_rectangle(xy)
+        h = table.height(points)
+        top = float(np.max(h))
+        bottom = max(0.0, float(np.min(h)))
+        bottom = 0.0 if bottom < 0.05 else bottom  # standing on the table: reach down to it
+        a1 = np.cos(t) * e1 + np.sin(t) * e2
+        a2 = np.cross(n, a1)
+        axes = np.stack([a1, a2, n], axis=1)
+        foot = centre2[0] * e1 + centre2[1] * e2
+        base = foot - (foot @ n + table.d) * n  # on the table plane
+        centre = base + n * (bottom + top) / 2
+        extent = np.maximum(np.array([size2[0], size2[1], top - bottom]), min_size)
+        return OrientedBox(centre, axes, extent, "upright")
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    try:
+        obb = (
+            cloud.get_minimal_oriented_bounding_box()
+            if method == "minimal"
+            else cloud.get_oriented_bounding_box()
+        )
+    except RuntimeError:
+        return None
+    R = np.asarray(obb.R).copy()
+    if np.linalg.det(R) < 0:
+        R[:, 2] = -R[:, 2]
+    return OrientedBox(
+        np.asarray(obb.center).copy(),
+        R,
+        np.maximum(np.asarray(obb.extent).copy(), min_size),
+        "minimal" if method == "minimal" else "pca",
+    )
