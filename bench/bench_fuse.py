@@ -1,6 +1,6 @@
 """Benchmark of TSDF fusion (``occlugrasp_cli.mapping``): speed, growth, accuracy and real-data consistency.
 
-Run: ``.venv/bin/python bench/bench_fuse.py [--quick] [--repeats 3] [--rounds 3]``
+Run: ``.venv/bin/python bench/bench_fuse.py [--quick] [--repeats 5] [--rounds 3] [--skip SECTION]``
 
 Sections (every ratio is against a baseline measured in the same run, because the machine is
 shared and noisy; times are medians):
@@ -88,6 +88,25 @@ def rss_bytes() -> int:
     """Resident set size of this process now [B] (``/proc/self/statm``)."""
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def reset_peak_rss() -> bool:
+    """Reset this process's peak RSS (``VmHWM``) to its current RSS; False if the kernel won't."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def peak_rss_bytes() -> int:
+    """Peak resident set size since start or the last :func:`reset_peak_rss` [B] (``VmHWM``)."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    return 0
 
 
 def mem_available() -> int:
@@ -284,6 +303,7 @@ def bench_speed(args: argparse.Namespace, tmp: Path, targets: Targets) -> tuple[
                 "extract_s": sec["extract"],
                 "stage_s": t2 - t0,
                 "stage_fps": used / (t2 - t0),
+                "other_s": (t2 - t1) - sum(sec.values()),
             }
         )
         result = res
@@ -319,6 +339,7 @@ def bench_speed(args: argparse.Namespace, tmp: Path, targets: Targets) -> tuple[
         ["class counts (extract) [s]", col("extract_s"), "", ""],
         ["whole stage: open + fuse_session [s]", col("stage_s"), "", ""],
         ["  whole stage frames/s", col("stage_fps"), "", ""],
+        ["  fuse_session time outside its summary [s]", col("other_s"), "", ""],
         [
             "run_fuse --force (+ writes tsdf.npz, ply, png) [s]",
             med(cli) if cli else math.nan,
@@ -435,7 +456,9 @@ def bench_growth(
         gc.collect()
         voxel = side / R
         r0 = rss_bytes()
+        t = time.perf_counter()
         m = TsdfMap(bounds, voxel, max_bytes=4 << 30)
+        t_alloc = time.perf_counter() - t
         # open3d value-initializes the voxels, so the memory is touched on construction.
         r1 = rss_bytes()
         raw = raw_volume(m)
@@ -445,20 +468,23 @@ def bench_growth(
                 "raw": lambda i, raw=raw: raw.integrate(rgbds[i], cam.o3d, extr[i]),
             },
             len(frames),
-            1,
+            args.rounds,
         )
         del raw
         gc.collect()
         ext = []
-        r2 = r3 = 0
+        peak = math.nan
         for k in range(3):
             m.integrate(frames[k % len(frames)])  # invalidates the cached grids
+            gc.collect()
             r_before = rss_bytes()
+            can_peak = reset_peak_rss()
             t = time.perf_counter()
             m.class_counts()
             ext.append(time.perf_counter() - t)
-            if k == 0:
-                r2, r3 = r_before, rss_bytes()
+            if k == 0 and can_peak:
+                peak = peak_rss_bytes() - r_before
+        grids = m.tsdf.nbytes + m.weight.nbytes
         t = time.perf_counter()
         n_pts = len(m.surface_points())
         t_pts = time.perf_counter() - t
@@ -480,12 +506,15 @@ def bench_growth(
                 oi,
                 ri,
                 oi / ri,
+                t_alloc * 1000,
+                ext[0] * 1000,
                 cur["ext"],
                 t_pts * 1000,
                 t_mesh * 1000,
                 m.nbytes / 2**20,
                 (r1 - r0) / 2**20,
-                (r3 - r2) / 2**20 if r3 >= r2 else 0.0,
+                peak / 2**20,
+                grids / 2**20,
                 vox / base["vox"],
                 oi / base["int"],
                 cur["ext"] / base["ext"],
@@ -501,7 +530,7 @@ def bench_growth(
 
     k_int, k_ext = slope(fits["int"]), slope(fits["ext"])
     table(
-        f"2. growth with voxel count (same bounds, longest side {side:.3f} m; {len(frames)} frames; medians)",
+        f"2. growth with voxel count (same bounds, longest side {side:.3f} m; {len(frames)} frames × {args.rounds} rounds interleaved; medians)",
         [
             "voxels/side",
             "voxel mm",
@@ -509,12 +538,15 @@ def bench_growth(
             "ours ms/fr",
             "raw ms/fr",
             "ours/raw",
+            "alloc ms",
+            "1st extract ms",
             "extract ms",
             "surf pts ms",
             "mesh ms",
             "nbytes MiB",
             "RSS Δ MiB",
-            "extract RSS Δ",
+            "extract peak Δ",
+            "grids MiB",
             "× voxels",
             "× integrate",
             "× extract",
@@ -524,7 +556,10 @@ def bench_growth(
         note=(
             f"fit: integrate time ∝ voxels^{k_int:.2f}, extract time ∝ voxels^{k_ext:.2f}; "
             f"nbytes = {BYTES_PER_VOXEL} B × cube; RSS Δ = resident growth on constructing the map; "
-            "extract RSS Δ = resident growth kept after the first class-count extraction (the cached tsdf + weight grids)"
+            "extract peak Δ = peak RSS above the map during the first class-count extraction (VmHWM; open3d returns the\n"
+            "whole cube as float64 pairs, 16 B/voxel, then a float32 copy); grids = the cached tsdf + weight grids kept;\n"
+            "alloc = TsdfMap construction (open3d zero-fills the cube); 1st extract = first class counts of the map "
+            "(fresh pages), extract = median of 3"
         ),
     )
     targets.add("growth: integrate time ∝ voxels^k", f"k = {k_int:.2f}", "info (≈1 = linear)", None)
@@ -789,7 +824,7 @@ def bench_real(args: argparse.Namespace, targets: Targets) -> None:
         return
     session = open_session(REAL)
     frames = list(session.frames())
-    configs: list[tuple[str, FuseOptions]] = [("default", FuseOptions())]
+    configs: list[tuple[str, FuseOptions]] = [("defaults", FuseOptions())]
     fine = 0.02
     if not args.quick:
         res0 = fuse_session(session)
@@ -797,9 +832,7 @@ def bench_real(args: argparse.Namespace, targets: Targets) -> None:
         need = TsdfMap.bytes_needed(R)
         del res0
         if 2.5 * need < mem_available():
-            configs.append(
-                (f"voxel {fine * 1000:g} mm", FuseOptions(voxel_size=fine, max_bytes=need + (64 << 20)))
-            )
+            configs.append(("finer", FuseOptions(voxel_size=fine, max_bytes=need + (64 << 20))))
         else:
             print(
                 f"\n4. real data: {fine} m voxels need {need / 2**30:.2f} GiB; not enough free memory, skipped"
@@ -850,7 +883,7 @@ def bench_real(args: argparse.Namespace, targets: Targets) -> None:
         )
         worst = max(per_frame)
         targets.add(
-            f"real 3dmatch [{name}, voxel {v * 1000:.1f} mm]: worst per-frame median |Δdepth|",
+            f"real 3dmatch [{name}, {v * 1000:.1f} mm voxels]: worst per-frame median |Δdepth|",
             f"{worst:.3f} vox",
             f"≤ {TARGET_REAL_VOX:g} vox",
             worst <= TARGET_REAL_VOX,
@@ -886,13 +919,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short run: fewer frames, repeats and sessions")
     parser.add_argument(
-        "--repeats", type=int, default=None, help="fuse_session runs for speed (default 3, quick 2)"
+        "--repeats", type=int, default=None, help="fuse_session runs for speed (default 5, quick 2)"
     )
     parser.add_argument(
         "--rounds", type=int, default=None, help="interleaved rounds raw vs ours (default 3, quick 1)"
     )
     parser.add_argument(
-        "--min-frames", type=int, default=80, help="frames of the speed session (not --quick)"
+        "--min-frames", type=int, default=100, help="frames of the speed session (not --quick)"
     )
     parser.add_argument("--seeds", type=int, default=2, help="extra sweep seeds per scene for accuracy")
     parser.add_argument(
@@ -906,7 +939,7 @@ def main() -> None:
         help="skip a section",
     )
     args = parser.parse_args()
-    args.repeats = args.repeats or (2 if args.quick else 3)
+    args.repeats = args.repeats or (2 if args.quick else 5)
     args.rounds = args.rounds or (1 if args.quick else 3)
     args.cli_repeats = 1 if args.quick else 2
     args.growth_frames = args.growth_frames or (10 if args.quick else 30)

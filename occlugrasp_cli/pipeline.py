@@ -17,7 +17,6 @@ from .cache import WorkFolder, default_workdir, write_json_atomic
 from .errors import FusionError, InternalError
 from .frontiers import FrontierError, FrontierOptions, extract_regions, frontier_set_to_dict
 from .mapping import FuseOptions, TsdfMap, fuse_session
-from .mapping.tsdf import BYTES_PER_VOXEL
 from .session import SessionOptions, open_session
 
 __all__ = ["FRONTIERS_SCHEMA", "FUSE_SCHEMA", "StageOutcome", "run_frontiers", "run_fuse"]
@@ -64,7 +63,7 @@ def run_fuse(
         # Refuse an impossible map before reading anything.
         side = float(np.max(options.bounds.extent))
         res = int(np.ceil(side / options.voxel_size - 1e-9))
-        if res**3 * BYTES_PER_VOXEL > options.max_bytes:
+        if TsdfMap.bytes_needed(res) > options.max_bytes:
             TsdfMap(options.bounds, options.voxel_size, options.truncation, max_bytes=options.max_bytes)
     params = {"artifact_schema": FUSE_SCHEMA, "session": asdict(session_options), **options.params()}
     work = _work(session_path, workdir)

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from ..errors import FusionError
 from ..session import Session
-from .tsdf import BYTES_PER_VOXEL, MAX_MAP_BYTES, Bounds, TsdfMap
+from .tsdf import MAX_MAP_BYTES, PEAK_BYTES_PER_VOXEL, Bounds, TsdfMap
 
 __all__ = [
     "DEFAULT_RESOLUTION",
@@ -148,11 +148,12 @@ def choose_voxel_size(bounds: Bounds, max_bytes: int = MAX_MAP_BYTES) -> tuple[f
     why = f"the longest side ({side:.3f} m) over {DEFAULT_RESOLUTION} voxels, the resolution that keeps ≥ 30 frames/s"
     if voxel == MIN_VOXEL:
         why = f"{MIN_VOXEL * 1000:.0f} mm, the finest useful for a depth camera (the workspace is small)"
-    max_res = int((max_bytes / BYTES_PER_VOXEL) ** (1 / 3))
+    max_res = int((max_bytes / PEAK_BYTES_PER_VOXEL) ** (1 / 3))
     if math.ceil(side / voxel) > max_res:
         voxel = side / max_res
         why = f"the longest side ({side:.3f} m) over {max_res} voxels, the most that fit in {max_bytes / 2**30:.2f} GiB"
-    return round(voxel, 6), why
+    # Round up, never down: a voxel a hair smaller would need one more voxel a side than planned.
+    return math.ceil(voxel * 1e6) / 1e6, why
 
 
 def fuse_session(
@@ -232,6 +233,7 @@ def fuse_session(
         "volume_resolution": tsdf_map.resolution,
         "voxels": counts,
         "memory_bytes": tsdf_map.nbytes,
+        "peak_memory_bytes": tsdf_map.bytes_needed(tsdf_map.resolution),
         "intrinsics": session.intrinsics.to_dict(),
         "pose_source": session.pose_source,
         "world_frame": session.world_frame,

@@ -28,11 +28,13 @@ from ..transforms import invert
 if TYPE_CHECKING:
     from ..session import DepthFrame, Intrinsics
 
-__all__ = ["BYTES_PER_VOXEL", "FREE_TSDF", "MAX_MAP_BYTES", "Bounds", "TsdfMap"]
+__all__ = ["BYTES_PER_VOXEL", "FREE_TSDF", "MAX_MAP_BYTES", "PEAK_BYTES_PER_VOXEL", "Bounds", "TsdfMap"]
 
 FREE_TSDF = 0.5
 BYTES_PER_VOXEL = 48  # open3d's UniformTSDFVolume, measured (REFERENCE.md)
-MAX_MAP_BYTES = 1 << 30  # refuse maps larger than 1 GiB unless asked
+# Peak while reading the grids (float64 pairs from open3d + float32 copies) or loading: measured 82 B.
+PEAK_BYTES_PER_VOXEL = 82
+MAX_MAP_BYTES = 1 << 30  # refuse maps whose peak memory exceeds 1 GiB unless asked
 
 
 @dataclass(frozen=True)
@@ -117,12 +119,13 @@ class TsdfMap:
         self.frames = 0
         self._volume = self._new_volume()
         self._grids: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
-        self._color = None
+        self._rgbd: o3d.geometry.RGBDImage | None = None
         self._pinhole: tuple[Intrinsics, o3d.camera.PinholeCameraIntrinsic] | None = None
 
     @staticmethod
     def bytes_needed(resolution: int) -> int:
-        return int(resolution) ** 3 * BYTES_PER_VOXEL
+        """Peak memory [B] of a map whose open3d cube has ``resolution`` voxels a side."""
+        return int(resolution) ** 3 * PEAK_BYTES_PER_VOXEL
 
     def _new_volume(self) -> o3d.pipelines.integration.UniformTSDFVolume:
         return o3d.pipelines.integration.UniformTSDFVolume(
@@ -148,15 +151,17 @@ class TsdfMap:
         if self._pinhole is None or self._pinhole[0] != intrinsics:
             i = intrinsics
             self._pinhole = (i, o3d.camera.PinholeCameraIntrinsic(i.width, i.height, i.fx, i.fy, i.cx, i.cy))
-            self._color = o3d.geometry.Image(np.zeros((h, w, 3), dtype=np.uint8))
-        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            self._color,
-            o3d.geometry.Image(depth),
-            depth_scale=1.0,
-            depth_trunc=1e6,
-            convert_rgb_to_intensity=False,
-        )
-        self._volume.integrate(rgbd, self._pinhole[1], invert(np.asarray(T_world_camera, dtype=float)))
+            self._rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+                o3d.geometry.Image(np.zeros((h, w, 3), dtype=np.uint8)),
+                o3d.geometry.Image(depth),
+                depth_scale=1.0,
+                depth_trunc=1e6,
+                convert_rgb_to_intensity=False,
+            )
+        else:
+            # Reuse the RGBD image: copying into its depth buffer costs 0.1 ms, building one 1 ms.
+            np.asarray(self._rgbd.depth)[...] = depth
+        self._volume.integrate(self._rgbd, self._pinhole[1], invert(np.asarray(T_world_camera, dtype=float)))
         self.frames += 1
         self._grids = None
 
@@ -242,8 +247,8 @@ class TsdfMap:
 
     @property
     def nbytes(self) -> int:
-        """Memory of the open3d volume [B]."""
-        return self.bytes_needed(self.resolution)
+        """Memory of the open3d volume [B] (the peak while reading grids is :meth:`bytes_needed`)."""
+        return self.resolution**3 * BYTES_PER_VOXEL
 
     # -- files ---------------------------------------------------------------------------
 
