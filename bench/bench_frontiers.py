@@ -66,7 +66,6 @@ from occlugrasp_cli.frontiers import BOX_METHODS, FrontierError, FrontierOptions
 from occlugrasp_cli.frontiers.extract import Frontier
 from occlugrasp_cli.frontiers.geometry import OrientedBox, Plane, fit_box
 from occlugrasp_cli.mapping import FuseOptions, FuseResult, TsdfMap, fuse_session
-from occlugrasp_cli.mapping.tsdf import BYTES_PER_VOXEL
 from occlugrasp_cli.session import open_session
 from occlugrasp_cli.sim import BUILTIN_SCENES, Scene, SimWorld, load_scene, record_session
 
@@ -110,6 +109,18 @@ def fmt(x: Any, digits: int = 2) -> str:
     if not math.isfinite(x):
         return "-"
     return f"{x:.{digits}f}"
+
+
+def mem_available() -> int:
+    """``MemAvailable`` of the machine [B] (0 if unknown)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
 
 
 def rate(k: int, n: int) -> str:
@@ -334,6 +345,7 @@ class HandleResult:
     mahal_all: float  # upright, over every candidate region (regions=1000)
     unknown: bool  # the centre's voxel is unknown in the map
     shadowed: bool  # in the shadow of some frontier face from the extraction camera
+    in_box: bool  # inside a fitted (upright) box: Alg. 1 leaves those voxels out of every region
     nearest_mean: float  # distance to the nearest kept region's mean [m]
 
     @property
@@ -390,6 +402,9 @@ class TrialResult:
     reason: str
     error: str = ""
     fs: FrontierSet | None = None
+    table_tilt: float = math.nan  # angle of the table normal from up [deg]
+    table_height: float = math.nan  # the table's height at the cluster/camera xy [m]
+    regions_by_method: dict[str, int] = field(default_factory=dict)
 
 
 def frames_in_view(trial_scene: Scene, fused: FuseResult, p: NDArray[np.float64]) -> int:
@@ -510,6 +525,7 @@ def evaluate(
                 min((r.mahalanobis(c) for r in fs_all.regions), default=math.inf),
                 unk,
                 any(in_shadow(c, camera, f) for f in fs.frontiers),
+                any(bool(b.contains(c[None])[0]) for b in fs.boxes),
                 min((float(np.linalg.norm(r.mean - c)) for r in fs.regions), default=math.inf),
             )
         )
@@ -594,7 +610,15 @@ def evaluate(
         [str(d["reason"]) for d in fs.dropped],
         fs.reason,
         fs=fs,
+        regions_by_method={meth: len(f.regions) for meth, f in by_method.items()},
     )
+    if fs.table is not None:
+        n = fs.table.normal
+        result.table_tilt = float(np.degrees(np.arccos(min(1.0, abs(float(n[2]))))))
+        # Where the table is under the camera's look: on the plane, straight below/above the camera
+        # (a vertical "table" has no such point: nan).
+        if abs(n[2]) > 1e-3:
+            result.table_height = float(-(fs.table.d + n[0] * camera[0] + n[1] * camera[1]) / n[2])
     del fused, m, unknown
     gc.collect()
     return result
@@ -667,6 +691,7 @@ def report_speed(samples: list[TrialResult], recorded: list[TrialResult], target
             [
                 r.name,
                 r.cold_ms,
+                min(r.ms_surface),
                 med(r.ms_surface),
                 pct(r.ms_surface, 90),
                 med(r.ms_map),
@@ -685,6 +710,7 @@ def report_speed(samples: list[TrialResult], recorded: list[TrialResult], target
             [
                 f"{scene}/seeds ×{len(rs)}",
                 med([r.cold_ms for r in rs]),
+                min(a),
                 med(a),
                 pct(a, 90),
                 med(b),
@@ -699,6 +725,7 @@ def report_speed(samples: list[TrialResult], recorded: list[TrialResult], target
         [
             "map",
             "cold ms",
+            "min ms (surf)",
             "median ms (surf)",
             "p90",
             "median ms (map)",
@@ -761,6 +788,8 @@ def report_handles(samples: list[TrialResult], recorded: list[TrialResult], targ
                 len(hs),
                 len(hid),
                 sum(h.in_view == 0 for h in hid),
+                sum(h.in_box for h in hid),
+                sum(h.shadowed for h in hid),
                 rate(len(hits), len(hid)),
                 med([h.mahal["upright"] for h in hid]),
                 max((h.mahal["upright"] for h in hid), default=math.nan),
@@ -778,6 +807,8 @@ def report_handles(samples: list[TrialResult], recorded: list[TrialResult], targ
             "handles",
             "hidden",
             "never in view",
+            "inside a box",
+            "in a shadow",
             "hit (d_M ≤ 3)",
             "median d_M",
             "max d_M",
@@ -788,7 +819,8 @@ def report_handles(samples: list[TrialResult], recorded: list[TrialResult], targ
         note=(
             "hidden = no fused frame saw a pixel of the handle (SimWorld.visible_handle_pixels at each fused frame);\n"
             "never in view = its centre was outside every fused frame's image or depth range (hidden by the view, not\n"
-            "an occluder);\n"
+            "an occluder); inside a box = inside a fitted box, whose voxels Alg. 1 leaves out of the regions;\n"
+            "in a shadow = inside the shadow pyramid (camera through a frontier face's corners, behind the face);\n"
             "d_M = smallest Mahalanobis distance of the handle centre to a kept region; 'any candidate' = regions=1000."
         ),
     )
@@ -816,7 +848,10 @@ def report_handles(samples: list[TrialResult], recorded: list[TrialResult], targ
                 "|c - mean| m",
                 "unknown",
                 "in a shadow",
+                "in a box",
                 "regions",
+                "table tilt°",
+                "table z m",
                 "dropped",
             ],
             [
@@ -829,7 +864,10 @@ def report_handles(samples: list[TrialResult], recorded: list[TrialResult], targ
                     h.nearest_mean,
                     h.unknown,
                     h.shadowed,
+                    h.in_box,
                     tr[h.trial].regions,
+                    tr[h.trial].table_tilt,
+                    tr[h.trial].table_height,
                     "; ".join(f"{n}× {k}" for k, n in Counter(tr[h.trial].dropped).items())
                     or tr[h.trial].reason
                     or "-",
@@ -855,6 +893,51 @@ def report_handles(samples: list[TrialResult], recorded: list[TrialResult], targ
                 "100 %",
                 k == len(hid),
             )
+
+
+def report_tables(samples: list[TrialResult], recorded: list[TrialResult], targets: Targets) -> None:
+    trials = samples + recorded
+    rows = []
+    for label, rs in [("samples", samples), *((s, [r for r in recorded if r.scene == s]) for s in SCENES)]:
+        ok = [r for r in rs if not r.error]
+        tilted = [r for r in ok if not r.table_tilt <= FrontierOptions().table_max_tilt_deg]
+        flat = [r.table_height for r in ok if r.table_tilt <= FrontierOptions().table_max_tilt_deg]
+        rows.append(
+            [
+                label,
+                len(ok),
+                rate(len(tilted), len(ok)),
+                ", ".join(f"{r.name} {r.table_tilt:.0f}°" for r in tilted) or "-",
+                med(flat),
+                min(flat, default=math.nan),
+                max(flat, default=math.nan),
+            ]
+        )
+    table(
+        "2d. TABLE planes found by the extraction (tilt of the normal from up; height below the camera)",
+        [
+            "trials",
+            "n",
+            f"tilted > {FrontierOptions().table_max_tilt_deg:.0f}°",
+            "which",
+            "median z m",
+            "min",
+            "max",
+        ],
+        rows,
+        note=(
+            "true support tops: bathroom counter 0.35 m (the open box's floor 0.36 m), kitchen table 0.00 m, shelf: the\n"
+            "table 0.00 m (the objects stand on boards at 0.21 and 0.46 m)."
+        ),
+    )
+    ok = [r for r in trials if not r.error]
+    bad = [r for r in ok if not r.table_tilt <= FrontierOptions().table_max_tilt_deg]
+    targets.add(
+        f"accuracy: table plane within table_max_tilt_deg ({FrontierOptions().table_max_tilt_deg:.0f}°) of up",
+        rate(len(ok) - len(bad), len(ok)),
+        "100 %",
+        not bad,
+    )
 
 
 def report_faces(samples: list[TrialResult], recorded: list[TrialResult], targets: Targets) -> None:
@@ -1007,14 +1090,7 @@ def report_boxes(samples: list[TrialResult], recorded: list[TrialResult], target
                 rate(sum(f.d_real <= TARGET_FACE_M for f in fs), len(fs)),
                 100 * med([f.d_real for f in fs]),
                 med([f.coverage for f in fs]),
-                rate(
-                    sum(
-                        r.regions > 0
-                        for r in trials
-                        if not r.error and any(f.method == meth for f in r.faces)
-                    ),
-                    len(trials),
-                ),
+                rate(sum(r.regions_by_method.get(meth, 0) > 0 for r in trials), len(trials)),
             ]
         )
     table(
@@ -1031,6 +1107,10 @@ def report_boxes(samples: list[TrialResult], recorded: list[TrialResult], target
         ],
         rows,
     )
+    for meth in BOX_METHODS:
+        miss = [h for r in trials for h in r.handles if h.hidden and h.mahal[meth] > TARGET_MAHALANOBIS]
+        if miss:
+            print(f"  {meth} misses: " + ", ".join(f"{h.trial} {h.obj} {h.mahal[meth]:.1f}" for h in miss))
     best = max(BOX_METHODS, key=lambda m: med([b.iou_union for b in bs if b.method == m]))
     targets.add(
         "boxes: closest to the truth (median IoU vs covered objects)",
@@ -1054,8 +1134,9 @@ def bench_growth(args: argparse.Namespace, targets: Targets) -> None:
     truth = load_truth(SAMPLES / scene / "truth.json")
     rows = []
     xs, ys_s, ys_m = [], [], []
+    # The finest maps need more than the default 1 GiB cap; allow up to half the available memory.
+    max_bytes = max(1 << 30, min(4 << 30, mem_available() // 2))
     for v in sizes:
-        max_bytes = 2 << 30
         try:
             t = time.perf_counter()
             fused = fuse_session(session, FuseOptions(voxel_size=v, max_bytes=max_bytes))
@@ -1069,11 +1150,11 @@ def bench_growth(args: argparse.Namespace, targets: Targets) -> None:
         fs = extract_regions(m, camera, surface_points=surface)
         ms_s, ms_m = time_extraction(m, camera, surface, args.repeats)
         n_vox = int(np.prod(m.shape))
-        hit = sum(
+        d_m = [
             min((r.mahalanobis(np.asarray(h["centre"])) for r in fs.regions), default=math.inf)
-            <= TARGET_MAHALANOBIS
             for h in truth.handles
-        )
+        ]
+        hit = sum(d <= TARGET_MAHALANOBIS for d in d_m)
         xs.append(n_vox)
         ys_s.append(med(ms_s))
         ys_m.append(med(ms_m))
@@ -1089,7 +1170,8 @@ def bench_growth(args: argparse.Namespace, targets: Targets) -> None:
                 med(ms_s),
                 med(ms_m),
                 " ".join(f"{k[:4]} {1000 * s:.1f}" for k, s in fs.seconds.items() if k != "total"),
-                f"{len(fs.regions)} reg, {hit}/{len(truth.handles)} handles",
+                f"{len(fs.boxes)} box, {len(fs.regions)} reg, {hit}/{len(truth.handles)} in 3σ, d_M "
+                + "/".join(f"{d:.1f}" for d in d_m),
             ]
         )
         del fused, m, surface, fs
@@ -1159,7 +1241,6 @@ def main() -> None:
         f"load {os.getloadavg()[0]:.2f}; FrontierOptions() = {FrontierOptions()}; "
         f"{args.seeds} seeds per scene, {args.repeats} timed calls per map{' (--quick)' if args.quick else ''}"
     )
-    print(f"default map volume ≈ {224**3 * BYTES_PER_VOXEL / 2**30:.2f} GiB (224³ voxels)")
     targets = Targets()
     samples: list[TrialResult] = []
     recorded: list[TrialResult] = []
@@ -1185,6 +1266,7 @@ def main() -> None:
         report_speed(samples, recorded, targets)
         report_handles(samples, recorded, targets)
         report_faces(samples, recorded, targets)
+        report_tables(samples, recorded, targets)
         report_boxes(samples, recorded, targets)
     if "growth" not in args.skip:
         bench_growth(args, targets)

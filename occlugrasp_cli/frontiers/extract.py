@@ -163,20 +163,9 @@ def _front_face(box: OrientedBox, camera: NDArray[np.float64]) -> Frontier:
     return Frontier(corners, centre, normal)
 
 
-def _shadow_mask(
-    points: NDArray[np.float64], camera: NDArray[np.float64], face: Frontier
-) -> NDArray[np.bool_]:
-    """Points inside the pyramid from ``camera`` through the face's corners and behind the face."""
-    c = face.corners
-    inside = np.ones(len(points), dtype=bool)
-    rel = points - camera
-    for i in range(4):
-        n = np.cross(c[i] - camera, c[(i + 1) % 4] - camera)
-        if n @ (face.centre - camera) < 0:
-            n = -n
-        inside &= rel @ n >= 0
-    behind = (points - face.centre) @ face.normal < 0
-    return inside & behind
+def _facing_faces(box: OrientedBox, camera: NDArray[np.float64]) -> list[Frontier]:
+    """The box faces the camera sees (outward normal toward the camera): the box's silhouette."""
+    return [Frontier(c, centre, n) for centre, n, c in box.faces() if n @ (camera - centre) > 1e-9]
 
 
 def _occluded_points(
@@ -184,17 +173,18 @@ def _occluded_points(
     unknown: NDArray[np.bool_],
     step: int,
     camera: NDArray[np.float64],
-    face: Frontier,
+    faces: list[Frontier],
     table: Plane,
-    box: OrientedBox,
     min_height: float,
 ) -> NDArray[np.float64]:
-    """Centres (N, 3) of unknown voxels (every ``step``-th) in the face's shadow, above the table, outside the box.
+    """Centres (N, 3) of unknown voxels (every ``step``-th) in the shadow of the faces, above the table.
 
-    Every test is a half-space (or the box's slab), so it is evaluated on the grid axes and
-    broadcast, instead of on a list of candidate points.
+    The shadow of a box is the union over its camera-facing faces of the pyramid from the camera
+    through the face's corners, behind the face. The box's own inside counts (a container's
+    inside is where things hide). Every test is a half-space, evaluated on the grid axes and
+    broadcast instead of on a list of candidate points.
     """
-    sx, sy, sz = _pyramid_slice(m, camera, face)
+    sx, sy, sz = _pyramid_slice(m, camera, faces)
     sub = unknown[sx, sy, sz][::step, ::step, ::step]
     if not sub.any():
         return np.zeros((0, 3))
@@ -207,31 +197,29 @@ def _occluded_points(
     def half_space(n: NDArray[np.float64], offset: float) -> NDArray[np.bool_]:
         return (n[0] * X + n[1] * Y + n[2] * Z + offset) >= 0
 
-    keep = sub.copy()
-    c = face.corners
-    for i in range(4):
-        n = np.cross(c[i] - camera, c[(i + 1) % 4] - camera)
-        if n @ (face.centre - camera) < 0:
-            n = -n
-        keep &= half_space(n, -float(n @ camera))
-    keep &= ~half_space(face.normal, -float(face.normal @ face.centre))  # behind the face
-    keep &= half_space(table.normal, table.d - min_height)
-    # Outside the box: not inside all three slabs.
-    inside = np.ones_like(keep)
-    for a in range(3):
-        ax = box.axes[:, a]
-        proj = ax[0] * X + ax[1] * Y + ax[2] * Z - float(ax @ box.centre)
-        inside &= np.abs(proj) <= 0.5 * box.extent[a]
-    keep &= ~inside
+    shadow = np.zeros_like(sub)
+    for face in faces:
+        inside = ~half_space(face.normal, -float(face.normal @ face.centre))  # behind the face
+        c = face.corners
+        for i in range(4):
+            n = np.cross(c[i] - camera, c[(i + 1) % 4] - camera)
+            if n @ (face.centre - camera) < 0:
+                n = -n
+            inside &= half_space(n, -float(n @ camera))
+        shadow |= inside
+    keep = sub & shadow & half_space(table.normal, table.d - min_height)
     ijk = np.argwhere(keep)
     return np.stack([axes[0][ijk[:, 0]], axes[1][ijk[:, 1]], axes[2][ijk[:, 2]]], axis=1)
 
 
-def _pyramid_slice(m: TsdfMap, camera: NDArray[np.float64], face: Frontier) -> tuple[slice, slice, slice]:
-    """Index ranges of the map holding the shadow pyramid of ``face`` (its hull's bounding box)."""
+def _pyramid_slice(
+    m: TsdfMap, camera: NDArray[np.float64], faces: list[Frontier]
+) -> tuple[slice, slice, slice]:
+    """Index ranges of the map holding the shadow pyramids of ``faces`` (their hulls' bounding box)."""
     diag = float(np.linalg.norm(m.bounds.extent))
-    far = [camera + (c - camera) * (1.0 + diag / max(np.linalg.norm(c - camera), 1e-6)) for c in face.corners]
-    pts = np.vstack([face.corners, far])
+    corners = np.vstack([f.corners for f in faces])
+    far = [camera + (c - camera) * (1.0 + diag / max(np.linalg.norm(c - camera), 1e-6)) for c in corners]
+    pts = np.vstack([corners, far])
     lo = np.maximum(m.world_to_index(pts.min(axis=0, keepdims=True))[0], 0)
     hi = np.minimum(m.world_to_index(pts.max(axis=0, keepdims=True))[0] + 1, np.asarray(m.shape))
     return tuple(slice(int(a), int(max(a, b))) for a, b in zip(lo, hi, strict=True))  # type: ignore[return-value]
@@ -350,9 +338,10 @@ def extract_regions(
             dropped.append({"cluster_centroid": centroid.tolist(), "reason": "no box fits the cluster"})
             continue
         face = _front_face(box, camera)
+        facing = _facing_faces(box, camera)
         boxes.append(box)
         frontiers.append(face)
-        occ = _occluded_points(m, unknown, step, camera, face, table, box, options.min_region_height)
+        occ = _occluded_points(m, unknown, step, camera, facing, table, options.min_region_height)
         info = {"cluster_centroid": centroid.tolist(), "frontier_centre": face.centre.tolist()}
         if len(occ) < options.min_region_voxels:
             dropped.append({**info, "reason": f"too few occluded unknown voxels ({len(occ) * scale})"})

@@ -123,6 +123,9 @@ def fit_plane(
     ref = up if up is not None else normals[best]
     if n @ ref < 0:
         n = -n
+    if up is not None and n @ up < np.cos(np.radians(max_tilt_deg)):
+        # The refit leaned onto points of a wall the band cut through: keep the hypothesis' normal.
+        n = normals[best]
     dd = -float(n @ centroid)
     count = int(np.count_nonzero(np.abs(points @ n + dd) < threshold))
     return Plane(n, dd, count)
