@@ -23,6 +23,8 @@ demo: $(STAMP)
 	$(BIN)/occlugrasp info $(DEMO_SESSION)
 	$(BIN)/occlugrasp fuse $(DEMO_SESSION)
 	$(BIN)/occlugrasp frontiers $(DEMO_SESSION)
+	$(BIN)/occlugrasp plan $(DEMO_SESSION) --method optimize
+	$(BIN)/occlugrasp plan $(DEMO_SESSION) --method sample --samples 200
 	$(BIN)/occlugrasp status $(DEMO_SESSION)
 	@echo "artifacts and figures: occlugrasp-out/$(notdir $(DEMO_SESSION))/"
 

@@ -22,6 +22,7 @@ interrupted run never leaves a half-written stage folder that looks valid.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime as _dt
 import hashlib
 import json
@@ -453,8 +454,23 @@ class WorkFolder:
         return StageStatus(stage, UP_TO_DATE, "", manifest)
 
     def status(self) -> list[StageStatus]:
-        """:meth:`check` of every stage in :data:`STAGES`, in pipeline order, against what each recorded."""
-        return [self.check(stage) for stage in STAGES]
+        """:meth:`check` of every stage in :data:`STAGES`, in pipeline order, against what each recorded.
+
+        A stage kept per variant (``plan/<method>/``, a work folder of its own) lists each variant
+        as ``<stage>/<variant>``.
+        """
+        out: list[StageStatus] = []
+        for stage in STAGES:
+            folder = self.root / stage
+            variants = []
+            if folder.is_dir() and not (folder / MANIFEST).exists():
+                variants = sorted(p.name for p in folder.iterdir() if (p / MANIFEST).is_file())
+            if variants:
+                sub = WorkFolder(folder)
+                out.extend(dataclasses.replace(sub.check(v), stage=f"{stage}/{v}") for v in variants)
+            else:
+                out.append(self.check(stage))
+        return out
 
     # ----------------------------------------------------------------------------------- writing
 

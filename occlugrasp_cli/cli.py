@@ -331,6 +331,94 @@ def frontiers(
 
 @cli.command()
 @session_argument
+@session_options
+@fuse_options
+@click.option(
+    "--method",
+    type=click.Choice(["optimize", "sample"]),
+    default="optimize",
+    show_default=True,
+    help="SQP trajectory optimization, or the cheapest of N random control sequences.",
+)
+@click.option("--samples", type=int, default=200, show_default=True, help="N sequences for --method sample.")
+@click.option("--horizon", type=int, default=5, show_default=True, help="T planning steps.")
+@click.option(
+    "--regions", "n_regions", type=int, default=2, show_default=True, help="M largest regions to explore."
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (sampling, restarts).")
+@click.option(
+    "--camera-from",
+    default="last",
+    show_default=True,
+    help="'last' or a fused frame index: where the plan starts.",
+)
+@workdir_option
+@force_option
+@json_option
+@handle_errors
+def plan(
+    session: Path,
+    method: str,
+    samples: int,
+    horizon: int,
+    n_regions: int,
+    seed: int,
+    camera_from: str,
+    workdir: Path | None,
+    force: bool,
+    as_json: bool,
+    **kw: Any,
+) -> None:
+    """Plan the next T joint-space controls that let the wrist camera see into the occluded regions.
+
+    Runs frontiers (and fuse) first when needed. Writes plan/<method>/<method>.json and a figure.
+    No region to explore is not an error: the result says there is nothing to explore.
+
+    \b
+    Example:
+      occlugrasp plan sample_sessions/kitchen --method optimize
+      occlugrasp plan sample_sessions/kitchen --method sample --samples 1000 --seed 3
+    """
+    from .frontiers import FrontierOptions
+    from .pipeline import run_plan
+
+    with _progress("fusing", as_json) as tick:
+        out = run_plan(
+            session,
+            method=method,
+            samples=samples,
+            horizon=horizon,
+            regions=n_regions,
+            seed=seed,
+            session_options=_session_options(kw),
+            fuse_options=_fuse_options(kw),
+            frontier_options=FrontierOptions(regions=max(n_regions, 1)),
+            camera_from=camera_from,
+            workdir=workdir,
+            force=force,
+            progress=tick,
+        )
+    d = out.summary
+    if as_json:
+        click.echo(json.dumps({"dir": str(out.dir), "cached": out.cached, **d}, indent=2))
+        return
+    how = "up to date (cached)" if out.cached else f"planned in {d['plan_time'] * 1000:.0f} ms"
+    click.echo(f"plan ({method}): {out.dir} {how}")
+    if d["status"] == "nothing_to_explore":
+        click.echo(f"  {d['reason']}")
+        return
+    click.echo(
+        f"  {d['status']}: cost {d['cost']:.5g} (initial {d['initial_cost']:.5g}), {d['iterations']} iterations"
+    )
+    tr = d["trace"]
+    if tr:
+        click.echo(f"  predicted covariance trace: {tr[0]:.4g} → {tr[-1]:.4g} m² over {d['horizon']} steps")
+    if d["reason"]:
+        click.echo(f"  {d['reason']}")
+
+
+@cli.command()
+@session_argument
 @workdir_option
 @json_option
 @handle_errors

@@ -19,7 +19,15 @@ from .frontiers import FrontierError, FrontierOptions, extract_regions, frontier
 from .mapping import FuseOptions, TsdfMap, fuse_session
 from .session import SessionOptions, open_session
 
-__all__ = ["FRONTIERS_SCHEMA", "FUSE_SCHEMA", "StageOutcome", "run_frontiers", "run_fuse"]
+__all__ = [
+    "FRONTIERS_SCHEMA",
+    "FUSE_SCHEMA",
+    "PLAN_SCHEMA",
+    "StageOutcome",
+    "run_frontiers",
+    "run_fuse",
+    "run_plan",
+]
 
 FUSE_SCHEMA = "occlugrasp/fuse/1"
 Progress = Callable[[int, int], None]
@@ -176,3 +184,114 @@ def run_frontiers(
             }
     doc = json.loads(run.path("regions.json").read_text())
     return StageOutcome("frontiers", run.dir, run.cached, doc)
+
+
+PLAN_SCHEMA = "occlugrasp/plan/1"
+
+
+def run_plan(
+    session_path: str | Path,
+    *,
+    method: str = "optimize",
+    samples: int = 200,
+    horizon: int = 5,
+    regions: int = 2,
+    seed: int = 0,
+    session_options: SessionOptions | None = None,
+    fuse_options: FuseOptions | None = None,
+    frontier_options: FrontierOptions | None = None,
+    camera_from: str = "last",
+    workdir: Path | None = None,
+    force: bool = False,
+    progress: Progress | None = None,
+) -> StageOutcome:
+    """The ``plan`` stage (runs frontiers, and fuse, first when needed): ``plan/<method>.json`` and a figure.
+
+    Plans from the joints of the fused frame the frontiers were cast from.
+    """
+    from .planning import METHODS, PlanningError, make_planner, plan_exploration
+
+    if method not in METHODS:
+        raise PlanningError(f"unknown planning method {method!r}; valid: {', '.join(METHODS)}")
+    planner = make_planner(method, samples=samples)  # validates N before any work
+    if isinstance(horizon, bool) or horizon < 1:
+        raise PlanningError(f"the horizon T (steps) must be an integer >= 1, got {horizon!r}")
+    if isinstance(regions, bool) or regions < 1:
+        raise PlanningError(f"the number of regions M must be an integer >= 1, got {regions!r}")
+    session_options = session_options or SessionOptions()
+    front = run_frontiers(
+        session_path,
+        session_options=session_options,
+        fuse_options=fuse_options,
+        options=frontier_options,
+        camera_from=camera_from,
+        workdir=workdir,
+        force=force,
+        progress=progress,
+    )
+    fuse_dir = front.dir.parent / "fuse"
+    params = {
+        "artifact_schema": PLAN_SCHEMA,
+        "method": method,
+        "samples": samples if method == "sample" else None,
+        "horizon": horizon,
+        "regions": regions,
+        "seed": seed,
+    }
+    inputs = {
+        "regions": front.path("regions.json"),
+        "poses": fuse_dir / "poses.npz",
+        "session": Path(session_path),
+    }
+    # One folder per method (plan/optimize/, plan/sample/): both plans can be kept and compared.
+    work = WorkFolder(_work(Path(session_path), workdir).root / "plan")
+    with work.run(method, params, inputs, force=force) as run:
+        if not run.cached:
+            with np.load(fuse_dir / "poses.npz") as z:
+                joints = z["joints"]
+            if joints.size == 0:
+                raise PlanningError(
+                    "planning needs the arm's joints, but this session is posed by tf (no joint states)"
+                )
+            q0 = joints[int(front.summary["camera_frame_index"])]
+            session = open_session(session_path, session_options)
+            robot = session.robot
+            assert robot is not None
+            from .belief import CameraModel
+            from .frontiers import frontier_set_from_dict
+            from .session import Intrinsics
+
+            fuse_summary = json.loads((fuse_dir / "summary.json").read_text())
+            camera = CameraModel(Intrinsics(**fuse_summary["intrinsics"]))
+            fs = frontier_set_from_dict(front.summary)
+            result = plan_exploration(
+                robot,
+                fs,
+                q0,
+                planner,
+                np.random.default_rng(seed),
+                horizon=horizon,
+                regions=regions,
+                camera=camera,
+            )
+            doc = {
+                "schema": PLAN_SCHEMA,
+                **result.to_dict(),
+                "seed": seed,
+                "regions": regions,
+                "robot": robot.name,
+                "joint_names": list(robot.joint_names),
+            }
+            write_json_atomic(run.path(f"{method}.json"), doc)
+            from .report.figures import plan_figure
+
+            surface = np.asarray(o3d.io.read_point_cloud(str(fuse_dir / "surface.ply")).points)
+            plan_figure(result, fs, surface, run.path(f"{method}.png"))
+            run.summary = {
+                "method": method,
+                "cost": result.cost,
+                "status": result.status,
+                "plan_time": result.plan_time,
+            }
+    doc = json.loads(run.path(f"{method}.json").read_text())
+    return StageOutcome("plan", run.dir, run.cached, doc)

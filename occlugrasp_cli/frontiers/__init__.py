@@ -7,6 +7,7 @@ from .extract import (
     FrontierSet,
     Region,
     extract_regions,
+    frontier_set_from_dict,
     frontier_set_to_dict,
 )
 from .geometry import BOX_METHODS, OrientedBox, Plane, fit_box, fit_plane
@@ -23,5 +24,6 @@ __all__ = [
     "extract_regions",
     "fit_box",
     "fit_plane",
+    "frontier_set_from_dict",
     "frontier_set_to_dict",
 ]

@@ -389,3 +389,40 @@ def frontier_set_to_dict(fs: FrontierSet) -> dict[str, Any]:
         "reason": fs.reason,
         "seconds": fs.seconds,
     }
+
+
+def frontier_set_from_dict(doc: dict[str, Any]) -> FrontierSet:
+    """A frontier set back from its JSON form (``regions.json``)."""
+
+    def arr(x: Any) -> NDArray[np.float64]:
+        return np.asarray(x, dtype=float)
+
+    def box(d: dict[str, Any]) -> OrientedBox:
+        return OrientedBox(arr(d["centre"]), arr(d["axes"]), arr(d["extent"]), d["method"])
+
+    def face(d: dict[str, Any]) -> Frontier:
+        return Frontier(arr(d["corners"]), arr(d["centre"]), arr(d["normal"]))
+
+    t = doc.get("table")
+    table = None if t is None else Plane(arr(t["normal"]), float(t["d"]), int(t["inliers"]))
+    regions = tuple(
+        Region(
+            arr(r["mean"]),
+            arr(r["covariance"]),
+            int(r["voxels"]),
+            box(r["box"]),
+            face(r["frontier"]),
+            int(r["cluster_points"]),
+        )
+        for r in doc["regions"]
+    )
+    return FrontierSet(
+        arr(doc["camera_position"]),
+        table,
+        regions,
+        tuple(face(f) for f in doc["frontiers"]),
+        tuple(box(b) for b in doc["boxes"]),
+        tuple(doc.get("dropped", ())),
+        doc.get("reason", ""),
+        dict(doc.get("seconds", {})),
+    )

@@ -10,7 +10,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ..mapping import FuseResult
 
-__all__ = ["frontiers_figure", "fuse_figure"]
+__all__ = ["frontiers_figure", "fuse_figure", "plan_figure"]
 
 
 def _pyplot():
@@ -179,6 +179,54 @@ def frontiers_figure(
     if fs.reason:
         title += f" ({fs.reason})"
     fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def plan_figure(result, fs, surface: np.ndarray, path: str | Path, max_points: int = 40_000) -> None:
+    """The planned camera path over the scene (top and side views, with the regions' 2σ ellipses),
+    and the predicted covariance trace per step."""
+    plt = _pyplot()
+    rng = np.random.default_rng(0)
+    pts = (
+        surface
+        if len(surface) <= max_points
+        else surface[rng.choice(len(surface), max_points, replace=False)]
+    )
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
+    cams = np.asarray(result.camera_poses)[:, :3, 3] if len(result.camera_poses) else np.zeros((0, 3))
+    for ax, (i, j), label in zip(
+        axes[:2], [(0, 1), (0, 2)], ["top view (x, y)", "side view (x, z)"], strict=True
+    ):
+        if len(pts):
+            ax.scatter(pts[:, i], pts[:, j], s=0.2, c="0.6")
+        for f in fs.frontiers:
+            loop = np.vstack([f.corners, f.corners[:1]])
+            ax.plot(loop[:, i], loop[:, j], color="red", lw=1.5)
+        for k, r in enumerate(fs.regions):
+            _ellipse(ax, r.mean[[i, j]], r.covariance[np.ix_([i, j], [i, j])], color="blue", lw=1.5)
+            ax.text(r.mean[i], r.mean[j], str(k + 1), color="blue", ha="center", va="center")
+        if len(cams):
+            ax.plot(cams[:, i], cams[:, j], "m.-", lw=2, ms=6, label="planned camera")
+            ax.plot(cams[0, i], cams[0, j], "k^", ms=8, label="start")
+            # The viewing direction at each step.
+            dirs = np.asarray(result.camera_poses)[:, :3, 2] * 0.08
+            for c, d in zip(cams, dirs, strict=True):
+                ax.plot([c[i], c[i] + d[i]], [c[j], c[j] + d[j]], color="m", lw=0.8)
+        ax.set(aspect="equal", title=label, xlabel="xyz"[i] + " [m]", ylabel="xyz"[j] + " [m]")
+        ax.legend(loc="upper right", fontsize=8)
+    ax = axes[2]
+    trace = np.asarray(result.trace)
+    if trace.size:
+        ax.plot(np.arange(len(trace)), trace, "o-", color="blue", label="Σ tr(Σᵐ) predicted")
+    ax.set(xlabel="step t", ylabel="summed covariance trace [m²]", title="predicted uncertainty")
+    ax.legend(fontsize=8)
+    fig.suptitle(
+        f"plan ({result.method}): cost {result.cost:.4g}, {result.status}, {result.plan_time * 1000:.0f} ms, "
+        f"{result.iterations} iterations",
+        fontsize=11,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

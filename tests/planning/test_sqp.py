@@ -1,0 +1,186 @@
+"""The SQP: never worse than its start, agrees with SLSQP, survives QP failures; its QP and BFGS."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from occlugrasp_cli.belief import BeliefOptions, ExplorationProblem
+from occlugrasp_cli.planning import (
+    OptimizingPlanner,
+    QPResult,
+    SQPOptions,
+    TrustRegionQP,
+    damped_bfgs,
+    look_at_arcs,
+)
+
+from ..belief.fixtures import COVARIANCE, Q_START, TABLE, camera_pose, camera_robot, occluded_problem
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_result_is_never_costlier_than_the_initialization(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    problem = occluded_problem(
+        horizon=int(rng.integers(2, 6)),
+        face_size=float(rng.uniform(0.1, 0.3)),
+        region_offset=(float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.05, 0.05))),
+    )
+    planner = OptimizingPlanner()
+    result = planner.plan(problem, np.random.default_rng(seed))
+    assert result.found
+    assert result.cost <= result.initial_cost
+    # The initialization is the cheapest candidate at the final slope, so no candidate beats the plan.
+    candidates = planner.initial_candidates(problem, np.random.default_rng(seed))
+    assert result.cost <= float(problem.cost(candidates).min())
+    assert [s["slope"] for s in result.stages] == list(SQPOptions().slopes[: len(result.stages)])
+
+
+def _small_problem(slope: float) -> ExplorationProblem:
+    """T = 2, one region beside the image centre, no occluder; weights scaled to O(1) costs."""
+    T0 = camera_pose()
+    R, o = T0[:3, :3], T0[:3, 3]
+    mean = o + 0.9 * R[:, 2] + 0.25 * R[:, 0] + 0.1 * R[:, 1]
+    options = BeliefOptions(trace_weight=1e5, control_weight=1.0, final_slope=slope)
+    return ExplorationProblem(
+        camera_robot(), Q_START, mean[None], COVARIANCE[None], horizon=2, table=TABLE, options=options
+    )
+
+
+def test_the_sqp_optimum_agrees_with_slsqp() -> None:
+    slope = 3.0
+    problem = _small_problem(slope)
+    T, n = problem.shape
+    start = np.zeros(T * n)
+    sqp = OptimizingPlanner(
+        SQPOptions(
+            initial_slope=slope,
+            stages=1,
+            candidates=0,
+            arcs=False,
+            min_improvement=1e-12,
+            relative_improvement=0.0,
+            max_iterations=300,
+            min_trust_box=1e-8,
+        )
+    )
+    result = sqp.plan(problem, np.random.default_rng(0))  # starts at zero controls, the only candidate
+
+    C = np.kron(np.tril(np.ones((T, T))), np.eye(n))
+    x0 = np.tile(problem.start, T)
+    bound = np.tile(problem.control_bound, T)
+
+    def step_slack(z: np.ndarray) -> np.ndarray:
+        p = camera_robot().T_world_camera(problem.rollout(z.reshape(1, T, n))[0])[:, :3, 3]
+        return problem.step_length - np.linalg.norm(np.diff(p, axis=0), axis=1)
+
+    reference = minimize(
+        lambda z: float(problem.cost(z.reshape(1, T, n), slope)[0]),
+        start,
+        jac=lambda z: problem.gradient(z.reshape(T, n), slope).ravel(),
+        method="SLSQP",
+        bounds=list(zip(-bound, bound, strict=True)),
+        constraints=[
+            {"type": "ineq", "fun": lambda z: C @ z + x0 - np.tile(problem.joint_lower, T)},
+            {"type": "ineq", "fun": lambda z: np.tile(problem.joint_upper, T) - C @ z - x0},
+            {"type": "ineq", "fun": step_slack},
+        ],
+        options={"ftol": 1e-12, "maxiter": 500},
+    )
+    assert reference.success, reference.message
+    start_cost = float(problem.cost(start.reshape(1, T, n))[0])
+    assert reference.fun < 0.9 * start_cost  # the optimum is well away from the start
+    assert result.cost == pytest.approx(reference.fun, rel=0.01)
+    assert np.abs(result.controls - reference.x.reshape(T, n)).max() < 0.02
+
+
+def test_a_failing_qp_keeps_the_best_trajectory(monkeypatch: pytest.MonkeyPatch) -> None:
+    problem = occluded_problem(horizon=3)
+    calls = {"n": 0}
+    real = TrustRegionQP.solve
+
+    def flaky(self: TrustRegionQP, *args: object, **kwargs: object) -> QPResult:
+        calls["n"] += 1
+        if calls["n"] >= 2:
+            return QPResult(False, np.zeros(problem.horizon * problem.n_joints), "numerical error", 0.0)
+        return real(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(TrustRegionQP, "solve", flaky)
+    result = OptimizingPlanner().plan(problem, np.random.default_rng(0))
+    assert calls["n"] >= 2
+    assert result.status == "solver_failed"
+    assert "QP failed" in result.reason and "numerical error" in result.reason
+    assert result.found and result.cost <= result.initial_cost
+    assert problem.violation(result.controls[None])[0] == 0.0
+
+
+def test_a_qp_exception_becomes_a_failed_solve(monkeypatch: pytest.MonkeyPatch) -> None:
+    import cvxpy as cp
+
+    qp = TrustRegionQP(2, 3, False)
+
+    def boom(*args: object, **kwargs: object) -> None:
+        raise cp.error.SolverError("Clarabel gave up")
+
+    monkeypatch.setattr(qp.problem, "solve", boom)
+    k = 6
+    out = qp.solve(np.ones(k), np.eye(k), (-np.ones(k), np.ones(k)), (-np.ones(k), np.ones(k)))
+    assert not out.ok and "Clarabel gave up" in out.status and not out.step.any()
+
+
+def test_the_qp_is_compiled_once_per_shape_and_solves_the_box_case_exactly() -> None:
+    a = TrustRegionQP.get(3, 7, True)
+    assert TrustRegionQP.get(3, 7, True) is a
+    assert TrustRegionQP.get(3, 7, False) is not a
+    assert a.problem.is_dpp()
+    qp = TrustRegionQP.get(3, 7, False)
+    rng = np.random.default_rng(0)
+    k = 21
+    g = rng.normal(0.0, 5.0, k)
+    b = 4.0
+    lb, ub = -rng.uniform(0.05, 0.3, k), rng.uniform(0.05, 0.3, k)
+    wide = (np.full(k, -10.0), np.full(k, 10.0))
+    out = qp.solve(g, np.sqrt(b) * np.eye(k), (lb, ub), wide)
+    assert out.ok
+    expected = np.clip(-g / b, lb, ub)  # separable: each coordinate clipped
+    assert np.allclose(out.step, expected, atol=1e-5)
+    assert out.predicted == pytest.approx(-(g @ expected + 0.5 * b * expected @ expected), rel=1e-4)
+    # The joint-change constraint (cumulative sums) binds when it is tight.
+    tight = (np.full(k, -0.01), np.full(k, 0.01))
+    out = qp.solve(g, np.sqrt(b) * np.eye(k), (lb, ub), tight)
+    assert np.all(np.abs(qp.cumulative @ out.step) <= 0.01 + 1e-5)
+
+
+def test_damped_bfgs_keeps_the_hessian_positive_definite() -> None:
+    rng = np.random.default_rng(1)
+    A = np.diag([1.0, 2.0, 3.0, 4.0, 5.0])
+    B = np.eye(5)
+    damped = 0
+    for i in range(20):
+        s = rng.normal(size=5)
+        # Every other step has negative curvature (sᵀy < 0): plain BFGS would lose definiteness.
+        y = A @ s if i % 2 else -0.5 * s + 0.1 * rng.normal(size=5)
+        damped += float(s @ y) < 0.2 * float(s @ B @ s)
+        B = damped_bfgs(B, s, y)
+        assert np.allclose(B, B.T)
+        np.linalg.cholesky(B)  # raises unless positive definite
+    assert damped >= 10
+    # With enough curvature (θ = 1) it is plain BFGS: the secant equation holds.
+    s = rng.normal(size=5)
+    B = damped_bfgs(np.eye(5), s, A @ s)
+    assert np.allclose(B @ s, A @ s)
+
+
+def test_the_upward_look_at_arc_rises_and_keeps_the_region_in_view() -> None:
+    problem = occluded_problem(horizon=2)
+    arcs = look_at_arcs(problem)
+    assert problem.feasible(arcs).all()
+    poses = problem.evaluate(arcs).camera_poses
+    up = poses[0]  # ARC_DIRECTIONS[0] is "up" (later steps run into the arm's reach: not tested)
+    assert np.all(np.diff(up[:, 2, 3]) > 0.05)
+    assert np.all(np.linalg.norm(np.diff(up[:, :3, 3], axis=0), axis=1) > 0.9 * problem.step_length)
+    target = problem.means[0]
+    for T in up[1:]:
+        view = (target - T[:3, 3]) / np.linalg.norm(target - T[:3, 3])
+        assert float(view @ T[:3, 2]) > np.cos(np.radians(2.0))
