@@ -24,8 +24,19 @@ def small_session(tmp_path_factory) -> Path:
 @pytest.mark.parametrize("method", ["optimize", "sample"])
 def test_plan_writes_both_methods_and_caches(small_session: Path, tmp_path: Path, method: str) -> None:
     work = tmp_path / "w"
-    args = ["plan", str(small_session), "--workdir", str(work), "--voxel-size", "0.01", "--method", method,
-            "--samples", "50", "--json"]
+    args = [
+        "plan",
+        str(small_session),
+        "--workdir",
+        str(work),
+        "--voxel-size",
+        "0.01",
+        "--method",
+        method,
+        "--samples",
+        "50",
+        "--json",
+    ]
     first = CliRunner().invoke(cli, args)
     assert first.exit_code == 0, first.stderr
     doc = json.loads(first.output)
@@ -38,22 +49,29 @@ def test_plan_writes_both_methods_and_caches(small_session: Path, tmp_path: Path
         np.testing.assert_allclose(doc["start_joints"], z["joints"][-1], atol=1e-12)
     assert (work / "plan" / method / f"{method}.png").stat().st_size > 0
     assert json.loads(CliRunner().invoke(cli, args).output)["cached"]
-    status = json.loads(CliRunner().invoke(cli, ["status", str(small_session), "--workdir", str(work), "--json"]).output)
+    status = json.loads(
+        CliRunner().invoke(cli, ["status", str(small_session), "--workdir", str(work), "--json"]).output
+    )
     states = {s["stage"]: s["state"] for s in status["stages"]}
     assert states[f"plan/{method}"] == "up to date" and states["fuse"] == "up to date"
 
 
 def test_nothing_to_explore_is_not_an_error(make_session, tmp_path: Path) -> None:
     truth = make_session(frames=3)  # a table plane and nothing on it
-    result = CliRunner().invoke(cli, ["plan", str(truth.path), "--workdir", str(tmp_path / "w"), "--voxel-size", "0.01"])
+    result = CliRunner().invoke(
+        cli, ["plan", str(truth.path), "--workdir", str(tmp_path / "w"), "--voxel-size", "0.01"]
+    )
     assert result.exit_code == 0, result.stderr
     assert "nothing to explore" in result.output
 
 
 @pytest.mark.parametrize(
     ("extra", "needle"),
-    [(["--samples", "0", "--method", "sample"], "samples"), (["--horizon", "0"], "horizon"),
-     (["--regions", "0"], "regions")],
+    [
+        (["--samples", "0", "--method", "sample"], "samples"),
+        (["--horizon", "0"], "horizon"),
+        (["--regions", "0"], "regions"),
+    ],
 )
 def test_bad_plan_options(small_session: Path, tmp_path: Path, extra: list[str], needle: str) -> None:
     work = tmp_path / "w"
