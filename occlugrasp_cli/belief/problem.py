@@ -425,8 +425,9 @@ class ExplorationProblem:
 
         Step by step, for all N at once: u_t is clipped to the control box, x_{t+1} to the joint
         limits, and if the camera would then move more than the step length, u_t is scaled down
-        (at most a few times, each by step length / displacement; a step that still fails is
-        dropped, u_t = 0). Scaling keeps the box and the joint limits, which are convex.
+        until the camera moves 99.9–100 % of it (regula falsi on the scale, a few FK calls; a
+        scale that is not found keeps the best feasible one, at worst u_t = 0). Scaling keeps the
+        box and the joint limits, which are convex.
         Clearance constraints (table, boxes) are not projected; :meth:`violation` reports them.
         """
         u = np.clip(self._controls(U), -self.control_bound, self.control_bound)
@@ -447,23 +448,47 @@ class ExplorationProblem:
             step = x_new - x
             p = self.robot.T_world_camera(x_new)[:, :3, 3]
             length = np.linalg.norm(p - p_prev, axis=1)
-            for _ in range(_PROJECT_ITERATIONS):
-                over = np.flatnonzero(length > limit)
-                if len(over) == 0:
-                    break
-                step[over] *= (limit * (1.0 - 1e-6) / length[over])[:, None]
+            over = np.flatnonzero(length > limit)
+            if len(over):
+                scale = self._scale_to_step(x[over], step[over], p_prev[over], length[over])
+                step[over] *= scale[:, None]
                 x_new[over] = x[over] + step[over]
                 p[over] = self.robot.T_world_camera(x_new[over])[:, :3, 3]
-                length[over] = np.linalg.norm(p[over] - p_prev[over], axis=1)
-            over = length > limit
-            if np.any(over):
-                step[over] = 0.0
-                x_new[over] = x[over]
-                p[over] = p_prev[over]
             out[:, t] = step
             x = x_new
             p_prev = p
         return out
+
+    def _scale_to_step(
+        self,
+        x: NDArray[np.float64],
+        step: NDArray[np.float64],
+        p_prev: NDArray[np.float64],
+        length: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """Scales s (K,) in [0, 1) with camera displacement ‖p(x + s·step) − p_prev‖ in
+        [(1 − 1e-3)·ℓ, ℓ] (ℓ the step length), by regula falsi (Illinois) on s from the bracket
+        [0, 1]; always on the feasible side (0 when nothing better is found)."""
+        limit = self.step_length
+        lo_s, lo_f = np.zeros(len(x)), np.full(len(x), -limit)  # f(s) = displacement − ℓ
+        hi_s, hi_f = np.ones(len(x)), length - limit
+        side = np.zeros(len(x))  # which end moved last (Illinois: halve the other one's f)
+        for _ in range(_PROJECT_ITERATIONS):
+            todo = lo_f < -1e-3 * limit
+            if not np.any(todo):
+                break
+            s = lo_s - lo_f * (hi_s - lo_s) / (hi_f - lo_f)
+            s = np.where(todo, np.clip(s, lo_s + 1e-12, hi_s - 1e-12), lo_s)
+            p = self.robot.T_world_camera(x + s[:, None] * step)[:, :3, 3]
+            f = np.linalg.norm(p - p_prev, axis=1) - limit
+            below = todo & (f <= 0)
+            above = todo & (f > 0)
+            hi_f = np.where(below & (side < 0), 0.5 * hi_f, hi_f)
+            lo_f = np.where(above & (side > 0), 0.5 * lo_f, lo_f)
+            lo_s, lo_f = np.where(below, s, lo_s), np.where(below, f, lo_f)
+            hi_s, hi_f = np.where(above, s, hi_s), np.where(above, f, hi_f)
+            side = np.where(below, -1.0, np.where(above, 1.0, side))
+        return lo_s
 
     # ---------------------------------------------------------------- cost
 

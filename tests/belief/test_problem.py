@@ -123,6 +123,20 @@ def test_projection_makes_any_controls_feasible_and_keeps_feasible_ones() -> Non
     assert np.array_equal(small, np.full((1, *problem.shape), 1e-3))
 
 
+def test_projection_shortens_a_long_step_along_its_direction() -> None:
+    problem = occluded_problem(horizon=2)
+    U = np.zeros((1, *problem.shape))
+    U[0, 0] = 0.8 * problem.control_bound * np.array([1, -1, 1, 1, -1, 1, 1])  # far more than 10 cm
+    p0 = problem.start_pose[:3, 3]
+    long = float(np.linalg.norm(problem.evaluate(U).camera_poses[0, 1, :3, 3] - p0))
+    assert long > 2 * problem.step_length
+    V = problem.project(U)
+    moved = float(np.linalg.norm(problem.evaluate(V).camera_poses[0, 1, :3, 3] - p0))
+    assert moved == pytest.approx(problem.step_length, rel=0.01)
+    ratio = V[0, 0] / U[0, 0]
+    assert np.allclose(ratio, ratio[0]) and 0 < ratio[0] < 0.6  # scaled, not redirected
+
+
 def test_violations_name_each_constraint() -> None:
     problem = occluded_problem(horizon=2)
     T0 = camera_pose()

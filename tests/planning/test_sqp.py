@@ -37,6 +37,25 @@ def test_the_result_is_never_costlier_than_the_initialization(seed: int) -> None
     assert [s["slope"] for s in result.stages] == list(SQPOptions().slopes[: len(result.stages)])
 
 
+def test_a_worse_last_stage_does_not_replace_the_best_trajectory(monkeypatch: pytest.MonkeyPatch) -> None:
+    problem = occluded_problem(horizon=4)
+    real = OptimizingPlanner._stage
+    ends: list[float] = []
+
+    def last_stage_goes_home(self: OptimizingPlanner, problem_: ExplorationProblem, qp, z0, slope, B0=None):  # type: ignore[no-untyped-def]
+        stage = real(self, problem_, qp, z0, slope, B0)
+        if slope == SQPOptions().slopes[-1]:
+            stage.controls = np.zeros(problem_.shape)  # feasible, but sees nothing
+        ends.append(float(problem_.cost(stage.controls[None])[0]))
+        return stage
+
+    monkeypatch.setattr(OptimizingPlanner, "_stage", last_stage_goes_home)
+    result = OptimizingPlanner(SQPOptions(stage_tolerance=0.0)).plan(problem, np.random.default_rng(0))
+    still = float(problem.cost(np.zeros((1, *problem.shape)))[0])
+    assert ends[-1] == pytest.approx(still) and result.cost < 0.5 * still
+    assert result.cost == pytest.approx(min([result.initial_cost, *ends]))
+
+
 def _small_problem(slope: float) -> ExplorationProblem:
     """T = 2, one region beside the image centre, no occluder; weights scaled to O(1) costs."""
     T0 = camera_pose()
