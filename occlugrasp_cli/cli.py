@@ -221,7 +221,7 @@ def fuse(session: Path, workdir: Path | None, force: bool, as_json: bool, **kw: 
         )
     s = out.summary
     if as_json:
-        click.echo(json.dumps({"dir": str(out.dir), "cached": out.cached, **s}, indent=2))
+        _echo_stage_json(out)
         return
     how = "up to date (cached)" if out.cached else f"fused at {s['fps']:.1f} frames/s"
     f, v = s["frames"], s["voxels"]
@@ -301,7 +301,7 @@ def frontiers(
         )
     doc = out.summary
     if as_json:
-        click.echo(json.dumps({"dir": str(out.dir), "cached": out.cached, **doc}, indent=2))
+        _echo_stage_json(out)
         return
     took = doc["seconds"].get("total", 0) * 1000
     click.echo(
@@ -400,7 +400,7 @@ def plan(
         )
     d = out.summary
     if as_json:
-        click.echo(json.dumps({"dir": str(out.dir), "cached": out.cached, **d}, indent=2))
+        _echo_stage_json(out)
         return
     how = "up to date (cached)" if out.cached else f"planned in {d['plan_time'] * 1000:.0f} ms"
     click.echo(f"plan ({method}): {out.dir} {how}")
@@ -549,6 +549,11 @@ def _progress(label: str, quiet: bool) -> Iterator[Callable[[int, int], None]]:
     finally:
         if bar is not None:
             bar.__exit__(None, None, None)
+
+
+def _echo_stage_json(out: Any) -> None:
+    """A stage's outcome as JSON: where its artifacts are, whether they came from the cache, its document."""
+    click.echo(json.dumps({"dir": str(out.dir), "cached": out.cached, **out.summary}, indent=2))
 
 
 def main() -> None:

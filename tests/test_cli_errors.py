@@ -35,6 +35,20 @@ def snapshot(root: Path) -> set[Path]:
     return {p for p in root.rglob("*")}
 
 
+def write_rgb_topic(w) -> None:
+    """A 1×1 rgb8 image on a colour topic: an image topic that is not depth."""
+    msg = {
+        "header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "c"},
+        "height": 1,
+        "width": 1,
+        "encoding": "rgb8",
+        "is_bigendian": 0,
+        "step": 3,
+        "data": b"\x00\x00\x00",
+    }
+    w.write("/camera/color/image_raw", schemas.IMAGE, msg, 1)
+
+
 def test_missing_path(tmp_path: Path) -> None:
     assert_one_line_error(run(["info", str(tmp_path / "nope")], tmp_path), "does not exist")
     assert_one_line_error(run(["status", str(tmp_path / "nope")], tmp_path), "does not exist")
@@ -76,19 +90,7 @@ def test_truncated_to_nothing_is_a_clear_error(make_session, tmp_path: Path) -> 
 
 
 def test_no_depth_topic(make_session, tmp_path: Path) -> None:
-    def rgb(w) -> None:
-        msg = {
-            "header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "c"},
-            "height": 1,
-            "width": 1,
-            "encoding": "rgb8",
-            "is_bigendian": 0,
-            "step": 3,
-            "data": b"\x00\x00\x00",
-        }
-        w.write("/camera/color/image_raw", schemas.IMAGE, msg, 1)
-
-    truth = make_session(frames=0, extra=rgb)
+    truth = make_session(frames=0, extra=write_rgb_topic)
     assert_one_line_error(
         run(["info", str(truth.path)], tmp_path), "no depth topic", "rgb8", "16UC1", "32FC1"
     )
@@ -97,19 +99,7 @@ def test_no_depth_topic(make_session, tmp_path: Path) -> None:
 
 
 def test_named_topic_with_unsupported_encoding(make_session, tmp_path: Path) -> None:
-    def rgb(w) -> None:
-        msg = {
-            "header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "c"},
-            "height": 1,
-            "width": 1,
-            "encoding": "rgb8",
-            "is_bigendian": 0,
-            "step": 3,
-            "data": b"\x00\x00\x00",
-        }
-        w.write("/camera/color/image_raw", schemas.IMAGE, msg, 1)
-
-    truth = make_session(extra=rgb)
+    truth = make_session(extra=write_rgb_topic)
     result = run(["info", str(truth.path), "--depth-topic", "/camera/color/image_raw"], tmp_path)
     assert_one_line_error(result, "rgb8", "16UC1")
 

@@ -22,15 +22,27 @@ def _pyplot():
     return plt
 
 
+def _save(fig, path: str | Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    fig.clf()
+    _pyplot().close(fig)
+
+
+def _subsample(points: np.ndarray, max_points: int) -> np.ndarray:
+    """At most ``max_points`` of the points, the same ones every time."""
+    if len(points) <= max_points:
+        return points
+    return points[np.random.default_rng(0).choice(len(points), max_points, replace=False)]
+
+
 def fuse_figure(result: FuseResult, path: str | Path, max_points: int = 60_000) -> None:
     """Top view of the fused surface (coloured by height) with the camera path, and a vertical
     slice of the voxel classes (unknown / free / surface) through the middle of the map."""
     plt = _pyplot()
     m = result.map
-    pts = m.surface_points()
-    rng = np.random.default_rng(0)
-    if len(pts) > max_points:
-        pts = pts[rng.choice(len(pts), max_points, replace=False)]
+    n_points = len(pts := m.surface_points())
+    pts = _subsample(pts, max_points)
     cams = result.T_world_camera[:, :3, 3]
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13, 5.5))
     lo, hi = np.asarray(m.bounds.lo), np.asarray(m.bounds.hi)
@@ -44,7 +56,7 @@ def fuse_figure(result: FuseResult, path: str | Path, max_points: int = 60_000) 
         xlabel="x [m]",
         ylabel="y [m]",
         aspect="equal",
-        title=f"surface, top view ({len(m.surface_points())} points)",
+        title=f"surface, top view ({n_points} points)",
     )
     ax0.legend(loc="upper right", fontsize=8)
     # A vertical x-z slice at the y of the cameras' mean position (clamped into the map).
@@ -78,9 +90,7 @@ def fuse_figure(result: FuseResult, path: str | Path, max_points: int = 60_000) 
         f"{c['free']:,} free / {c['surface']:,} surface / {c['unknown']:,} unknown voxels",
         fontsize=11,
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _ellipse(ax, mean2: np.ndarray, cov2: np.ndarray, k: float = 2.0, **kw) -> None:
@@ -102,12 +112,7 @@ def frontiers_figure(
     """Top view and camera view: surface points, occluder boxes, frontier faces (red), the regions'
     2σ ellipses (blue, numbered by rank) and the camera."""
     plt = _pyplot()
-    rng = np.random.default_rng(0)
-    pts = (
-        surface
-        if len(surface) <= max_points
-        else surface[rng.choice(len(surface), max_points, replace=False)]
-    )
+    pts = _subsample(surface, max_points)
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(14, 5.8))
     cam = fs.camera_position
     ax0.scatter(pts[:, 0], pts[:, 1], c=pts[:, 2], s=0.2, cmap="Greys", alpha=0.6)
@@ -179,21 +184,14 @@ def frontiers_figure(
     if fs.reason:
         title += f" ({fs.reason})"
     fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plan_figure(result, fs, surface: np.ndarray, path: str | Path, max_points: int = 40_000) -> None:
     """The planned camera path over the scene (top and side views, with the regions' 2σ ellipses),
     and the predicted covariance trace per step."""
     plt = _pyplot()
-    rng = np.random.default_rng(0)
-    pts = (
-        surface
-        if len(surface) <= max_points
-        else surface[rng.choice(len(surface), max_points, replace=False)]
-    )
+    pts = _subsample(surface, max_points)
     fig, axes = plt.subplots(1, 3, figsize=(16, 5))
     cams = np.asarray(result.camera_poses)[:, :3, 3] if len(result.camera_poses) else np.zeros((0, 3))
     for ax, (i, j), label in zip(
@@ -227,6 +225,4 @@ def plan_figure(result, fs, surface: np.ndarray, path: str | Path, max_points: i
         f"{result.iterations} iterations",
         fontsize=11,
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _save(fig, path)
