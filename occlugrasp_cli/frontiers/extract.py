@@ -175,14 +175,17 @@ def _occluded_points(
     camera: NDArray[np.float64],
     faces: list[Frontier],
     table: Plane,
+    box: OrientedBox,
     min_height: float,
 ) -> NDArray[np.float64]:
-    """Centres (N, 3) of unknown voxels (every ``step``-th) in the shadow of the faces, above the table.
+    """Centres (N, 3) of unknown voxels (every ``step``-th) in the shadow of the faces, above the
+    table, outside the occluder's own box.
 
     The shadow of a box is the union over its camera-facing faces of the pyramid from the camera
-    through the face's corners, behind the face. The box's own inside counts (a container's
-    inside is where things hide). Every test is a half-space, evaluated on the grid axes and
-    broadcast instead of on a list of candidate points.
+    through the face's corners, behind the face. The box's inside is left out: for a solid
+    occluder it holds nothing, and counting it pulls the region's mean into the occluder, where
+    the planner would "see" it over the box's top. Every test is a half-space (or the box's
+    slabs), evaluated on the grid axes and broadcast instead of on a list of candidate points.
     """
     sx, sy, sz = _pyramid_slice(m, camera, faces)
     sub = unknown[sx, sy, sz][::step, ::step, ::step]
@@ -208,6 +211,11 @@ def _occluded_points(
             inside &= half_space(n, -float(n @ camera))
         shadow |= inside
     keep = sub & shadow & half_space(table.normal, table.d - min_height)
+    inside_box = np.ones_like(keep)
+    for a in range(3):
+        ax = box.axes[:, a]
+        inside_box &= np.abs(ax[0] * X + ax[1] * Y + ax[2] * Z - float(ax @ box.centre)) <= 0.5 * box.extent[a]
+    keep &= ~inside_box
     ijk = np.argwhere(keep)
     return np.stack([axes[0][ijk[:, 0]], axes[1][ijk[:, 1]], axes[2][ijk[:, 2]]], axis=1)
 
@@ -341,7 +349,7 @@ def extract_regions(
         facing = _facing_faces(box, camera)
         boxes.append(box)
         frontiers.append(face)
-        occ = _occluded_points(m, unknown, step, camera, facing, table, options.min_region_height)
+        occ = _occluded_points(m, unknown, step, camera, facing, table, box, options.min_region_height)
         info = {"cluster_centroid": centroid.tolist(), "frontier_centre": face.centre.tolist()}
         if len(occ) < options.min_region_voxels:
             dropped.append({**info, "reason": f"too few occluded unknown voxels ({len(occ) * scale})"})
