@@ -214,7 +214,9 @@ def _occluded_points(
     inside_box = np.ones_like(keep)
     for a in range(3):
         ax = box.axes[:, a]
-        inside_box &= np.abs(ax[0] * X + ax[1] * Y + ax[2] * Z - float(ax @ box.centre)) <= 0.5 * box.extent[a]
+        inside_box &= (
+            np.abs(ax[0] * X + ax[1] * Y + ax[2] * Z - float(ax @ box.centre)) <= 0.5 * box.extent[a]
+        )
     keep &= ~inside_box
     ijk = np.argwhere(keep)
     return np.stack([axes[0][ijk[:, 0]], axes[1][ijk[:, 1]], axes[2][ijk[:, 2]]], axis=1)
