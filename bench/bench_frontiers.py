@@ -47,12 +47,10 @@ import json
 import math
 import os
 import shutil
-import statistics
 import sys
 import tempfile
 import time
 from collections import Counter, defaultdict
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -60,6 +58,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, QhullError
+from tables import fmt, med, mem_available, pct, table
 
 import occlugrasp_cli  # first: preloads libusb for open3d
 from occlugrasp_cli.frontiers import BOX_METHODS, FrontierError, FrontierOptions, FrontierSet, extract_regions
@@ -88,63 +87,8 @@ UNION_SHARE = 0.10  # an object holding this share of a cluster's points counts 
 # -- small helpers -------------------------------------------------------------------------------
 
 
-def med(values: Sequence[float]) -> float:
-    return float(statistics.median(values)) if len(values) else math.nan
-
-
-def pct(values: Sequence[float], q: float) -> float:
-    return float(np.percentile(values, q)) if len(values) else math.nan
-
-
-def fmt(x: Any, digits: int = 2) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, str):
-        return x
-    if isinstance(x, (bool, np.bool_)):
-        return "yes" if x else "no"
-    if isinstance(x, (int, np.integer)):
-        return f"{int(x):,}"
-    x = float(x)
-    if not math.isfinite(x):
-        return "-"
-    return f"{x:.{digits}f}"
-
-
-def mem_available() -> int:
-    """``MemAvailable`` of the machine [B] (0 if unknown)."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0
-
-
 def rate(k: int, n: int) -> str:
     return f"{k}/{n} ({100.0 * k / n:.0f} %)" if n else "0/0"
-
-
-def table(title: str, headers: Sequence[str], rows: Sequence[Sequence[Any]], note: str = "") -> None:
-    """Print a plain-text table (first column left-aligned, the others right-aligned)."""
-    cells = [[str(h) for h in headers]] + [[c if isinstance(c, str) else fmt(c) for c in r] for r in rows]
-    widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
-
-    def line(r: Sequence[str]) -> str:
-        return "  " + "  ".join(
-            c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))
-        )
-
-    print(f"\n{title}  [load {os.getloadavg()[0]:.2f}]")
-    print(line(cells[0]))
-    print("  " + "  ".join("-" * w for w in widths))
-    for r in cells[1:]:
-        print(line(r))
-    for text in note.strip().splitlines():
-        print(f"  {text}")
-    sys.stdout.flush()
 
 
 @dataclass
