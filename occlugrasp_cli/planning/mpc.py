@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from occlugrasp_cli.belief import BeliefError, BeliefOptions, CameraModel, ExplorationProblem
 from occlugrasp_cli.frontiers import FrontierSet, Plane
 from occlugrasp_cli.planning.errors import PlanningError
-from occlugrasp_cli.planning.result import Planner, PlanResult, hold_result
+from occlugrasp_cli.planning.result import Planner, PlanResult, nothing_to_explore
 from occlugrasp_cli.planning.sampling import SamplingOptions, SamplingPlanner
 from occlugrasp_cli.planning.sqp import OptimizingPlanner, SQPOptions
 from occlugrasp_cli.robot import RobotModel
@@ -119,13 +119,12 @@ def plan_exploration(
     )
     if problem.n_regions == 0:
         why = frontiers.reason or "the frontier set has no occluded region"
-        return hold_result(
+        return nothing_to_explore(
             problem,
-            status="nothing_to_explore",
-            reason=f"nothing to explore: {why}",
             method=planner.method,
             plan_time=time.perf_counter() - t0,
             samples=getattr(getattr(planner, "options", None), "samples", None),
+            reason=f"nothing to explore: {why}",
         )
     result = planner.plan(problem, rng)
     return result.with_timing(time.perf_counter() - t0)

@@ -197,3 +197,22 @@ def hold_result(
         plan_time=plan_time,
         samples=samples,
     )
+
+
+def nothing_to_explore(
+    problem: ExplorationProblem,
+    *,
+    method: str,
+    plan_time: float,
+    samples: int | None,
+    reason: str = "there is no occluded region to explore",
+) -> PlanResult:
+    """The result for a problem without regions: stay put, status ``nothing_to_explore``."""
+    return hold_result(
+        problem,
+        status="nothing_to_explore",
+        reason=reason,
+        method=method,
+        plan_time=plan_time,
+        samples=samples,
+    )

@@ -17,7 +17,7 @@ import numpy as np
 
 from occlugrasp_cli.belief import ExplorationProblem
 from occlugrasp_cli.planning.errors import PlanningError
-from occlugrasp_cli.planning.result import PlanResult, hold_result, result_from_controls
+from occlugrasp_cli.planning.result import PlanResult, hold_result, nothing_to_explore, result_from_controls
 
 __all__ = ["SamplingOptions", "SamplingPlanner", "sample_controls"]
 
@@ -74,13 +74,8 @@ class SamplingPlanner:
         t0 = time.perf_counter()
         N = self.options.samples
         if problem.n_regions == 0:
-            return hold_result(
-                problem,
-                status="nothing_to_explore",
-                reason="there is no occluded region to explore",
-                method=self.method,
-                plan_time=time.perf_counter() - t0,
-                samples=N,
+            return nothing_to_explore(
+                problem, method=self.method, plan_time=time.perf_counter() - t0, samples=N
             )
         U = sample_controls(problem, N, rng, self.options.amplitude)
         costs = np.empty(N)

@@ -52,7 +52,7 @@ from occlugrasp_cli.belief import FD_STEP, ExplorationProblem
 from occlugrasp_cli.planning.arcs import look_at_arcs
 from occlugrasp_cli.planning.errors import PlanningError
 from occlugrasp_cli.planning.qp import TrustRegionQP
-from occlugrasp_cli.planning.result import PlanResult, hold_result, result_from_controls
+from occlugrasp_cli.planning.result import PlanResult, hold_result, nothing_to_explore, result_from_controls
 from occlugrasp_cli.planning.sampling import sample_controls
 
 __all__ = ["HESSIANS", "OptimizingPlanner", "SQPOptions", "damped_bfgs"]
@@ -328,13 +328,8 @@ class OptimizingPlanner:
         t0 = time.perf_counter()
         opts = self.options
         if problem.n_regions == 0:
-            return hold_result(
-                problem,
-                status="nothing_to_explore",
-                reason="there is no occluded region to explore",
-                method=self.method,
-                plan_time=time.perf_counter() - t0,
-                samples=None,
+            return nothing_to_explore(
+                problem, method=self.method, plan_time=time.perf_counter() - t0, samples=None
             )
         candidates = self.initial_candidates(problem, rng)
         ev = problem.evaluate(candidates, detail=False)
