@@ -1,4 +1,4 @@
-"""Robots: URDF → reduced pinocchio arm model, built-in robots, camera mount, batched FK.
+"""Robots: URDF → reduced pinocchio arm model, built-in robots, camera mount, batched FK, collision shapes.
 
 Example::
 
@@ -9,6 +9,7 @@ Example::
 from __future__ import annotations
 
 from occlugrasp_cli.robot.builtin import BUILTIN_ROBOTS, builtin_robot, load_robot, robot_data_dir
+from occlugrasp_cli.robot.collision import OPEN_HAND, ArmGeometry
 from occlugrasp_cli.robot.ik import IKOptions, IKResult, look_at, solve_ik
 from occlugrasp_cli.robot.kinematics import FrameChain
 from occlugrasp_cli.robot.limits import JointLimits
@@ -16,6 +17,8 @@ from occlugrasp_cli.robot.model import RobotModel
 
 __all__ = [
     "BUILTIN_ROBOTS",
+    "OPEN_HAND",
+    "ArmGeometry",
     "FrameChain",
     "IKOptions",
     "IKResult",
