@@ -419,6 +419,79 @@ def plan(
 
 @cli.command()
 @session_argument
+@session_options
+@fuse_options
+@click.option(
+    "--handle", "handle_id", metavar="ID", help="Grasp this handle (h0, h1, ...; default: the best-scored)."
+)
+@click.option(
+    "--seed", type=int, default=0, show_default=True, help="Random seed (sampling, IK restarts, OMPL)."
+)
+@workdir_option
+@force_option
+@json_option
+@handle_errors
+def grasp(
+    session: Path,
+    handle_id: str | None,
+    seed: int,
+    workdir: Path | None,
+    force: bool,
+    as_json: bool,
+    **kw: Any,
+) -> None:
+    """Find grasp handles in the fused map and plan a collision-free grasp of the best one.
+
+    Runs fuse first when needed. Writes grasp/handles.json, grasp/grasp.json and grasp/grasp.png.
+    No handle, or a handle that can't be grasped, is not an error: the result says why.
+
+    \b
+    Example:
+      occlugrasp grasp sample_sessions/kitchen-reveal
+      occlugrasp grasp sample_sessions/kitchen-reveal --handle h1 --json
+    """
+    from .pipeline import run_grasp
+
+    with _progress("fusing", as_json) as tick:
+        out = run_grasp(
+            session,
+            handle=handle_id,
+            seed=seed,
+            session_options=_session_options(kw),
+            fuse_options=_fuse_options(kw),
+            workdir=workdir,
+            force=force,
+            progress=tick,
+        )
+    d = out.summary
+    if as_json:
+        _echo_stage_json(out)
+        return
+    hd = d["handles_doc"]
+    how = "up to date (cached)" if out.cached else f"done in {d['seconds'].get('total', 0.0):.2f} s"
+    click.echo(f"grasp: {out.dir} {how}")
+    if not hd["found"]:
+        click.echo(f"  no handle: {hd['reason']}")
+        return
+    click.echo(f"  {len(hd['handles'])} handle(s):")
+    for h in hd["handles"]:
+        s = h["score"]
+        click.echo(
+            f"    {h['id']}: r {h['radius'] * 100:.1f} cm, {h['length'] * 100:.0f} cm long, {h['inliers']} shells, "
+            f"score {s['score']:.2f}{'' if s['reachable'] else ' (unreachable)'}"
+        )
+    if d["found"]:
+        tr = d["trajectory"]
+        click.echo(
+            f"  grasp {d['handle']}: {len(tr['q'])} waypoints, {tr['duration_s']:.1f} s at "
+            f"{d['speed_m_s'] * 100:.0f} cm/s; map collision-free: {d['checks']['map_collision_free']}"
+        )
+    else:
+        click.echo(f"  {d['status']}")
+
+
+@cli.command()
+@session_argument
 @workdir_option
 @json_option
 @handle_errors

@@ -22,10 +22,13 @@ from .session import SessionOptions, open_session
 __all__ = [
     "FRONTIERS_SCHEMA",
     "FUSE_SCHEMA",
+    "GRASP_SCHEMA",
+    "HANDLES_SCHEMA",
     "PLAN_SCHEMA",
     "StageOutcome",
     "run_frontiers",
     "run_fuse",
+    "run_grasp",
     "run_plan",
 ]
 
@@ -295,3 +298,118 @@ def run_plan(
             }
     doc = json.loads(run.path(f"{method}.json").read_text())
     return StageOutcome("plan", run.dir, run.cached, doc)
+
+
+HANDLES_SCHEMA = "occlugrasp/handles/1"
+GRASP_SCHEMA = "occlugrasp/grasp/1"
+
+
+def run_grasp(
+    session_path: str | Path,
+    *,
+    handle: str | None = None,
+    seed: int = 0,
+    session_options: SessionOptions | None = None,
+    fuse_options: FuseOptions | None = None,
+    handle_options: Any = None,
+    grasp_options: Any = None,
+    workdir: Path | None = None,
+    force: bool = False,
+    progress: Progress | None = None,
+) -> StageOutcome:
+    """The ``grasp`` stage (runs ``fuse`` first when needed): ``handles.json``, ``grasp.json``, ``grasp.png``.
+
+    Detects handles on the fused surface, scores them and plans a grasp of the best one (or of
+    ``handle``) from the last fused frame's joints. No handle, or a handle that can't be grasped, is
+    a result that says why, not an error; an unknown ``handle`` id is an error listing the valid ids.
+    """
+    from dataclasses import replace
+
+    from .grasping import GraspError, GraspOptions, HandleOptions, find_and_plan_grasp, gripper_for
+
+    handle_options = handle_options or HandleOptions()
+    grasp_options = replace(grasp_options or GraspOptions(), handle=handle)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise GraspError(f"--seed must be an integer >= 0, got {seed!r}")
+    session_options = session_options or SessionOptions()
+    fused = run_fuse(
+        session_path,
+        session_options=session_options,
+        options=fuse_options,
+        workdir=workdir,
+        force=force,
+        progress=progress,
+    )
+    params = {
+        "artifact_schema": GRASP_SCHEMA,
+        "handles": handle_options.params(),
+        "grasp": grasp_options.params(),
+        "seed": seed,
+    }
+    inputs = {
+        "tsdf": fused.path("tsdf.npz"),
+        "surface": fused.path("surface.ply"),
+        "poses": fused.path("poses.npz"),
+        "session": Path(session_path),
+    }
+    work = _work(Path(session_path), workdir)
+    with work.run("grasp", params, inputs, force=force) as run:
+        if not run.cached:
+            with np.load(fused.path("poses.npz")) as z:
+                joints = z["joints"]
+                T_all = z["T_world_camera"]
+            if joints.size == 0:
+                raise GraspError(
+                    "grasping needs the arm's joints, but this session is posed by tf (no joint states)"
+                )
+            robot = open_session(session_path, session_options).robot
+            assert robot is not None
+            cloud = o3d.io.read_point_cloud(str(fused.path("surface.ply")))
+            points = np.asarray(cloud.points)
+            from .session import Intrinsics
+
+            detection, plan, table = find_and_plan_grasp(
+                robot,
+                TsdfMap.load(fused.path("tsdf.npz")),
+                points,
+                np.asarray(cloud.normals) if cloud.has_normals() else None,
+                T_all,
+                joints,
+                Intrinsics(**fused.summary["intrinsics"]),
+                handle_options=handle_options,
+                options=grasp_options,
+                rng=np.random.default_rng(seed),
+            )
+            handles_doc = {
+                "schema": HANDLES_SCHEMA,
+                **detection.to_dict(),
+                "scores": {hid: s.to_dict() for hid, s in plan.scores.items()},
+                "options": handle_options.params(),
+            }
+            for h in handles_doc["handles"]:
+                h["score"] = handles_doc["scores"][h["id"]]
+            write_json_atomic(run.path("handles.json"), handles_doc)
+            grasp_doc = {
+                "schema": GRASP_SCHEMA,
+                **plan.to_dict(),
+                "robot": robot.name,
+                "joint_names": list(robot.joint_names),
+                "tcp_frame": gripper_for(robot.name).tcp_frame,
+                "speed_m_s": gripper_for(robot.name).speed,
+                "table": table.to_dict() if table is not None else None,
+                "seed": seed,
+                "options": grasp_options.params(),
+            }
+            write_json_atomic(run.path("grasp.json"), grasp_doc)
+            from .report.figures import grasp_figure
+
+            grasp_figure(detection, plan, robot, points, run.path("grasp.png"))
+            run.summary = {
+                "handles": len(detection.handles),
+                "found": plan.found,
+                "handle": plan.handle,
+                "status": plan.status,
+            }
+    doc = json.loads(run.path("grasp.json").read_text())
+    doc["handles_doc"] = json.loads(run.path("handles.json").read_text())
+    return StageOutcome("grasp", run.dir, run.cached, doc)

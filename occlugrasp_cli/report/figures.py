@@ -226,3 +226,86 @@ def plan_figure(result, fs, surface: np.ndarray, path: str | Path, max_points: i
         fontsize=11,
     )
     _save(fig, path)
+
+
+def grasp_figure(
+    detection, plan, robot, surface: np.ndarray, path: str | Path, max_points: int = 40_000
+) -> None:
+    """The handles on the surface (top and side views, with ids and scores), the chosen grasp (the open
+    fingers at the grasp, the approach) and the tool point's path; the arm at the start and at the grasp."""
+    plt = _pyplot()
+    from ..grasping import gripper_for
+
+    pts = _subsample(surface, max_points)
+    fig, axes = plt.subplots(1, 2, figsize=(14, 6))
+    gripper = gripper_for(robot.name)
+    traj = plan.trajectory
+    tcp = robot.T_world_frame(traj, gripper.tcp_frame)[:, :3, 3] if len(traj) else np.zeros((0, 3))
+    arm_links = [f for f in robot.link_names if robot.has_frame(f)]
+
+    def arm(q: np.ndarray) -> np.ndarray:
+        return np.array([robot.T_world_frame(q, f)[:3, 3] for f in arm_links])
+
+    for ax, (i, j), label in zip(
+        axes, [(0, 1), (0, 2)], ["top view (x, y)", "side view (x, z)"], strict=True
+    ):
+        if len(pts):
+            ax.scatter(pts[:, i], pts[:, j], s=0.2, c="0.65")
+        for s in detection.shells:
+            ax.plot(s.centre[i], s.centre[j], ".", color="orange", ms=2)
+        for h in detection.handles:
+            chosen = h.id == plan.handle
+            end = 0.5 * h.length * h.axis
+            a, b = h.centre - end, h.centre + end
+            ax.plot(
+                [a[i], b[i]], [a[j], b[j]], color="red" if chosen else "darkorange", lw=4 if chosen else 2.5
+            )
+            score = plan.scores.get(h.id)
+            text = f"{h.id} r={h.radius * 100:.1f} cm" + (f" s={score.total:.2f}" if score else "")
+            ax.annotate(
+                text, (h.centre[i], h.centre[j]), xytext=(6, 6), textcoords="offset points", fontsize=8
+            )
+        if plan.found:
+            ax.plot(
+                arm(plan.q_start)[:, i],
+                arm(plan.q_start)[:, j],
+                "o-",
+                color="0.3",
+                lw=1.5,
+                ms=3,
+                label="arm at start",
+            )
+            q_grasp = plan.approach[-1]
+            ax.plot(
+                arm(q_grasp)[:, i],
+                arm(q_grasp)[:, j],
+                "o-",
+                color="green",
+                lw=1.5,
+                ms=3,
+                label="arm at grasp",
+            )
+            ax.plot(tcp[:, i], tcp[:, j], "m-", lw=1.5, label="tool point path")
+            T = plan.pose.T_world_tcp
+            for side in (-1.0, 1.0):
+                tip = T[:3, 3] + side * 0.5 * gripper.max_opening * T[:3, 1]
+                back = tip - 0.05 * T[:3, 2]
+                ax.plot([back[i], tip[i]], [back[j], tip[j]], color="green", lw=3)
+            pre = plan.pose.T_world_pregrasp[:3, 3]
+            ax.annotate(
+                "",
+                xy=(T[i, 3], T[j, 3]),
+                xytext=(pre[i], pre[j]),
+                arrowprops={"arrowstyle": "->", "color": "blue"},
+            )
+        ax.set(aspect="equal", title=label, xlabel="xyz"[i] + " [m]", ylabel="xyz"[j] + " [m]")
+        if plan.found:
+            ax.legend(loc="upper right", fontsize=8)
+    n = len(detection.handles)
+    title = f"grasp: {n} handle{'s' if n != 1 else ''}; " + (
+        f"{plan.handle} planned, {plan.t_s[-1]:.1f} s at {gripper.speed * 100:.0f} cm/s"
+        if plan.found
+        else plan.status[:120]
+    )
+    fig.suptitle(title, fontsize=11)
+    _save(fig, path)

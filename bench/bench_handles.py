@@ -1,0 +1,353 @@
+"""Benchmark of grasp handle detection (``occlugrasp_cli.grasping.handles``): speed, precision, recall.
+
+Run: ``.venv/bin/python bench/bench_handles.py [--quick] [--seeds 4] [--repeats 5] [--voxel 0.005]``
+
+Sections (times are medians, the machine is shared and noisy):
+
+1. **Speed** on the fused surface of a simulated kitchen trial (seed 0) over the table around the
+   objects, at a voxel fine enough for ≥ 100 k points: ``detect_handles`` at the defaults,
+   repeated, with its per-step split. Target: ≤ 1 s per call.
+2. **Precision and recall** on simulated views where handles are visible, made without the robot:
+   for each built-in scene and seed 0..N-1 (``Scene.perturbed``), cameras are placed 0.5–0.7 m
+   from each true handle on a ring of azimuths and elevations, looking at it; the views that see
+   the most pixels of that handle (``DepthRenderer.visible_counts``) are rendered with the scene's
+   Kinect noise and fused into one ``TsdfMap`` over the objects; the detector runs on its surface
+   cloud (points + TSDF normals). A detection *matches* a true handle when its centre is within
+   2 cm of the handle's axis segment, its axis within 15° and its radius within 5 mm. Precision =
+   matched detections / detections; recall = seen handles (≥ ``--min-pixels`` pixels in some view)
+   with a match / seen handles. Detections on other cylinder parts of objects (a spatula's base,
+   a brush's head) are counted in their own column; they are real cylinders but count as false
+   positives. Targets: precision ≥ 0.9, recall ≥ 0.9, and at least 20 seen handles.
+
+A final table lists every target with PASS/FAIL; the exit code is 1 if any target fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from tables import fmt, med, table
+
+import occlugrasp_cli  # first: preloads libusb for open3d
+from occlugrasp_cli.grasping.handles import HandleDetection, HandleOptions, detect_handles
+from occlugrasp_cli.mapping.tsdf import Bounds, TsdfMap
+from occlugrasp_cli.sim import BUILTIN_SCENES, Scene, SimWorld, load_scene
+
+# isort: split
+import open3d as o3d  # after occlugrasp_cli, which preloads libusb for open3d
+
+TARGET_SECONDS = 1.0
+TARGET_PRECISION = 0.9
+TARGET_RECALL = 0.9
+MIN_SEEN = 20
+MATCH_DIST = 0.02  # [m] centre to the true axis segment
+MATCH_ANGLE = math.radians(15.0)
+MATCH_RADIUS = 0.005  # [m]
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A true cylinder part of a scene object: handle or not."""
+
+    object: str
+    part: int
+    handle: bool
+    centre: NDArray[np.float64]
+    axis: NDArray[np.float64]
+    radius: float
+    length: float
+
+    @property
+    def label(self) -> str:
+        return f"{self.object}[{self.part}]"
+
+    def matches(self, centre: NDArray[np.float64], axis: NDArray[np.float64], radius: float) -> bool:
+        t = float(np.clip((centre - self.centre) @ self.axis, -self.length / 2, self.length / 2))
+        dist = float(np.linalg.norm(centre - (self.centre + t * self.axis)))
+        angle = math.acos(min(1.0, abs(float(axis @ self.axis))))
+        return dist <= MATCH_DIST and angle <= MATCH_ANGLE and abs(radius - self.radius) <= MATCH_RADIUS
+
+
+def cylinders(scene: Scene) -> list[Cylinder]:
+    out = []
+    for obj in scene.objects:
+        T_wo = obj.T_world_object
+        for i, part in enumerate(obj.parts):
+            if part.shape == "cylinder":
+                T = T_wo @ part.T_object_part
+                assert part.radius is not None and part.height is not None
+                out.append(
+                    Cylinder(
+                        obj.name, i, part.handle, T[:3, 3].copy(), T[:3, 2].copy(), part.radius, part.height
+                    )
+                )
+    return out
+
+
+def look_at(eye: NDArray[np.float64], target: NDArray[np.float64]) -> NDArray[np.float64]:
+    """T_world_camera (4, 4) of an optical frame at ``eye`` looking at ``target``, image up = world up."""
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, eye
+    return T
+
+
+def views_of(world: SimWorld, handle: Cylinder, n_views: int) -> tuple[list[NDArray[np.float64]], int]:
+    """The ``n_views`` candidate camera poses that see the most pixels of ``handle``, and the most
+    pixels any of them sees."""
+    mesh = world.parts.index((handle.object, handle.part))
+    scored = []
+    for dist in (0.5, 0.6, 0.7):
+        for elev in (20.0, 40.0, 60.0):
+            for az in np.arange(0.0, 360.0, 45.0) + 22.5 * (dist == 0.6):
+                e, a = math.radians(elev), math.radians(az)
+                eye = handle.centre + dist * np.array(
+                    [math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)]
+                )
+                T = look_at(eye, handle.centre)
+                scored.append((int(world.renderer.visible_counts(T)[mesh]), len(scored), T))
+    scored.sort(key=lambda s: (-s[0], s[1]))
+    best = [s for s in scored[:n_views] if s[0] > 0]
+    return [s[2] for s in best], (best[0][0] if best else 0)
+
+
+def object_bounds(scene: Scene, margin: float = 0.2) -> Bounds:
+    """A box around the graspable objects' cylinders, down to just below the table top."""
+    cyl = [c for c in cylinders(scene) if scene.object(c.object).role == "graspable"]
+    pts = np.array([c.centre for c in cyl])
+    lo = pts.min(axis=0) - margin
+    hi = pts.max(axis=0) + margin
+    lo[2] = max(lo[2], -0.01)
+    return Bounds(tuple(lo), tuple(hi))
+
+
+def fuse_views(
+    world: SimWorld, poses: list[NDArray[np.float64]], bounds: Bounds, voxel: float, rng: np.random.Generator
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    m = TsdfMap(bounds, voxel, max_bytes=2 << 30)
+    intr = world.scene.camera.intrinsics
+    for T in poses:
+        m.integrate_depth(world.renderer.render(T, rng), intr, T)
+    cloud = m.surface_cloud()
+    return np.asarray(cloud.points), np.asarray(cloud.normals)
+
+
+# -- 1. speed ------------------------------------------------------------------------------------------
+
+
+def bench_speed(args: argparse.Namespace, targets: list[tuple[str, str, str, bool | None]]) -> None:
+    scene = load_scene("kitchen").perturbed(np.random.default_rng(0))
+    world = SimWorld(scene)
+    poses: list[NDArray[np.float64]] = []
+    for c in cylinders(scene):
+        if c.handle:
+            poses += views_of(world, c, 3)[0]
+    b = object_bounds(scene, margin=0.25)
+    t = time.perf_counter()
+    P, N = fuse_views(world, poses, b, args.speed_voxel, np.random.default_rng(1))
+    t_fuse = time.perf_counter() - t
+    print(
+        f"\nspeed cloud: kitchen seed 0, {len(poses)} views fused at {args.speed_voxel * 1000:g} mm over "
+        f"{np.round(b.extent, 2).tolist()} m in {t_fuse:.1f} s: {len(P):,} surface points"
+    )
+    detect_handles(P, N, rng=np.random.default_rng(0))  # warm-up
+    runs: list[HandleDetection] = []
+    walls = []
+    for k in range(args.repeats):
+        t = time.perf_counter()
+        runs.append(detect_handles(P, N, rng=np.random.default_rng(k)))
+        walls.append(time.perf_counter() - t)
+    steps = list(runs[0].seconds)
+    rows = [[s, med([r.seconds[s] for r in runs]) * 1000] for s in steps]
+    rows.append(["wall time of the call", med(walls) * 1000])
+    cnt = runs[0].counts
+    table(
+        f"1. detect_handles speed on {len(P):,} points, median of {args.repeats} calls [ms]",
+        ["step", "ms"],
+        rows,
+        note="counts (first call): " + ", ".join(f"{k} {fmt(v)}" for k, v in cnt.items()),
+    )
+    targets.append(
+        (
+            f"speed: median call on {len(P):,} points",
+            f"{med(walls):.3f} s",
+            f"≤ {TARGET_SECONDS} s",
+            med(walls) <= TARGET_SECONDS,
+        )
+    )
+    if len(P) < 100_000:
+        targets.append(("speed: cloud size", f"{len(P):,}", "~100 k", None))
+
+
+# -- 2. precision / recall -------------------------------------------------------------------------------
+
+
+def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, bool | None]]) -> None:
+    rows = []
+    n_det = n_match = n_other = n_seen = n_found = 0
+    misses: list[str] = []
+    false_pos: list[str] = []
+    times = []
+    options = HandleOptions()
+    for name in BUILTIN_SCENES:
+        for seed in range(args.seeds):
+            scene = load_scene(name).perturbed(np.random.default_rng(seed))
+            world = SimWorld(scene)
+            cyl = cylinders(scene)
+            true_handles = [c for c in cyl if c.handle]
+            poses: list[NDArray[np.float64]] = []
+            seen: list[Cylinder] = []
+            for c in true_handles:
+                views, pixels = views_of(world, c, args.views)
+                poses += views
+                if pixels >= args.min_pixels:
+                    seen.append(c)
+            P, N = fuse_views(
+                world, poses, object_bounds(scene), args.voxel, np.random.default_rng(1000 + seed)
+            )
+            t = time.perf_counter()
+            det = detect_handles(P, N, options, rng=np.random.default_rng(seed))
+            times.append(time.perf_counter() - t)
+            matched_truth: set[str] = set()
+            det_match = det_other = 0
+            for h in det.handles:
+                hit = [c for c in true_handles if c.matches(h.centre, h.axis, h.radius)]
+                if hit:
+                    det_match += 1
+                    matched_truth.update(c.label for c in hit)
+                    continue
+                other = [c for c in cyl if not c.handle and c.matches(h.centre, h.axis, h.radius)]
+                if other:
+                    det_other += 1
+                    false_pos.append(f"{name}/{seed} {h.id} on {other[0].label} (r {h.radius * 1000:.1f} mm)")
+                else:
+                    false_pos.append(
+                        f"{name}/{seed} {h.id} at {np.round(h.centre, 3).tolist()} axis "
+                        f"{np.round(h.axis, 2).tolist()} r {h.radius * 1000:.1f} mm"
+                    )
+            found_seen = [c for c in seen if c.label in matched_truth]
+            for c in seen:
+                if c.label not in matched_truth:
+                    misses.append(f"{name}/{seed} {c.label} (r {c.radius * 1000:.0f} mm)")
+            n_det += len(det.handles)
+            n_match += det_match
+            n_other += det_other
+            n_seen += len(seen)
+            n_found += len(found_seen)
+            rows.append(
+                [
+                    f"{name} seed {seed}",
+                    len(poses),
+                    len(P),
+                    det.counts["shells"],
+                    len(true_handles),
+                    len(seen),
+                    len(found_seen),
+                    len(det.handles),
+                    det_match,
+                    det_other,
+                    len(det.handles) - det_match - det_other,
+                    times[-1] * 1000,
+                ]
+            )
+    precision = n_match / n_det if n_det else math.nan
+    recall = n_found / n_seen if n_seen else math.nan
+    rows.append(
+        [
+            "total",
+            "",
+            "",
+            "",
+            "",
+            n_seen,
+            n_found,
+            n_det,
+            n_match,
+            n_other,
+            n_det - n_match - n_other,
+            med(times) * 1000,
+        ]
+    )
+    table(
+        f"2. precision / recall on fused simulated views ({args.views} views per handle, voxel "
+        f"{args.voxel * 1000:g} mm)",
+        [
+            "trial",
+            "views",
+            "points",
+            "shells",
+            "handles",
+            "seen",
+            "found",
+            "detections",
+            "matched",
+            "other cyl.",
+            "other FP",
+            "ms",
+        ],
+        rows,
+        note=(
+            f"precision {fmt(precision, 3)} = matched / detections; recall {fmt(recall, 3)} = found / seen "
+            f"(seen: ≥ {args.min_pixels} pixels of the handle in its best view); last row ms = median.\n"
+            "other cyl. = detections on a non-handle cylinder part (counted as false positives)."
+            + ("\nmissed: " + "; ".join(misses) if misses else "")
+            + ("\nfalse positives: " + "; ".join(false_pos) if false_pos else "")
+        ),
+    )
+    targets.append(("precision", fmt(precision, 3), f"≥ {TARGET_PRECISION}", precision >= TARGET_PRECISION))
+    targets.append(("recall", fmt(recall, 3), f"≥ {TARGET_RECALL}", recall >= TARGET_RECALL))
+    targets.append(("seen handles", str(n_seen), f"≥ {MIN_SEEN}", n_seen >= MIN_SEEN))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short run: fewer seeds and repeats")
+    parser.add_argument("--seeds", type=int, default=None, help="trials per scene (default 4, quick 2)")
+    parser.add_argument(
+        "--repeats", type=int, default=None, help="calls timed for speed (default 5, quick 3)"
+    )
+    parser.add_argument("--views", type=int, default=3, help="views per handle")
+    parser.add_argument("--voxel", type=float, default=0.005, help="TSDF voxel for accuracy [m]")
+    parser.add_argument("--speed-voxel", type=float, default=0.003, help="TSDF voxel of the speed cloud [m]")
+    parser.add_argument("--min-pixels", type=int, default=200, help="pixels for a handle to count as seen")
+    parser.add_argument(
+        "--skip", action="append", default=[], choices=["speed", "accuracy"], help="skip a section"
+    )
+    args = parser.parse_args()
+    args.seeds = args.seeds or (2 if args.quick else 4)
+    args.repeats = args.repeats or (3 if args.quick else 5)
+    if args.seeds < 1 or args.repeats < 1 or args.views < 1:
+        parser.error("counts must be ≥ 1")
+    t_all = time.perf_counter()
+    print(
+        f"bench_handles: occlugrasp {occlugrasp_cli.__version__}, open3d {o3d.__version__}, {os.cpu_count()} CPUs, "
+        f"load {os.getloadavg()[0]:.2f}{' (--quick)' if args.quick else ''}"
+    )
+    targets: list[tuple[str, str, str, bool | None]] = []
+    if "speed" not in args.skip:
+        bench_speed(args, targets)
+    if "accuracy" not in args.skip:
+        bench_accuracy(args, targets)
+    if args.quick and "accuracy" not in args.skip:
+        targets = [t if t[0] != "seen handles" else (t[0], t[1], t[2] + " (full run)", None) for t in targets]
+    table(
+        "SUMMARY",
+        ["target", "measured", "threshold", "result"],
+        [[n, v, th, "info" if ok is None else ("PASS" if ok else "FAIL")] for n, v, th, ok in targets],
+        note=f"total {time.perf_counter() - t_all:.0f} s; load {os.getloadavg()[0]:.2f}",
+    )
+    sys.exit(1 if any(ok is False for *_, ok in targets) else 0)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,62 @@
+"""Grasp handles (ten Pas & Platt), their scores, grasp poses, IK and collision-free grasp trajectories.
+
+detection = detect_handles(points, normals, HandleOptions(), rng)
+plan = plan_grasp(robot, tsdf_map, detection, q_start, surface_points=points, recorded_joints=joints)
+"""
+
+from .collision import (
+    CameraViews,
+    CollisionChecker,
+    Obstacle,
+    Obstacles,
+    PathContact,
+    box_obstacles,
+    map_obstacles,
+    mesh_obstacles,
+    trajectory_contacts,
+)
+from .grasp import GraspOptions, GraspPlan, find_and_plan_grasp, plan_grasp, table_plane
+from .handles import Handle, HandleDetection, HandleError, HandleOptions, Shell, detect_handles
+from .paths import GRASP_SPEED, PLANNERS, PathOptions, PathResult, plan_path, straight_path, time_path
+from .poses import GRIPPERS, GraspError, GraspPose, Gripper, between_fingers, grasp_candidates, gripper_for
+from .score import HandleScore, free_space_lookup, handle_score
+
+__all__ = [
+    "GRASP_SPEED",
+    "GRIPPERS",
+    "PLANNERS",
+    "CameraViews",
+    "CollisionChecker",
+    "GraspError",
+    "GraspOptions",
+    "GraspPlan",
+    "GraspPose",
+    "Gripper",
+    "Handle",
+    "HandleDetection",
+    "HandleError",
+    "HandleOptions",
+    "HandleScore",
+    "Obstacle",
+    "Obstacles",
+    "PathContact",
+    "PathOptions",
+    "PathResult",
+    "Shell",
+    "between_fingers",
+    "box_obstacles",
+    "detect_handles",
+    "find_and_plan_grasp",
+    "free_space_lookup",
+    "grasp_candidates",
+    "gripper_for",
+    "handle_score",
+    "map_obstacles",
+    "mesh_obstacles",
+    "plan_grasp",
+    "plan_path",
+    "straight_path",
+    "table_plane",
+    "time_path",
+    "trajectory_contacts",
+]

@@ -1,0 +1,544 @@
+"""Plan a grasp: pick a handle, a grasp pose around it, IK, a collision-free path to the pre-grasp
+(OMPL) and the straight approach, timed at the paper's grasp speed.
+
+For every detected handle, grasp poses around its axis are ranked (:func:`.poses.grasp_candidates`:
+free approach corridor, from the robot's and the camera's side), and IK is tried for the pre-grasp
+and for each point of the straight approach until one is reachable; that decides the handle's
+``reachable`` score. The best-scored handle (or ``GraspOptions.handle``) is planned: its reachable
+candidates are checked against the map obstacles (surface and unknown space occupied, except the
+handle's neighbourhood; the table; the arm's recorded positions free), and OMPL plans from the
+current joints to the first collision-free pre-grasp. Without ``handle`` the next handles are
+tried when the first can't be planned.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..frontiers.geometry import Plane
+from ..mapping import TsdfMap
+from ..robot import IKOptions, RobotModel, solve_ik
+from ..robot.collision import ArmGeometry
+from ..session import Intrinsics
+from .collision import CameraViews, CollisionChecker, map_obstacles, trajectory_contacts
+from .handles import Handle, HandleDetection, HandleOptions, detect_handles
+from .paths import PathOptions, plan_path, time_path
+from .poses import GraspError, GraspPose, Gripper, between_fingers, grasp_candidates, gripper_for
+from .score import HandleScore, free_space_lookup, handle_score
+
+__all__ = ["GraspOptions", "GraspPlan", "find_and_plan_grasp", "plan_grasp", "table_plane"]
+
+_GRASP_IK = IKOptions(position_tolerance=2e-3, rotation_tolerance=1e-2, restarts=4, max_iterations=150)
+_STEP_IK = IKOptions(position_tolerance=1e-3, rotation_tolerance=5e-3, restarts=0, max_iterations=60)
+
+
+@dataclass(frozen=True)
+class GraspOptions:
+    """Settings of :func:`plan_grasp`.
+
+    Attributes:
+        handle: id of the handle to grasp (``h0`` …); None takes the best-scored and falls back to
+            the next ones.
+        approaches: approach directions tried around a handle's axis (two hand orientations each).
+        min_free: least share of an approach corridor in observed free space.
+        ik_candidates: most candidate poses tried with IK per handle.
+        approach_steps: IK points along the straight 10 cm approach (the tool point stays on the
+            line within the IK tolerance).
+        handle_margin: free space carved around the handle for the fingers: a sphere of the handle's
+            radius plus this [m] around its centre.
+        cell: obstacle cell [m] (the map is coarsened conservatively to it).
+        padding: distance [m] under which the arm counts as touching an obstacle.
+        path: the OMPL path search (time budget per search, planner, resolution).
+        time_budget: total planning time [s] across candidates and handles before giving up.
+    """
+
+    handle: str | None = None
+    approaches: int = 16
+    min_free: float = 0.8
+    ik_candidates: int = 8
+    approach_steps: int = 5
+    handle_margin: float = 0.045
+    cell: float = 0.02
+    padding: float = 0.005
+    path: PathOptions = field(default_factory=PathOptions)
+    time_budget: float = 6.0
+
+    def __post_init__(self) -> None:
+        for name, low in (("approaches", 4), ("ik_candidates", 1), ("approach_steps", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise GraspError(f"grasp option {name} must be an integer >= {low}, got {value!r}")
+        if not 0.0 <= self.min_free <= 1.0:
+            raise GraspError(f"grasp option min_free must be in [0, 1], got {self.min_free!r}")
+        for name in ("handle_margin", "cell", "padding", "time_budget"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise GraspError(f"grasp option {name} must be a number >= 0, got {value!r}")
+        if self.cell <= 0 or self.time_budget <= 0:
+            raise GraspError("grasp options cell and time_budget must be > 0")
+
+    def params(self) -> dict[str, Any]:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "path"}
+        d["path"] = asdict(self.path)
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class GraspPlan:
+    """The outcome of :func:`plan_grasp`.
+
+    Attributes:
+        found: whether a full trajectory was planned.
+        status: one line: "planned" or why not ("no handle: …", "no IK …", "no path …").
+        handle: id of the planned handle (or the one that was asked for); None without handles.
+        scores: every handle's score parts by id.
+        pose: the grasp pose (tool frame at the grasp and the pre-grasp); None when not found.
+        q_start: (n,) joints the plan starts from [rad].
+        path: (K, n) joints [rad] from ``q_start`` to the pre-grasp, collision-free in the map.
+        approach: (A, n) joints [rad] from the pre-grasp to the grasp along the straight approach.
+        t_s: (K + A - 1,) times [s] of the whole trajectory (path then approach), tool point at
+            most ``Gripper.speed`` fast and every joint within its velocity limit.
+        checks: what was verified on the result (map collision re-check, limits, handle between
+            the fingers, IK errors).
+        attempts: one line per handle tried, with what happened.
+        seconds: time per step [s].
+    """
+
+    found: bool
+    status: str
+    handle: str | None
+    scores: dict[str, HandleScore]
+    pose: GraspPose | None
+    q_start: NDArray[np.float64]
+    path: NDArray[np.float64]
+    approach: NDArray[np.float64]
+    t_s: NDArray[np.float64]
+    checks: dict[str, Any]
+    attempts: list[str]
+    seconds: dict[str, float]
+
+    @property
+    def trajectory(self) -> NDArray[np.float64]:
+        """(K + A - 1, n) the whole joint trajectory [rad], start → pre-grasp → grasp."""
+        if len(self.path) == 0:
+            return self.path
+        return np.vstack([self.path, self.approach[1:]])
+
+    def to_dict(self) -> dict[str, Any]:
+        pose = None
+        if self.pose is not None:
+            pose = {
+                "T_world_tcp": self.pose.T_world_tcp.tolist(),
+                "T_world_pregrasp": self.pose.T_world_pregrasp.tolist(),
+                "approach": self.pose.approach.tolist(),
+                "free_fraction": self.pose.free_fraction,
+            }
+        return {
+            "found": self.found,
+            "status": self.status,
+            "handle": self.handle,
+            "grasp": pose,
+            "q_start": self.q_start.tolist(),
+            "q_pregrasp": self.path[-1].tolist() if self.found else None,
+            "q_grasp": self.approach[-1].tolist() if self.found else None,
+            "trajectory": {
+                "t_s": self.t_s.tolist(),
+                "q": self.trajectory.tolist(),
+                "pregrasp_index": len(self.path) - 1 if self.found else None,
+                "duration_s": float(self.t_s[-1]) if len(self.t_s) else 0.0,
+            },
+            "checks": self.checks,
+            "attempts": self.attempts,
+            "seconds": self.seconds,
+        }
+
+
+@dataclass(frozen=True)
+class _Reach:
+    pose: GraspPose
+    approach: NDArray[np.float64]  # (A, n) pre-grasp → grasp
+    position_error: float
+    rotation_error: float
+
+
+def _reach(
+    robot: RobotModel,
+    gripper: Gripper,
+    pose: GraspPose,
+    q_seed: NDArray[np.float64],
+    steps: int,
+    rng: np.random.Generator,
+) -> _Reach | None:
+    """IK for the pre-grasp, then along the straight approach to the grasp; None if any point fails."""
+    res = solve_ik(robot, gripper.tcp_frame, pose.T_world_pregrasp, q_seed, options=_GRASP_IK, rng=rng)
+    if not res.found:
+        return None
+    qs = [res.q]
+    T = pose.T_world_pregrasp.copy()
+    for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
+        T[:3, 3] = (1 - s) * pose.T_world_pregrasp[:3, 3] + s * pose.T_world_tcp[:3, 3]
+        step = solve_ik(robot, gripper.tcp_frame, T, qs[-1], options=_STEP_IK, rng=rng)
+        # A jump in joint space means IK switched branches: the hand would not move straight.
+        if not step.found or np.max(np.abs(step.q - qs[-1])) > 0.5:
+            return None
+        qs.append(step.q)
+    last = step
+    return _Reach(pose, np.asarray(qs), last.position_error, last.rotation_error)
+
+
+def _reachable(
+    robot: RobotModel,
+    gripper: Gripper,
+    candidates: list[GraspPose],
+    q_start: NDArray[np.float64],
+    options: GraspOptions,
+    rng: np.random.Generator,
+    limit: int,
+) -> list[_Reach]:
+    out: list[_Reach] = []
+    for pose in candidates[: options.ik_candidates]:
+        r = _reach(robot, gripper, pose, q_start, options.approach_steps, rng)
+        if r is not None:
+            out.append(r)
+            if len(out) >= limit:
+                break
+    return out
+
+
+def _empty(
+    status: str,
+    q_start: NDArray[np.float64],
+    n: int,
+    *,
+    handle: str | None = None,
+    scores: dict[str, HandleScore] | None = None,
+    attempts: list[str] | None = None,
+    seconds: dict[str, float] | None = None,
+) -> GraspPlan:
+    none = np.zeros((0, n))
+    return GraspPlan(
+        False,
+        status,
+        handle,
+        scores or {},
+        None,
+        q_start,
+        none,
+        none,
+        np.zeros(0),
+        {},
+        attempts or [],
+        seconds or {},
+    )
+
+
+def plan_grasp(
+    robot: RobotModel,
+    tsdf_map: TsdfMap,
+    detection: HandleDetection,
+    q_start: NDArray[np.float64],
+    *,
+    surface_points: NDArray[np.float64],
+    recorded_joints: NDArray[np.float64] | None = None,
+    viewpoint: NDArray[np.float64] | None = None,
+    table: Plane | None = None,
+    views: CameraViews | None = None,
+    options: GraspOptions | None = None,
+    rng: np.random.Generator | None = None,
+    geometry: ArmGeometry | None = None,
+) -> GraspPlan:
+    """Score the detected handles and plan a grasp of the best one (module docstring).
+
+    Args:
+        robot: the arm (its gripper must be known: :data:`.poses.GRIPPERS`).
+        tsdf_map: the fused map.
+        detection: :func:`.handles.detect_handles` on the map's surface.
+        q_start: (n,) current joints [rad].
+        surface_points: (N, 3) fused surface points [m] (for the observed-surface score).
+        recorded_joints: (K, n) joints the arm had while recording [rad]; that space is free.
+        viewpoint: (3,) camera position the handles were seen from [m].
+        table: the table plane, an obstacle.
+        views: the cameras the map was fused from: unknown space counts as occupied only where
+            one of them looked (see :func:`.collision.map_obstacles`); None: all unknown space.
+        options: :class:`GraspOptions`.
+        rng: randomness of IK restarts and OMPL; default ``np.random.default_rng(0)``.
+        geometry: the arm's collision shapes (default: from its URDF).
+
+    Raises:
+        GraspError: ``options.handle`` is not one of the detected ids, or the robot has no known gripper.
+    """
+    options = options or GraspOptions()
+    rng = rng if rng is not None else np.random.default_rng(0)
+    q_start = np.asarray(q_start, dtype=float)
+    n = robot.n_joints
+    seconds: dict[str, float] = {}
+    t0 = time.perf_counter()
+    ids = [h.id for h in detection.handles]
+    if options.handle is not None and options.handle not in ids:
+        valid = ", ".join(ids) if ids else "none: no handle was found"
+        raise GraspError(f"--handle {options.handle!r} is not a detected handle; valid ids: {valid}")
+    gripper = gripper_for(robot.name, robot.has_frame)
+    if not detection.found:
+        return _empty(f"no handle: {detection.reason}", q_start, n, seconds=seconds)
+
+    is_free = free_space_lookup(tsdf_map)
+    base = robot.pin_model.frames[robot.pin_model.getFrameId(robot.base_frame)].placement.translation
+    reaches: dict[str, list[_Reach]] = {}
+    candidates: dict[str, list[GraspPose]] = {}
+    scores: dict[str, HandleScore] = {}
+    for h in detection.handles:
+        cands = grasp_candidates(
+            h.centre,
+            h.axis,
+            h.radius,
+            gripper,
+            is_free=is_free,
+            base=base,
+            viewpoint=viewpoint,
+            n_approaches=options.approaches,
+            min_free=options.min_free,
+        )
+        candidates[h.id] = cands
+        too_wide = h.radius > gripper.max_radius
+        reaches[h.id] = [] if too_wide else _reachable(robot, gripper, cands, q_start, options, rng, limit=1)
+        scores[h.id] = handle_score(
+            h.centre,
+            h.axis,
+            h.radius,
+            h.length,
+            h.inliers,
+            gripper=gripper,
+            is_free=is_free,
+            surface_points=surface_points,
+            reachable=bool(reaches[h.id]),
+        )
+    seconds["score"] = time.perf_counter() - t0
+
+    by_id = {h.id: h for h in detection.handles}
+    order = [options.handle] if options.handle is not None else sorted(ids, key=lambda i: -scores[i].total)
+
+    t1 = time.perf_counter()
+    obstacles = None
+    attempts: list[str] = []
+    for hid in order:
+        h = by_id[hid]
+        if h.radius > gripper.max_radius:
+            attempts.append(f"{hid}: radius {h.radius * 100:.1f} cm is wider than the gripper opens")
+            continue
+        if not candidates[hid]:
+            attempts.append(
+                f"{hid}: no approach with {options.min_free:.0%} of its corridor in observed free space"
+            )
+            continue
+        if not reaches[hid]:
+            attempts.append(
+                f"{hid}: no IK for the pre-grasp and approach of {min(len(candidates[hid]), options.ik_candidates)} poses tried"
+            )
+            continue
+        if time.perf_counter() - t0 > options.time_budget:
+            attempts.append(f"{hid}: not tried, the {options.time_budget:g} s budget is spent")
+            break
+        # Obstacles are the same map for every handle except the carved neighbourhood.
+        obstacles = map_obstacles(
+            tsdf_map,
+            free_spheres=[(h.centre, h.radius + options.handle_margin)],
+            free_configurations=recorded_joints,
+            robot=geometry or robot,
+            table=table,
+            views=views,
+            cell=max(options.cell, float(tsdf_map.voxel_size)),
+        )
+        checker = CollisionChecker(robot, geometry, obstacles, padding=options.padding)
+        geometry = checker.geometry
+        if not checker.is_free(q_start):
+            attempts.append(
+                f"{hid}: the start configuration is in collision ({checker.first_contact(q_start)})"
+            )
+            continue
+        plan = _plan_handle(
+            robot, checker, h, candidates[hid], reaches[hid], q_start, options, rng, t0, attempts
+        )
+        if plan is not None:
+            path, reach, status = plan
+            seconds["plan"] = time.perf_counter() - t1
+            traj = np.vstack([path, reach.approach[1:]])
+            t_s = time_path(robot, traj, gripper.tcp_frame, gripper.speed)
+            contacts = trajectory_contacts(checker, traj, options.path.resolution)
+            checks = {
+                "map_collision_free": not contacts,
+                "within_joint_limits": bool(all(robot.limits.contains(q) for q in traj)),
+                "handle_between_fingers": bool(
+                    between_fingers(
+                        robot.T_world_frame(reach.approach[-1], gripper.tcp_frame),
+                        h.centre,
+                        h.axis,
+                        h.radius,
+                        h.length,
+                        gripper,
+                    )
+                ),
+                "ik_position_error_m": reach.position_error,
+                "ik_rotation_error_rad": reach.rotation_error,
+                "obstacle_cells": int(obstacles.cell_centres().shape[0]),
+                "collision_checks": checker.checks,
+            }
+            attempts.append(f"{hid}: {status}")
+            seconds["total"] = time.perf_counter() - t0
+            return GraspPlan(
+                True,
+                "planned",
+                hid,
+                scores,
+                reach.pose,
+                q_start,
+                path,
+                reach.approach,
+                t_s,
+                checks,
+                attempts,
+                seconds,
+            )
+    seconds["plan"] = time.perf_counter() - t1
+    seconds["total"] = time.perf_counter() - t0
+    why = "; ".join(attempts) if attempts else "nothing to try"
+    return _empty(
+        f"no grasp: {why}",
+        q_start,
+        n,
+        handle=order[0] if order else None,
+        scores=scores,
+        attempts=attempts,
+        seconds=seconds,
+    )
+
+
+def _plan_handle(
+    robot: RobotModel,
+    checker: CollisionChecker,
+    h: Handle,
+    candidates: list[GraspPose],
+    first: list[_Reach],
+    q_start: NDArray[np.float64],
+    options: GraspOptions,
+    rng: np.random.Generator,
+    t0: float,
+    attempts: list[str],
+) -> tuple[NDArray[np.float64], _Reach, str] | None:
+    """The first candidate whose approach is free and whose pre-grasp OMPL reaches."""
+    gripper = gripper_for(robot.name)
+    tried: set[int] = set()
+    reasons: list[str] = []
+    pool = list(first)
+    k = 0
+    while True:
+        if not pool:
+            # More reachable candidates, one at a time, beyond the one found while scoring.
+            while k < min(len(candidates), options.ik_candidates) and not pool:
+                pose = candidates[k]
+                k += 1
+                if any(pose is r.pose for r in first):
+                    continue
+                r = _reach(robot, gripper, pose, q_start, options.approach_steps, rng)
+                if r is not None:
+                    pool.append(r)
+            if not pool:
+                break
+        reach = pool.pop(0)
+        if id(reach.pose) in tried:
+            continue
+        tried.add(id(reach.pose))
+        if time.perf_counter() - t0 > options.time_budget:
+            reasons.append(f"the {options.time_budget:g} s budget is spent")
+            break
+        blocked = next(
+            (q for q in reach.approach if not checker.is_free(q)),
+            None,
+        )
+        if blocked is not None:
+            reasons.append(f"approach blocked ({checker.first_contact(blocked)})")
+            continue
+        if not all(
+            checker.segment_is_free(a, b, options.path.resolution)
+            for a, b in itertools.pairwise(reach.approach)
+        ):
+            reasons.append("approach blocked between IK points")
+            continue
+        result = plan_path(checker, q_start, reach.approach[0], options.path, rng)
+        if result.found:
+            return result.path, reach, result.status
+        reasons.append(result.status)
+    attempts.append(
+        f"{h.id}: no collision-free grasp: " + ("; ".join(dict.fromkeys(reasons)) or "no reachable pose")
+    )
+    return None
+
+
+def table_plane(points: NDArray[np.float64], rng: np.random.Generator) -> Plane | None:
+    """The table of a fused surface (N, 3) [m] as Alg. 1 finds it (on a 1 cm voxel filter), or None."""
+    import open3d as o3d
+
+    from ..frontiers import FrontierOptions
+    from ..frontiers.extract import find_table
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=float)))
+    pts = np.asarray(cloud.voxel_down_sample(0.01).points)
+    if len(pts) < 30:
+        return None
+    return find_table(pts, FrontierOptions(), rng, np.array([0.0, 0.0, 1.0]))
+
+
+def find_and_plan_grasp(
+    robot: RobotModel,
+    tsdf_map: TsdfMap,
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64] | None,
+    T_world_camera: NDArray[np.float64],
+    joints: NDArray[np.float64],
+    intrinsics: Intrinsics,
+    *,
+    handle_options: HandleOptions | None = None,
+    options: GraspOptions | None = None,
+    rng: np.random.Generator | None = None,
+) -> tuple[HandleDetection, GraspPlan, Plane | None]:
+    """The grasp stage on a fused map: detect handles on its surface, find the table, plan a grasp
+    from the last recorded joints.
+
+    Args:
+        robot: the arm.
+        tsdf_map: the fused map.
+        points, normals: (N, 3) the map's surface points [m] and unit normals (or None).
+        T_world_camera: (F, 4, 4) the fused frames' camera poses [m].
+        joints: (F, n) the fused frames' joints [rad]; the last ones are the start.
+        intrinsics: the depth camera's.
+        handle_options, options: detector and planner settings.
+        rng: randomness of the detector, RANSAC, IK restarts and OMPL; default seeded 0.
+
+    Returns:
+        The detection, the grasp plan and the table plane used as an obstacle.
+    """
+    rng = rng if rng is not None else np.random.default_rng(0)
+    detection = detect_handles(points, normals, handle_options or HandleOptions(), rng)
+    table = table_plane(points, rng)
+    # Every camera counts for where unknown space was looked at; 60 spread ones are plenty.
+    F = len(T_world_camera)
+    spread = np.unique(np.linspace(0, F - 1, min(F, 60)).astype(int))
+    plan = plan_grasp(
+        robot,
+        tsdf_map,
+        detection,
+        joints[-1],
+        surface_points=points,
+        recorded_joints=joints,
+        viewpoint=T_world_camera[-1][:3, 3],
+        table=table,
+        views=CameraViews(np.asarray(T_world_camera)[spread], intrinsics),
+        options=options,
+        rng=rng,
+    )
+    return detection, plan, table

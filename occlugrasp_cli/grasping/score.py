@@ -1,0 +1,125 @@
+"""How good a detected handle is to grasp: support, fit to the gripper, free space around it, how much
+of it was seen, and whether the arm reaches a grasp pose for it.
+
+The score (in [0, 1], higher is better) is
+
+    score = 0.3 · reachable + 0.7 · (0.25 · support + 0.15 · radius_fit + 0.3 · clearance + 0.3 · observed)
+
+- ``support``: half from the shell count (10 aligned shells or more give 1), half from the length
+  (8 cm or more give 1: room to choose where the pads go);
+- ``radius_fit``: 1 up to 1 cm below the largest radius the open fingers go around, falling
+  linearly to 0 at it (a handle as wide as the opening leaves no margin for errors);
+- ``clearance``: share of probe rings 2 and 4 cm outside the handle, over its length, that lie in
+  observed free space (unknown space may hide an obstacle for the fingers);
+- ``observed``: share of the handle's surface (24 sectors around the axis × 4 slices along it)
+  holding fused surface points: a single view sees about half; the paper's misses came from
+  partial views, where a fit to a sliver of surface is least trustworthy;
+- ``reachable``: 1 when IK found a grasp and pre-grasp configuration for one of the candidate poses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..mapping import TsdfMap
+from .poses import Gripper
+
+__all__ = ["HandleScore", "free_space_lookup", "handle_score"]
+
+_WEIGHTS = {"support": 0.25, "radius_fit": 0.15, "clearance": 0.3, "observed": 0.3}
+_REACH_WEIGHT = 0.3
+
+
+@dataclass(frozen=True)
+class HandleScore:
+    """The parts of a handle's score, each in [0, 1], and the total (module docstring)."""
+
+    support: float
+    radius_fit: float
+    clearance: float
+    observed: float
+    reachable: bool
+
+    @property
+    def total(self) -> float:
+        quality = sum(w * getattr(self, k) for k, w in _WEIGHTS.items())
+        return _REACH_WEIGHT * float(self.reachable) + (1.0 - _REACH_WEIGHT) * quality
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "score": round(self.total, 4),
+            "support": round(self.support, 4),
+            "radius_fit": round(self.radius_fit, 4),
+            "clearance": round(self.clearance, 4),
+            "observed": round(self.observed, 4),
+            "reachable": self.reachable,
+        }
+
+
+def free_space_lookup(tsdf_map: TsdfMap) -> Callable[[NDArray[np.float64]], NDArray[np.bool_]]:
+    """A function telling which points (K, 3) [m] lie in observed free voxels (outside the map: not free)."""
+    free = tsdf_map.free
+    shape = np.asarray(free.shape)
+
+    def is_free(points: NDArray[np.float64]) -> NDArray[np.bool_]:
+        ijk = tsdf_map.world_to_index(points)
+        inside = np.all((ijk >= 0) & (ijk < shape), axis=-1)
+        out = np.zeros(len(ijk), dtype=bool)
+        i = ijk[inside]
+        out[inside] = free[i[:, 0], i[:, 1], i[:, 2]]
+        return out
+
+    return is_free
+
+
+def _basis(axis: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    helper = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    u = np.cross(axis, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(axis, u)
+
+
+def handle_score(
+    centre: NDArray[np.float64],
+    axis: NDArray[np.float64],
+    radius: float,
+    length: float,
+    shells: int,
+    *,
+    gripper: Gripper,
+    is_free: Callable[[NDArray[np.float64]], NDArray[np.bool_]],
+    surface_points: NDArray[np.float64],
+    reachable: bool,
+) -> HandleScore:
+    """Score one handle (module docstring). ``surface_points`` (N, 3) [m] are the fused surface."""
+    c = np.asarray(centre, dtype=float)
+    a = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    u, v = _basis(a)
+    support = 0.5 * min(1.0, shells / 10.0) + 0.5 * min(1.0, length / 0.08)
+    radius_fit = float(np.clip((gripper.max_radius - radius) / 0.01, 0.0, 1.0))
+
+    angles = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+    ring = np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v  # (24, 3)
+    heights = np.linspace(-0.4 * length, 0.4 * length, 5)
+    probes = [
+        c + h * a + (radius + gap) * ring for gap in (0.02, 0.04) for h in heights
+    ]  # rings around the handle
+    clearance = float(np.mean(is_free(np.concatenate(probes))))
+
+    d = np.asarray(surface_points, dtype=float) - c
+    along = d @ a
+    radial = d - along[:, None] * a
+    r = np.linalg.norm(radial, axis=1)
+    near = (np.abs(along) <= 0.5 * length) & (np.abs(r - radius) <= max(0.006, 0.25 * radius))
+    observed = 0.0
+    if np.any(near):
+        theta = np.arctan2(radial[near] @ v, radial[near] @ u)
+        sector = np.floor((theta + np.pi) / (2 * np.pi) * 24).astype(int) % 24
+        slab = np.clip(np.floor((along[near] / length + 0.5) * 4).astype(int), 0, 3)
+        observed = len(np.unique(sector * 4 + slab)) / 96.0
+    return HandleScore(float(support), radius_fit, clearance, float(observed), bool(reachable))

@@ -1,0 +1,145 @@
+"""plan_grasp on a synthetic map: a table and a standing handle seen by three cameras."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from occlugrasp_cli.grasping import (
+    GRIPPERS,
+    CameraViews,
+    GraspError,
+    GraspOptions,
+    Handle,
+    HandleDetection,
+    between_fingers,
+    plan_grasp,
+)
+from occlugrasp_cli.mapping import Bounds, TsdfMap
+from occlugrasp_cli.robot import builtin_robot, look_at
+from occlugrasp_cli.session import Intrinsics
+from occlugrasp_cli.sim import load_scene
+from occlugrasp_cli.sim.render import DepthRenderer, NoiseModel
+
+INTR = Intrinsics(160, 120, 130.0, 130.0, 79.5, 59.5)
+CENTRE = np.array([0.55, 0.0, 0.07])
+UP = np.array([0.0, 0.0, 1.0])
+RADIUS, LENGTH = 0.015, 0.14
+PANDA = GRIPPERS["panda"]
+
+
+def _box(size, centre) -> o3d.geometry.TriangleMesh:
+    m = o3d.geometry.TriangleMesh.create_box(*size)
+    m.translate(np.asarray(centre) - 0.5 * np.asarray(size))
+    return m
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cyl = o3d.geometry.TriangleMesh.create_cylinder(RADIUS, LENGTH, 48)
+    cyl.translate(CENTRE)
+    renderer = DepthRenderer(
+        [_box([1.2, 1.2, 0.04], [0.6, 0.0, -0.02]), cyl],
+        INTR,
+        NoiseModel(kind="none", min_range=0.1, max_range=2.0),
+    )
+    m = TsdfMap(Bounds((0.2, -0.4, -0.06), (0.9, 0.4, 0.5)), 0.006)
+    cams = np.array([look_at(np.array([0.25, y, 0.4]), CENTRE) for y in (-0.15, 0.0, 0.15)])
+    for T in cams:
+        m.integrate_depth(renderer.render(T), INTR, T)
+    robot = builtin_robot("panda")
+    q0 = np.asarray(load_scene("kitchen").start_joints, dtype=float)
+    return m, np.asarray(m.surface_cloud().points), cams, robot, q0
+
+
+def detection(*handles: Handle) -> HandleDetection:
+    return HandleDetection(bool(handles), handles, (), "" if handles else "no shells")
+
+
+def handle(hid: str = "h0", centre=CENTRE, radius: float = RADIUS) -> Handle:
+    return Handle(hid, np.asarray(centre, dtype=float), UP, radius, LENGTH, ())
+
+
+def plan(scene, det: HandleDetection, **kw):
+    m, pts, cams, robot, q0 = scene
+    return plan_grasp(
+        robot,
+        m,
+        det,
+        q0,
+        surface_points=pts,
+        recorded_joints=q0[None],
+        viewpoint=cams[1][:3, 3],
+        views=CameraViews(cams, INTR),
+        **kw,
+    )
+
+
+def test_plans_a_collision_free_grasp_with_the_handle_between_the_fingers(scene) -> None:
+    robot, q0 = scene[3], scene[4]
+    p = plan(scene, detection(handle()))
+    assert p.found, p.status
+    assert p.handle == "h0" and p.scores["h0"].reachable
+    assert np.allclose(p.path[0], q0)
+    assert np.allclose(p.path[-1], p.approach[0])
+    T_grasp = robot.T_world_frame(p.approach[-1], PANDA.tcp_frame)
+    assert np.linalg.norm(T_grasp[:3, 3] - CENTRE) < 3e-3
+    assert between_fingers(T_grasp, CENTRE, UP, RADIUS, LENGTH, PANDA)
+    T_pre = robot.T_world_frame(p.approach[0], PANDA.tcp_frame)
+    assert abs(np.linalg.norm(T_pre[:3, 3] - CENTRE) - PANDA.pregrasp_distance) < 3e-3
+    # The approach is straight: every IK point lies on the pre-grasp → grasp line.
+    tcp = robot.T_world_frame(p.approach, PANDA.tcp_frame)[:, :3, 3]
+    line = (T_grasp[:3, 3] - T_pre[:3, 3]) / np.linalg.norm(T_grasp[:3, 3] - T_pre[:3, 3])
+    off = (tcp - T_pre[:3, 3]) - np.outer((tcp - T_pre[:3, 3]) @ line, line)
+    assert np.max(np.linalg.norm(off, axis=1)) < 3e-3
+    assert (
+        p.checks["map_collision_free"]
+        and p.checks["within_joint_limits"]
+        and p.checks["handle_between_fingers"]
+    )
+    # Timed at 8 cm/s at most: time never runs backwards and the tool point keeps the speed.
+    assert np.all(np.diff(p.t_s) >= 0) and p.t_s[0] == 0
+    moved = np.linalg.norm(
+        np.diff(robot.T_world_frame(p.trajectory, PANDA.tcp_frame)[:, :3, 3], axis=0), axis=1
+    )
+    assert np.sum(moved) / p.t_s[-1] <= PANDA.speed + 1e-9
+    doc = p.to_dict()
+    assert doc["found"] and len(doc["trajectory"]["q"]) == len(doc["trajectory"]["t_s"])
+
+
+def test_unknown_handle_id_names_the_valid_ones(scene) -> None:
+    with pytest.raises(GraspError, match="valid ids: h0, h1"):
+        plan(scene, detection(handle("h0"), handle("h1")), options=GraspOptions(handle="h7"))
+
+
+def test_no_handle_is_a_result_that_says_why(scene) -> None:
+    p = plan(scene, detection())
+    assert not p.found and p.status == "no handle: no shells" and p.handle is None
+
+
+def test_handles_that_cannot_be_grasped_say_why(scene) -> None:
+    wide = plan(scene, detection(handle(radius=0.045)))
+    assert not wide.found and "wider than the gripper opens" in wide.status
+    far = plan(scene, detection(handle(centre=[1.6, 0.0, 0.07])))
+    assert not far.found and not far.scores["h0"].reachable
+    assert "no IK" in far.status or "no approach" in far.status
+
+
+def test_falls_back_to_the_next_handle_and_honours_a_chosen_one(scene) -> None:
+    far, near = handle("h0", centre=[1.6, 0.0, 0.07]), handle("h1")
+    p = plan(scene, detection(far, near))
+    assert p.found and p.handle == "h1"
+    assert p.scores["h1"].total > p.scores["h0"].total
+    chosen = plan(scene, detection(far, near), options=replace(GraspOptions(), handle="h0"))
+    assert not chosen.found and chosen.handle == "h0"
+
+
+@pytest.mark.parametrize(
+    "bad", [{"approaches": 2}, {"min_free": 1.5}, {"cell": 0.0}, {"time_budget": -1.0}, {"ik_candidates": 0}]
+)
+def test_grasp_options_refuse_impossible_values(bad) -> None:
+    with pytest.raises(GraspError):
+        GraspOptions(**bad)
