@@ -31,6 +31,7 @@ demo: $(STAMP)
 # Remake the committed sample sessions (same scene + seed => same content).
 sample-sessions: $(STAMP)
 	for s in $(SAMPLES); do $(BIN)/occlugrasp sim record --scene $$s --seed 0 --out sample_sessions/$$s --force; done
+	for s in kitchen bathroom; do $(BIN)/occlugrasp sim record --scene $$s --seed 0 --motion reveal --out sample_sessions/$$s-reveal --force; done
 
 lint: $(STAMP)
 	$(BIN)/ruff check occlugrasp_cli tests bench

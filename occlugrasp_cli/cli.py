@@ -568,7 +568,8 @@ def sim_scenes(as_json: bool) -> None:
     "--motion",
     default="sweep",
     show_default=True,
-    help="sweep (5 cm sideways and back at 5 cm/s), hold (1 s still) or a JSON waypoint file.",
+    help="sweep (5 cm sideways and back at 5 cm/s), hold (1 s still), reveal (a view of each "
+    "graspable's handle in turn, 0.3 s at each) or a JSON waypoint file.",
 )
 @click.option("--force", is_flag=True, help="Replace --out if it exists.")
 @json_option
@@ -579,6 +580,7 @@ def sim_record(scene_spec: str, seed: int, out: Path, motion: str, force: bool, 
     \b
     Example:
       occlugrasp sim record --scene kitchen --seed 0 --out sessions/kitchen-0
+      occlugrasp sim record --scene kitchen --seed 3 --motion reveal --out sessions/kitchen-3-reveal
       occlugrasp sim record --scene my_scene.json --motion waypoints.json --out sessions/mine
     """
     from .errors import SimError

@@ -53,14 +53,15 @@ def record_session(
 ) -> Recording:
     """Record one trial of ``scene`` (perturbed from ``seed``) moving along ``motion`` into ``out``.
 
-    ``motion`` is ``sweep``, ``hold`` or a JSON waypoint file (see :mod:`.motion`). ``progress``
+    ``motion`` is ``sweep``, ``hold``, ``reveal`` or a JSON waypoint file (see :mod:`.motion`). ``progress``
     is called with (frames done, frames in all).
     """
     rng = np.random.default_rng(seed)
     trial = scene.perturbed(rng)
     world = SimWorld(trial)
     robot = world.robot
-    traj = load_motion(motion, robot, trial.start_joints)
+    # The reveal motion's view search draws from the same generator, after the perturbation.
+    traj = load_motion(motion, robot, trial.start_joints, world=world, rng=rng)
     cam = trial.camera
     # Frames until the first tick at or after the end of the motion: the last frame sees the final pose.
     n_frames = int(np.ceil(traj.duration * cam.rate_hz - 1e-9)) + 1
