@@ -1,6 +1,9 @@
 """Benchmark of Alg. 1 (``occlugrasp_cli.frontiers.extract_regions``): speed, growth and accuracy.
 
-Run: ``.venv/bin/python bench/bench_frontiers.py [--quick] [--seeds 10] [--repeats 7]``
+Run: ``.venv/bin/python bench/bench_frontiers.py [--quick] [--seeds 10] [--repeats 7] [--cache DIR]``
+
+``--cache DIR`` keeps the recorded sessions in DIR between runs (default: a temporary folder
+removed at the end); a session already there (with its ``truth.json``) is reused, not recorded again.
 
 Sections (times are medians of repeated calls on the same map; the machine is shared and noisy):
 
@@ -21,11 +24,16 @@ Sections (times are medians of repeated calls on the same map; the machine is sh
      pyramid of a frontier face from the extraction camera, and the extraction's ``dropped`` reasons;
    - every frontier face centre's distance to the true surface of each object (meshes built from
      the ``parts`` of ``truth.json``), reported as within 2 cm of a real object (role ``occluder`` or
-     ``support``), of an ``occluder``-role object, and of any object.
-3. **Box methods** (``upright``, ``minimal``, ``pca``) on the same maps: the clusters are rebuilt
+     ``support``), of an ``occluder``-role object, and of any object. The issue's target ("every
+     frontier face belongs to a real occluder") is read as the first: a real object that hides
+     something, whatever its role in the scene file — a shelf's board or side (role ``support``)
+     hides what stands behind or under it as an occluder does; a face in mid-air belongs to none.
+     The ``occluder``-role rate is printed for information.
+3. **Box methods** (``upright``, ``minimal``, ``pca``) on the same maps: the occluders are rebuilt
    the way Alg. 1 builds them (1 cm voxel filter of the surface points, points above the table the
-   extraction found, DBSCAN with the options' tolerance; checked against the extraction's own
-   upright boxes), each cluster point is assigned to the nearest true object, the cluster is matched
+   extraction found, DBSCAN with the options' tolerance, hollow or unobserved clusters split into
+   parts by ``split_cluster`` and the parts whose face is not observed left out; checked against
+   the extraction's own upright boxes), each cluster point is assigned to the nearest true object, the cluster is matched
    to its majority object (its *purity* = that object's share of points), and each method's box is
    compared with (a) the matched object's true box (its parts' axis-aligned box in the object frame)
    and (b) the upright box around every object holding ≥ 10 % of the cluster's points (what the
@@ -62,7 +70,7 @@ from tables import fmt, med, mem_available, pct, table
 
 import occlugrasp_cli  # first: preloads libusb for open3d
 from occlugrasp_cli.frontiers import BOX_METHODS, FrontierError, FrontierOptions, FrontierSet, extract_regions
-from occlugrasp_cli.frontiers.extract import Frontier
+from occlugrasp_cli.frontiers.extract import Frontier, find_occluders, find_table
 from occlugrasp_cli.frontiers.geometry import OrientedBox, Plane, fit_box
 from occlugrasp_cli.mapping import FuseOptions, FuseResult, TsdfMap, fuse_session
 from occlugrasp_cli.session import open_session
@@ -256,24 +264,26 @@ def voxel_filter(points: NDArray[np.float64], cell: float) -> NDArray[np.float64
 
 
 def rebuild_clusters(
-    surface: NDArray[np.float64], table: Plane, opts: FrontierOptions
+    m: TsdfMap, surface: NDArray[np.float64], table: Plane, camera: NDArray[np.float64], opts: FrontierOptions
 ) -> list[NDArray[np.float64]]:
-    """The clusters Alg. 1 fits boxes to, in its order (label order, size and height filters)."""
+    """The occluders' points Alg. 1 fits boxes to, in its order (label order, size and height
+    filters, hollow clusters split, parts whose face is not observed left out)."""
     pts = voxel_filter(surface, opts.cell)
     above = pts[table.height(pts) > opts.table_threshold]
     if len(above) < opts.min_cluster_points:
         return []
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above))
     labels = np.asarray(cloud.cluster_dbscan(opts.cluster_tolerance, 4))
-    out = []
-    for label in range(int(labels.max(initial=-1)) + 1):
-        c = above[labels == label]
-        if not opts.min_cluster_points <= len(c) <= opts.max_cluster_points:
-            continue
-        if table.height(c.mean(axis=0)[None])[0] < opts.min_cluster_height:
-            continue
-        out.append(c)
-    return out
+    # The extraction's generator, drawn as it draws it: the table's RANSAC first, then the splits.
+    rng = np.random.default_rng(0)
+    find_table(pts, opts, rng, np.array([0.0, 0.0, 1.0]))
+    groups = find_occluders(m, above, labels, table, camera, opts, rng)
+    return [
+        o.points
+        for g in groups
+        for o in g
+        if o.box is not None and not (o.split and o.support < opts.min_face_support)
+    ]
 
 
 @dataclass
@@ -496,7 +506,7 @@ def evaluate(
 
     # Boxes: rebuild the clusters, check them against the extraction's upright boxes, compare methods.
     boxes: list[BoxResult] = []
-    clusters = rebuild_clusters(surface, fs.table, opts) if fs.table is not None else []
+    clusters = rebuild_clusters(m, surface, fs.table, camera, opts) if fs.table is not None else []
     ok = len(clusters) == len(fs.boxes) and all(
         (b2 := fit_box(c, "upright", fs.table)) is not None and np.allclose(b2.centre, b.centre, atol=1e-9)
         for c, b in zip(clusters, fs.boxes, strict=False)
@@ -596,28 +606,29 @@ def sample_trials(repeats: int) -> list[TrialResult]:
     return out
 
 
-def recorded_trials(seeds: int, repeats: int, tmp: Path) -> list[TrialResult]:
+def recorded_trials(seeds: int, repeats: int, tmp: Path, keep: bool = False) -> list[TrialResult]:
+    """Record (or, with ``keep``, reuse from ``tmp``) and evaluate every scene × seed."""
     out = []
     for scene in SCENES:
         base = load_scene(scene)
         for seed in range(seeds):
             t = time.perf_counter()
-            rec = record_session(base, tmp / f"{scene}_{seed}", seed=seed)
+            folder = tmp / f"{scene}_{seed}"
+            if keep and (folder / "truth.json").exists() and any(folder.glob("*.mcap")):
+                path, trial, how = folder, base.perturbed(np.random.default_rng(seed)), "reused"
+                frames = "cached"
+            else:
+                rec = record_session(base, folder, seed=seed, overwrite=True)
+                path, trial, how, frames = rec.path, rec.scene, "recorded", str(rec.frames)
             t_rec = time.perf_counter() - t
             r = evaluate(
-                f"{scene}/{seed}",
-                scene,
-                seed,
-                "recorded",
-                rec.path,
-                rec.path / "truth.json",
-                rec.scene,
-                repeats,
+                f"{scene}/{seed}", scene, seed, "recorded", path, path / "truth.json", trial, repeats
             )
-            shutil.rmtree(rec.path, ignore_errors=True)
+            if not keep:
+                shutil.rmtree(path, ignore_errors=True)
             hid = [h for h in r.handles if h.hidden]
             print(
-                f"  {scene:8s} seed {seed:2d}: recorded {rec.frames} frames in {t_rec:.1f} s; "
+                f"  {scene:8s} seed {seed:2d}: {how} {frames} frames in {t_rec:.1f} s; "
                 f"{r.regions} region(s), {r.frontiers} frontier(s); hidden handles "
                 f"{sum(h.mahal['upright'] <= TARGET_MAHALANOBIS for h in hid)}/{len(hid)} hit"
                 + (f"; ERROR {r.error}" if r.error else ""),
@@ -1171,6 +1182,9 @@ def main() -> None:
         "--repeats", type=int, default=None, help="timed calls per map and variant (default 7, quick 5)"
     )
     parser.add_argument(
+        "--cache", type=Path, default=None, help="keep the recorded sessions here between runs (reused)"
+    )
+    parser.add_argument(
         "--skip", action="append", default=[], choices=["samples", "seeds", "growth"], help="skip a part"
     )
     args = parser.parse_args()
@@ -1193,8 +1207,12 @@ def main() -> None:
         samples = sample_trials(args.repeats)
     if "seeds" not in args.skip and args.seeds > 0:
         print(f"\nrecording {len(SCENES)} scenes × {args.seeds} seeds (sweep) ...", flush=True)
-        with tempfile.TemporaryDirectory(prefix="bench_frontiers_") as td:
-            recorded = recorded_trials(args.seeds, args.repeats, Path(td))
+        if args.cache is not None:
+            args.cache.mkdir(parents=True, exist_ok=True)
+            recorded = recorded_trials(args.seeds, args.repeats, args.cache, keep=True)
+        else:
+            with tempfile.TemporaryDirectory(prefix="bench_frontiers_") as td:
+                recorded = recorded_trials(args.seeds, args.repeats, Path(td))
         # The recorded seed 0 must reproduce the sample session.
         for s in samples:
             r0 = next((r for r in recorded if r.scene == s.scene and r.seed == s.seed), None)

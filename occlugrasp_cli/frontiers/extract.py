@@ -1,10 +1,13 @@
 """Alg. 1 of the paper: frontiers and occluded regions from the fused map.
 
 Surface points → the table (RANSAC plane, normal up) → points above it → Euclidean clusters →
-one oriented box per cluster → the box face toward the camera is the **frontier** → the unknown
-voxels in that face's shadow (the pyramid from the camera through the face's corners, behind the
-face, above the table, in the map, outside the box itself) → their mean and covariance: the
-**occluded region**. Regions are sorted by covariance trace, largest first.
+(a cluster its box does not model — hollow, or with its front face in mid-air, as a shelf — is
+split into parts that it does, :mod:`.segmentation`) → one oriented box per cluster or part → the
+box face toward the camera is the **frontier** → the unknown voxels in that face's shadow (the
+pyramid from the camera through the face's corners, behind the face, above the table, in the map,
+outside the box itself; for a split cluster the union over its parts) → their mean and
+covariance: the **occluded region**, one per cluster. Regions are sorted by covariance trace,
+largest first.
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ from numpy.typing import NDArray
 
 from ..errors import OcclugraspError
 from ..mapping import TsdfMap
-from .geometry import BOX_METHODS, OrientedBox, Plane, fit_box, fit_plane
+from .geometry import BOX_METHODS, OrientedBox, Plane, fit_box, fit_plane, front_face
+from .segmentation import Occluder, SplitOptions, split_cluster
 
 __all__ = [
     "Frontier",
@@ -28,6 +32,7 @@ __all__ = [
     "FrontierSet",
     "Region",
     "extract_regions",
+    "find_occluders",
     "frontier_set_to_dict",
 ]
 
@@ -48,6 +53,13 @@ class FrontierOptions:
     the Euclidean clustering; ``min_cluster_height`` drops clusters whose centroid is lower above the
     table; ``min_region_height`` keeps occluded voxels at least this high above the table;
     ``region_cell`` the sampling of unknown voxels; ``min_region_voxels`` drops tinier regions.
+    With ``split_clusters``, a cluster is one occluder only when its box is solid (at most
+    ``max_free_fraction`` of its inside observed free) and its face toward the camera observed (at
+    least ``min_face_support`` of it within 2 cm of the cluster's points); else it is split into
+    parts that are (:mod:`.segmentation`: up to ``max_planes`` planes of ``min_plane_points``
+    inliers within ``plane_threshold`` peeled, the pieces merged back while their box stays solid
+    and observed), and the parts whose face is still not observed are dropped (an open structure's
+    rims, a face in mid-air).
     """
 
     regions: int = 2
@@ -62,13 +74,26 @@ class FrontierOptions:
     region_cell: float = 0.01
     min_region_voxels: int = 20
     box_method: str = "upright"
+    split_clusters: bool = True
+    max_free_fraction: float = 0.25
+    min_face_support: float = 0.5
+    plane_threshold: float = 0.01
+    min_plane_points: int = 30
+    max_planes: int = 12
 
     def __post_init__(self) -> None:
+        for name in ("max_free_fraction", "min_face_support"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise FrontierError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.min_plane_points < 3 or self.max_planes < 0:
+            raise FrontierError(
+                f"min_plane_points must be ≥ 3 and max_planes ≥ 0, got {self.min_plane_points}, {self.max_planes}"
+            )
         if self.regions < 1:
             raise FrontierError(f"regions must be ≥ 1, got {self.regions}")
         if self.box_method not in BOX_METHODS:
             raise FrontierError(f"box method {self.box_method!r} is unknown; valid: {', '.join(BOX_METHODS)}")
-        for name in ("cell", "table_threshold", "cluster_tolerance", "region_cell"):
+        for name in ("cell", "table_threshold", "cluster_tolerance", "region_cell", "plane_threshold"):
             if not getattr(self, name) > 0:
                 raise FrontierError(f"{name} must be > 0, got {getattr(self, name)}")
 
@@ -156,10 +181,7 @@ def _voxel_filter(points: NDArray[np.float64], cell: float) -> NDArray[np.float6
 
 def _front_face(box: OrientedBox, camera: NDArray[np.float64]) -> Frontier:
     """The face whose axis is most aligned with the camera → box-centre ray, on the camera's side."""
-    ray = box.centre - camera
-    ray /= np.linalg.norm(ray) or 1.0
-    best = max(box.faces(), key=lambda f: float(-(f[1] @ ray)))
-    centre, normal, corners = best
+    centre, normal, corners = front_face(box, camera)
     return Frontier(corners, centre, normal)
 
 
@@ -175,11 +197,11 @@ def _occluded_points(
     camera: NDArray[np.float64],
     faces: list[Frontier],
     table: Plane,
-    box: OrientedBox,
+    boxes: list[OrientedBox],
     min_height: float,
 ) -> NDArray[np.float64]:
     """Centres (N, 3) of unknown voxels (every ``step``-th) in the shadow of the faces, above the
-    table, outside the occluder's own box.
+    table, outside the occluder's own boxes (one, or the parts' of a split cluster).
 
     The shadow of a box is the union over its camera-facing faces of the pyramid from the camera
     through the face's corners, behind the face. The box's inside is left out: for a solid
@@ -211,15 +233,34 @@ def _occluded_points(
             inside &= half_space(n, -float(n @ camera))
         shadow |= inside
     keep = sub & shadow & half_space(table.normal, table.d - min_height)
-    inside_box = np.ones_like(keep)
-    for a in range(3):
-        ax = box.axes[:, a]
-        inside_box &= (
-            np.abs(ax[0] * X + ax[1] * Y + ax[2] * Z - float(ax @ box.centre)) <= 0.5 * box.extent[a]
-        )
-    keep &= ~inside_box
+    for box in boxes:
+        inside_box = np.ones_like(keep)
+        for a in range(3):
+            ax = box.axes[:, a]
+            inside_box &= (
+                np.abs(ax[0] * X + ax[1] * Y + ax[2] * Z - float(ax @ box.centre)) <= 0.5 * box.extent[a]
+            )
+        keep &= ~inside_box
     ijk = np.argwhere(keep)
     return np.stack([axes[0][ijk[:, 0]], axes[1][ijk[:, 1]], axes[2][ijk[:, 2]]], axis=1)
+
+
+def _union_outside(
+    m: TsdfMap, shadows: list[NDArray[np.float64]], boxes: list[OrientedBox], step: int
+) -> NDArray[np.float64]:
+    """The union (M, 3) of the parts' occluded voxel centres, one per ``step``-voxel cell, outside
+    every part's box (each part's shadow left only its own box out)."""
+    if len(shadows) == 1:
+        return shadows[0]
+    cells = np.zeros(tuple(-(-np.asarray(m.shape) // step)), dtype=bool)
+    for pts in shadows:
+        ijk = m.world_to_index(pts) // step
+        cells[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+    pts = m.index_to_world(np.argwhere(cells) * step + (step - 1) / 2)
+    inside = np.zeros(len(pts), dtype=bool)
+    for box in boxes:
+        inside |= box.contains(pts)
+    return pts[~inside]
 
 
 def _pyramid_slice(
@@ -336,23 +377,42 @@ def extract_regions(
     frontiers: list[Frontier] = []
     boxes: list[OrientedBox] = []
     dropped: list[dict[str, Any]] = []
-    for label in range(int(labels.max(initial=-1)) + 1):
-        cluster = above[labels == label]
-        if not options.min_cluster_points <= len(cluster) <= options.max_cluster_points:
+    occluders = find_occluders(m, above, labels, table, camera, options, rng)
+    t = lap("split", t)
+    for group in occluders:
+        # One region per cluster, as in Alg. 1: the union of its parts' shadows when it was split.
+        members: list[tuple[Occluder, OrientedBox, Frontier, NDArray[np.float64]]] = []
+        for occluder in group:
+            box = occluder.box
+            centroid = occluder.points.mean(axis=0)
+            if box is None:
+                dropped.append({"cluster_centroid": centroid.tolist(), "reason": "no box fits the cluster"})
+                continue
+            face = _front_face(box, camera)
+            if occluder.split and occluder.support < options.min_face_support:
+                dropped.append(
+                    {
+                        "cluster_centroid": centroid.tolist(),
+                        "frontier_centre": face.centre.tolist(),
+                        "reason": "a part of a split cluster whose face toward the camera is not an observed "
+                        f"surface (only {100 * occluder.support:.0f} % of it on the part's points)",
+                    }
+                )
+                continue
+            boxes.append(box)
+            frontiers.append(face)
+            facing = _facing_faces(box, camera)
+            occ = _occluded_points(m, unknown, step, camera, facing, table, [box], options.min_region_height)
+            members.append((occluder, box, face, occ))
+        if not members:
             continue
+        cluster = np.vstack([o.points for o, *_ in members])
         centroid = cluster.mean(axis=0)
-        if table.height(centroid[None])[0] < options.min_cluster_height:
-            continue
-        box = fit_box(cluster, options.box_method, table)
-        if box is None:
-            dropped.append({"cluster_centroid": centroid.tolist(), "reason": "no box fits the cluster"})
-            continue
-        face = _front_face(box, camera)
-        facing = _facing_faces(box, camera)
-        boxes.append(box)
-        frontiers.append(face)
-        occ = _occluded_points(m, unknown, step, camera, facing, table, box, options.min_region_height)
+        _, box, face, _ = max(members, key=lambda x: len(x[3]))  # the part casting most of the shadow
+        occ = _union_outside(m, [x[3] for x in members], [x[1] for x in members], step)
         info = {"cluster_centroid": centroid.tolist(), "frontier_centre": face.centre.tolist()}
+        if len(members) > 1:
+            info["parts"] = len(members)
         if len(occ) < options.min_region_voxels:
             dropped.append({**info, "reason": f"too few occluded unknown voxels ({len(occ) * scale})"})
             continue
@@ -377,6 +437,44 @@ def extract_regions(
     if not kept:
         reason = "no occluded unknown space behind the clusters" if boxes else "no clusters above the table"
     return FrontierSet(camera, table, kept, tuple(frontiers), tuple(boxes), tuple(dropped), reason, seconds)
+
+
+def find_occluders(
+    m: TsdfMap,
+    above: NDArray[np.float64],
+    labels: NDArray[np.int_],
+    table: Plane,
+    camera: NDArray[np.float64],
+    options: FrontierOptions,
+    rng: np.random.Generator,
+) -> list[list[Occluder]]:
+    """The occluders among the clusters ``labels`` (N,) of the points ``above`` (N, 3) the table,
+    one list per cluster within the size and height limits, in label order: the cluster whole, or
+    (``split_clusters``) its parts (:func:`.segmentation.split_cluster`)."""
+    split = SplitOptions(
+        options.max_free_fraction,
+        options.min_face_support,
+        plane_threshold=options.plane_threshold,
+        min_plane_points=options.min_plane_points,
+        max_planes=options.max_planes,
+        tolerance=options.cluster_tolerance,
+        min_points=options.min_cluster_points,
+    )
+    free: NDArray[np.bool_] | None = None
+    out: list[list[Occluder]] = []
+    for label in range(int(labels.max(initial=-1)) + 1):
+        cluster = above[labels == label]
+        if not options.min_cluster_points <= len(cluster) <= options.max_cluster_points:
+            continue
+        if table.height(cluster.mean(axis=0)[None])[0] < options.min_cluster_height:
+            continue
+        if not options.split_clusters:
+            out.append([Occluder(cluster, fit_box(cluster, options.box_method, table), 0.0, 1.0, False)])
+            continue
+        if free is None:
+            free = m.free
+        out.append(split_cluster(cluster, m, free, table, camera, options.box_method, split, rng))
+    return out
 
 
 def _with(fs: FrontierSet, *, reason: str, seconds: dict[str, float]) -> FrontierSet:

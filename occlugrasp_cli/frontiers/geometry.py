@@ -10,7 +10,7 @@ import open3d as o3d
 from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, QhullError
 
-__all__ = ["BOX_METHODS", "OrientedBox", "Plane", "fit_box", "fit_plane"]
+__all__ = ["BOX_METHODS", "OrientedBox", "Plane", "fit_box", "fit_plane", "front_face"]
 
 BOX_METHODS = ("upright", "minimal", "pca")
 
@@ -77,6 +77,16 @@ class OrientedBox:
         }
 
 
+def front_face(
+    box: OrientedBox, camera: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """(centre (3,), outward normal (3,), corners (4, 3)) of the box face toward the camera (3,):
+    the face whose axis is most aligned with the camera → box-centre ray, on the camera's side."""
+    ray = box.centre - camera
+    ray = ray / (np.linalg.norm(ray) or 1.0)
+    return max(box.faces(), key=lambda f: float(-(f[1] @ ray)))
+
+
 def fit_plane(
     points: NDArray[np.float64],
     threshold: float,
@@ -141,17 +151,15 @@ def _min_area_rectangle(xy: NDArray[np.float64]) -> tuple[NDArray[np.float64], f
     angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2))
     if len(angles) == 0:
         angles = np.zeros(1)
-    best = None
-    for t in angles:
-        c, s = np.cos(t), np.sin(t)
-        R = np.array([[c, s], [-s, c]])  # world → rectangle frame
-        p = hull @ R.T
-        lo, hi = p.min(axis=0), p.max(axis=0)
-        area = float(np.prod(hi - lo))
-        if best is None or area < best[0]:
-            best = (area, t, lo, hi, R)
-    assert best is not None
-    _, t, lo, hi, R = best
+    # Every caliper angle at once: the hull in each rectangle frame, (A, H) per coordinate.
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    u = c * hull[:, 0] + s * hull[:, 1]
+    v = -s * hull[:, 0] + c * hull[:, 1]
+    lo = np.stack([u.min(axis=1), v.min(axis=1)], axis=1)
+    hi = np.stack([u.max(axis=1), v.max(axis=1)], axis=1)
+    k = int(np.argmin(np.prod(hi - lo, axis=1)))
+    t, lo, hi = float(angles[k]), lo[k], hi[k]
+    R = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])  # world → rectangle frame
     centre = ((lo + hi) / 2) @ R
     return centre, float(t), hi - lo
 

@@ -144,3 +144,67 @@ def test_cli_frontiers_runs_fuse_and_caches(tmp_path: Path) -> None:
     assert json.loads(CliRunner().invoke(cli, args).output)["cached"]
     bad = CliRunner().invoke(cli, [*args[:-1], "--camera-from", "99"])
     assert bad.exit_code == 2 and "fused frame index 0.." in bad.stderr
+
+
+def shelf_map(cameras: list[np.ndarray]) -> TsdfMap:
+    """A table, a shelf of thin boards open toward -x (two sides, a back, a board at 0.15 m) and a
+    box standing on the board, set back from the shelf's open front."""
+    meshes = [
+        box_mesh([1.2, 1.2, 0.04], [0.6, 0.0, -0.02]),
+        box_mesh([0.3, 0.02, 0.45], [0.8, -0.26, 0.225]),  # sides
+        box_mesh([0.3, 0.02, 0.45], [0.8, 0.26, 0.225]),
+        box_mesh([0.02, 0.54, 0.45], [0.96, 0.0, 0.225]),  # back
+        box_mesh([0.3, 0.5, 0.02], [0.8, 0.0, 0.15]),  # board
+        box_mesh([0.12, 0.2, 0.12], [0.78, -0.08, 0.22]),  # the box on the board
+    ]
+    renderer = DepthRenderer(meshes, INTR, NoiseModel(kind="none", min_range=0.1, max_range=2.0))
+    m = TsdfMap(Bounds((0.2, -0.5, -0.05), (1.1, 0.5, 0.6)), 0.008)
+    for T in cameras:
+        m.integrate_depth(renderer.render(T), INTR, T)
+    return m
+
+
+def test_a_shelf_is_split_and_every_frontier_lies_on_a_board_or_the_box() -> None:
+    cams = [camera_at(0.3, dy, 0.55, target=(0.8, 0.0, 0.2)) for dy in (-0.03, 0.0, 0.03)]
+    m = shelf_map(cams)
+    camera = cams[-1][:3, 3]
+    whole = extract_regions(m, camera, FrontierOptions(split_clusters=False))
+    fs = extract_regions(m, camera)
+    # Kept whole, the shelf is one box whose front face lies in the open front, in mid-air (x = 0.65,
+    # centred between the boards); split, it is its boards and the box, each with its own face.
+    assert len(whole.frontiers) == 1
+    assert len(fs.frontiers) >= 3 and len(fs.boxes) == len(fs.frontiers)
+    surfaces = [
+        ([0.3, 0.02, 0.45], [0.8, -0.26, 0.225]),
+        ([0.3, 0.02, 0.45], [0.8, 0.26, 0.225]),
+        ([0.02, 0.54, 0.45], [0.96, 0.0, 0.225]),
+        ([0.3, 0.5, 0.02], [0.8, 0.0, 0.15]),
+        ([0.12, 0.2, 0.12], [0.78, -0.08, 0.22]),
+    ]
+    rs = o3d.t.geometry.RaycastingScene()
+    for size, centre in surfaces:
+        rs.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(box_mesh(size, centre)))
+
+    def distance(points: np.ndarray) -> np.ndarray:
+        return rs.compute_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy()
+
+    assert distance([whole.frontiers[0].centre])[0] > 0.05
+    assert np.all(distance([f.centre for f in fs.frontiers]) <= 0.02)
+    # The box on the board is an occluder of its own: a frontier on its front face (x = 0.72).
+    on_box = [f for f in fs.frontiers if abs(f.centre[0] - 0.72) < 0.015 and -0.18 < f.centre[1] < 0.02]
+    assert on_box and on_box[0].normal[0] < -0.9
+    # One region for the shelf (the union of its parts' shadows), behind the boards, not inside the box.
+    assert len(fs.regions) == 1, fs.dropped
+    assert fs.regions[0].mean[0] > 0.72
+
+
+def test_a_solid_box_is_not_split() -> None:
+    cams = [camera_at(0.1, dy, 0.45) for dy in (-0.02, 0.0, 0.02)]
+    m = synthetic_map(cams)
+    a = extract_regions(m, cams[-1][:3, 3])
+    b = extract_regions(m, cams[-1][:3, 3], FrontierOptions(split_clusters=False))
+    assert len(a.boxes) == len(b.boxes) == 1
+    np.testing.assert_allclose(a.boxes[0].centre, b.boxes[0].centre, atol=1e-9)
+    np.testing.assert_allclose(a.regions[0].mean, b.regions[0].mean, atol=1e-9)
+    with pytest.raises(FrontierError, match="max_free_fraction"):
+        FrontierOptions(max_free_fraction=1.5)
