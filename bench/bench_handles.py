@@ -1,6 +1,7 @@
 """Benchmark of grasp handle detection (``occlugrasp_cli.grasping.handles``): speed, precision, recall.
 
-Run: ``.venv/bin/python bench/bench_handles.py [--quick] [--seeds 4] [--repeats 5] [--voxel 0.005]``
+Run: ``.venv/bin/python bench/bench_handles.py [--quick] [--seeds N] [--repeats 5] [--voxel 0.005]
+[--reveal-cache DIR] [--skip speed|accuracy|reveal]``
 
 Sections (times are medians, the machine is shared and noisy):
 
@@ -18,6 +19,19 @@ Sections (times are medians, the machine is shared and noisy):
    with a match / seen handles. Detections on other cylinder parts of objects (a spatula's base,
    a brush's head) are counted in their own column; they are real cylinders but count as false
    positives. Targets: precision ≥ 0.9, recall ≥ 0.9, and at least 20 seen handles.
+3. **Precision and recall on the robot's own views** (issue 7's measure): ``occlugrasp sim record
+   --motion reveal`` sessions of each built-in scene and seed 0..N-1 (``bench/sessions.py``,
+   cached in ``--reveal-cache``, default ``/tmp/bench-reveal`` when it exists, else a new temp
+   folder where they are recorded), fused the way the ``grasp`` stage does
+   (``fuse_session(open_session(path))`` at the default options, so a voxel of ~4.5–6 mm over the
+   whole observed workspace) and detected on ``surface_cloud()`` points + normals. A true handle
+   (``truth.json``) is *seen* with ≥ ``--reveal-pixels`` (400) pixels in some frame
+   (``seen_handles``, which counts every pixel of the handle part, its end caps included); the
+   matching and the columns are those of section 2. For each miss the table says how much of the
+   handle's *side* any one frame saw and what became of its shells; for each false positive, what
+   it sits on. Targets: precision ≥ 0.9, recall ≥ 0.9, ≥ 20 seen handles.
+
+``--seeds N`` sets the trials per scene of sections 2 and 3 (defaults 4 and 6, ``--quick`` 2 and 2).
 
 A final table lists every target with PASS/FAIL; the exit code is 1 if any target fails.
 """
@@ -25,19 +39,25 @@ A final table lists every target with PASS/FAIL; the exit code is 1 if any targe
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+from sessions import SCENES, reveal_sessions, seen_handles
 from tables import fmt, med, table
 
 import occlugrasp_cli  # first: preloads libusb for open3d
 from occlugrasp_cli.grasping.handles import HandleDetection, HandleOptions, detect_handles
+from occlugrasp_cli.mapping import fuse_session
 from occlugrasp_cli.mapping.tsdf import Bounds, TsdfMap
+from occlugrasp_cli.session import open_session
 from occlugrasp_cli.sim import BUILTIN_SCENES, Scene, SimWorld, load_scene
 
 # isort: split
@@ -50,6 +70,7 @@ MIN_SEEN = 20
 MATCH_DIST = 0.02  # [m] centre to the true axis segment
 MATCH_ANGLE = math.radians(15.0)
 MATCH_RADIUS = 0.005  # [m]
+REVEAL_CACHE = Path("/tmp/bench-reveal")
 
 
 @dataclass(frozen=True)
@@ -309,10 +330,216 @@ def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, 
     targets.append(("seen handles", str(n_seen), f"≥ {MIN_SEEN}", n_seen >= MIN_SEEN))
 
 
+# -- 3. precision / recall on reveal sessions ----------------------------------------------------------
+
+
+def truth_cylinders(truth: dict) -> list[Cylinder]:
+    """The cylinder parts of a session's ``truth.json``, in world coordinates."""
+    out = []
+    for obj in truth["objects"]:
+        for i, part in enumerate(obj["parts"]):
+            if part["shape"] == "cylinder":
+                T = np.asarray(part["T_world_part"], dtype=float)
+                out.append(
+                    Cylinder(
+                        obj["name"],
+                        i,
+                        bool(part["handle"]),
+                        T[:3, 3],
+                        T[:3, 2],
+                        part["radius"],
+                        part["height"],
+                    )
+                )
+    return out
+
+
+def nearest_part(truth: dict, point: NDArray[np.float64]) -> str:
+    """``object[part] shape`` of the truth part whose surface is nearest ``point``, with the distance."""
+    best = (math.inf, "nothing")
+    for obj in truth["objects"]:
+        for i, part in enumerate(obj["parts"]):
+            T = np.asarray(part["T_world_part"], dtype=float)
+            q = T[:3, :3].T @ (point - T[:3, 3])  # in the part's frame
+            if part["shape"] == "box":
+                half = np.asarray(part["size"], dtype=float) / 2
+                out = np.maximum(np.abs(q) - half, 0.0)
+                d = float(np.linalg.norm(out)) if out.any() else -float(np.min(half - np.abs(q)))
+            elif part["shape"] == "cylinder":
+                rho, h = math.hypot(q[0], q[1]), part["height"] / 2
+                d = float(np.hypot(max(rho - part["radius"], 0.0), max(abs(q[2]) - h, 0.0)))
+                if rho < part["radius"] and abs(q[2]) < h:
+                    d = -min(part["radius"] - rho, h - abs(q[2]))
+            else:
+                continue
+            if abs(d) < abs(best[0]):
+                best = (d, f"{obj['name']}[{i}] {part['shape']}")
+    return f"{best[1]} ({best[0] * 1000:+.0f} mm from its surface)"
+
+
+def side_views(path: Path, truth: dict) -> dict[str, tuple[int, float]]:
+    """Per true handle: the most pixels of its side (end caps excluded) any frame sees, and the
+    height [m] of side that frame sees (noise-free casts at the frames' joints, in range)."""
+    world = SimWorld(load_scene(truth["scene"]).perturbed(np.random.default_rng(truth["seed"])))
+    intr = world.scene.camera.intrinsics
+    lo, hi = world.renderer.noise.min_range, world.renderer.noise.max_range
+    handles = [(h, world.parts.index((h["object"], h["part"]))) for h in truth["handles"]]
+    best = {h["object"]: (0, 0.0) for h, _ in handles}
+    for frame in open_session(path).frames():
+        T = world.T_world_camera(frame.joints)
+        hits = world.renderer.cast(T)
+        for h, mesh in handles:
+            m = (hits.geometry == mesh) & (hits.depth >= lo) & (hits.depth <= hi)
+            if not m.any():
+                continue
+            v, u = np.nonzero(m)
+            z = hits.depth[m].astype(float)
+            X = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], axis=1)
+            t = (X @ T[:3, :3].T + T[:3, 3] - np.asarray(h["centre"])) @ np.asarray(h["axis"])
+            side = np.abs(t) < h["length"] / 2 - 0.003
+            if side.sum() > best[h["object"]][0]:
+                best[h["object"]] = (int(side.sum()), float(np.ptp(t[side])))
+    return best
+
+
+def miss_reason(c: Cylinder, det: HandleDetection, options: HandleOptions) -> str:
+    """What became of a missed handle's shells."""
+    near = [h for h in det.handles if c.matches(h.centre, h.axis, c.radius)]
+    if near:
+        return f"detected with radius {near[0].radius * 1000:.1f} mm"
+    shells = [s for s in det.shells if c.matches(s.centre, s.axis, s.radius)]
+    if not shells:
+        return "no shell on it passed the quadric, circle and clearance tests"
+    t = np.array([(s.centre - c.centre) @ c.axis for s in shells])
+    span = float(np.ptp(t)) + options.neighbourhood_radius
+    if len(shells) >= options.min_inliers and span < options.min_length:
+        return (
+            f"{len(shells)} shells spanning {span * 100:.1f} cm (with the neighbourhood), shorter than "
+            f"min_length {options.min_length * 100:g} cm"
+        )
+    return f"{len(shells)} shells on it, not {options.min_inliers} aligned"
+
+
+def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bool | None]]) -> None:
+    cache = args.reveal_cache
+    if cache is None:
+        cache = REVEAL_CACHE if REVEAL_CACHE.is_dir() else Path(tempfile.mkdtemp(prefix="bench-reveal-"))
+    print(f"\nreveal sessions in {cache}:")
+    paths = reveal_sessions(cache, SCENES, range(args.reveal_seeds))
+    options = HandleOptions()
+    rows = []
+    n_det = n_match = n_other = n_seen = n_found = 0
+    misses: list[str] = []
+    false_pos: list[str] = []
+    times = []
+    for path in paths:
+        truth = json.loads((path / "truth.json").read_text())
+        fused = fuse_session(open_session(path))
+        cloud = fused.map.surface_cloud()
+        P, N = np.asarray(cloud.points), np.asarray(cloud.normals)
+        t = time.perf_counter()
+        det = detect_handles(P, N, options, rng=np.random.default_rng(truth["seed"]))
+        times.append(time.perf_counter() - t)
+        cyl = truth_cylinders(truth)
+        true_handles = [c for c in cyl if c.handle]
+        pixels = seen_handles(path)
+        seen = [c for c in true_handles if pixels.get(c.object, 0) >= args.reveal_pixels]
+        matched_truth: set[str] = set()
+        det_match = det_other = 0
+        for h in det.handles:
+            hit = [c for c in true_handles if c.matches(h.centre, h.axis, h.radius)]
+            if hit:
+                det_match += 1
+                matched_truth.update(c.label for c in hit)
+                continue
+            where = f"{path.name} {h.id} at {np.round(h.centre, 3).tolist()} r {h.radius * 1000:.1f} mm, " + (
+                f"{h.length * 100:.0f} cm, {h.inliers} shells"
+            )
+            other = [c for c in cyl if not c.handle and c.matches(h.centre, h.axis, h.radius)]
+            if other:
+                det_other += 1
+                false_pos.append(f"{where}: on the non-handle cylinder {other[0].label}")
+            else:
+                false_pos.append(f"{where}: on {nearest_part(truth, h.centre)}")
+        found_seen = [c for c in seen if c.label in matched_truth]
+        missed = [c for c in seen if c.label not in matched_truth]
+        if missed:
+            sides = side_views(path, truth)
+            for c in missed:
+                px, height = sides[c.object]
+                misses.append(
+                    f"{path.name} {c.label} (r {c.radius * 1000:.0f} mm, {c.length * 100:.0f} cm; seen "
+                    f"{pixels[c.object]} px, of its side at most {px} px and {height * 100:.1f} cm in a frame): "
+                    + miss_reason(c, det, options)
+                )
+        n_det += len(det.handles)
+        n_match += det_match
+        n_other += det_other
+        n_seen += len(seen)
+        n_found += len(found_seen)
+        rows.append(
+            [
+                path.name,
+                fused.summary["frames"]["used"],
+                fused.map.voxel_size * 1000,
+                len(P),
+                det.counts["shells"],
+                len(true_handles),
+                len(seen),
+                len(found_seen),
+                len(det.handles),
+                det_match,
+                det_other,
+                len(det.handles) - det_match - det_other,
+                times[-1] * 1000,
+            ]
+        )
+    precision = n_match / n_det if n_det else math.nan
+    recall = n_found / n_seen if n_seen else math.nan
+    n_fp = n_det - n_match - n_other
+    rows.append(
+        ["total", "", "", "", "", "", n_seen, n_found, n_det, n_match, n_other, n_fp, med(times) * 1000]
+    )
+    table(
+        f"3. precision / recall on reveal sessions fused at the defaults ({len(paths)} sessions, seeds "
+        f"0-{args.reveal_seeds - 1})",
+        [
+            "session",
+            "frames",
+            "voxel mm",
+            "points",
+            "shells",
+            "handles",
+            "seen",
+            "found",
+            "detections",
+            "matched",
+            "other cyl.",
+            "other FP",
+            "ms",
+        ],
+        rows,
+        note=(
+            f"precision {fmt(precision, 3)} = matched / detections; recall {fmt(recall, 3)} = found / seen "
+            f"(seen: ≥ {args.reveal_pixels} pixels of the handle part in some frame, seen_handles); last row "
+            "ms = median.\nother cyl. = detections on a non-handle cylinder part (counted as false positives)."
+            + ("\nmissed:\n  " + "\n  ".join(misses) if misses else "")
+            + ("\nfalse positives:\n  " + "\n  ".join(false_pos) if false_pos else "")
+        ),
+    )
+    targets.append(
+        ("reveal: precision", fmt(precision, 3), f"≥ {TARGET_PRECISION}", precision >= TARGET_PRECISION)
+    )
+    targets.append(("reveal: recall", fmt(recall, 3), f"≥ {TARGET_RECALL}", recall >= TARGET_RECALL))
+    targets.append(("reveal: seen handles", str(n_seen), f"≥ {MIN_SEEN}", n_seen >= MIN_SEEN))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short run: fewer seeds and repeats")
-    parser.add_argument("--seeds", type=int, default=None, help="trials per scene (default 4, quick 2)")
+    parser.add_argument(
+        "--seeds", type=int, default=None, help="trials per scene (default 4 in section 2, 6 in 3; quick 2)"
+    )
     parser.add_argument(
         "--repeats", type=int, default=None, help="calls timed for speed (default 5, quick 3)"
     )
@@ -321,9 +548,19 @@ def main() -> None:
     parser.add_argument("--speed-voxel", type=float, default=0.003, help="TSDF voxel of the speed cloud [m]")
     parser.add_argument("--min-pixels", type=int, default=200, help="pixels for a handle to count as seen")
     parser.add_argument(
-        "--skip", action="append", default=[], choices=["speed", "accuracy"], help="skip a section"
+        "--reveal-cache",
+        type=Path,
+        default=None,
+        help=f"folder of cached reveal sessions (default {REVEAL_CACHE} if it exists, else a new temp folder)",
+    )
+    parser.add_argument(
+        "--reveal-pixels", type=int, default=400, help="pixels for a handle to count as seen in section 3"
+    )
+    parser.add_argument(
+        "--skip", action="append", default=[], choices=["speed", "accuracy", "reveal"], help="skip a section"
     )
     args = parser.parse_args()
+    args.reveal_seeds = args.seeds or (2 if args.quick else 6)
     args.seeds = args.seeds or (2 if args.quick else 4)
     args.repeats = args.repeats or (3 if args.quick else 5)
     if args.seeds < 1 or args.repeats < 1 or args.views < 1:
@@ -338,8 +575,13 @@ def main() -> None:
         bench_speed(args, targets)
     if "accuracy" not in args.skip:
         bench_accuracy(args, targets)
-    if args.quick and "accuracy" not in args.skip:
-        targets = [t if t[0] != "seen handles" else (t[0], t[1], t[2] + " (full run)", None) for t in targets]
+    if "reveal" not in args.skip:
+        bench_reveal(args, targets)
+    if args.quick:
+        targets = [
+            t if not t[0].endswith("seen handles") else (t[0], t[1], t[2] + " (full run)", None)
+            for t in targets
+        ]
     table(
         "SUMMARY",
         ["target", "measured", "threshold", "result"],

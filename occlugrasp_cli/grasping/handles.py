@@ -10,7 +10,8 @@ of the surface whose outside is free for the fingers. The steps (REFERENCE.md "H
    largest |curvature| gives the normal and the principal direction; cylinder axis =
    principal direction × normal. Keep if ``1/|κ|`` lies within ``target_radius ± 2·radius_error``.
 3. **Circle**: a Kåsa circle fit of the neighbourhood projected on the plane normal to the axis.
-   Keep if the radius lies within ``target_radius ± radius_error`` and is at most ``max_radius``;
+   Keep if the radius lies within [``min_shell_radius``, ``target_radius + radius_error``] and is
+   at most ``max_radius``;
    with normals given, the circle's centre must also lie behind the surface (a convex patch).
 4. **Clearance**: around the shell's axis, within its slab (axial offset from the shell centre
    below the shell's extent), grow a radius ``r`` from the fitted one in ``clearance_step``
@@ -20,7 +21,9 @@ of the surface whose outside is free for the fingers. The steps (REFERENCE.md "H
    "Within r" means the closed disc around the axis: the shell's own surface points (all of
    them once ``r`` passes their noise band) count, and the empty ring outside is the free space
    the fingers close through. A patch of a flat face, a box edge or a cylinder wider than the
-   hand has surface crossing every ring, so it never passes.
+   hand has surface crossing every ring, so it never passes. The shell's own surface (slab points
+   within ``handle_gap / 2`` of its radius) must also have been seen at least ``min_arc`` around
+   the axis (2π minus the widest angular gap between those points).
 5. **Handles**: every shell is a hypothesis; its inliers are the shells with axis deviation
    ``‖(I − aaᵀ)a′‖² < alignment_orient²``, centre at a distance ``< alignment_dist`` from the
    hypothesis' axis line (the original compares squared distances with ``d²``, i.e. distances
@@ -81,7 +84,8 @@ class HandleOptions:
       (the PR2 opens wider); it also caps the clearance growth (the free ring must be in reach).
     - ``thin_voxel`` = 0.004: the cloud is first thinned to one point (the mean) per 4 mm cube,
       which bounds the neighbourhoods' size on dense clouds (speed) and makes the point-count
-      thresholds mean the same on clouds of any density; 0 keeps every point.
+      thresholds mean the same on clouds denser than that; 0 keeps every point. A cloud sparser
+      than the cubes (a TSDF surface at 5–6 mm voxels) stays as it is: see ``clearance_min_inside``.
     - ``max_neighbours`` = 128 nearest points within the neighbourhood radius are gathered (a
       2.5 cm disc of a 4 mm-thinned surface holds ~120); ``max_fit_points`` = 64 of them, drawn
       at random, are fitted (plenty for 10 quadric and 3 circle coefficients).
@@ -99,6 +103,19 @@ class HandleOptions:
       handles of 12–15 cm come out at 9–13 cm. A grasp needs room along the axis.
     - ``clearance_points`` = 1024: the clearance test reads at most this many nearest points of
       a shell; a ring whose slab reaches past the farthest of them counts as blocked.
+    - ``clearance_min_inside`` = 20 (original code 40): a session's fused map covers the whole
+      workspace, so its voxel is 5–6 mm, and a 12 mm handle's visible half holds only ~35 points
+      in a shell's 5 cm slab (measured on ``bench/bench_handles.py`` section 3's reveal sessions);
+      with 40, every shell of the toilet brush, and of the plunger in one session, failed.
+    - ``min_shell_radius`` = 0.0075 (paper: r* − e = 0.01): at 5–6 mm voxels a 12 mm handle's
+      surface points lie on the true surface (median 11.9 mm from the axis) but at only ~5
+      distinct angles across its visible arc, and most of its circles fit at 9–10 mm.
+    - ``min_arc`` = 110° (new): a TSDF turns a box edge whose faces no view saw (a silhouette
+      edge) into a quarter-cylinder of radius ~ its truncation (18–27 mm at 4.5–6 mm voxels,
+      normals radial, circle RMS < 1 mm) with nothing around it, so the clearance test passes;
+      its arc spans ≤ 90–100° around the fitted axis, while a cylinder shows ~180° to any view.
+      On section 3 this removed all 7 false positives on a cereal box's corner and a tissue
+      box's top edge; 120° also drops true handles seen from one side.
     - Shells whose centres lie inside an accepted handle's cylinder are removed with its
       inliers, so one object gives one handle, not one per stray axis.
     """
@@ -119,7 +136,7 @@ class HandleOptions:
     max_fit_points: int = 64
     clearance_step: float = 0.001
     clearance_max_gap: int = 5
-    clearance_min_inside: int = 40
+    clearance_min_inside: int = 20
     clearance_points: int = 1024
     convex_only: bool = True
     thin_voxel: float = 0.004
@@ -128,6 +145,8 @@ class HandleOptions:
     max_circle_rms: float = 0.0015
     min_normal_fit: float = 0.9
     min_length: float = 0.05
+    min_shell_radius: float = 0.0075
+    min_arc: float = math.radians(110.0)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -139,6 +158,11 @@ class HandleOptions:
                     if value < 0:
                         raise HandleError(
                             f"handle option thin_voxel={value} is invalid; valid: a length >= 0 [m] (0 = no thinning)"
+                        )
+                elif f.name == "min_arc":
+                    if not 0 <= value <= 2 * math.pi:
+                        raise HandleError(
+                            f"handle option min_arc={value} is invalid; valid: 0 <= value <= 2π [rad] (0 = no test)"
                         )
                 elif value <= 0:
                     raise HandleError(f"handle option {f.name}={value} is invalid; valid: a length > 0 [m]")
@@ -179,6 +203,11 @@ class HandleOptions:
             raise HandleError(
                 f"handle option max_radius={self.max_radius} is invalid; valid: above the smallest radius "
                 f"target_radius - radius_error = {self.min_radius:.4g} m"
+            )
+        if self.min_shell_radius >= self.max_radius:
+            raise HandleError(
+                f"handle option min_shell_radius={self.min_shell_radius} is invalid; valid: 0 < value < "
+                f"max_radius = {self.max_radius} m"
             )
 
     @property
@@ -505,7 +534,37 @@ def _clearance(
     allowed = r_k <= limit + 1e-9
     allowed &= np.hypot(r_k + gap, extent[:, None]) <= complete_to[:, None]
     good = (in_gap < options.clearance_max_gap) & (inside > options.clearance_min_inside) & allowed
-    return good.any(axis=1)
+    # A quarter-cylinder of radius ~ the truncation is what a TSDF makes of a box edge whose faces
+    # weren't seen (a silhouette edge): only the arc tells it from a cylinder, and it spans ≤ 90°.
+    arc = _arc_coverage(rel, along, dist, axis, radius, in_slab, 0.5 * gap)
+    return good.any(axis=1) & (arc >= options.min_arc)
+
+
+def _arc_coverage(
+    rel: NDArray[np.float64],
+    along: NDArray[np.float64],
+    dist: NDArray[np.float64],
+    axis: NDArray[np.float64],
+    radius: NDArray[np.float64],
+    in_slab: NDArray[np.bool_],
+    band: float,
+) -> NDArray[np.float64]:
+    """How far around each shell's axis its own surface was observed [rad] (C,): 2π minus the
+    widest angular gap between the slab's points within ``band`` of the fitted radius."""
+    C = len(radius)
+    own = in_slab & (np.abs(dist - radius[:, None]) < band)
+    u, v = _perpendicular_basis(axis)
+    perp = rel - along[..., None] * axis[:, None, :]
+    ang = np.arctan2(np.einsum("ckd,cd->ck", perp, v), np.einsum("ckd,cd->ck", perp, u))
+    ang = np.sort(np.where(own, ang, np.inf), axis=1)
+    n = own.sum(axis=1)
+    gaps = np.diff(np.where(np.isfinite(ang), ang, 0.0), axis=1)
+    gaps[np.arange(gaps.shape[1])[None, :] >= (n - 1)[:, None]] = 0.0  # pairs past the last point
+    rows = np.arange(C)
+    last = ang[rows, np.maximum(n - 1, 0)]
+    wrap = ang[:, 0] + 2 * math.pi - last
+    widest = np.maximum(gaps.max(axis=1, initial=0.0), np.where(n > 0, wrap, 2 * math.pi))
+    return np.where(n >= 2, 2 * math.pi - widest, 0.0)
 
 
 def _up(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -746,7 +805,7 @@ def detect_handles(
     radial -= np.einsum("sd,sd->s", radial, ax)[:, None] * ax
     outward = _unit(radial)
     extent = np.max(np.abs(np.einsum("skd,sd->sk", rel, ax)) * ws, axis=1)
-    good = ok_c & (rad >= opt.min_radius) & (rad <= opt.target_radius + opt.radius_error)
+    good = ok_c & (rad >= opt.min_shell_radius) & (rad <= opt.target_radius + opt.radius_error)
     good &= (rad <= opt.max_radius) & (extent > 0) & (rms <= opt.max_circle_rms)
     if Nrm is not None:
         Ns = Nrm[np.where(valid[sel], nb[sel], 0)]  # (S', K, 3)

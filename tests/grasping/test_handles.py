@@ -90,6 +90,26 @@ def box_on_table(rng: np.random.Generator, size=(0.08, 0.12, 0.15)) -> tuple[np.
     return _noisy(rng, parts)
 
 
+def rounded_edge_strip(rng: np.random.Generator, radius: float = 0.02, span: float = math.radians(75)):
+    """What a TSDF makes of a box's vertical edge seen only along its silhouette: a strip of a
+    cylinder of ``radius`` spanning ``span`` [rad] around its axis, 12 cm tall, faces unseen."""
+    th, z = np.meshgrid(np.arange(0.0, span, SPACING / radius) - span / 2, np.arange(0.05, 0.17, SPACING))
+    th, z = th.ravel(), z.ravel()
+    nrm = np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], axis=1)
+    pts = np.stack([0.6 + radius * nrm[:, 0], radius * nrm[:, 1], z], axis=1)
+    return pts + rng.normal(0.0, NOISE, pts.shape), nrm
+
+
+def test_a_strip_seen_less_than_a_third_of_the_way_round_is_not_a_handle() -> None:
+    # The arc test alone rejects it: without it the same strip is a 2 cm "handle".
+    P, N = rounded_edge_strip(np.random.default_rng(0))
+    det = detect_handles(P, N, rng=np.random.default_rng(0))
+    assert not det.found and "no handle" in det.reason
+    loose = detect_handles(P, N, HandleOptions(min_arc=0.0), rng=np.random.default_rng(0))
+    assert loose.found
+    assert abs(loose.handles[0].radius - 0.02) < 0.004
+
+
 @pytest.mark.parametrize("radius", [0.015, 0.02, 0.03])
 @pytest.mark.parametrize("with_normals", [True, False])
 def test_standing_cylinder_gives_one_handle(radius: float, with_normals: bool) -> None:
@@ -220,6 +240,10 @@ def test_malformed_arrays_raise() -> None:
         ({"max_fit_points": 5}, "max_fit_points"),
         ({"thin_voxel": -0.001}, "thin_voxel"),
         ({"convex_only": 1}, "convex_only"),
+        ({"min_shell_radius": 0.04}, "min_shell_radius"),  # not below max_radius
+        ({"min_shell_radius": 0.0}, "min_shell_radius"),
+        ({"min_arc": -0.1}, "min_arc"),
+        ({"min_arc": 7.0}, "min_arc"),
     ],
 )
 def test_options_refuse_impossible_values(changes: dict, field: str) -> None:
@@ -236,3 +260,4 @@ def test_default_options_are_the_papers_where_not_justified() -> None:
     assert (o.alignment_dist, o.alignment_orient, o.alignment_radius) == (0.005, 0.3, 0.003)
     assert (o.samples, o.neighbourhood_radius, o.min_neighbours, o.max_radius) == (5000, 0.025, 10, 0.04)
     assert HandleOptions(thin_voxel=0.0).thin_voxel == 0.0  # 0 = keep every point
+    assert HandleOptions(min_arc=0.0).min_arc == 0.0  # 0 = no arc test
