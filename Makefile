@@ -5,6 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 SAMPLES := bathroom kitchen shelf
 DEMO_SESSION := sample_sessions/kitchen
+GRASP_SESSION := sample_sessions/pantry-reveal
 
 .PHONY: demo test lint setup clean sample-sessions
 
@@ -25,13 +26,15 @@ demo: $(STAMP)
 	$(BIN)/occlugrasp frontiers $(DEMO_SESSION)
 	$(BIN)/occlugrasp plan $(DEMO_SESSION) --method optimize
 	$(BIN)/occlugrasp plan $(DEMO_SESSION) --method sample --samples 200
+	$(BIN)/occlugrasp grasp $(DEMO_SESSION)
 	$(BIN)/occlugrasp status $(DEMO_SESSION)
-	@echo "artifacts and figures: occlugrasp-out/$(notdir $(DEMO_SESSION))/"
+	$(BIN)/occlugrasp grasp $(GRASP_SESSION)
+	@echo "artifacts and figures: occlugrasp-out/$(notdir $(DEMO_SESSION))/ and occlugrasp-out/$(notdir $(GRASP_SESSION))/"
 
 # Remake the committed sample sessions (same scene + seed => same content).
 sample-sessions: $(STAMP)
 	for s in $(SAMPLES); do $(BIN)/occlugrasp sim record --scene $$s --seed 0 --out sample_sessions/$$s --force; done
-	for s in kitchen bathroom; do $(BIN)/occlugrasp sim record --scene $$s --seed 0 --motion reveal --out sample_sessions/$$s-reveal --force; done
+	for s in kitchen bathroom pantry; do $(BIN)/occlugrasp sim record --scene $$s --seed 0 --motion reveal --out sample_sessions/$$s-reveal --force; done
 
 lint: $(STAMP)
 	$(BIN)/ruff check occlugrasp_cli tests bench

@@ -349,6 +349,7 @@ def run_grasp(
     inputs = {
         "tsdf": fused.path("tsdf.npz"),
         "surface": fused.path("surface.ply"),
+        "mesh": fused.path("mesh.ply"),
         "poses": fused.path("poses.npz"),
         "session": Path(session_path),
     }
@@ -376,6 +377,7 @@ def run_grasp(
                 T_all,
                 joints,
                 Intrinsics(**fused.summary["intrinsics"]),
+                surface_mesh=o3d.io.read_triangle_mesh(str(fused.path("mesh.ply"))),
                 handle_options=handle_options,
                 options=grasp_options,
                 rng=np.random.default_rng(seed),

@@ -15,7 +15,7 @@ from .collision import (
     mesh_obstacles,
     trajectory_contacts,
 )
-from .grasp import GraspOptions, GraspPlan, find_and_plan_grasp, plan_grasp, table_plane
+from .grasp import GraspOptions, GraspPlan, approach_ik, find_and_plan_grasp, plan_grasp, table_plane
 from .handles import Handle, HandleDetection, HandleError, HandleOptions, Shell, detect_handles
 from .paths import GRASP_SPEED, PLANNERS, PathOptions, PathResult, plan_path, straight_path, time_path
 from .poses import GRIPPERS, GraspError, GraspPose, Gripper, between_fingers, grasp_candidates, gripper_for
@@ -43,6 +43,7 @@ __all__ = [
     "PathOptions",
     "PathResult",
     "Shell",
+    "approach_ik",
     "between_fingers",
     "box_obstacles",
     "detect_handles",

@@ -1,8 +1,10 @@
 """Obstacles for the grasp (the fused map, the table, boxes, a mesh) and the arm's collision checker.
 
-**The map as obstacles** (:func:`map_obstacles`). Surface and unknown voxels count as occupied
-(unknown space may hide anything); they are coarsened conservatively to cubic cells of ``cell``
-[m] aligned with the world grid (k·cell): a cell is occupied if any fine voxel overlapping it is.
+**The map as obstacles** (:func:`map_obstacles`). Solid voxels (observed, on or behind a measured
+surface) and unknown voxels count as occupied (unknown space may hide anything; with ``views``
+only where it is hidden behind a surface a camera saw); they are coarsened conservatively to
+cubic cells of ``cell`` [m] aligned with the world grid (k·cell): a cell is occupied if any solid
+voxel overlapping it is, or if most of it is hidden unknown space.
 Then cells are carved free where the fingers must go (``free_spheres``: a cell whose centre lies
 in a sphere) and where the arm itself was during the recording (``free_configurations``: the
 arm's unobserved shadow would otherwise put the start in collision), and a table slab is added.
@@ -23,6 +25,7 @@ folding into itself in most of its range; a grasp path is short).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Iterable
@@ -285,22 +288,56 @@ def _octree(grid: NDArray[np.bool_], k_lo: NDArray[np.int64], cell: float) -> Ob
 
 @dataclass(frozen=True)
 class CameraViews:
-    """The cameras a map was fused from: ``T_world_camera`` (F, 4, 4) [m], their ``intrinsics``, and
-    the ``near`` range [m] under which a depth camera sees nothing."""
+    """The cameras a map was fused from and the surface they saw, to tell hidden space from space
+    no camera looked into.
+
+    Attributes:
+        T_world_camera: (F, 4, 4) camera poses [m].
+        intrinsics: their intrinsics.
+        surface: the fused surface (an open3d TriangleMesh, e.g. ``TsdfMap.mesh()``).
+        near: range [m] under which the camera sees nothing.
+    """
 
     T_world_camera: NDArray[np.float64]
     intrinsics: Intrinsics
+    surface: o3d.geometry.TriangleMesh
     near: float = 0.1
 
-    def looked_at(self, points: ArrayLike, margin: float = 0.0) -> NDArray[np.bool_]:
-        """Which points (K, 3) [m] lie in some camera's frustum beyond ``near``; ``margin`` [m]
-        widens the image by that much at the point's depth (negative: narrows it, so that a cube
-        of twice ``-margin`` around the point lies wholly in view, up to the frustum's slant)."""
+    @classmethod
+    def spread(
+        cls,
+        T_world_camera: ArrayLike,
+        intrinsics: Intrinsics,
+        surface: o3d.geometry.TriangleMesh,
+        most: int = 60,
+    ) -> CameraViews:
+        """At most ``most`` of the cameras, evenly spread over the recording (plenty to tell what
+        was hidden; every camera costs a ray per unknown cell)."""
+        T = np.asarray(T_world_camera, dtype=float).reshape(-1, 4, 4)
+        keep = np.unique(np.linspace(0, len(T) - 1, min(len(T), most)).astype(int))
+        return cls(T[keep], intrinsics, surface)
+
+    @functools.cached_property
+    def _scene(self) -> o3d.t.geometry.RaycastingScene:
+        import open3d as o3d
+
+        scene = o3d.t.geometry.RaycastingScene()
+        if len(self.surface.triangles):
+            scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(self.surface))
+        return scene
+
+    def hidden(self, points: ArrayLike, margin: float = 0.0) -> NDArray[np.bool_]:
+        """Which points (K, 3) [m] some camera looked toward and saw a surface in front of (by
+        more than ``margin`` [m]): occlusion shadows and the insides of objects. Points on rays
+        that returned nothing (beyond the range, into the open) and points outside every view
+        are not hidden: nothing was seen in front of them."""
+        import open3d as o3d
+
         p = np.asarray(points, dtype=float).reshape(-1, 3)
-        seen = np.zeros(len(p), dtype=bool)
+        hidden = np.zeros(len(p), dtype=bool)
         intr = self.intrinsics
         for T in np.asarray(self.T_world_camera, dtype=float).reshape(-1, 4, 4):
-            rest = np.flatnonzero(~seen)
+            rest = np.flatnonzero(~hidden)
             if not len(rest):
                 break
             c = (p[rest] - T[:3, 3]) @ T[:3, :3]  # camera-frame coordinates
@@ -309,15 +346,16 @@ class CameraViews:
             zs = np.where(ok, z, 1.0)
             u = intr.fx * c[:, 0] / zs + intr.cx
             v = intr.fy * c[:, 1] / zs + intr.cy
-            du, dv = intr.fx * margin / zs, intr.fy * margin / zs
-            ok &= (
-                (u >= -0.5 - du)
-                & (u <= intr.width - 0.5 + du)
-                & (v >= -0.5 - dv)
-                & (v <= intr.height - 0.5 + dv)
-            )
-            seen[rest[ok]] = True
-        return seen
+            ok &= (u >= -0.5) & (u <= intr.width - 0.5) & (v >= -0.5) & (v <= intr.height - 0.5)
+            idx = rest[ok]
+            if not len(idx):
+                continue
+            d = p[idx] - T[:3, 3]
+            dist = np.linalg.norm(d, axis=1)
+            rays = np.hstack([np.broadcast_to(T[:3, 3], d.shape), d / dist[:, None]]).astype(np.float32)
+            t_hit = self._scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+            hidden[idx[t_hit < dist - margin]] = True
+        return hidden
 
 
 def map_obstacles(
@@ -332,7 +370,8 @@ def map_obstacles(
     table_thickness: float = 0.05,
     views: CameraViews | None = None,
 ) -> Obstacles:
-    """The fused map as obstacles: surface ∪ unknown, coarsened, carved, plus the table.
+    """The fused map as obstacles: solid (on or behind a measured surface) ∪ unknown, coarsened,
+    carved, plus the table.
 
     Args:
         tsdf_map: the fused map.
@@ -346,11 +385,11 @@ def map_obstacles(
         clearance: distance [m] around the arm carved at ``free_configurations``; keep it above
             the checker's ``padding`` or the recorded configurations come out in collision.
         table_thickness: slab thickness [m].
-        views: the cameras that built the map. With them, unknown space counts as occupied only
-            where a camera looked (inside a frustum, beyond its near range): occlusion shadows,
-            holes, what lies behind surfaces. Unknown space no camera looked at (around and behind
-            the arm, between the robot and the scene) is taken as free, as space outside the map
-            is; without ``views`` every unknown voxel is occupied.
+        views: the cameras that built the map and the surface they saw. With them, unknown space
+            counts as occupied only where it is hidden: behind a surface some camera saw
+            (occlusion shadows, the insides of objects). Unknown space no camera looked into
+            (around and behind the arm, rays that returned nothing) is taken as free, as space
+            outside the map is; without ``views`` every unknown voxel is occupied.
     Raises:
         GraspError: a bad cell size, clearance, sphere or configuration array.
     """
@@ -363,18 +402,17 @@ def map_obstacles(
     if not (math.isfinite(table_thickness) and table_thickness > 0):
         raise GraspError(f"table thickness must be positive [m], got {table_thickness}")
     origin = np.asarray(tsdf_map.origin, dtype=float)
-    fine = tsdf_map.surface | tsdf_map.unknown
+    fine = tsdf_map.solid | tsdf_map.unknown
     if views is not None:
         # Looked-at is decided per coarse cell: unknown cells outside every view are dropped.
-        # A cell counts as looked-at unknown space when most of its voxels are unknown and all of
-        # it lies in one view: cells across a frustum's edge are mostly what the camera did not
-        # look at, with the looked-at part observed free (they would wall in the arm, which moves
-        # just behind its own camera's frustum).
-        surface_cells, k_lo = _coarsen(tsdf_map.surface, origin, voxel, cell)
+        # A cell counts as hidden unknown space when most of its voxels are unknown and a camera
+        # saw a surface in front of it; unknown space on rays that returned nothing, at a
+        # frustum's edge or outside every view would wall in the arm for no reason.
+        surface_cells, k_lo = _coarsen(tsdf_map.solid, origin, voxel, cell)
         unknown_cells = _share(tsdf_map.unknown, origin, voxel, cell, surface_cells.shape) >= 0.5
         ijk = np.argwhere(unknown_cells & ~surface_cells)
-        unseen = ijk[~views.looked_at((ijk + k_lo + 0.5) * cell, margin=-0.5 * cell)]
-        unknown_cells[unseen[:, 0], unseen[:, 1], unseen[:, 2]] = False
+        open_ = ijk[~views.hidden((ijk + k_lo + 0.5) * cell, margin=0.5 * cell)]
+        unknown_cells[open_[:, 0], open_[:, 1], open_[:, 2]] = False
         fine_count = int(np.count_nonzero(fine))
         grid = surface_cells | unknown_cells
     else:

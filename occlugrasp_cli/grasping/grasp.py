@@ -16,7 +16,7 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,13 +26,16 @@ from ..mapping import TsdfMap
 from ..robot import IKOptions, RobotModel, solve_ik
 from ..robot.collision import ArmGeometry
 from ..session import Intrinsics
-from .collision import CameraViews, CollisionChecker, map_obstacles, trajectory_contacts
+from .collision import CameraViews, CollisionChecker, Obstacles, map_obstacles, trajectory_contacts
 from .handles import Handle, HandleDetection, HandleOptions, detect_handles
 from .paths import PathOptions, plan_path, time_path
 from .poses import GraspError, GraspPose, Gripper, between_fingers, grasp_candidates, gripper_for
 from .score import HandleScore, free_space_lookup, handle_score
 
-__all__ = ["GraspOptions", "GraspPlan", "find_and_plan_grasp", "plan_grasp", "table_plane"]
+if TYPE_CHECKING:
+    import open3d as o3d
+
+__all__ = ["GraspOptions", "GraspPlan", "approach_ik", "find_and_plan_grasp", "plan_grasp", "table_plane"]
 
 _GRASP_IK = IKOptions(position_tolerance=2e-3, rotation_tolerance=1e-2, restarts=4, max_iterations=150)
 _STEP_IK = IKOptions(position_tolerance=1e-3, rotation_tolerance=5e-3, restarts=0, max_iterations=60)
@@ -48,10 +51,12 @@ class GraspOptions:
         approaches: approach directions tried around a handle's axis (two hand orientations each).
         min_free: least share of an approach corridor in observed free space.
         ik_candidates: most candidate poses tried with IK per handle.
+        ik_retries: IK solutions from random joints tried for a pose whose first solution's
+            approach collides.
         approach_steps: IK points along the straight 10 cm approach (the tool point stays on the
             line within the IK tolerance).
-        handle_margin: free space carved around the handle for the fingers: a sphere of the handle's
-            radius plus this [m] around its centre.
+        handle_margin: free space carved around the handle for the fingers: everything within the
+            handle's radius plus this [m] of its axis segment (and of its ends).
         cell: obstacle cell [m] (the map is coarsened conservatively to it).
         padding: distance [m] under which the arm counts as touching an obstacle.
         path: the OMPL path search (time budget per search, planner, resolution).
@@ -61,16 +66,17 @@ class GraspOptions:
     handle: str | None = None
     approaches: int = 16
     min_free: float = 0.8
-    ik_candidates: int = 8
+    ik_candidates: int = 48
+    ik_retries: int = 3
     approach_steps: int = 5
     handle_margin: float = 0.045
-    cell: float = 0.02
+    cell: float = 0.01
     padding: float = 0.005
     path: PathOptions = field(default_factory=PathOptions)
     time_budget: float = 6.0
 
     def __post_init__(self) -> None:
-        for name, low in (("approaches", 4), ("ik_candidates", 1), ("approach_steps", 1)):
+        for name, low in (("approaches", 4), ("ik_candidates", 1), ("ik_retries", 0), ("approach_steps", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise GraspError(f"grasp option {name} must be an integer >= {low}, got {value!r}")
@@ -167,15 +173,17 @@ class _Reach:
     rotation_error: float
 
 
-def _reach(
+def approach_ik(
     robot: RobotModel,
     gripper: Gripper,
     pose: GraspPose,
     q_seed: NDArray[np.float64],
     steps: int,
     rng: np.random.Generator,
-) -> _Reach | None:
-    """IK for the pre-grasp, then along the straight approach to the grasp; None if any point fails."""
+) -> NDArray[np.float64] | None:
+    """Joints (steps + 1, n) [rad] from the pre-grasp to the grasp of ``pose`` along the straight
+    approach: IK for the pre-grasp from ``q_seed`` (with restarts), then for each of ``steps``
+    points of the line from the previous one. None if a point has no IK or IK jumps branches."""
     res = solve_ik(robot, gripper.tcp_frame, pose.T_world_pregrasp, q_seed, options=_GRASP_IK, rng=rng)
     if not res.found:
         return None
@@ -188,8 +196,24 @@ def _reach(
         if not step.found or np.max(np.abs(step.q - qs[-1])) > 0.5:
             return None
         qs.append(step.q)
-    last = step
-    return _Reach(pose, np.asarray(qs), last.position_error, last.rotation_error)
+    return np.asarray(qs)
+
+
+def _reach(
+    robot: RobotModel,
+    gripper: Gripper,
+    pose: GraspPose,
+    q_seed: NDArray[np.float64],
+    steps: int,
+    rng: np.random.Generator,
+) -> _Reach | None:
+    qs = approach_ik(robot, gripper, pose, q_seed, steps, rng)
+    if qs is None:
+        return None
+    T = robot.T_world_frame(qs[-1], gripper.tcp_frame)
+    position_error = float(np.linalg.norm(T[:3, 3] - pose.T_world_tcp[:3, 3]))
+    cos = (np.trace(T[:3, :3].T @ pose.T_world_tcp[:3, :3]) - 1) / 2
+    return _Reach(pose, qs, position_error, float(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
 def _reachable(
@@ -209,6 +233,16 @@ def _reachable(
             if len(out) >= limit:
                 break
     return out
+
+
+def _handle_neighbourhood(h: Handle, margin: float) -> list[tuple[NDArray[np.float64], float]]:
+    """Spheres covering the handle and ``margin`` [m] around it, end caps included: where the
+    fingers close, from the side or from above (the handle's hidden back and what lies behind it
+    count as free there)."""
+    radius = h.radius + margin
+    half = 0.5 * h.length
+    n = max(2, int(np.ceil(2 * half / (0.5 * radius))) + 1)
+    return [(h.centre + s * h.axis, radius) for s in np.linspace(-half, half, n)]
 
 
 def _empty(
@@ -297,6 +331,7 @@ def plan_grasp(
             h.centre,
             h.axis,
             h.radius,
+            h.length,
             gripper,
             is_free=is_free,
             base=base,
@@ -324,7 +359,7 @@ def plan_grasp(
     order = [options.handle] if options.handle is not None else sorted(ids, key=lambda i: -scores[i].total)
 
     t1 = time.perf_counter()
-    obstacles = None
+    transit: CollisionChecker | None = None
     attempts: list[str] = []
     for hid in order:
         h = by_id[hid]
@@ -344,32 +379,43 @@ def plan_grasp(
         if time.perf_counter() - t0 > options.time_budget:
             attempts.append(f"{hid}: not tried, the {options.time_budget:g} s budget is spent")
             break
-        # Obstacles are the same map for every handle except the carved neighbourhood.
-        obstacles = map_obstacles(
-            tsdf_map,
-            free_spheres=[(h.centre, h.radius + options.handle_margin)],
-            free_configurations=recorded_joints,
-            robot=geometry or robot,
-            table=table,
-            views=views,
-            cell=max(options.cell, float(tsdf_map.voxel_size)),
+        # The path to the pre-grasp avoids the whole map, the handle included; only the straight
+        # approach may enter the handle's neighbourhood (its unseen back, where the fingers go).
+        cell = max(options.cell, float(tsdf_map.voxel_size))
+        kw = {
+            "free_configurations": recorded_joints,
+            "robot": geometry or robot,
+            "table": table,
+            "views": views,
+        }
+        if transit is None:
+            obstacles = map_obstacles(tsdf_map, cell=cell, **kw)
+            transit = CollisionChecker(robot, geometry, obstacles, padding=options.padding)
+            geometry = transit.geometry
+            kw["robot"] = geometry
+            if not transit.is_free(q_start):
+                attempts.append(f"the start configuration is in collision ({transit.first_contact(q_start)})")
+                break
+        near = map_obstacles(
+            tsdf_map, cell=cell, free_spheres=_handle_neighbourhood(h, options.handle_margin), **kw
         )
-        checker = CollisionChecker(robot, geometry, obstacles, padding=options.padding)
-        geometry = checker.geometry
-        if not checker.is_free(q_start):
+        approach = CollisionChecker(robot, geometry, near, padding=options.padding)
+        # Poses where the hand itself would be in the map are dropped before any IK.
+        clear = [g for g in candidates[hid] if _hand_clear(near, gripper, g)]
+        if not clear:
             attempts.append(
-                f"{hid}: the start configuration is in collision ({checker.first_contact(q_start)})"
+                f"{hid}: the hand meets the map at every one of {len(candidates[hid])} grasp poses"
             )
             continue
-        plan = _plan_handle(
-            robot, checker, h, candidates[hid], reaches[hid], q_start, options, rng, t0, attempts
-        )
+        plan = _plan_handle(robot, gripper, transit, approach, h, clear, q_start, options, rng, t0, attempts)
         if plan is not None:
             path, reach, status = plan
             seconds["plan"] = time.perf_counter() - t1
             traj = np.vstack([path, reach.approach[1:]])
             t_s = time_path(robot, traj, gripper.tcp_frame, gripper.speed)
-            contacts = trajectory_contacts(checker, traj, options.path.resolution)
+            contacts = trajectory_contacts(transit, path, options.path.resolution) + trajectory_contacts(
+                approach, reach.approach, options.path.resolution
+            )
             checks = {
                 "map_collision_free": not contacts,
                 "within_joint_limits": bool(all(robot.limits.contains(q) for q in traj)),
@@ -386,7 +432,7 @@ def plan_grasp(
                 "ik_position_error_m": reach.position_error,
                 "ik_rotation_error_rad": reach.rotation_error,
                 "obstacle_cells": int(obstacles.cell_centres().shape[0]),
-                "collision_checks": checker.checks,
+                "collision_checks": transit.checks + approach.checks,
             }
             attempts.append(f"{hid}: {status}")
             seconds["total"] = time.perf_counter() - t0
@@ -418,61 +464,71 @@ def plan_grasp(
     )
 
 
+def _hand_clear(obstacles: Obstacles, gripper: Gripper, pose: GraspPose) -> bool:
+    """Whether the open hand's body stays out of the occupied cells at the grasp, the pre-grasp and
+    halfway between."""
+    T = pose.T_world_tcp.copy()
+    for s in (0.0, 0.5, 1.0):
+        T[:3, 3] = (1 - s) * pose.T_world_tcp[:3, 3] + s * pose.T_world_pregrasp[:3, 3]
+        if obstacles.occupied(gripper.body_points(T)).any():
+            return False
+    return True
+
+
+def _approach_is_free(checker: CollisionChecker, reach: _Reach, resolution: float) -> str | None:
+    """None when the straight approach is collision-free, else what it hits."""
+    blocked = next((q for q in reach.approach if not checker.is_free(q)), None)
+    if blocked is not None:
+        return f"approach blocked ({checker.first_contact(blocked)})"
+    if not all(checker.segment_is_free(a, b, resolution) for a, b in itertools.pairwise(reach.approach)):
+        return "approach blocked between IK points"
+    return None
+
+
 def _plan_handle(
     robot: RobotModel,
-    checker: CollisionChecker,
+    gripper: Gripper,
+    transit: CollisionChecker,
+    approach: CollisionChecker,
     h: Handle,
     candidates: list[GraspPose],
-    first: list[_Reach],
     q_start: NDArray[np.float64],
     options: GraspOptions,
     rng: np.random.Generator,
     t0: float,
     attempts: list[str],
 ) -> tuple[NDArray[np.float64], _Reach, str] | None:
-    """The first candidate whose approach is free and whose pre-grasp OMPL reaches."""
-    gripper = gripper_for(robot.name)
-    tried: set[int] = set()
+    """The first candidate, best first, whose straight approach is free (``approach``: the map with
+    the handle's neighbourhood carved) and whose pre-grasp OMPL reaches (``transit``: the whole map).
+
+    IK starts from the current joints; when that solution's approach collides, up to
+    ``options.ik_retries`` more start from random joints: the arm's redundancy often has another
+    elbow that clears the obstacle.
+    """
     reasons: list[str] = []
-    pool = list(first)
-    k = 0
-    while True:
-        if not pool:
-            # More reachable candidates, one at a time, beyond the one found while scoring.
-            while k < min(len(candidates), options.ik_candidates) and not pool:
-                pose = candidates[k]
-                k += 1
-                if any(pose is r.pose for r in first):
-                    continue
-                r = _reach(robot, gripper, pose, q_start, options.approach_steps, rng)
-                if r is not None:
-                    pool.append(r)
-            if not pool:
-                break
-        reach = pool.pop(0)
-        if id(reach.pose) in tried:
-            continue
-        tried.add(id(reach.pose))
-        if time.perf_counter() - t0 > options.time_budget:
-            reasons.append(f"the {options.time_budget:g} s budget is spent")
-            break
-        blocked = next(
-            (q for q in reach.approach if not checker.is_free(q)),
-            None,
-        )
-        if blocked is not None:
-            reasons.append(f"approach blocked ({checker.first_contact(blocked)})")
-            continue
-        if not all(
-            checker.segment_is_free(a, b, options.path.resolution)
-            for a, b in itertools.pairwise(reach.approach)
-        ):
-            reasons.append("approach blocked between IK points")
-            continue
-        result = plan_path(checker, q_start, reach.approach[0], options.path, rng)
-        if result.found:
-            return result.path, reach, result.status
-        reasons.append(result.status)
+    limits = robot.limits
+    lower = np.where(np.isfinite(limits.lower), limits.lower, -np.pi)
+    upper = np.where(np.isfinite(limits.upper), limits.upper, np.pi)
+    for pose in candidates[: options.ik_candidates]:
+        seeds = [q_start] + [rng.uniform(lower, upper) for _ in range(options.ik_retries)]
+        for seed in seeds:
+            if time.perf_counter() - t0 > options.time_budget:
+                reasons.append(f"the {options.time_budget:g} s budget is spent")
+                attempts.append(f"{h.id}: no collision-free grasp: " + "; ".join(dict.fromkeys(reasons)))
+                return None
+            reach = _reach(robot, gripper, pose, seed, options.approach_steps, rng)
+            if reach is None:
+                if seed is q_start:
+                    break  # IK already restarted from random joints inside solve_ik
+                continue
+            why = _approach_is_free(approach, reach, options.path.resolution)
+            if why is not None:
+                reasons.append(why)
+                continue
+            result = plan_path(transit, q_start, reach.approach[0], options.path, rng)
+            if result.found:
+                return result.path, reach, result.status
+            reasons.append(result.status)
     attempts.append(
         f"{h.id}: no collision-free grasp: " + ("; ".join(dict.fromkeys(reasons)) or "no reachable pose")
     )
@@ -502,6 +558,7 @@ def find_and_plan_grasp(
     joints: NDArray[np.float64],
     intrinsics: Intrinsics,
     *,
+    surface_mesh: o3d.geometry.TriangleMesh | None = None,
     handle_options: HandleOptions | None = None,
     options: GraspOptions | None = None,
     rng: np.random.Generator | None = None,
@@ -516,6 +573,8 @@ def find_and_plan_grasp(
         T_world_camera: (F, 4, 4) the fused frames' camera poses [m].
         joints: (F, n) the fused frames' joints [rad]; the last ones are the start.
         intrinsics: the depth camera's.
+        surface_mesh: the map's surface mesh (``TsdfMap.mesh()``, the fuse stage's ``mesh.ply``);
+            made from the map when not given.
         handle_options, options: detector and planner settings.
         rng: randomness of the detector, RANSAC, IK restarts and OMPL; default seeded 0.
 
@@ -525,9 +584,6 @@ def find_and_plan_grasp(
     rng = rng if rng is not None else np.random.default_rng(0)
     detection = detect_handles(points, normals, handle_options or HandleOptions(), rng)
     table = table_plane(points, rng)
-    # Every camera counts for where unknown space was looked at; 60 spread ones are plenty.
-    F = len(T_world_camera)
-    spread = np.unique(np.linspace(0, F - 1, min(F, 60)).astype(int))
     plan = plan_grasp(
         robot,
         tsdf_map,
@@ -537,7 +593,9 @@ def find_and_plan_grasp(
         recorded_joints=joints,
         viewpoint=T_world_camera[-1][:3, 3],
         table=table,
-        views=CameraViews(np.asarray(T_world_camera)[spread], intrinsics),
+        views=CameraViews.spread(
+            T_world_camera, intrinsics, surface_mesh if surface_mesh is not None else tsdf_map.mesh()
+        ),
         options=options,
         rng=rng,
     )

@@ -55,16 +55,42 @@ class Gripper:
     pad_half_depth: float = 0.012
     pregrasp_distance: float = 0.10
     speed: float = 0.08
+    # Boxes (lo, hi) [m] inside the open hand's palm and fingers, in the tool frame: a cheap first
+    # test of a grasp pose against the map before IK (slightly inside the real shapes).
+    body: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
 
     @property
     def max_radius(self) -> float:
         """Largest handle radius the open fingers go around [m]."""
         return 0.5 * self.max_opening
 
+    def body_points(self, T_world_tcp: NDArray[np.float64], step: float = 0.01) -> NDArray[np.float64]:
+        """(K, 3) world points [m] filling :attr:`body` at the tool pose, ``step`` apart."""
+        pts = []
+        for lo, hi in self.body:
+            axes = [
+                np.linspace(a, b, max(2, int(np.ceil((b - a) / step)) + 1))
+                for a, b in zip(lo, hi, strict=True)
+            ]
+            pts.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3))
+        if not pts:
+            return np.zeros((0, 3))
+        local = np.vstack(pts)
+        return local @ T_world_tcp[:3, :3].T + T_world_tcp[:3, 3]
+
 
 # PR2's gripper opens ~9 cm; its tool frame is 18 cm in front of the palm (r_gripper_tool_frame).
 GRIPPERS: dict[str, Gripper] = {
-    "panda": Gripper("panda", "panda_hand_tcp", 0.08),
+    "panda": Gripper(
+        "panda",
+        "panda_hand_tcp",
+        0.08,
+        body=(
+            ((-0.025, -0.09, -0.095), (0.025, 0.09, -0.05)),  # palm
+            ((-0.008, 0.043, -0.04), (0.008, 0.057, 0.005)),  # open fingers
+            ((-0.008, -0.057, -0.04), (0.008, -0.043, 0.005)),
+        ),
+    ),
     "pr2": Gripper("pr2", "r_gripper_tool_frame", 0.09),
 }
 
@@ -131,6 +157,7 @@ def grasp_candidates(
     centre: ArrayLike3,
     axis: ArrayLike3,
     radius: float,
+    length: float,
     gripper: Gripper,
     *,
     is_free: Callable[[NDArray[np.float64]], NDArray[np.bool_]],
@@ -142,7 +169,7 @@ def grasp_candidates(
     """Grasp poses around a handle, best first; those whose corridor is mostly not free are dropped.
 
     Args:
-        centre: (3,) handle centre [m]; axis: (3,) its axis (any sign); radius: [m].
+        centre: (3,) handle centre [m]; axis: (3,) its axis (any sign); radius, length: [m].
         gripper: the hand.
         is_free: maps probe points (K, 3) to whether each lies in observed free space.
         base: (3,) robot base position [m]: approaches from the base's side reach more easily.
@@ -150,8 +177,11 @@ def grasp_candidates(
         n_approaches: approach directions tried, evenly around the axis.
         min_free: least share of free corridor probes a candidate needs.
 
-    Both hand orientations (x along +axis and −axis) are returned for each approach: IK picks
-    the one the arm reaches.
+    Side grasps approach across the axis with the tool x along it; both hand orientations (x along
+    +axis and −axis) are returned for each approach, and IK picks the one the arm reaches. End
+    grasps come down along an upright handle onto its upper end, the fingers closing across it
+    (``n_approaches / 2`` rotations about the axis): a handle whose sides are walled in by its
+    neighbours (in a box, behind a taller object) can still be taken from above.
     """
     c = np.asarray(centre, dtype=float)
     a = _unit(np.asarray(axis, dtype=float))
@@ -181,7 +211,43 @@ def grasp_candidates(
             P = T.copy()
             P[:3, 3] = c - gripper.pregrasp_distance * z
             out.append(GraspPose(T, P, z, free, score))
+    out += _end_grasps(c, a, length, gripper, is_free, min_free, n_approaches // 2)
     out.sort(key=lambda g: -g.score)
+    return out
+
+
+def _end_grasps(
+    c: NDArray[np.float64],
+    a: NDArray[np.float64],
+    length: float,
+    gripper: Gripper,
+    is_free: Callable[[NDArray[np.float64]], NDArray[np.bool_]],
+    min_free: float,
+    n_rotations: int,
+) -> list[GraspPose]:
+    """Grasps from above along the axis, the pads on the handle's upper end (rotations about it)."""
+    up = a if a[2] >= 0 else -a
+    if up[2] < 0.5:  # a lying handle has no end to take from above
+        return []
+    z = -up
+    tip = c + (0.5 * length - gripper.pad_half_depth - 0.005) * up
+    u, v = _perpendicular_basis(up)
+    out = []
+    for phi in np.arange(n_rotations) * (np.pi / n_rotations):  # y and -y close the same way
+        x = np.cos(phi) * u + np.sin(phi) * v
+        y = np.cross(z, x)
+        # The fingers come down on either side of the end: probe the columns they pass through.
+        along = np.linspace(0.5 * length + 0.01, 0.5 * length + gripper.pregrasp_distance + 0.04, 8)
+        probes = [c + t * up + side * 0.5 * gripper.max_opening * y for t in along for side in (-1.0, 1.0)]
+        free = float(np.mean(is_free(np.asarray(probes))))
+        if free < min_free:
+            continue
+        T = np.eye(4)
+        T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, tip
+        P = T.copy()
+        P[:3, 3] = tip - gripper.pregrasp_distance * z
+        # Below the side grasps of equal freedom: the pads hold only the end of the handle.
+        out.append(GraspPose(T, P, z, free, free - 0.2))
     return out
 
 
@@ -196,20 +262,27 @@ def between_fingers(
     max_angle_deg: float = 20.0,
 ) -> bool:
     """Whether a cylinder (``centre``, ``axis``, ``radius``, ``length`` [m]) lies between the open
-    fingers of a hand at ``T_world_tcp``: its axis crosses the pads' region (|x| ≤ pad half width,
-    |z| ≤ pad half depth), with room for its radius on both sides of the closing direction, at most
-    ``max_angle_deg`` from the tool x axis, and the pads fall on the cylinder's length."""
+    fingers of a hand at ``T_world_tcp``, as a side grasp (axis along the tool x) or an end grasp
+    (axis along the tool z), within ``max_angle_deg``: where its axis crosses the pads' region it
+    is inside the cylinder's length, within the pads' width (x) and depth (z), and leaves room for
+    its radius on both sides of the closing direction (y)."""
     R, t = T_world_tcp[:3, :3], T_world_tcp[:3, 3]
     c = R.T @ (np.asarray(centre, dtype=float) - t)
     a = R.T @ _unit(np.asarray(axis, dtype=float))
-    if abs(a[0]) < np.cos(np.radians(max_angle_deg)):
+    cos_max = np.cos(np.radians(max_angle_deg))
+    if abs(a[0]) >= cos_max:
+        k, half = 0, gripper.pad_half_width
+    elif abs(a[2]) >= cos_max:
+        k, half = 2, gripper.pad_half_depth
+    else:
         return False
-    # Points of the axis segment at the pads' x range.
-    s = (np.linspace(-gripper.pad_half_width, gripper.pad_half_width, 5) - c[0]) / a[0]
+    # Points of the axis across the pads' extent along it.
+    s = (np.linspace(-half, half, 5) - c[k]) / a[k]
     if np.any(np.abs(s) > 0.5 * length):
         return False
     p = c + s[:, None] * a
     return bool(
-        np.all(np.abs(p[:, 2]) <= gripper.pad_half_depth)
+        np.all(np.abs(p[:, 0]) <= gripper.pad_half_width + 1e-9)
+        and np.all(np.abs(p[:, 2]) <= gripper.pad_half_depth + 1e-9)
         and np.all(np.abs(p[:, 1]) + radius <= 0.5 * gripper.max_opening)
     )

@@ -208,6 +208,12 @@ class TsdfMap:
     def surface(self) -> NDArray[np.bool_]:
         return (self.weight > 0) & (self.tsdf <= FREE_TSDF)
 
+    @property
+    def solid(self) -> NDArray[np.bool_]:
+        """Observed voxels on or behind a measured surface (tsdf ≤ 0): the band's half that is
+        matter, not the free space just in front of it (what collision checks count)."""
+        return (self.weight > 0) & (self.tsdf <= 0)
+
     def class_counts(self) -> dict[str, int]:
         w, t = self.weight, self.tsdf
         seen = w > 0

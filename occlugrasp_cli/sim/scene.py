@@ -40,7 +40,7 @@ __all__ = [
 SCHEMA = "occlugrasp/scene/1"
 SHAPES = ("box", "cylinder", "mesh")
 ROLES = ("support", "occluder", "graspable", "clutter")
-BUILTIN_SCENES = ("bathroom", "kitchen", "shelf")
+BUILTIN_SCENES = ("bathroom", "kitchen", "pantry", "shelf")
 NOISE_KINDS = ("kinect", "none")
 
 

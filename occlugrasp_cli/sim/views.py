@@ -300,6 +300,18 @@ def _ik_near(
     return min(sols, key=lambda q: float(np.linalg.norm(q - q_near)))
 
 
+def _preference(T_world_camera: NDArray[np.float64], target: NDArray[np.float64]) -> tuple[int, int]:
+    """Sort key of a view of ``target`` (smaller first): the steepest in 10° bands, then the one
+    most on the robot's side (in 30° bands of azimuth away from the target → base line): from
+    there the camera sees the space the arm will reach through, not only the handle."""
+    d = T_world_camera[:3, 3] - target
+    elevation = np.degrees(np.arctan2(d[2], np.linalg.norm(d[:2])))
+    toward_base = -target[:2] / (np.linalg.norm(target[:2]) or 1.0)
+    cos = float(d[:2] @ toward_base) / (np.linalg.norm(d[:2]) or 1.0)
+    azimuth = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return -int(elevation // 10), int(azimuth // 30)
+
+
 def handle_views(
     world: SimWorld | Scene,
     robot: RobotModel | None = None,
@@ -318,7 +330,9 @@ def handle_views(
 
     Returns:
         For each graspable, among its valid views with at least half the most handle pixels,
-        the one nearest ``q0`` in joint space (shorter transits).
+        the steepest (in 10° bands: from above the camera also sees the free space a grasp needs
+        around the handle), then the one most on the robot's side (30° bands of azimuth), then the
+        one nearest ``q0`` in joint space (shorter transits).
 
     Raises:
         SimError: a graspable has no valid view (naming it, with how many candidates got how far).
@@ -355,7 +369,9 @@ def handle_views(
             alone = int(screen.alone(name, scene).visible_counts(T).sum())
             if alone and seen >= 0.7 * screen_min and seen >= 0.9 * options.min_fraction * alone:
                 scored.append((seen, T))
-        scored.sort(key=lambda s: -s[0])  # stable: ties keep the grid order
+        # Steep views first (10° bands), then the most handle pixels: from above, the camera also
+        # sees the space around the handle that a grasp needs, not only the handle itself.
+        scored.sort(key=lambda s: (*_preference(s[1], centre), -s[0]))  # stable: ties keep the grid order
         found: list[HandleView] = []
         best_note = f"{len(cands)} candidate positions clear of the objects, {len(scored)} seeing the handle"
         for _, T in scored[: options.ik_tries]:
@@ -381,5 +397,14 @@ def handle_views(
             )
         most = max(v.pixels for v in found)
         good = [v for v in found if v.pixels >= _PREFER_WITHIN * most]
-        views.append(min(good, key=lambda v: (float(np.linalg.norm(v.q - q0)), -v.pixels)))
+        views.append(
+            min(
+                good,
+                key=lambda v: (
+                    *_preference(v.T_world_camera, centre),
+                    float(np.linalg.norm(v.q - q0)),
+                    -v.pixels,
+                ),
+            )
+        )
     return views

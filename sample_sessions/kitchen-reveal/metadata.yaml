@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 8
   storage_identifier: mcap
   duration:
-    nanoseconds: 5000000000
+    nanoseconds: 2200000000
   starting_time:
     nanoseconds_since_epoch: 1700000000000000000
-  message_count: 605
+  message_count: 269
   topics_with_message_count:
   - topic_metadata:
       name: /robot_description
@@ -36,7 +36,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: ''
-    message_count: 501
+    message_count: 221
   - topic_metadata:
       name: /camera/camera/depth/camera_info
       type: sensor_msgs/msg/CameraInfo
@@ -46,7 +46,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: ''
-    message_count: 51
+    message_count: 23
   - topic_metadata:
       name: /camera/camera/depth/image_rect_raw
       type: sensor_msgs/msg/Image
@@ -56,7 +56,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: ''
-    message_count: 51
+    message_count: 23
   compression_format: ''
   compression_mode: ''
   relative_file_paths:
@@ -66,8 +66,8 @@ rosbag2_bagfile_information:
     starting_time:
       nanoseconds_since_epoch: 1700000000000000000
     duration:
-      nanoseconds: 5000000000
-    message_count: 605
+      nanoseconds: 2200000000
+    message_count: 269
   custom_data:
     recorder: occlugrasp 0.1.0
   ros_distro: occlugrasp

@@ -6,6 +6,7 @@ import itertools
 
 import coal
 import numpy as np
+import open3d as o3d
 import pytest
 
 from occlugrasp_cli.frontiers.geometry import Plane
@@ -212,7 +213,7 @@ def test_map_classes_become_cells(tsdf_map: TsdfMap) -> None:
 @pytest.mark.parametrize("cell", [0.02, 0.03, 0.05])
 def test_coarsening_is_conservative_and_no_more(tsdf_map: TsdfMap, cell: float) -> None:
     obstacles = map_obstacles(tsdf_map, cell=cell)
-    fine = tsdf_map.surface | tsdf_map.unknown
+    fine = tsdf_map.solid | tsdf_map.unknown
     centres = tsdf_map.index_to_world(np.argwhere(fine))
     assert np.all(obstacles.occupied(centres))  # every occupied voxel lies in an occupied cell
     # An occupied cell overlaps an occupied voxel: test its centre's neighbourhood by brute force.
@@ -231,23 +232,26 @@ def test_coarsening_is_conservative_and_no_more(tsdf_map: TsdfMap, cell: float) 
     np.testing.assert_allclose(np.sort(boxes[:, :3], axis=0), np.sort(occupied, axis=0), atol=1e-9)
 
 
-def test_unknown_space_counts_only_where_a_camera_looked(tsdf_map: TsdfMap) -> None:
-    # One narrow camera looking along +z at the box's centre: the box's inside and shadow lie in its
-    # view; the unknown space behind the wall's corner and beside the camera does not.
-    narrow = Intrinsics(64, 64, 600.0, 600.0, 31.5, 31.5)
-    views = CameraViews(make_transform([0.0, 0.0, 0.0])[None], narrow)
+def test_unknown_space_counts_only_where_hidden_behind_a_seen_surface(tsdf_map: TsdfMap) -> None:
+    views = CameraViews(make_transform([0.0, 0.0, 0.0])[None], INTR, tsdf_map.mesh())
     obstacles = map_obstacles(tsdf_map, views=views)
     everything = map_obstacles(tsdf_map)
     probes = [(0.0, 0.0, 0.7), (0.0, 0.0, 1.0), (0.2, 0.0, 1.2), (0.25, 0.25, 0.1), (0.0, 0.0, 0.05)]
-    # Unknown in view (inside the box, its shadow), surface out of view, unknown out of view (twice).
+    # Inside the box and in its shadow (hidden), the wall (surface), out of view, too near.
     assert obstacles.occupied(probes).tolist() == [True, True, True, False, False]
-    assert everything.occupied(probes).tolist()[:3] == [True, True, True]
+    assert everything.occupied(probes).tolist() == [True, True, True, True, everything.occupied(probes)[4]]
     assert everything.counts["occupied"] > obstacles.counts["occupied"]
-    assert views.looked_at([(0.0, 0.0, 0.7), (0.0, 0.0, 0.05), (0.5, 0.0, 0.7)]).tolist() == [
-        True,
-        False,
-        False,
-    ]
+
+
+def test_hidden_means_behind_a_surface_some_camera_saw() -> None:
+    box = o3d.geometry.TriangleMesh.create_box(0.2, 0.2, 0.1)
+    box.translate([-0.1, -0.1, 0.5])  # faces z = 0.5 … 0.6 in front of a camera looking along +z
+    views = CameraViews(make_transform([0.0, 0.0, 0.0])[None], INTR, box)
+    points = [(0.0, 0.0, 0.8), (0.0, 0.0, 0.3), (0.3, 0.0, 0.8), (0.0, 0.0, -0.5), (0.05, 0.0, 0.55)]
+    # Behind the box; in front of it; beside it (its ray meets nothing: no return); behind the
+    # camera; inside the box.
+    assert views.hidden(points).tolist() == [True, False, False, False, True]
+    assert not views.hidden([(0.0, 0.0, 0.52)], margin=0.05)[0]  # just behind the face, within the margin
 
 
 def test_free_spheres_are_carved(tsdf_map: TsdfMap) -> None:

@@ -73,7 +73,7 @@ def plan(scene, det: HandleDetection, **kw):
         surface_points=pts,
         recorded_joints=q0[None],
         viewpoint=cams[1][:3, 3],
-        views=CameraViews(cams, INTR),
+        views=CameraViews(cams, INTR, m.mesh()),
         **kw,
     )
 

@@ -24,17 +24,25 @@ def everywhere_free(points: np.ndarray) -> np.ndarray:
 
 
 def test_candidates_close_across_the_axis_with_the_pregrasp_behind() -> None:
-    cands = grasp_candidates(CENTRE, UP, 0.015, PANDA, is_free=everywhere_free, n_approaches=8)
-    assert len(cands) == 16  # 8 approaches × 2 hand orientations
-    for g in cands:
+    cands = grasp_candidates(CENTRE, UP, 0.015, 0.12, PANDA, is_free=everywhere_free, n_approaches=8)
+    side = [g for g in cands if abs(g.approach[2]) < 1e-9]
+    end = [g for g in cands if g.approach[2] < -0.99]
+    assert len(side) == 16 and len(end) == 4  # 8 approaches × 2 hand orientations; 4 rotations from above
+    for g in side:
         R = g.T_world_tcp[:3, :3]
         assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.linalg.det(R) > 0
         assert abs(abs(R[:, 0] @ UP) - 1) < 1e-12  # x along the handle axis
-        assert abs(R[:, 2] @ UP) < 1e-12  # approach across it
         assert np.allclose(g.T_world_tcp[:3, 3], CENTRE)
+    for g in end:
+        R = g.T_world_tcp[:3, :3]
+        assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.linalg.det(R) > 0
+        assert abs(R[:, 0] @ UP) < 1e-12 and abs(R[:, 1] @ UP) < 1e-12  # closing across the axis
+        assert 0.03 < g.T_world_tcp[2, 3] - CENTRE[2] < 0.06  # the pads on the upper end
+    for g in cands:
         back = g.T_world_tcp[:3, 3] - g.T_world_pregrasp[:3, 3]
-        assert np.allclose(back, PANDA.pregrasp_distance * R[:, 2])
+        assert np.allclose(back, PANDA.pregrasp_distance * g.T_world_tcp[:3, 2])
         assert between_fingers(g.T_world_tcp, CENTRE, UP, 0.015, 0.12, PANDA)
+    assert max(g.score for g in end) < max(g.score for g in side)
     # Best first: from the robot's side (the base at the origin, the handle at +x).
     assert cands[0].approach @ np.array([0.6, 0.1, 0.0]) / np.linalg.norm([0.6, 0.1]) > 0.9
 
@@ -43,13 +51,13 @@ def test_a_blocked_corridor_drops_the_approaches_through_it() -> None:
     def free_unless_behind(points: np.ndarray) -> np.ndarray:
         return points[:, 0] < CENTRE[0]  # everything beyond the handle (x > 0.6) is occupied
 
-    cands = grasp_candidates(CENTRE, UP, 0.015, PANDA, is_free=free_unless_behind, n_approaches=16)
+    cands = grasp_candidates(CENTRE, UP, 0.015, 0.12, PANDA, is_free=free_unless_behind, n_approaches=16)
     assert cands
     assert all(g.approach[0] > 0.3 for g in cands)  # the hand comes from the free side, moving +x
 
 
 def test_between_fingers_refuses_misplaced_or_too_wide_handles() -> None:
-    (g, *_) = grasp_candidates(CENTRE, UP, 0.015, PANDA, is_free=everywhere_free)
+    (g, *_) = grasp_candidates(CENTRE, UP, 0.015, 0.12, PANDA, is_free=everywhere_free)
     T = g.T_world_tcp
     assert between_fingers(T, CENTRE + 0.02 * T[:3, 1], UP, 0.015, 0.12, PANDA)  # off-centre, still inside
     assert not between_fingers(T, CENTRE + 0.03 * T[:3, 1], UP, 0.015, 0.12, PANDA)  # hits a finger

@@ -112,4 +112,4 @@ def test_cli_record_and_bad_motion(tmp_path: Path) -> None:
     )
     assert bad.exit_code == 2 and "sweep, hold" in bad.stderr and not (tmp_path / "x").exists()
     unknown = CliRunner().invoke(cli, ["sim", "record", "--scene", "garage", "--out", str(tmp_path / "y")])
-    assert unknown.exit_code == 2 and "bathroom, kitchen, shelf" in unknown.stderr
+    assert unknown.exit_code == 2 and "bathroom, kitchen, pantry, shelf" in unknown.stderr
