@@ -278,12 +278,7 @@ def rebuild_clusters(
     rng = np.random.default_rng(0)
     find_table(pts, opts, rng, np.array([0.0, 0.0, 1.0]))
     groups = find_occluders(m, above, labels, table, camera, opts, rng)
-    return [
-        o.points
-        for g in groups
-        for o in g
-        if o.box is not None and not (o.split and o.support < opts.min_face_support)
-    ]
+    return [o.points for g in groups for o in g if o.box is not None and o.observed(opts.min_face_support)]
 
 
 @dataclass

@@ -168,15 +168,17 @@ class FrontierSet:
 
 
 def _voxel_filter(points: NDArray[np.float64], cell: float) -> NDArray[np.float64]:
-    """One point (the mean) per occupied cell of ``cell`` [m]."""
+    """One point (the mean) per occupied cell of ``cell`` [m], cells in (x, y, z) lexicographic order."""
     if len(points) == 0:
         return points
     keys = np.floor(points / cell).astype(np.int64)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    out = np.zeros((len(counts), 3))
-    np.add.at(out, inv, points)
-    return out / counts[:, None]
+    # One integer per cell, ordered as the rows (x, y, z): np.unique(axis=0) sorts rows far slower.
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    sums = [np.bincount(inv, weights=points[:, a], minlength=len(counts)) for a in range(3)]
+    return np.stack(sums, axis=1) / counts[:, None]
 
 
 def _front_face(box: OrientedBox, camera: NDArray[np.float64]) -> Frontier:
@@ -190,89 +192,121 @@ def _facing_faces(box: OrientedBox, camera: NDArray[np.float64]) -> list[Frontie
     return [Frontier(c, centre, n) for centre, n, c in box.faces() if n @ (camera - centre) > 1e-9]
 
 
-def _occluded_points(
+def _occluded_voxels(
     m: TsdfMap,
     unknown: NDArray[np.bool_],
     step: int,
     camera: NDArray[np.float64],
     faces: list[Frontier],
     table: Plane,
-    boxes: list[OrientedBox],
+    box: OrientedBox,
     min_height: float,
-) -> NDArray[np.float64]:
-    """Centres (N, 3) of unknown voxels (every ``step``-th) in the shadow of the faces, above the
-    table, outside the occluder's own boxes (one, or the parts' of a split cluster).
+) -> NDArray[np.int64]:
+    """Indices (N, 3) of the unknown voxels (every ``step``-th) in the shadow of the faces, above the
+    table, outside the occluder's own box.
 
     The shadow of a box is the union over its camera-facing faces of the pyramid from the camera
     through the face's corners, behind the face. The box's inside is left out: for a solid
     occluder it holds nothing, and counting it pulls the region's mean into the occluder, where
     the planner would "see" it over the box's top. Every test is a half-space (or the box's
-    slabs), evaluated on the grid axes and broadcast instead of on a list of candidate points.
+    slabs), evaluated on the grid axes and broadcast instead of on a list of candidate points,
+    and each face's pyramid (and the box) only over the index ranges that can hold it.
     """
     sx, sy, sz = _pyramid_slice(m, camera, faces)
     sub = unknown[sx, sy, sz][::step, ::step, ::step]
     if not sub.any():
-        return np.zeros((0, 3))
-    axes = [
-        m.origin[a] + (np.arange(sl.start, sl.stop, step) + 0.5) * m.voxel_size
-        for a, sl in enumerate((sx, sy, sz))
-    ]
-    X, Y, Z = axes[0][:, None, None], axes[1][None, :, None], axes[2][None, None, :]
+        return np.zeros((0, 3), dtype=np.int64)
+    index = [np.arange(sl.start, sl.stop, step) for sl in (sx, sy, sz)]
+    axes = [m.origin[a] + (index[a] + 0.5) * m.voxel_size for a in range(3)]
 
-    def half_space(n: NDArray[np.float64], offset: float) -> NDArray[np.bool_]:
-        return (n[0] * X + n[1] * Y + n[2] * Z + offset) >= 0
+    def window(lo: NDArray[np.int64], hi: NDArray[np.int64]) -> tuple[slice, slice, slice]:
+        """The sampled positions with map indices in [lo, hi)."""
+        return tuple(slice(*np.searchsorted(index[a], [lo[a], hi[a]])) for a in range(3))  # type: ignore[return-value]
 
+    def plane(n: NDArray[np.float64], w: tuple[slice, slice, slice]) -> NDArray[np.float64]:
+        X, Y, Z = axes[0][w[0], None, None], axes[1][None, w[1], None], axes[2][None, None, w[2]]
+        return n[0] * X + n[1] * Y + n[2] * Z
+
+    # Half-spaces n·x + offset >= 0 are tested as n·x >= -offset: the same verdict (a rounded
+    # difference has the exact difference's sign), one pass fewer over the grid.
     shadow = np.zeros_like(sub)
     for face in faces:
-        inside = ~half_space(face.normal, -float(face.normal @ face.centre))  # behind the face
+        w = window(*_pyramid_range(m, camera, [face]))
+        inside = plane(face.normal, w) < float(face.normal @ face.centre)  # behind the face
         c = face.corners
         for i in range(4):
             n = np.cross(c[i] - camera, c[(i + 1) % 4] - camera)
             if n @ (face.centre - camera) < 0:
                 n = -n
-            inside &= half_space(n, -float(n @ camera))
-        shadow |= inside
-    keep = sub & shadow & half_space(table.normal, table.d - min_height)
-    for box in boxes:
-        inside_box = np.ones_like(keep)
-        for a in range(3):
-            ax = box.axes[:, a]
-            inside_box &= (
-                np.abs(ax[0] * X + ax[1] * Y + ax[2] * Z - float(ax @ box.centre)) <= 0.5 * box.extent[a]
-            )
-        keep &= ~inside_box
+            inside &= plane(n, w) >= float(n @ camera)
+        shadow[w] |= inside
+    whole = (slice(None), slice(None), slice(None))
+    keep = sub & shadow
+    keep &= plane(table.normal, whole) >= -(table.d - min_height)
+    # The box's slabs, over the index range of its corners (one voxel wider, for rounding).
+    corners = m.world_to_index(box.corners())
+    w = window(corners.min(axis=0) - 1, corners.max(axis=0) + 2)
+    inside_box = np.ones_like(keep[w])
+    for a in range(3):
+        ax = box.axes[:, a]
+        inside_box &= np.abs(plane(ax, w) - float(ax @ box.centre)) <= 0.5 * box.extent[a]
+    keep[w] &= ~inside_box
     ijk = np.argwhere(keep)
-    return np.stack([axes[0][ijk[:, 0]], axes[1][ijk[:, 1]], axes[2][ijk[:, 2]]], axis=1)
+    return np.stack([index[0][ijk[:, 0]], index[1][ijk[:, 1]], index[2][ijk[:, 2]]], axis=1)
 
 
 def _union_outside(
-    m: TsdfMap, shadows: list[NDArray[np.float64]], boxes: list[OrientedBox], step: int
+    m: TsdfMap, voxels: list[NDArray[np.int64]], boxes: list[OrientedBox], step: int
 ) -> NDArray[np.float64]:
-    """The union (M, 3) of the parts' occluded voxel centres, one per ``step``-voxel cell, outside
-    every part's box (each part's shadow left only its own box out)."""
-    if len(shadows) == 1:
-        return shadows[0]
-    cells = np.zeros(tuple(-(-np.asarray(m.shape) // step)), dtype=bool)
-    for pts in shadows:
-        ijk = m.world_to_index(pts) // step
-        cells[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
-    pts = m.index_to_world(np.argwhere(cells) * step + (step - 1) / 2)
+    """The union (M, 3) [m] of the parts' occluded voxels (index lists), for one part its voxel
+    centres, for several one per ``step``-voxel cell (its centre), outside every part's box (each
+    part's list left only its own box out)."""
+    if len(voxels) == 1:
+        return m.index_to_world(voxels[0])
+    # Column by column: reductions over the length-3 axis of an (N, 3) array are slow.
+    cols = [np.concatenate([v[:, a] for v in voxels]) // step for a in range(3)]
+    if len(cols[0]) == 0:
+        return np.zeros((0, 3))
+    lo = np.array([c.min() for c in cols])
+    shape = tuple(int(c.max() - x + 1) for c, x in zip(cols, lo, strict=True))  # the cells' range only
+    grid = np.zeros(shape, dtype=bool)
+    grid.ravel()[((cols[0] - lo[0]) * shape[1] + cols[1] - lo[1]) * shape[2] + cols[2] - lo[2]] = True
+    cells = np.argwhere(grid)
+    pts = m.index_to_world((cells + lo) * step + (step - 1) / 2)
+    number = np.full(grid.shape, -1, dtype=np.intp)  # each marked cell's row in ``pts``
+    number[grid] = np.arange(len(pts))
     inside = np.zeros(len(pts), dtype=bool)
     for box in boxes:
-        inside |= box.contains(pts)
+        # Only the cells in the range of the box's corners (one cell wider) can be inside it.
+        corners = m.world_to_index(box.corners()) // step - lo
+        a, b = np.maximum(corners.min(axis=0) - 1, 0), corners.max(axis=0) + 2
+        near = number[a[0] : b[0], a[1] : b[1], a[2] : b[2]].ravel()
+        near = near[near >= 0]
+        inside[near] |= box.contains(pts[near])
     return pts[~inside]
+
+
+def _pyramid_range(
+    m: TsdfMap, camera: NDArray[np.float64], faces: list[Frontier]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Index range [lo, hi) of the map holding the shadow pyramids of ``faces`` (their hulls' bounding
+    box), not clipped to the map."""
+    diag = float(np.linalg.norm(m.bounds.extent))
+    corners = np.vstack([f.corners for f in faces])
+    far = [camera + (c - camera) * (1.0 + diag / max(np.linalg.norm(c - camera), 1e-6)) for c in corners]
+    pts = np.vstack([corners, far])
+    return m.world_to_index(pts.min(axis=0, keepdims=True))[0], m.world_to_index(
+        pts.max(axis=0, keepdims=True)
+    )[0] + 1
 
 
 def _pyramid_slice(
     m: TsdfMap, camera: NDArray[np.float64], faces: list[Frontier]
 ) -> tuple[slice, slice, slice]:
     """Index ranges of the map holding the shadow pyramids of ``faces`` (their hulls' bounding box)."""
-    diag = float(np.linalg.norm(m.bounds.extent))
-    corners = np.vstack([f.corners for f in faces])
-    far = [camera + (c - camera) * (1.0 + diag / max(np.linalg.norm(c - camera), 1e-6)) for c in corners]
-    pts = np.vstack([corners, far])
-    lo = np.maximum(m.world_to_index(pts.min(axis=0, keepdims=True))[0], 0)
-    hi = np.minimum(m.world_to_index(pts.max(axis=0, keepdims=True))[0] + 1, np.asarray(m.shape))
+    lo, hi = _pyramid_range(m, camera, faces)
+    lo = np.maximum(lo, 0)
+    hi = np.minimum(hi, np.asarray(m.shape))
     return tuple(slice(int(a), int(max(a, b))) for a, b in zip(lo, hi, strict=True))  # type: ignore[return-value]
 
 
@@ -381,7 +415,7 @@ def extract_regions(
     t = lap("split", t)
     for group in occluders:
         # One region per cluster, as in Alg. 1: the union of its parts' shadows when it was split.
-        members: list[tuple[Occluder, OrientedBox, Frontier, NDArray[np.float64]]] = []
+        members: list[tuple[Occluder, OrientedBox, Frontier, NDArray[np.int64]]] = []
         for occluder in group:
             box = occluder.box
             centroid = occluder.points.mean(axis=0)
@@ -389,20 +423,25 @@ def extract_regions(
                 dropped.append({"cluster_centroid": centroid.tolist(), "reason": "no box fits the cluster"})
                 continue
             face = _front_face(box, camera)
-            if occluder.split and occluder.support < options.min_face_support:
+            if not occluder.observed(options.min_face_support):
+                where = (
+                    f"only {100 * occluder.support:.0f} % of it on the part's points"
+                    if occluder.support < options.min_face_support
+                    else "its centre is not on the part's points"
+                )
                 dropped.append(
                     {
                         "cluster_centroid": centroid.tolist(),
                         "frontier_centre": face.centre.tolist(),
                         "reason": "a part of a split cluster whose face toward the camera is not an observed "
-                        f"surface (only {100 * occluder.support:.0f} % of it on the part's points)",
+                        f"surface ({where})",
                     }
                 )
                 continue
             boxes.append(box)
             frontiers.append(face)
             facing = _facing_faces(box, camera)
-            occ = _occluded_points(m, unknown, step, camera, facing, table, [box], options.min_region_height)
+            occ = _occluded_voxels(m, unknown, step, camera, facing, table, box, options.min_region_height)
             members.append((occluder, box, face, occ))
         if not members:
             continue

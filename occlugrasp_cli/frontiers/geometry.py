@@ -10,9 +10,32 @@ import open3d as o3d
 from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, QhullError
 
-__all__ = ["BOX_METHODS", "OrientedBox", "Plane", "fit_box", "fit_plane", "front_face"]
+__all__ = [
+    "BOX_METHODS",
+    "OrientedBox",
+    "Plane",
+    "fit_box",
+    "fit_plane",
+    "front_face",
+    "project",
+    "table_basis",
+    "upright_box",
+]
 
 BOX_METHODS = ("upright", "minimal", "pca")
+
+
+def project(points: NDArray[np.float64], vectors: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``points @ vectors`` for points (N, 3) and vectors (3,) or (3, K), without BLAS.
+
+    OpenBLAS runs these skinny products on all its threads; on a loaded machine the threads wait
+    for cores and a 1500×3 by 3×128 product took 20 ms instead of 1 ms. numpy's own einsum loop
+    (single-threaded; same sums as three broadcast terms) does not.
+    """
+    v = np.asarray(vectors, dtype=float)
+    if v.ndim == 1:
+        return points[:, 0] * v[0] + points[:, 1] * v[1] + points[:, 2] * v[2]
+    return np.einsum("nk,km->nm", points, np.ascontiguousarray(v))
 
 
 @dataclass(frozen=True)
@@ -25,7 +48,7 @@ class Plane:
 
     def height(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
         """Signed height [m] of points (N, 3) above the plane."""
-        return points @ self.normal + self.d
+        return project(points, self.normal) + self.d
 
     def to_dict(self) -> dict[str, Any]:
         return {"normal": self.normal.tolist(), "d": self.d, "inliers": self.inliers}
@@ -46,8 +69,13 @@ class OrientedBox:
         return self.centre + (signs * 0.5 * self.extent) @ self.axes.T
 
     def contains(self, points: NDArray[np.float64], margin: float = 0.0) -> NDArray[np.bool_]:
-        local = (points - self.centre) @ self.axes
-        return np.all(np.abs(local) <= 0.5 * self.extent + margin, axis=1)
+        """Whether points (N, 3) lie in the box grown by ``margin`` [m] on every side (N,)."""
+        d = np.asarray(points, dtype=float) - self.centre
+        half = 0.5 * self.extent + margin
+        inside = np.abs(project(d, self.axes[:, 0])) <= half[0]
+        for a in (1, 2):  # axis by axis: np.all over a length-3 axis is slow
+            inside &= np.abs(project(d, self.axes[:, a])) <= half[a]
+        return inside
 
     @property
     def volume(self) -> float:
@@ -121,10 +149,10 @@ def fit_plane(
     # Score hypotheses in blocks to bound memory: |n·p + d| < threshold.
     scores = np.zeros(len(normals), dtype=np.int64)
     for s in range(0, len(normals), 64):
-        dist = np.abs(points @ normals[s : s + 64].T + d[s : s + 64])
+        dist = np.abs(project(points, normals[s : s + 64].T) + d[s : s + 64])
         scores[s : s + 64] = np.count_nonzero(dist < threshold, axis=0)
     best = int(np.argmax(scores))
-    inl = points[np.abs(points @ normals[best] + d[best]) < threshold]
+    inl = points[np.abs(project(points, normals[best]) + d[best]) < threshold]
     if len(inl) < 3:
         return None
     centroid = inl.mean(axis=0)
@@ -137,16 +165,20 @@ def fit_plane(
         # The refit leaned onto points of a wall the band cut through: keep the hypothesis' normal.
         n = normals[best]
     dd = -float(n @ centroid)
-    count = int(np.count_nonzero(np.abs(points @ n + dd) < threshold))
+    count = int(np.count_nonzero(np.abs(project(points, n) + dd) < threshold))
     return Plane(n, dd, count)
 
 
-def _min_area_rectangle(xy: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
-    """(centre (2,), angle [rad], size (2,)) of the smallest rectangle around 2-D points (rotating calipers)."""
-    try:
-        hull = xy[ConvexHull(xy).vertices]
-    except (QhullError, ValueError):
-        hull = xy
+def _min_area_rectangle(
+    xy: NDArray[np.float64], hull: NDArray[np.float64] | None = None
+) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
+    """(centre (2,), angle [rad], size (2,)) of the smallest rectangle around 2-D points (rotating
+    calipers); ``hull`` their convex hull's vertices (H, 2) in order, when already known."""
+    if hull is None:
+        try:
+            hull = xy[ConvexHull(xy).vertices]
+        except (QhullError, ValueError):
+            hull = xy
     edges = np.diff(np.vstack([hull, hull[:1]]), axis=0)
     angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2))
     if len(angles) == 0:
@@ -155,13 +187,55 @@ def _min_area_rectangle(xy: NDArray[np.float64]) -> tuple[NDArray[np.float64], f
     c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
     u = c * hull[:, 0] + s * hull[:, 1]
     v = -s * hull[:, 0] + c * hull[:, 1]
-    lo = np.stack([u.min(axis=1), v.min(axis=1)], axis=1)
-    hi = np.stack([u.max(axis=1), v.max(axis=1)], axis=1)
-    k = int(np.argmin(np.prod(hi - lo, axis=1)))
-    t, lo, hi = float(angles[k]), lo[k], hi[k]
+    u_lo, u_hi, v_lo, v_hi = u.min(axis=1), u.max(axis=1), v.min(axis=1), v.max(axis=1)
+    k = int(np.argmin((u_hi - u_lo) * (v_hi - v_lo)))
+    t, lo, hi = float(angles[k]), np.array([u_lo[k], v_lo[k]]), np.array([u_hi[k], v_hi[k]])
     R = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])  # world → rectangle frame
     centre = ((lo + hi) / 2) @ R
     return centre, float(t), hi - lo
+
+
+def table_basis(table: Plane) -> NDArray[np.float64]:
+    """(3, 3) with two axes along the table and its normal as columns: the frame of upright boxes."""
+    n = table.normal
+    e1 = np.cross(n, [1.0, 0.0, 0.0])
+    if np.linalg.norm(e1) < 1e-6:
+        e1 = np.cross(n, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return np.stack([e1, np.cross(n, e1), n], axis=1)
+
+
+def upright_box(
+    xy: NDArray[np.float64],
+    h: NDArray[np.float64],
+    table: Plane,
+    hull: NDArray[np.float64] | None = None,
+    min_size: float = 0.005,
+    basis: NDArray[np.float64] | None = None,
+) -> OrientedBox:
+    """The upright box (see :func:`fit_box`) of points given by their footprint ``xy`` (N, 2) on the
+    first two axes of ``basis`` (:func:`table_basis`, computed when not given) and their heights
+    ``h`` (N,) above the table [m]; ``hull`` the footprint's convex hull vertices (H, 2) in order,
+    when already known."""
+    basis = table_basis(table) if basis is None else basis
+    e1, e2, n = basis[:, 0], basis[:, 1], basis[:, 2]
+    centre2, t, size2 = _min_area_rectangle(xy, hull)
+    top = float(np.max(h))
+    bottom = max(0.0, float(np.min(h)))
+    bottom = 0.0 if bottom < 0.05 else bottom  # standing on the table: reach down to it
+    a1 = np.cos(t) * e1 + np.sin(t) * e2
+    a2 = _cross(n, a1)
+    axes = np.stack([a1, a2, n], axis=1)
+    foot = centre2[0] * e1 + centre2[1] * e2
+    base = foot - (foot @ n + table.d) * n  # on the table plane
+    centre = base + n * (bottom + top) / 2
+    extent = np.maximum(np.array([size2[0], size2[1], top - bottom]), min_size)
+    return OrientedBox(centre, axes, extent, "upright")
+
+
+def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """a × b of two 3-vectors, as np.cross computes it, without its per-call overhead."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def fit_box(
@@ -177,26 +251,9 @@ def fit_box(
     if len(points) < 4:
         return None
     if method == "upright" and table is not None:
-        n = table.normal
-        e1 = np.cross(n, [1.0, 0.0, 0.0])
-        if np.linalg.norm(e1) < 1e-6:
-            e1 = np.cross(n, [0.0, 1.0, 0.0])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(n, e1)
-        xy = np.stack([points @ e1, points @ e2], axis=1)
-        centre2, t, size2 = _min_area_rectangle(xy)
-        h = table.height(points)
-        top = float(np.max(h))
-        bottom = max(0.0, float(np.min(h)))
-        bottom = 0.0 if bottom < 0.05 else bottom  # standing on the table: reach down to it
-        a1 = np.cos(t) * e1 + np.sin(t) * e2
-        a2 = np.cross(n, a1)
-        axes = np.stack([a1, a2, n], axis=1)
-        foot = centre2[0] * e1 + centre2[1] * e2
-        base = foot - (foot @ n + table.d) * n  # on the table plane
-        centre = base + n * (bottom + top) / 2
-        extent = np.maximum(np.array([size2[0], size2[1], top - bottom]), min_size)
-        return OrientedBox(centre, axes, extent, "upright")
+        basis = table_basis(table)
+        xy = np.stack([project(points, basis[:, 0]), project(points, basis[:, 1])], axis=1)
+        return upright_box(xy, table.height(points), table, min_size=min_size)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     try:
         obb = (

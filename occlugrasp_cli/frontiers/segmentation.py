@@ -23,12 +23,12 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from ..mapping import TsdfMap
-from .geometry import OrientedBox, Plane, fit_box, front_face
+from .geometry import OrientedBox, Plane, fit_box, front_face, project, table_basis, upright_box
 
 __all__ = ["Occluder", "SplitOptions", "face_support", "free_fraction", "split_cluster"]
 
@@ -62,13 +62,22 @@ class SplitOptions:
 class Occluder:
     """One occluder: its ``points`` (K, 3) [m], its ``box`` (None when none fits), the share of its
     box's inside observed free (``free``) and of its face toward the camera on its points
-    (``support``), and whether it is a part of a split cluster (``split``)."""
+    (``support``), whether it is a part of a split cluster (``split``), and whether that face's
+    centre has a point of it within the support distance (``centred``)."""
 
     points: NDArray[np.float64]
     box: OrientedBox | None
     free: float
     support: float
     split: bool
+    centred: bool = True
+
+    def observed(self, min_face_support: float) -> bool:
+        """Whether its face toward the camera is a seen surface: always for a whole cluster; for a
+        part, at least ``min_face_support`` of the face on its points, its centre among them (a
+        part that stays hollow — a board's edge and a few points of another board — can have
+        half its face on points and the centre, the frontier the planner gets, in mid-air)."""
+        return not self.split or (self.support >= min_face_support and self.centred)
 
 
 def free_fraction(
@@ -80,12 +89,23 @@ def free_fraction(
     axes = [np.arange(-h, h + 1e-9, step) + (h % step) / 2 if h > step else np.zeros(1) for h in half]
     if all(len(a) == 1 for a in axes):
         return 0.0
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    ijk = m.world_to_index(box.centre + grid @ box.axes.T)
-    ijk = ijk[m.in_map(ijk)]
-    if len(ijk) == 0:
+    # The lattice along the box's axes, one world coordinate at a time, broadcast (n0, n1, n2):
+    # no list of points, no reductions over a length-3 axis.
+    ax, origin, shape = box.axes, m.origin, free.shape
+    valid: NDArray[np.bool_] | None = None
+    flat: NDArray[np.int64] | None = None
+    for c in range(3):
+        offset = axes[0][:, None, None] * ax[c, 0] + axes[1][None, :, None] * ax[c, 1]
+        offset = offset + axes[2][None, None, :] * ax[c, 2]
+        i = np.floor((box.centre[c] + offset - origin[c]) / m.voxel_size).astype(np.int64)
+        ok = (i >= 0) & (i < shape[c])
+        valid = ok if valid is None else valid & ok
+        flat = i if flat is None else flat * shape[c] + i
+    assert valid is not None and flat is not None
+    n = int(np.count_nonzero(valid))
+    if n == 0:
         return 0.0
-    return float(np.mean(free[ijk[:, 0], ijk[:, 1], ijk[:, 2]]))
+    return float(np.count_nonzero(free.ravel()[flat[valid]]) / n)
 
 
 def face_support(
@@ -104,21 +124,31 @@ def face_support(
     return float(np.mean(near))
 
 
-def _components(subset: NDArray[np.intp], pairs: NDArray[np.intp], n_points: int) -> list[NDArray[np.intp]]:
-    """The connected pieces (point indices) of the points ``subset`` of a cloud of ``n_points``
-    whose neighbour pairs (P, 2) are ``pairs``, largest first."""
+def _components(
+    subset: NDArray[np.intp], pairs: NDArray[np.intp], n_points: int
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The connected pieces of the points ``subset`` (ascending indices) of a cloud of ``n_points``
+    whose neighbour pairs (P, 2) are ``pairs``: per point of ``subset`` its piece's rank (largest
+    first, ties in order of their lowest point), and the pieces' sizes in rank order."""
     if len(subset) == 0:
-        return []
-    inside = np.zeros(n_points, dtype=bool)
-    inside[subset] = True
-    e = pairs[inside[pairs[:, 0]] & inside[pairs[:, 1]]]
-    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_points, n_points))
+        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    # The graph of the subset alone, its nodes in point order, so that components are labelled in
+    # the order of their lowest point, as on the whole cloud's graph; built as CSR directly.
+    where = np.full(n_points, -1, dtype=np.intp)
+    where[subset] = np.arange(len(subset))
+    e = where[pairs]
+    e = e[(e[:, 0] >= 0) & (e[:, 1] >= 0)]
+    if len(e) > 1 and np.any(e[1:, 0] < e[:-1, 0]):
+        e = e[np.argsort(e[:, 0], kind="stable")]
+    indptr = np.zeros(len(subset) + 1, dtype=np.intp)
+    np.cumsum(np.bincount(e[:, 0], minlength=len(subset)), out=indptr[1:])
+    graph = csr_matrix((np.ones(len(e)), e[:, 1], indptr), shape=(len(subset), len(subset)))
     _, comp = connected_components(graph, directed=False)
-    comp = comp[subset]
-    order = np.argsort(comp, kind="stable")
-    cuts = np.flatnonzero(np.diff(comp[order])) + 1
-    pieces = np.split(subset[order], cuts)
-    return sorted(pieces, key=len, reverse=True)
+    sizes = np.bincount(comp)
+    order = np.argsort(-sizes, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[comp], sizes[order]
 
 
 def _normals(points: NDArray[np.float64], radius: float) -> NDArray[np.float64]:
@@ -143,18 +173,21 @@ def _plane_inliers(
     n, p = normals[seeds], points[seeds]
     # Scored on a subsample: the counts only rank the hypotheses.
     sub = rng.choice(len(points), size=min(score_points, len(points)), replace=False)
-    dist = np.abs(points[sub] @ n.T - np.einsum("sk,sk->s", p, n))  # (M, S)
-    ok = (dist < options.plane_threshold) & (np.abs(normals[sub] @ n.T) >= cos_tol)
-    best = int(np.argmax(ok.sum(axis=0)))
-    inl = (np.abs((points - p[best]) @ n[best]) < options.plane_threshold) & (
-        np.abs(normals @ n[best]) >= cos_tol
+    dist = project(points[sub], n.T)  # (M, S), then in place: |p·n - seed·n| < threshold
+    dist -= np.einsum("sk,sk->s", p, n)
+    ok = np.abs(dist, out=dist) < options.plane_threshold
+    along = project(normals[sub], n.T)
+    ok &= np.abs(along, out=along) >= cos_tol
+    best = int(np.argmax(np.count_nonzero(ok, axis=0)))
+    inl = (np.abs(project(points - p[best], n[best])) < options.plane_threshold) & (
+        np.abs(project(normals, n[best])) >= cos_tol
     )
     if inl.sum() >= 3:
         q = points[inl]
         centroid = q.mean(axis=0)
         normal = np.linalg.svd(q - centroid, full_matrices=False)[2][2]
-        inl = (np.abs((points - centroid) @ normal) < options.plane_threshold) & (
-            np.abs(normals @ normal) >= cos_tol
+        inl = (np.abs(project(points - centroid, normal)) < options.plane_threshold) & (
+            np.abs(project(normals, normal)) >= cos_tol
         )
     return inl
 
@@ -172,34 +205,29 @@ def _pieces(
         if len(rest) < options.min_plane_points:
             break
         on = rest[_plane_inliers(points[rest], normals[rest], options, rng)]
-        took = False
-        for comp in _components(on, pairs, len(points)):
-            if len(comp) < options.min_plane_points:
-                break  # largest first
-            labels[comp] = n
-            n += 1
-            took = True
-        if not took:
+        rank, sizes = _components(on, pairs, len(points))
+        big = int(np.count_nonzero(sizes >= options.min_plane_points))  # the first ones: largest first
+        if big == 0:
             break  # the best plane's inliers are scattered bits: no board or face left to peel
+        labels[on[rank < big]] = n + rank[rank < big]
+        n += big
         rest = np.flatnonzero(labels < 0)
-    for comp in _components(rest, pairs, len(points)):
-        labels[comp] = n
-        n += 1
+    rank, _ = _components(rest, pairs, len(points))
+    labels[rest] = n + rank
     return labels
 
 
-def _skeleton(points: NDArray[np.float64], basis: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The points (K, 3) that fix the upright box of points (N, 3): the vertices of their footprint's
-    convex hull on the table and their lowest and highest points. ``basis`` (3, 3) has two axes
-    along the table and its normal as columns."""
-    if len(points) <= 8:
-        return points
-    local = points @ basis
+def _skeleton(local: NDArray[np.float64]) -> NDArray[np.intp]:
+    """Which points fix the upright box of points given in :func:`.geometry.table_basis` coordinates
+    (N, 3): the vertices of their footprint's convex hull on the table and their lowest and highest
+    points (indices, ascending); all of them for a few points or a degenerate footprint."""
+    if len(local) <= 8:
+        return np.arange(len(local))
     try:
         hull = ConvexHull(local[:, :2]).vertices
     except (QhullError, ValueError):
-        return points
-    return points[np.unique(np.r_[hull, np.argmin(local[:, 2]), np.argmax(local[:, 2])])]
+        return np.arange(len(local))
+    return np.unique(np.r_[hull, np.argmin(local[:, 2]), np.argmax(local[:, 2])])
 
 
 def _absorb_small(labels: NDArray[np.intp], pairs: NDArray[np.intp], smallest: int) -> NDArray[np.intp]:
@@ -229,6 +257,10 @@ def _absorb_small(labels: NDArray[np.intp], pairs: NDArray[np.intp], smallest: i
     return labels.astype(np.intp)
 
 
+# A box, the share of its inside observed free, the share of its face toward the camera on points.
+_Verdict = tuple[OrientedBox | None, float, float]
+
+
 def split_cluster(
     points: NDArray[np.float64],
     m: TsdfMap,
@@ -247,57 +279,102 @@ def split_cluster(
     makes it better (the caller decides what to keep).
     """
     upright = box_method == "upright"
-    n = table.normal
-    e1 = np.cross(n, [1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.cross(n, [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    basis = np.stack([e1, np.cross(n, e1), n], axis=1)
 
-    def judge(pts: NDArray[np.float64], trees: list[cKDTree]) -> tuple[OrientedBox | None, float, float]:
-        box = fit_box(pts, box_method, table)
+    def rate(box: OrientedBox | None, trees: list[cKDTree], merge: bool) -> _Verdict:
         if box is None:
             return None, 1.0, 0.0
         hollow = free_fraction(m, free, box, options.free_margin, options.free_step)
-        if hollow > options.max_free_fraction and len(trees) > 1:
+        if hollow > options.max_free_fraction and merge:
             return box, hollow, 0.0  # a rejected merge: its support does not matter
         return box, hollow, face_support(front_face(box, camera)[2], trees, options.support_distance)
 
-    def solid(verdict: tuple[OrientedBox | None, float, float]) -> bool:
+    def solid(verdict: _Verdict) -> bool:
         box, f, s = verdict
         return box is not None and f <= options.max_free_fraction and s >= options.min_face_support
 
-    whole = judge(points, [cKDTree(points)])
+    tree = cKDTree(points)
+    whole = rate(fit_box(points, box_method, table), [tree], merge=False)
     if solid(whole):
         return [Occluder(points, *whole, split=False)]
-    pairs = cKDTree(points).query_pairs(options.tolerance, output_type="ndarray")
+    pairs = tree.query_pairs(options.tolerance, output_type="ndarray")
+    pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]  # by first point: graphs are built as CSR
     labels = _absorb_small(_pieces(points, pairs, options, rng), pairs, options.min_plane_points)
     idx = {k: np.flatnonzero(labels == k) for k in range(int(labels.max(initial=-1)) + 1)}
-    trees = {k: cKDTree(points[v]) for k, v in idx.items()}
-    shape = {k: _skeleton(points[v], basis) if upright else points[v] for k, v in idx.items()}
-    verdict = {k: judge(shape[k], [trees[k]]) for k in idx}
+    # A part's points are looked up through the trees of the pieces it merged (the same points).
+    trees = {k: [cKDTree(points[v])] for k, v in idx.items()}
+    if upright:
+        # Boxes from the parts' skeletons (point indices) in table coordinates, projected once.
+        basis = table_basis(table)
+        local = project(points, basis)
+        skeleton = {k: v[_skeleton(local[v])] for k, v in idx.items()}
+
+        def box_of(u: NDArray[np.intp]) -> OrientedBox | None:
+            """The upright box of the points ``u`` (indices) — of a skeleton, or two joined."""
+            lu = local[u]
+            hull: NDArray[np.float64] | None = None
+            sk = np.arange(len(u))
+            if len(u) > 8:
+                try:
+                    vertices = ConvexHull(lu[:, :2]).vertices
+                except (QhullError, ValueError):
+                    pass
+                else:
+                    # The skeleton's footprint hull is this one: give it, not computed again.
+                    hull = lu[vertices, :2]
+                    sk = np.unique(np.r_[vertices, np.argmin(lu[:, 2]), np.argmax(lu[:, 2])])
+            if len(sk) < 4:
+                return None
+            return upright_box(lu[sk, :2], lu[sk, 2] + table.d, table, hull=hull, basis=basis)
+
+    def own(k: int) -> _Verdict:
+        """The verdict of piece ``k`` as it was cut (needed only if it merges with nothing)."""
+        if not upright:
+            return rate(fit_box(points[idx[k]], box_method, table), trees[k], merge=False)
+        lk = local[skeleton[k]]  # the box of the skeleton's points, as fit_box gives it
+        box = None if len(lk) < 4 else upright_box(lk[:, :2], lk[:, 2] + table.d, table, basis=basis)
+        return rate(box, trees[k], merge=False)
+
+    verdict: dict[int, _Verdict] = {}  # of the parts that merged
     # Adjacent pieces: some pair of their points within the tolerance.
     a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
-    lo, hi = np.minimum(a, b)[a != b], np.maximum(a, b)[a != b]
-    adjacent = {(int(x), int(y)) for x, y in np.unique(np.stack([lo, hi], axis=1), axis=0)}
-    merged: dict[tuple[int, int], tuple[OrientedBox | None, float, float]] = {}
+    cross = a != b
+    lo, hi = np.minimum(a, b)[cross], np.maximum(a, b)[cross]
+    span = int(labels.max(initial=-1)) + 1
+    keys = np.unique(lo.astype(np.int64) * span + hi)  # the (lo, hi) pairs in lexicographic order
+    adjacent = {(int(x), int(y)) for x, y in zip(keys // span, keys % span, strict=True)}
+    merged: dict[tuple[int, int], _Verdict] = {}
     while True:
         for i, j in adjacent - merged.keys():
-            both = np.concatenate([shape[i], shape[j]])
-            merged[i, j] = judge(_skeleton(both, basis) if upright else both, [trees[i], trees[j]])
+            if upright:
+                box = box_of(np.concatenate([skeleton[i], skeleton[j]]))
+            else:
+                box = fit_box(points[np.concatenate([idx[i], idx[j]])], box_method, table)
+            merged[i, j] = rate(box, trees[i] + trees[j], merge=True)
         good = [p for p in adjacent if solid(merged[p])]
         if not good:
             break
         i, j = min(good, key=lambda p: (merged[p][1], -merged[p][2]))
         idx[i] = np.concatenate([idx[i], idx.pop(j)])
-        shape[i] = _skeleton(points[idx[i]], basis) if upright else points[idx[i]]
-        trees[i] = cKDTree(points[idx[i]])
+        if upright:
+            skeleton[i] = idx[i][_skeleton(local[idx[i]])]
+            del skeleton[j]
+        trees[i] = trees[i] + trees.pop(j)
         verdict[i] = merged[i, j]
-        del trees[j], shape[j], verdict[j]
+        verdict.pop(j, None)
         adjacent = {
             (min(i if x == j else x, i if y == j else y), max(i if x == j else x, i if y == j else y))
             for x, y in adjacent
         }
         adjacent = {p for p in adjacent if p[0] != p[1]}
         merged = {p: v for p, v in merged.items() if i not in p and j not in p}
-    return [
-        Occluder(points[v], *verdict[k], split=True) for k, v in idx.items() if len(v) >= options.min_points
-    ]
+    out = []
+    for k, v in idx.items():
+        if len(v) < options.min_points:
+            continue
+        box, hollow, support = verdict[k] if k in verdict else own(k)
+        centred = box is not None and any(
+            np.isfinite(t.query(front_face(box, camera)[0], distance_upper_bound=options.support_distance)[0])
+            for t in trees[k]
+        )
+        out.append(Occluder(points[v], box, hollow, support, split=True, centred=centred))
+    return out

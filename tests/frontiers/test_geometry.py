@@ -1,0 +1,75 @@
+"""The fast geometry helpers of Alg. 1 against plain reference computations on random data."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from occlugrasp_cli.frontiers.extract import _voxel_filter
+from occlugrasp_cli.frontiers.geometry import OrientedBox, Plane, fit_box, project, table_basis, upright_box
+
+
+def random_box(rng: np.random.Generator) -> OrientedBox:
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    if np.linalg.det(q) < 0:
+        q[:, 2] = -q[:, 2]
+    return OrientedBox(rng.uniform(-0.2, 0.2, 3), q, rng.uniform(0.05, 0.4, 3), "pca")
+
+
+def test_project_is_the_matrix_product() -> None:
+    rng = np.random.default_rng(1)
+    p = rng.normal(size=(500, 3))
+    v, m = rng.normal(size=3), rng.normal(size=(3, 7))
+    np.testing.assert_allclose(project(p, v), p @ v, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(project(p, m), p @ m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(project(p, m[:, :1].T[0]), p @ m[:, 0], rtol=0, atol=1e-12)
+    assert project(p, m).shape == (500, 7)
+
+
+def test_voxel_filter_is_the_per_cell_mean_in_row_order() -> None:
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-0.3, 0.5, size=(4000, 3))
+    pts[:500] = pts[500:1000] + rng.normal(scale=1e-3, size=(500, 3))  # shared cells
+    keys = np.floor(pts / 0.05).astype(np.int64)
+    cells, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    ref = np.array([pts[inv == k].mean(axis=0) for k in range(len(cells))])
+    out = _voxel_filter(pts, 0.05)
+    assert out.shape == ref.shape
+    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-12)
+    assert _voxel_filter(np.zeros((0, 3)), 0.05).shape == (0, 3)
+
+
+def test_contains_matches_the_box_frame_test() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        box = random_box(rng)
+        pts = box.centre + rng.uniform(-0.3, 0.3, size=(2000, 3))
+        local = (pts - box.centre) @ box.axes
+        for margin in (0.0, 0.02):
+            ref = np.all(np.abs(local) <= 0.5 * box.extent + margin, axis=1)
+            assert 0 < ref.sum() < len(pts)
+            np.testing.assert_array_equal(box.contains(pts, margin), ref)
+
+
+def test_upright_box_from_a_known_hull_is_the_fitted_box() -> None:
+    rng = np.random.default_rng(4)
+    table = Plane(np.array([0.02, -0.01, 1.0]) / np.linalg.norm([0.02, -0.01, 1.0]), 0.01, 0)
+    basis = table_basis(table)
+    np.testing.assert_allclose(basis.T @ basis, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(basis[:, 2], table.normal)
+    for _ in range(5):
+        pts = rng.normal(scale=[0.1, 0.05, 0.0], size=(300, 3)) + np.array([0.6, 0.0, 0.0])
+        pts[:, 2] = rng.uniform(0.03, 0.3, len(pts))  # above the table: the box reaches down to it
+        ref = fit_box(pts, "upright", table)
+        xy = np.stack([project(pts, basis[:, 0]), project(pts, basis[:, 1])], axis=1)
+        hull = xy[ConvexHull(xy).vertices]
+        for box in (
+            upright_box(xy, table.height(pts), table),
+            upright_box(xy, table.height(pts), table, hull=np.roll(hull, 3, axis=0), basis=basis),
+        ):
+            assert ref is not None
+            np.testing.assert_allclose(box.centre, ref.centre, atol=1e-12)
+            np.testing.assert_allclose(box.axes, ref.axes, atol=1e-12)
+            np.testing.assert_allclose(box.extent, ref.extent, atol=1e-12)
+            assert np.all(box.contains(pts, 1e-9))
