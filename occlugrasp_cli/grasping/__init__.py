@@ -17,8 +17,17 @@ from .collision import (
 )
 from .grasp import GraspOptions, GraspPlan, approach_ik, find_and_plan_grasp, plan_grasp, table_plane
 from .handles import Handle, HandleDetection, HandleError, HandleOptions, Shell, detect_handles
-from .paths import GRASP_SPEED, PLANNERS, PathOptions, PathResult, plan_path, straight_path, time_path
-from .poses import GRIPPERS, GraspError, GraspPose, Gripper, between_fingers, grasp_candidates, gripper_for
+from .paths import PLANNERS, PathOptions, PathResult, plan_path, straight_path, time_path
+from .poses import (
+    GRASP_SPEED,
+    GRIPPERS,
+    GraspError,
+    GraspPose,
+    Gripper,
+    between_fingers,
+    grasp_candidates,
+    gripper_for,
+)
 from .score import HandleScore, free_space_lookup, handle_score
 
 __all__ = [

@@ -125,6 +125,21 @@ class Obstacles:
         out[inside] = self.grid[i[:, 0], i[:, 1], i[:, 2]]
         return out
 
+    def carved(self, free_spheres: Iterable[tuple[ArrayLike, float]]) -> Obstacles:
+        """The same obstacles with the map cells in ``free_spheres`` ((centre (3,), radius) [m]) cleared."""
+        if self.grid is None:
+            return self
+        grid = self.grid.copy()
+        n = _carve_spheres(grid, self.grid_origin, self.cell, free_spheres)
+        grid.setflags(write=False)
+        tree = _octree(grid, self.grid_origin, self.cell)
+        parts = tuple(p for p in self.parts if p.name != "the map")
+        counts = {**self.counts, "carved_spheres": self.counts.get("carved_spheres", 0) + n}
+        counts["occupied"] = int(np.count_nonzero(grid))
+        return Obstacles(
+            ((tree,) if tree else ()) + parts, self.cell, grid, self.grid_origin, counts, self.seconds
+        )
+
     def cell_centres(self) -> NDArray[np.float64]:
         """(M, 3) centres of the occupied map cells [m] (empty without a map)."""
         if self.grid is None:
@@ -277,6 +292,32 @@ def _table_part(table: Plane, lo: NDArray[np.float64], hi: NDArray[np.float64], 
     return Obstacle("the table", coal.Box(side, side, thickness), T)
 
 
+def _carve_spheres(
+    grid: NDArray[np.bool_], k_lo: NDArray[np.int64], cell: float, spheres: Iterable[tuple[ArrayLike, float]]
+) -> int:
+    """Clear the cells whose centre lies in one of the (centre (3,) [m], radius [m]) spheres; how many."""
+    carved = 0
+    for centre, radius in spheres:
+        c = np.asarray(centre, dtype=float)
+        r = float(radius)
+        if c.shape != (3,) or not np.all(np.isfinite(c)) or not (math.isfinite(r) and r >= 0):
+            raise GraspError(
+                f"a free sphere needs a centre (3,) [m] and a radius ≥ 0 [m], got {centre}, {radius}"
+            )
+        a = np.clip(np.floor((c - r) / cell).astype(np.int64) - k_lo, 0, grid.shape)
+        b = np.clip(np.floor((c + r) / cell).astype(np.int64) - k_lo + 1, 0, grid.shape)
+        if np.any(b <= a):
+            continue
+        block = grid[a[0] : b[0], a[1] : b[1], a[2] : b[2]]
+        idx = np.indices(block.shape).reshape(3, -1).T
+        centres = (idx + a + k_lo + 0.5) * cell
+        inside = np.sum((centres - c) ** 2, axis=1) <= r * r
+        hit = idx[inside & block[idx[:, 0], idx[:, 1], idx[:, 2]]]
+        block[hit[:, 0], hit[:, 1], hit[:, 2]] = False
+        carved += len(hit)
+    return carved
+
+
 def _octree(grid: NDArray[np.bool_], k_lo: NDArray[np.int64], cell: float) -> Obstacle | None:
     if not grid.any():
         return None
@@ -333,27 +374,33 @@ class CameraViews:
         are not hidden: nothing was seen in front of them."""
         import open3d as o3d
 
-        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        p = np.asarray(points, dtype=np.float32).reshape(-1, 3)
         hidden = np.zeros(len(p), dtype=bool)
         intr = self.intrinsics
-        for T in np.asarray(self.T_world_camera, dtype=float).reshape(-1, 4, 4):
-            rest = np.flatnonzero(~hidden)
-            if not len(rest):
-                break
-            c = (p[rest] - T[:3, 3]) @ T[:3, :3]  # camera-frame coordinates
+        for T in np.asarray(self.T_world_camera, dtype=np.float32).reshape(-1, 4, 4):
+            # Camera-frame coordinates of every point (float32: the cells number up to a million).
+            # (p - t) @ R written out: a BLAS product this skinny pays for its thread pool.
+            d = p - T[:3, 3]
+            c = d[:, :1] * T[0, :3] + d[:, 1:2] * T[1, :3] + d[:, 2:3] * T[2, :3]
             z = c[:, 2]
-            ok = z > self.near
-            zs = np.where(ok, z, 1.0)
-            u = intr.fx * c[:, 0] / zs + intr.cx
-            v = intr.fy * c[:, 1] / zs + intr.cy
-            ok &= (u >= -0.5) & (u <= intr.width - 0.5) & (v >= -0.5) & (v <= intr.height - 0.5)
-            idx = rest[ok]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = c[:, 0] / z * intr.fx + intr.cx
+                v = c[:, 1] / z * intr.fy + intr.cy
+            ok = (
+                (z > self.near)
+                & (u >= -0.5)
+                & (u <= intr.width - 0.5)
+                & (v >= -0.5)
+                & (v <= intr.height - 0.5)
+            )
+            ok &= ~hidden
+            idx = np.flatnonzero(ok)
             if not len(idx):
                 continue
             d = p[idx] - T[:3, 3]
             dist = np.linalg.norm(d, axis=1)
-            rays = np.hstack([np.broadcast_to(T[:3, 3], d.shape), d / dist[:, None]]).astype(np.float32)
-            t_hit = self._scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+            rays = np.hstack([np.broadcast_to(T[:3, 3], d.shape), d / dist[:, None]])
+            t_hit = self._scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays)))["t_hit"].numpy()
             hidden[idx[t_hit < dist - margin]] = True
         return hidden
 
@@ -420,25 +467,7 @@ def map_obstacles(
         grid, k_lo = _coarsen(fine, origin, voxel, cell)
     counts = {"fine_occupied": fine_count, "cells": int(np.count_nonzero(grid))}
 
-    carved = 0
-    for centre, radius in free_spheres:
-        c = np.asarray(centre, dtype=float)
-        r = float(radius)
-        if c.shape != (3,) or not np.all(np.isfinite(c)) or not (math.isfinite(r) and r >= 0):
-            raise GraspError(
-                f"a free sphere needs a centre (3,) [m] and a radius ≥ 0 [m], got {centre}, {radius}"
-            )
-        a = np.clip(np.floor((c - r) / cell).astype(np.int64) - k_lo, 0, grid.shape)
-        b = np.clip(np.floor((c + r) / cell).astype(np.int64) - k_lo + 1, 0, grid.shape)
-        if np.any(b <= a):
-            continue
-        block = grid[a[0] : b[0], a[1] : b[1], a[2] : b[2]]
-        idx = np.indices(block.shape).reshape(3, -1).T
-        centres = (idx + a + k_lo + 0.5) * cell
-        inside = np.sum((centres - c) ** 2, axis=1) <= r * r
-        hit = idx[inside & block[idx[:, 0], idx[:, 1], idx[:, 2]]]
-        block[hit[:, 0], hit[:, 1], hit[:, 2]] = False
-        carved += len(hit)
+    carved = _carve_spheres(grid, k_lo, cell, free_spheres)
     counts["carved_spheres"] = carved
 
     carved_robot = 0

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -396,9 +396,7 @@ def plan_grasp(
             if not transit.is_free(q_start):
                 attempts.append(f"the start configuration is in collision ({transit.first_contact(q_start)})")
                 break
-        near = map_obstacles(
-            tsdf_map, cell=cell, free_spheres=_handle_neighbourhood(h, options.handle_margin), **kw
-        )
+        near = obstacles.carved(_handle_neighbourhood(h, options.handle_margin))
         approach = CollisionChecker(robot, geometry, near, padding=options.padding)
         # Poses where the hand itself would be in the map are dropped before any IK.
         clear = [g for g in candidates[hid] if _hand_clear(near, gripper, g)]
@@ -525,7 +523,9 @@ def _plan_handle(
             if why is not None:
                 reasons.append(why)
                 continue
-            result = plan_path(transit, q_start, reach.approach[0], options.path, rng)
+            left = options.time_budget - (time.perf_counter() - t0)
+            path_options = replace(options.path, time_budget=max(0.05, min(options.path.time_budget, left)))
+            result = plan_path(transit, q_start, reach.approach[0], path_options, rng)
             if result.found:
                 return result.path, reach, result.status
             reasons.append(result.status)

@@ -25,11 +25,10 @@ from ompl import util as ou
 
 from ..robot import RobotModel
 from .collision import CollisionChecker, _steps
-from .poses import GraspError
+from .poses import GRASP_SPEED, GraspError
 
 __all__ = ["GRASP_SPEED", "PLANNERS", "PathOptions", "PathResult", "plan_path", "straight_path", "time_path"]
 
-GRASP_SPEED = 0.08  # [m/s] the paper's grasp speed
 
 # Non-optimizing planners: they return the first path found (optimizing ones would use the whole budget).
 PLANNERS: dict[str, type] = {

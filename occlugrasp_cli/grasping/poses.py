@@ -19,7 +19,10 @@ from ..errors import OcclugraspError
 
 ArrayLike3 = NDArray[np.float64] | tuple[float, float, float] | list[float]
 
+GRASP_SPEED = 0.08  # [m/s] the paper's grasp speed
+
 __all__ = [
+    "GRASP_SPEED",
     "GRIPPERS",
     "GraspError",
     "GraspPose",
@@ -54,7 +57,7 @@ class Gripper:
     pad_half_width: float = 0.01
     pad_half_depth: float = 0.012
     pregrasp_distance: float = 0.10
-    speed: float = 0.08
+    speed: float = GRASP_SPEED
     # Boxes (lo, hi) [m] inside the open hand's palm and fingers, in the tool frame: a cheap first
     # test of a grasp pose against the map before IK (slightly inside the real shapes).
     body: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
