@@ -1,7 +1,10 @@
 """Benchmark of grasp handle detection (``occlugrasp_cli.grasping.handles``): speed, precision, recall.
 
 Run: ``.venv/bin/python bench/bench_handles.py [--quick] [--seeds N] [--repeats 5] [--voxel 0.005]
-[--reveal-cache DIR] [--skip speed|accuracy|reveal]``
+[--reveal-cache DIR] [--reveal-seen side|all] [--no-free-space] [--skip speed|accuracy|reveal]``
+
+Every section detects with ``is_free = free_space_lookup(map)`` of the fused map (the free space
+behind a handle, ``detect_handles`` step 6) unless ``--no-free-space``.
 
 Sections (times are medians, the machine is shared and noisy):
 
@@ -21,15 +24,18 @@ Sections (times are medians, the machine is shared and noisy):
    positives. Targets: precision ≥ 0.9, recall ≥ 0.9, and at least 20 seen handles.
 3. **Precision and recall on the robot's own views** (issue 7's measure): ``occlugrasp sim record
    --motion reveal`` sessions of each built-in scene and seed 0..N-1 (``bench/sessions.py``,
-   cached in ``--reveal-cache``, default ``/tmp/bench-reveal`` when it exists, else a new temp
-   folder where they are recorded), fused the way the ``grasp`` stage does
-   (``fuse_session(open_session(path))`` at the default options, so a voxel of ~4.5–6 mm over the
-   whole observed workspace) and detected on ``surface_cloud()`` points + normals. A true handle
-   (``truth.json``) is *seen* with ≥ ``--reveal-pixels`` (400) pixels in some frame
-   (``seen_handles``, which counts every pixel of the handle part, its end caps included); the
+   cached in ``--reveal-cache``, else recorded into a new temp folder; a cache is reused as long
+   as the occlugrasp version matches, so don't reuse one made before a change of the views),
+   fused the way the ``grasp`` stage does (``fuse_session(open_session(path))`` at the default
+   options, so a voxel of ~4.5–6 mm over the whole observed workspace) and detected on
+   ``surface_cloud()`` points + normals. A true handle (``truth.json``) is *seen* with ≥
+   ``--reveal-pixels`` (400) in ``seen_handles(path)``: pixels of its side (not its caps) in a
+   frame that shows ≥ 5 cm of the side, each 5 mm slice over ≥ 90° of arc (the docstring there
+   says why); ``--reveal-seen all`` counts every pixel of the part instead, caps included. The
    matching and the columns are those of section 2. For each miss the table says how much of the
-   handle's *side* any one frame saw and what became of its shells; for each false positive, what
-   it sits on. Targets: precision ≥ 0.9, recall ≥ 0.9, ≥ 20 seen handles.
+   handle any one frame saw and what became of its shells; for each false positive, what it sits
+   on; and it lists the handles only the other seen rule counts. Targets: precision ≥ 0.9,
+   recall ≥ 0.9, ≥ 20 seen handles.
 
 ``--seeds N`` sets the trials per scene of sections 2 and 3 (defaults 4 and 6, ``--quick`` 2 and 2).
 
@@ -50,11 +56,12 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from sessions import SCENES, reveal_sessions, seen_handles
+from sessions import handle_sightings, reveal_sessions, seen_handles
 from tables import fmt, med, table
 
 import occlugrasp_cli  # first: preloads libusb for open3d
 from occlugrasp_cli.grasping.handles import HandleDetection, HandleOptions, detect_handles
+from occlugrasp_cli.grasping.score import free_space_lookup
 from occlugrasp_cli.mapping import fuse_session
 from occlugrasp_cli.mapping.tsdf import Bounds, TsdfMap
 from occlugrasp_cli.session import open_session
@@ -70,7 +77,6 @@ MIN_SEEN = 20
 MATCH_DIST = 0.02  # [m] centre to the true axis segment
 MATCH_ANGLE = math.radians(15.0)
 MATCH_RADIUS = 0.005  # [m]
-REVEAL_CACHE = Path("/tmp/bench-reveal")
 
 
 @dataclass(frozen=True)
@@ -154,13 +160,14 @@ def object_bounds(scene: Scene, margin: float = 0.2) -> Bounds:
 
 def fuse_views(
     world: SimWorld, poses: list[NDArray[np.float64]], bounds: Bounds, voxel: float, rng: np.random.Generator
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], TsdfMap]:
+    """The views rendered with noise and fused: surface points (N, 3) [m], normals (N, 3), the map."""
     m = TsdfMap(bounds, voxel, max_bytes=2 << 30)
     intr = world.scene.camera.intrinsics
     for T in poses:
         m.integrate_depth(world.renderer.render(T, rng), intr, T)
     cloud = m.surface_cloud()
-    return np.asarray(cloud.points), np.asarray(cloud.normals)
+    return np.asarray(cloud.points), np.asarray(cloud.normals), m
 
 
 # -- 1. speed ------------------------------------------------------------------------------------------
@@ -175,18 +182,19 @@ def bench_speed(args: argparse.Namespace, targets: list[tuple[str, str, str, boo
             poses += views_of(world, c, 3)[0]
     b = object_bounds(scene, margin=0.25)
     t = time.perf_counter()
-    P, N = fuse_views(world, poses, b, args.speed_voxel, np.random.default_rng(1))
+    P, N, m = fuse_views(world, poses, b, args.speed_voxel, np.random.default_rng(1))
+    free = free_space_lookup(m) if args.free_space else None
     t_fuse = time.perf_counter() - t
     print(
         f"\nspeed cloud: kitchen seed 0, {len(poses)} views fused at {args.speed_voxel * 1000:g} mm over "
         f"{np.round(b.extent, 2).tolist()} m in {t_fuse:.1f} s: {len(P):,} surface points"
     )
-    detect_handles(P, N, rng=np.random.default_rng(0))  # warm-up
+    detect_handles(P, N, rng=np.random.default_rng(0), is_free=free)  # warm-up
     runs: list[HandleDetection] = []
     walls = []
     for k in range(args.repeats):
         t = time.perf_counter()
-        runs.append(detect_handles(P, N, rng=np.random.default_rng(k)))
+        runs.append(detect_handles(P, N, rng=np.random.default_rng(k), is_free=free))
         walls.append(time.perf_counter() - t)
     steps = list(runs[0].seconds)
     rows = [[s, med([r.seconds[s] for r in runs]) * 1000] for s in steps]
@@ -233,11 +241,12 @@ def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, 
                 poses += views
                 if pixels >= args.min_pixels:
                     seen.append(c)
-            P, N = fuse_views(
+            P, N, m = fuse_views(
                 world, poses, object_bounds(scene), args.voxel, np.random.default_rng(1000 + seed)
             )
             t = time.perf_counter()
-            det = detect_handles(P, N, options, rng=np.random.default_rng(seed))
+            free = free_space_lookup(m) if args.free_space else None
+            det = detect_handles(P, N, options, rng=np.random.default_rng(seed), is_free=free)
             times.append(time.perf_counter() - t)
             matched_truth: set[str] = set()
             det_match = det_other = 0
@@ -377,31 +386,6 @@ def nearest_part(truth: dict, point: NDArray[np.float64]) -> str:
     return f"{best[1]} ({best[0] * 1000:+.0f} mm from its surface)"
 
 
-def side_views(path: Path, truth: dict) -> dict[str, tuple[int, float]]:
-    """Per true handle: the most pixels of its side (end caps excluded) any frame sees, and the
-    height [m] of side that frame sees (noise-free casts at the frames' joints, in range)."""
-    world = SimWorld(load_scene(truth["scene"]).perturbed(np.random.default_rng(truth["seed"])))
-    intr = world.scene.camera.intrinsics
-    lo, hi = world.renderer.noise.min_range, world.renderer.noise.max_range
-    handles = [(h, world.parts.index((h["object"], h["part"]))) for h in truth["handles"]]
-    best = {h["object"]: (0, 0.0) for h, _ in handles}
-    for frame in open_session(path).frames():
-        T = world.T_world_camera(frame.joints)
-        hits = world.renderer.cast(T)
-        for h, mesh in handles:
-            m = (hits.geometry == mesh) & (hits.depth >= lo) & (hits.depth <= hi)
-            if not m.any():
-                continue
-            v, u = np.nonzero(m)
-            z = hits.depth[m].astype(float)
-            X = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], axis=1)
-            t = (X @ T[:3, :3].T + T[:3, 3] - np.asarray(h["centre"])) @ np.asarray(h["axis"])
-            side = np.abs(t) < h["length"] / 2 - 0.003
-            if side.sum() > best[h["object"]][0]:
-                best[h["object"]] = (int(side.sum()), float(np.ptp(t[side])))
-    return best
-
-
 def miss_reason(c: Cylinder, det: HandleDetection, options: HandleOptions) -> str:
     """What became of a missed handle's shells."""
     near = [h for h in det.handles if c.matches(h.centre, h.axis, c.radius)]
@@ -421,16 +405,16 @@ def miss_reason(c: Cylinder, det: HandleDetection, options: HandleOptions) -> st
 
 
 def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bool | None]]) -> None:
-    cache = args.reveal_cache
-    if cache is None:
-        cache = REVEAL_CACHE if REVEAL_CACHE.is_dir() else Path(tempfile.mkdtemp(prefix="bench-reveal-"))
+    cache = args.reveal_cache or Path(tempfile.mkdtemp(prefix="bench-reveal-"))
     print(f"\nreveal sessions in {cache}:")
-    paths = reveal_sessions(cache, SCENES, range(args.reveal_seeds))
+    paths = reveal_sessions(cache, tuple(BUILTIN_SCENES), range(args.reveal_seeds))
+    side_only = args.reveal_seen == "side"
     options = HandleOptions()
     rows = []
     n_det = n_match = n_other = n_seen = n_found = 0
     misses: list[str] = []
     false_pos: list[str] = []
+    not_seen: list[str] = []  # handles the other rule counts as seen, this one doesn't
     times = []
     for path in paths:
         truth = json.loads((path / "truth.json").read_text())
@@ -438,11 +422,12 @@ def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bo
         cloud = fused.map.surface_cloud()
         P, N = np.asarray(cloud.points), np.asarray(cloud.normals)
         t = time.perf_counter()
-        det = detect_handles(P, N, options, rng=np.random.default_rng(truth["seed"]))
+        free = free_space_lookup(fused.map) if args.free_space else None
+        det = detect_handles(P, N, options, rng=np.random.default_rng(truth["seed"]), is_free=free)
         times.append(time.perf_counter() - t)
         cyl = truth_cylinders(truth)
         true_handles = [c for c in cyl if c.handle]
-        pixels = seen_handles(path)
+        pixels = seen_handles(path, side_only=side_only)
         seen = [c for c in true_handles if pixels.get(c.object, 0) >= args.reveal_pixels]
         matched_truth: set[str] = set()
         det_match = det_other = 0
@@ -463,15 +448,23 @@ def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bo
                 false_pos.append(f"{where}: on {nearest_part(truth, h.centre)}")
         found_seen = [c for c in seen if c.label in matched_truth]
         missed = [c for c in seen if c.label not in matched_truth]
-        if missed:
-            sides = side_views(path, truth)
-            for c in missed:
-                px, height = sides[c.object]
-                misses.append(
-                    f"{path.name} {c.label} (r {c.radius * 1000:.0f} mm, {c.length * 100:.0f} cm; seen "
-                    f"{pixels[c.object]} px, of its side at most {px} px and {height * 100:.1f} cm in a frame): "
-                    + miss_reason(c, det, options)
+        other_rule = seen_handles(path, side_only=not side_only)
+        unseen = [
+            c for c in true_handles if c not in seen and other_rule.get(c.object, 0) >= args.reveal_pixels
+        ]
+        if missed or unseen:
+            sights = handle_sightings(path)
+            for c in missed + unseen:
+                s = sights[c.object]
+                line = (
+                    f"{path.name} {c.label} (r {c.radius * 1000:.0f} mm, {c.length * 100:.0f} cm; at most "
+                    f"{s.pixels} px of the part, {s.side_pixels} px of its side and {s.side_length * 100:.1f} "
+                    f"cm of side in a frame): "
                 )
+                if c in missed:
+                    misses.append(line + miss_reason(c, det, options))
+                else:
+                    not_seen.append(line + ("detected" if c.label in matched_truth else "not detected"))
         n_det += len(det.handles)
         n_match += det_match
         n_other += det_other
@@ -500,6 +493,11 @@ def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bo
     rows.append(
         ["total", "", "", "", "", "", n_seen, n_found, n_det, n_match, n_other, n_fp, med(times) * 1000]
     )
+    rule = (
+        f"≥ {args.reveal_pixels} side pixels in a frame that shows ≥ 5 cm of the side (5 mm slices over ≥ 90°)"
+        if side_only
+        else f"≥ {args.reveal_pixels} pixels of the handle part, caps included, in some frame"
+    )
     table(
         f"3. precision / recall on reveal sessions fused at the defaults ({len(paths)} sessions, seeds "
         f"0-{args.reveal_seeds - 1})",
@@ -521,10 +519,16 @@ def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bo
         rows,
         note=(
             f"precision {fmt(precision, 3)} = matched / detections; recall {fmt(recall, 3)} = found / seen "
-            f"(seen: ≥ {args.reveal_pixels} pixels of the handle part in some frame, seen_handles); last row "
-            "ms = median.\nother cyl. = detections on a non-handle cylinder part (counted as false positives)."
+            f"(seen: {rule}; seen_handles(side_only={side_only})); last row ms = median.\n"
+            "other cyl. = detections on a non-handle cylinder part (counted as false positives)."
             + ("\nmissed:\n  " + "\n  ".join(misses) if misses else "")
             + ("\nfalse positives:\n  " + "\n  ".join(false_pos) if false_pos else "")
+            + (
+                f"\nseen by the other rule (side_only={not side_only}) only, not counted:\n  "
+                + "\n  ".join(not_seen)
+                if not_seen
+                else ""
+            )
         ),
     )
     targets.append(
@@ -551,10 +555,22 @@ def main() -> None:
         "--reveal-cache",
         type=Path,
         default=None,
-        help=f"folder of cached reveal sessions (default {REVEAL_CACHE} if it exists, else a new temp folder)",
+        help="folder of cached reveal sessions, recorded there when missing (default: a new temp folder)",
+    )
+    parser.add_argument(
+        "--reveal-seen",
+        choices=["side", "all"],
+        default="side",
+        help="section 3's seen rule: side pixels over ≥ 5 cm of side (default), or every handle pixel",
     )
     parser.add_argument(
         "--reveal-pixels", type=int, default=400, help="pixels for a handle to count as seen in section 3"
+    )
+    parser.add_argument(
+        "--no-free-space",
+        dest="free_space",
+        action="store_false",
+        help="detect on points and normals alone (no is_free lookup of the fused map)",
     )
     parser.add_argument(
         "--skip", action="append", default=[], choices=["speed", "accuracy", "reveal"], help="skip a section"

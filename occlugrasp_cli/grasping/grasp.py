@@ -582,7 +582,10 @@ def find_and_plan_grasp(
         The detection, the grasp plan and the table plane used as an obstacle.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
-    detection = detect_handles(points, normals, handle_options or HandleOptions(), rng)
+    # The map's free space tells handles from edges: a handle has free space behind it.
+    detection = detect_handles(
+        points, normals, handle_options or HandleOptions(), rng, is_free=free_space_lookup(tsdf_map)
+    )
     table = table_plane(points, rng)
     plan = plan_grasp(
         robot,

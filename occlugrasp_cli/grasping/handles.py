@@ -23,13 +23,22 @@ of the surface whose outside is free for the fingers. The steps (REFERENCE.md "H
    the fingers close through. A patch of a flat face, a box edge or a cylinder wider than the
    hand has surface crossing every ring, so it never passes. The shell's own surface (slab points
    within ``handle_gap / 2`` of its radius) must also have been seen at least ``min_arc`` around
-   the axis (2π minus the widest angular gap between those points).
+   the axis (2π minus the widest angular gap between those points); ``mapped_min_arc`` instead
+   when a free-space lookup ``is_free`` is given (step 6 is the stronger test then).
 5. **Handles**: every shell is a hypothesis; its inliers are the shells with axis deviation
    ``‖(I − aaᵀ)a′‖² < alignment_orient²``, centre at a distance ``< alignment_dist`` from the
    hypothesis' axis line (the original compares squared distances with ``d²``, i.e. distances
    with ``d``) and radius difference ``< alignment_radius``. The best hypothesis (most inliers,
    first on ties) becomes a handle if it has ``≥ min_inliers``; its inliers are removed and the
-   search repeats, ``runs`` times at most.
+   search repeats until ``runs`` handles are found or no hypothesis has ``min_inliers``. A
+   hypothesis shorter than ``min_length`` or failing step 6 is consumed, not reported.
+6. **Free space behind** (only with ``is_free``, a lookup of the map's observed free space): a
+   handle is a body that ends a diameter behind its visible surface, so some of the space just
+   behind it must have been observed free: of the probes on its far side (over its length, within
+   ±20° of the direction opposite its shells' mean normal, at ``handle_gap`` to
+   ``handle_gap + behind_depth`` beyond its far surface) at least ``min_free_behind`` must be free.
+   A box or board edge that a TSDF rounds into a cylinder has the box's or board's unobserved
+   inside behind it.
 
 All geometry is in the cloud's frame [m]. The fits are batched over samples with numpy (no Python
 loop over samples), so a call on ~100 k points takes well under a second.
@@ -39,6 +48,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import Any, NamedTuple
 
@@ -116,6 +126,14 @@ class HandleOptions:
       its arc spans ≤ 90–100° around the fitted axis, while a cylinder shows ~180° to any view.
       On section 3 this removed all 7 false positives on a cereal box's corner and a tissue
       box's top edge; 120° also drops true handles seen from one side.
+    - ``mapped_min_arc`` = 0 (the arc test is off) when ``detect_handles`` gets ``is_free``:
+      steep views see a 3 cm can's side over < 110° along most of its length (on the reveal
+      sessions of ``bench/bench_handles.py`` section 3, 5 of 6 spray cans were missed with 110°),
+      and the free space behind (step 6) rejects the box and board edges the arc test was for.
+    - ``min_free_behind`` = 0.05, ``behind_depth`` = 0.04 (new, step 6): measured on section 3
+      with the arc test off, every box or board edge detection (12 on cereal boxes, tissue boxes
+      and the shelf's side boards) had 0.00 of its probes free, every true handle 0.12–1.0
+      (median ~0.5); 0.05 asks for some evidence, not one stray voxel.
     - Shells whose centres lie inside an accepted handle's cylinder are removed with its
       inliers, so one object gives one handle, not one per stray axis.
     """
@@ -147,6 +165,9 @@ class HandleOptions:
     min_length: float = 0.05
     min_shell_radius: float = 0.0075
     min_arc: float = math.radians(110.0)
+    mapped_min_arc: float = 0.0
+    min_free_behind: float = 0.05
+    behind_depth: float = 0.04
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -159,10 +180,16 @@ class HandleOptions:
                         raise HandleError(
                             f"handle option thin_voxel={value} is invalid; valid: a length >= 0 [m] (0 = no thinning)"
                         )
-                elif f.name == "min_arc":
+                elif f.name in ("min_arc", "mapped_min_arc"):
                     if not 0 <= value <= 2 * math.pi:
                         raise HandleError(
-                            f"handle option min_arc={value} is invalid; valid: 0 <= value <= 2π [rad] (0 = no test)"
+                            f"handle option {f.name}={value} is invalid; valid: 0 <= value <= 2π [rad] (0 = no test)"
+                        )
+                elif f.name == "min_free_behind":
+                    if not 0 <= value <= 1:
+                        raise HandleError(
+                            f"handle option min_free_behind={value} is invalid; valid: a fraction 0 <= value <= 1 "
+                            "(0 = no test)"
                         )
                 elif value <= 0:
                     raise HandleError(f"handle option {f.name}={value} is invalid; valid: a length > 0 [m]")
@@ -496,8 +523,10 @@ def _clearance(
     radius: NDArray[np.float64],
     extent: NDArray[np.float64],
     options: HandleOptions,
+    min_arc: float,
 ) -> NDArray[np.bool_]:
-    """The clearance test of each shell (module docstring, step 4), batched: (C,) accepted."""
+    """The clearance test of each shell (module docstring, step 4), batched: (C,) accepted; the
+    shell's own surface must span ``min_arc`` [rad] around its axis."""
     C = len(centre)
     if C == 0:
         return np.zeros(0, dtype=bool)
@@ -537,7 +566,7 @@ def _clearance(
     # A quarter-cylinder of radius ~ the truncation is what a TSDF makes of a box edge whose faces
     # weren't seen (a silhouette edge): only the arc tells it from a cylinder, and it spans ≤ 90°.
     arc = _arc_coverage(rel, along, dist, axis, radius, in_slab, 0.5 * gap)
-    return good.any(axis=1) & (arc >= options.min_arc)
+    return good.any(axis=1) & (arc >= min_arc)
 
 
 def _arc_coverage(
@@ -580,8 +609,10 @@ def _search_handles(
     axis: NDArray[np.float64],
     radius: NDArray[np.float64],
     options: HandleOptions,
+    accept: Callable[[NDArray[np.intp]], bool] | None = None,
 ) -> list[NDArray[np.intp]]:
-    """Inlier shell indices of each handle found (module docstring, step 5), in discovery order."""
+    """Inlier shell indices of each handle found (module docstring, step 5), in discovery order;
+    ``accept(members)`` may veto a hypothesis long enough to report (step 6)."""
     M = len(centre)
     if M == 0:
         return []
@@ -599,7 +630,8 @@ def _search_handles(
         inlier[s : s + 512] = (dev < o2) & (off2 < d2) & (dr < options.alignment_radius)
     alive = np.ones(M, dtype=bool)
     found: list[NDArray[np.intp]] = []
-    for _ in range(options.runs):
+    # Each pass consumes ≥ min_inliers shells, so this ends; vetoed hypotheses don't use up a run.
+    while len(found) < options.runs:
         counts = (inlier & alive[None, :]).sum(axis=1)
         counts[~alive] = -1
         best = int(np.argmax(counts))  # first on ties: deterministic
@@ -617,9 +649,46 @@ def _search_handles(
         margin = 0.5 * options.neighbourhood_radius
         alive &= ~((off < r) & (t > t_lo - margin) & (t < t_hi + margin))
         # Too short to slide a grasp along (a rim, a cap, a stub): consumed, not reported.
-        if t_hi - t_lo + options.neighbourhood_radius >= options.min_length:
+        if t_hi - t_lo + options.neighbourhood_radius >= options.min_length and (
+            accept is None or accept(members)
+        ):
             found.append(members)
     return found
+
+
+_BEHIND_ANGLES = np.radians([-20.0, -10.0, 0.0, 10.0, 20.0])  # probe directions around "behind"
+_PROBE_STEP = 0.005  # [m] spacing of the free-space probes along the axis and in depth
+
+
+def _free_behind(
+    centre: NDArray[np.float64],
+    axis: NDArray[np.float64],
+    radius: float,
+    t_lo: float,
+    t_hi: float,
+    normals: NDArray[np.float64],
+    is_free: Callable[[NDArray[np.float64]], NDArray[np.bool_]],
+    options: HandleOptions,
+) -> float:
+    """Share of probes behind a handle that lie in observed free space (module docstring, step 6).
+
+    ``centre`` (3,) and unit ``axis`` (3,) give the handle's line, ``t_lo`` ≤ ``t_hi`` [m] its
+    shells' range along it, ``normals`` (K, 3) its shells' outward normals.
+    """
+    n = normals.sum(axis=0)
+    n -= (n @ axis) * axis
+    norm = float(np.linalg.norm(n))
+    if norm < 1e-9:  # normals all around the axis: any direction is "behind"
+        n = _perpendicular_basis(axis)[0]
+    else:
+        n /= norm
+    side = np.cross(axis, n)
+    dirs = -np.cos(_BEHIND_ANGLES)[:, None] * n + np.sin(_BEHIND_ANGLES)[:, None] * side  # (A, 3)
+    t = np.arange(t_lo, t_hi + 1e-9, _PROBE_STEP)
+    rho = radius + options.handle_gap + np.arange(0.0, options.behind_depth + 1e-9, _PROBE_STEP)
+    probes = centre + t[:, None, None, None] * axis + rho[None, None, :, None] * dirs[None, :, None, :]
+    free = np.asarray(is_free(probes.reshape(-1, 3)), dtype=bool)
+    return float(free.mean())
 
 
 def _handle_line(
@@ -660,6 +729,8 @@ def detect_handles(
     normals: ArrayLike | None = None,
     options: HandleOptions | None = None,
     rng: np.random.Generator | None = None,
+    *,
+    is_free: Callable[[NDArray[np.float64]], NDArray[np.bool_]] | None = None,
 ) -> HandleDetection:
     """Grasp handles in a surface cloud (module docstring).
 
@@ -676,6 +747,10 @@ def detect_handles(
     rng
         Draws the samples and the fitted subsets; None means ``np.random.default_rng(0)``, so
         equal inputs always give equal handles.
+    is_free
+        Which points (K, 3) [m] lie in observed free space, (K,) bool: the map the cloud came
+        from (e.g. ``grasping.score.free_space_lookup(tsdf_map)``). With it, a handle must have
+        free space behind it (step 6) and shells use ``mapped_min_arc``; without, ``min_arc``.
 
     Returns a :class:`HandleDetection`; an empty or tiny cloud gives ``found=False`` with the
     reason. Malformed arrays raise :class:`HandleError`.
@@ -832,7 +907,8 @@ def detect_handles(
     # 4. clearance
     t = time.perf_counter()
     g = np.flatnonzero(good)
-    g = g[_clearance(P, tree, centre[g], ax[g], rad[g], extent[g], opt)]
+    min_arc = opt.min_arc if is_free is None else opt.mapped_min_arc
+    g = g[_clearance(P, tree, centre[g], ax[g], rad[g], extent[g], opt, min_arc)]
     counts["shells"] = len(g)
     shells = [
         Shell(centre[k].copy(), _up(ax[k].copy()), float(rad[k]), float(extent[k]), shell_normal[k].copy())
@@ -842,7 +918,17 @@ def detect_handles(
 
     # 5. handles
     t = time.perf_counter()
-    groups = _search_handles(centre[g], ax[g], rad[g], opt)
+    accept = None
+    if is_free is not None and opt.min_free_behind > 0:
+        lookup = is_free
+        cg, ag, rg, ng = centre[g], ax[g], rad[g], shell_normal[g]
+
+        def accept(members: NDArray[np.intp]) -> bool:
+            mean, line, t_lo, t_hi, r = _handle_line(cg[members], ag[members], rg[members])
+            free = _free_behind(mean, line, r, t_lo, t_hi, ng[members], lookup, opt)
+            return free >= opt.min_free_behind
+
+    groups = _search_handles(centre[g], ax[g], rad[g], opt, accept)
     # Sort by inlier count, largest first; discovery order breaks ties (stable sort).
     groups.sort(key=len, reverse=True)
     handles = tuple(

@@ -110,6 +110,75 @@ def test_a_strip_seen_less_than_a_third_of_the_way_round_is_not_a_handle() -> No
     assert abs(loose.handles[0].radius - 0.02) < 0.004
 
 
+def outside_box_behind(X: np.ndarray) -> np.ndarray:
+    """Observed free space around ``rounded_edge_strip``'s box: everything but its body, which
+    fills x < 0.61 (behind the rounded edge at x ≈ 0.62) for |y| < 10 cm, 0 < z < 20 cm."""
+    inside = (X[:, 0] < 0.61) & (np.abs(X[:, 1]) < 0.1) & (X[:, 2] > 0.0) & (X[:, 2] < 0.2)
+    return ~inside
+
+
+def outside_cylinder(radius: float):
+    """Observed free space around a vertical cylinder of ``radius`` on the axis x = 0.6, y = 0."""
+
+    def is_free(X: np.ndarray) -> np.ndarray:
+        return np.hypot(X[:, 0] - 0.6, X[:, 1]) > radius
+
+    return is_free
+
+
+def test_a_rounded_box_edge_is_no_handle_when_the_map_shows_the_box_behind_it() -> None:
+    # With a free-space lookup the arc test is off (mapped_min_arc = 0): the strip passes every
+    # shell test, and only the unobserved box body behind it rejects it.
+    P, N = rounded_edge_strip(np.random.default_rng(0))
+    calls: list[tuple[int, ...]] = []
+
+    def is_free(X: np.ndarray) -> np.ndarray:
+        calls.append(X.shape)
+        return outside_box_behind(X)
+
+    det = detect_handles(P, N, rng=np.random.default_rng(0), is_free=is_free)
+    assert not det.found and "no handle" in det.reason
+    assert calls and all(len(c) == 2 and c[1] == 3 for c in calls)
+    assert det.shells  # the shells passed: the veto is the handle's, not the shells'
+    no_test = HandleOptions(min_free_behind=0.0)
+    assert detect_handles(P, N, no_test, rng=np.random.default_rng(0), is_free=is_free).found
+
+
+def test_a_cylinder_seen_a_quarter_round_is_a_handle_with_free_space_behind_it() -> None:
+    # What steep views past an occluder show of a 3 cm can: 80° of its side. The arc test alone (no map) refuses
+    # it; the map's free space behind it accepts it.
+    P, N = rounded_edge_strip(np.random.default_rng(1), radius=0.03, span=math.radians(80))
+    assert not detect_handles(P, N, rng=np.random.default_rng(0)).found
+    det = detect_handles(P, N, rng=np.random.default_rng(0), is_free=outside_cylinder(0.03))
+    assert det.found, det.reason
+    assert abs(det.handles[0].radius - 0.03) < 0.004
+    assert abs(det.handles[0].axis[2]) > math.cos(math.radians(10))
+    # Nothing observed free behind it (one view, its shadow unknown): not a handle.
+    blind = detect_handles(P, N, rng=np.random.default_rng(0), is_free=lambda X: np.zeros(len(X), dtype=bool))
+    assert not blind.found
+
+
+def test_a_vetoed_hypothesis_does_not_use_up_a_run() -> None:
+    # runs = 1: the box edge (more points, so tried first or not) must not take the only run.
+    rng = np.random.default_rng(2)
+    P1, N1 = rounded_edge_strip(rng)
+    P2, N2 = standing_cylinder(rng, 0.02, foot=(0.6, 0.3))
+    inside_cyl = outside_cylinder(0.02)
+
+    def is_free(X: np.ndarray) -> np.ndarray:
+        return outside_box_behind(X) & inside_cyl(X - np.array([0.0, 0.3, 0.0]))
+
+    det = detect_handles(
+        np.vstack([P1, P2]),
+        np.vstack([N1, N2]),
+        HandleOptions(runs=1),
+        np.random.default_rng(0),
+        is_free=is_free,
+    )
+    assert len(det.handles) == 1
+    assert abs(det.handles[0].centre[1] - 0.3) < 0.02
+
+
 @pytest.mark.parametrize("radius", [0.015, 0.02, 0.03])
 @pytest.mark.parametrize("with_normals", [True, False])
 def test_standing_cylinder_gives_one_handle(radius: float, with_normals: bool) -> None:
@@ -244,6 +313,10 @@ def test_malformed_arrays_raise() -> None:
         ({"min_shell_radius": 0.0}, "min_shell_radius"),
         ({"min_arc": -0.1}, "min_arc"),
         ({"min_arc": 7.0}, "min_arc"),
+        ({"mapped_min_arc": -1.0}, "mapped_min_arc"),
+        ({"min_free_behind": 1.5}, "min_free_behind"),
+        ({"min_free_behind": -0.1}, "min_free_behind"),
+        ({"behind_depth": 0.0}, "behind_depth"),
     ],
 )
 def test_options_refuse_impossible_values(changes: dict, field: str) -> None:
@@ -261,3 +334,4 @@ def test_default_options_are_the_papers_where_not_justified() -> None:
     assert (o.samples, o.neighbourhood_radius, o.min_neighbours, o.max_radius) == (5000, 0.025, 10, 0.04)
     assert HandleOptions(thin_voxel=0.0).thin_voxel == 0.0  # 0 = keep every point
     assert HandleOptions(min_arc=0.0).min_arc == 0.0  # 0 = no arc test
+    assert HandleOptions(min_free_behind=0.0).min_free_behind == 0.0  # 0 = no free-space test
