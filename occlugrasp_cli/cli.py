@@ -468,7 +468,8 @@ def grasp(
         _echo_stage_json(out)
         return
     hd = d["handles_doc"]
-    how = "up to date (cached)" if out.cached else f"done in {d['seconds'].get('total', 0.0):.2f} s"
+    took = hd["seconds"].get("total", 0.0) + d["seconds"].get("total", 0.0)
+    how = "up to date (cached)" if out.cached else f"done in {took:.2f} s (detection and planning)"
     click.echo(f"grasp: {out.dir} {how}")
     if not hd["found"]:
         click.echo(f"  no handle: {hd['reason']}")
