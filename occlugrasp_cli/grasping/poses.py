@@ -20,6 +20,7 @@ from ..errors import OcclugraspError
 ArrayLike3 = NDArray[np.float64] | tuple[float, float, float] | list[float]
 
 GRASP_SPEED = 0.08  # [m/s] the paper's grasp speed
+SIDE_TILT = np.radians(25.0)  # [rad] the tilted-down side grasps' angle
 
 __all__ = [
     "GRASP_SPEED",
@@ -148,7 +149,7 @@ def corridor_points(
 ) -> NDArray[np.float64]:
     """(K, 3) probe points [m] where the fingers and palm pass on the way in, from just outside the
     handle back to beyond the pre-grasp, across the finger opening (the fingers travel at ±y)."""
-    closing = np.cross(approach, axis)
+    closing = _unit(np.cross(approach, axis))
     start = radius + 0.015
     along = np.linspace(start, gripper.pregrasp_distance + 0.04, 8)
     across = np.linspace(-0.5 * gripper.max_opening, 0.5 * gripper.max_opening, 5)
@@ -180,8 +181,9 @@ def grasp_candidates(
         n_approaches: approach directions tried, evenly around the axis.
         min_free: least share of free corridor probes a candidate needs.
 
-    Side grasps approach across the axis with the tool x along it; both hand orientations (x along
-    +axis and −axis) are returned for each approach, and IK picks the one the arm reaches. End
+    Side grasps approach across the axis with the tool x along it, and (for upright handles) tilted
+    25° down, the fingers still closing across the axis; both hand orientations are returned for
+    each approach, and IK picks the one the arm reaches. End
     grasps come down along an upright handle onto its upper end, the fingers closing across it
     (``n_approaches / 2`` rotations about the axis): a handle whose sides are walled in by its
     neighbours (in a box, behind a taller object) can still be taken from above.
@@ -197,23 +199,32 @@ def grasp_candidates(
         s = c - np.asarray(viewpoint, dtype=float)
         s = s - (s @ a) * a
         seen_from = _unit(s) if np.linalg.norm(s) > 1e-9 else None
+    up = a if a[2] >= 0 else -a
+    # Upright handles are also approached tilted down (the palm then passes above what lies
+    # low in front of the handle, often unseen); the fingers still close across the axis.
+    tilts = (0.0, SIDE_TILT) if up[2] >= 0.5 else (0.0,)
     out: list[GraspPose] = []
     for phi in np.arange(n_approaches) * (2 * np.pi / n_approaches):
-        z = np.cos(phi) * u + np.sin(phi) * v
-        free = float(np.mean(is_free(corridor_points(c, z, a, radius, gripper))))
-        if free < min_free:
-            continue
-        score = (
-            free + 0.3 * float(z @ toward) + (0.2 * float(z @ seen_from) if seen_from is not None else 0.0)
-        )
-        # A hand coming from below has the arm under the table: prefer approaches from above.
-        score -= 0.5 * max(0.0, float(z[2]))
-        for x in (a, -a):
-            T = np.eye(4)
-            T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, c
-            P = T.copy()
-            P[:3, 3] = c - gripper.pregrasp_distance * z
-            out.append(GraspPose(T, P, z, free, score))
+        d = np.cos(phi) * u + np.sin(phi) * v
+        closing = _unit(np.cross(d, up))
+        for tilt in tilts:
+            z = np.cos(tilt) * d - np.sin(tilt) * up
+            free = float(np.mean(is_free(corridor_points(c, z, a, radius, gripper))))
+            if free < min_free:
+                continue
+            score = (
+                free
+                + 0.3 * float(d @ toward)
+                + (0.2 * float(d @ seen_from) if seen_from is not None else 0.0)
+            )
+            # A hand coming from below has the arm under the table: prefer approaches from above.
+            score -= 0.5 * max(0.0, float(z[2])) + 0.05 * (tilt > 0)
+            for y in (closing, -closing):
+                T = np.eye(4)
+                T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, c
+                P = T.copy()
+                P[:3, 3] = c - gripper.pregrasp_distance * z
+                out.append(GraspPose(T, P, z, free, score))
     out += _end_grasps(c, a, length, gripper, is_free, min_free, n_approaches // 2)
     out.sort(key=lambda g: -g.score)
     return out
@@ -262,7 +273,7 @@ def between_fingers(
     length: float,
     gripper: Gripper,
     *,
-    max_angle_deg: float = 20.0,
+    max_angle_deg: float = 30.0,
 ) -> bool:
     """Whether a cylinder (``centre``, ``axis``, ``radius``, ``length`` [m]) lies between the open
     fingers of a hand at ``T_world_tcp``, as a side grasp (axis along the tool x) or an end grasp

@@ -27,7 +27,14 @@ def test_candidates_close_across_the_axis_with_the_pregrasp_behind() -> None:
     cands = grasp_candidates(CENTRE, UP, 0.015, 0.12, PANDA, is_free=everywhere_free, n_approaches=8)
     side = [g for g in cands if abs(g.approach[2]) < 1e-9]
     end = [g for g in cands if g.approach[2] < -0.99]
-    assert len(side) == 16 and len(end) == 4  # 8 approaches × 2 hand orientations; 4 rotations from above
+    tilted = [g for g in cands if -0.5 < g.approach[2] < -0.3]
+    # 8 approaches × 2 hand orientations, level and tilted 25° down; 4 rotations from above.
+    assert len(side) == 16 and len(tilted) == 16 and len(end) == 4
+    for g in tilted:
+        R = g.T_world_tcp[:3, :3]
+        assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.linalg.det(R) > 0
+        assert abs(R[:, 1] @ UP) < 1e-12  # still closing across the axis
+        assert abs(abs(R[:, 0] @ UP) - np.cos(np.radians(25))) < 1e-9
     for g in side:
         R = g.T_world_tcp[:3, :3]
         assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.linalg.det(R) > 0
