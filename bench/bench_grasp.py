@@ -158,43 +158,15 @@ def oracle_reachable(trial: Trial, c: Cylinder, checker: CollisionChecker, rng: 
     return False
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=4, help="seeds per built-in scene (0..N-1)")
-    ap.add_argument("--cache", type=Path, help="folder for the recorded sessions (default: a temp dir)")
-    ap.add_argument("--min-pixels", type=int, default=400)
-    ap.add_argument("--quick", action="store_true", help="one seed, pantry and bathroom")
-    args = ap.parse_args()
-    cache = args.cache or Path(tempfile.mkdtemp(prefix="occlugrasp-bench-grasp-"))
-    scenes = ("pantry", "bathroom") if args.quick else BUILTIN_SCENES
-    seeds = range(1) if args.quick else range(args.seeds)
-    print(f"sessions in {cache}", file=sys.stderr)
-    sessions = reveal_sessions(cache, scenes, seeds)
-    targets: list[tuple[str, str, str, bool]] = []
-
-    trials = []
-    for path in sessions:
-        trials.append(load_trial(path))
-        print(f"  {path.name}: {len(trials[-1].detection.handles)} handles", file=sys.stderr)
-
-    # Which seen true handle each detection is (the detection benchmark proper is bench_handles.py).
-    matches: list[tuple[Trial, Cylinder, str]] = []
-    n_seen = 0
-    for t in trials:
-        seen = [c for c in t.truth if c.handle and t.seen.get(c.object, 0) >= args.min_pixels]
-        n_seen += len(seen)
-        for c in seen:
-            hit = [h.id for h in t.detection.handles if c.matches(h.centre, h.axis, h.radius)]
-            if hit:
-                matches.append((t, c, hit[0]))
-    print(f"{len(matches)} of {n_seen} seen true handles have a matching detection", file=sys.stderr)
-
-    # 2. grasp planning per matched handle, and 3. the RRT baseline
+def plan_trial(
+    matches: list[tuple[Trial, Cylinder, str]],
+    geometry: dict[str, ArmGeometry],
+    notes: list[str],
+    ours_s: list[float],
+    base_s: list[float],
+) -> list[list]:
+    """Plan every matched handle of one session (ours and the RRT baseline); table rows."""
     rows = []
-    ours_s, base_s, default_s = [], [], [t.seconds for t in trials]
-    n_reach = n_ok_reach = n_ok = 0
-    geometry = {}
-    notes = []
     for t, c, hid in matches:
         g = geometry.setdefault(t.robot.name, ArmGeometry.from_robot(t.robot))
         truth = truth_checker(t, g)
@@ -233,9 +205,6 @@ def main() -> int:
             between = between_fingers(T, c.centre, c.axis, c.radius, c.length, GRIPPERS[t.robot.name])
         ok = p.found and free and between
         reach = oracle_reachable(t, c, truth, np.random.default_rng(0))
-        n_reach += reach
-        n_ok_reach += ok and reach
-        n_ok += ok
         if not p.found and reach:
             notes.append(f"{t.name} {c.object}: {p.status[:160]}")
         rows.append(
@@ -251,12 +220,60 @@ def main() -> int:
                 results["rrt"][1],
             ]
         )
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=4, help="seeds per built-in scene (0..N-1)")
+    ap.add_argument("--cache", type=Path, help="folder for the recorded sessions (default: a temp dir)")
+    ap.add_argument("--min-pixels", type=int, default=400)
+    ap.add_argument("--quick", action="store_true", help="one seed, pantry and bathroom")
+    args = ap.parse_args()
+    cache = args.cache or Path(tempfile.mkdtemp(prefix="occlugrasp-bench-grasp-"))
+    scenes = ("pantry", "bathroom") if args.quick else BUILTIN_SCENES
+    seeds = range(1) if args.quick else range(args.seeds)
+    print(f"sessions in {cache}", file=sys.stderr)
+    sessions = reveal_sessions(cache, scenes, seeds)
+    targets: list[tuple[str, str, str, bool]] = []
+
+    # Grasp planning per matched handle, and the RRT baseline. One session at a time: a fused
+    # map holds hundreds of MB.
+    rows = []
+    ours_s, base_s, default_s = [], [], []
+    n_reach = n_ok_reach = n_ok = n_seen = n_matched = 0
+    geometry = {}
+    notes = []
+    for path in sessions:
+        t = load_trial(path)
+        default_s.append(t.seconds)
+        # Which seen true handle each detection is (the detection benchmark proper is bench_handles.py).
+        seen = [c for c in t.truth if c.handle and t.seen.get(c.object, 0) >= args.min_pixels]
+        n_seen += len(seen)
+        matches = []
+        for c in seen:
+            hit = [h.id for h in t.detection.handles if c.matches(h.centre, h.axis, h.radius)]
+            if hit:
+                matches.append((t, c, hit[0]))
+        n_matched += len(matches)
+        print(
+            f"  {path.name}: {len(t.detection.handles)} handles, {len(matches)} of {len(seen)} seen matched",
+            file=sys.stderr,
+        )
+        rows += plan_trial(matches, geometry, notes, ours_s, base_s)
+        del t
+    for row in rows:
+        reach, ok = row[2], row[6]
+        n_reach += reach
+        n_ok_reach += ok and reach
+        n_ok += ok
     rate = n_ok_reach / n_reach if n_reach else math.nan
     table(
         "1. grasp planning per detected true handle (checked against truth_mesh.ply)",
         ["handle", "id", "reachable", "planned", "coll.-free", "between", "success", "ours s", "rrt s"],
         rows,
         note=(
+            f"{n_matched} of {n_seen} seen true handles have a matching detection (the rows)\n"
             f"success on reachable handles: {n_ok_reach}/{n_reach} = {fmt(rate, 3)}; on all planned-for: "
             f"{n_ok}/{len(rows)}\nplanning time median ours {fmt(med(ours_s))} s (p90 {fmt(pct(ours_s, 90))}), "
             f"RRT baseline {fmt(med(base_s))} s, ratio {fmt(med(ours_s) / med(base_s) if base_s else math.nan)}; "
