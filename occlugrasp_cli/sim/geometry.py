@@ -15,7 +15,15 @@ from ..transforms import invert
 if TYPE_CHECKING:
     from .scene import Part, Scene
 
-__all__ = ["check_overlaps", "check_reach", "check_robot", "part_mesh", "scene_meshes", "truth_mesh"]
+__all__ = [
+    "check_overlaps",
+    "check_reach",
+    "check_robot",
+    "inside_part",
+    "part_mesh",
+    "scene_meshes",
+    "truth_mesh",
+]
 
 # The gripper's tool point: the frame of the hand and how far in front of it fingers close [m].
 GRASP_FRAMES = {"panda": ("panda_hand", 0.1034), "pr2": ("r_gripper_palm_link", 0.18)}
@@ -66,8 +74,10 @@ def truth_mesh(scene: Scene) -> o3d.geometry.TriangleMesh:
     return out
 
 
-def _inside(part: Part, T_world_part: NDArray[np.float64], points: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """Which world points (N, 3) lie inside the part."""
+def inside_part(
+    part: Part, T_world_part: NDArray[np.float64], points: NDArray[np.float64]
+) -> NDArray[np.bool_]:
+    """Which world points (N, 3) lie inside the part (boxes and cylinders exactly, meshes by ray parity)."""
     local = (points - T_world_part[:3, 3]) @ T_world_part[:3, :3]
     if part.shape == "box":
         assert part.size is not None
@@ -103,7 +113,7 @@ def _interior_samples(part: Part, T_world_part: NDArray[np.float64], margin: flo
         lo, hi = mesh.get_min_bound(), mesh.get_max_bound()
         axes = [np.linspace(a + margin, b - margin, n) for a, b in zip(lo, hi, strict=True)]
         g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        return g[_inside(part, T_world_part, g)]
+        return g[inside_part(part, T_world_part, g)]
     return g @ T_world_part[:3, :3].T + T_world_part[:3, 3]
 
 
@@ -121,7 +131,7 @@ def check_overlaps(scene: Scene, margin: float = 0.003) -> None:
         for name_j, part_j, T_j in placed:
             if name_i == name_j:
                 continue
-            if np.any(_inside(part_j, T_j, samples[i])):
+            if np.any(inside_part(part_j, T_j, samples[i])):
                 raise SimError(
                     f"{scene.source or scene.name}: objects '{name_i}' and '{name_j}' are inside each other"
                 )

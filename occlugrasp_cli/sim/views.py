@@ -29,9 +29,9 @@ from numpy.typing import NDArray
 from ..errors import SimError
 from ..robot import IKOptions, RobotModel, look_at, solve_ik
 from ..session.depth import Intrinsics
-from .geometry import part_mesh, scene_meshes
+from .geometry import inside_part, scene_meshes
 from .render import DepthRenderer, NoiseModel
-from .scene import Part, Scene
+from .scene import Scene
 from .world import SimWorld
 
 __all__ = ["Clearance", "HandleView", "ViewOptions", "handle_views"]
@@ -103,25 +103,6 @@ class HandleView:
     fraction: float = field(default=1.0)
 
 
-def _inside_part(
-    part: Part, T_world_part: NDArray[np.float64], points: NDArray[np.float64]
-) -> NDArray[np.bool_]:
-    """Which world points (N, 3) lie inside a part (boxes and cylinders exactly, meshes by ray parity)."""
-    local = (points - T_world_part[:3, 3]) @ T_world_part[:3, :3]
-    if part.shape == "box":
-        assert part.size is not None
-        return np.all(np.abs(local) <= 0.5 * np.asarray(part.size), axis=1)
-    if part.shape == "cylinder":
-        assert part.radius is not None and part.height is not None
-        return (np.hypot(local[:, 0], local[:, 1]) <= part.radius) & (
-            np.abs(local[:, 2]) <= 0.5 * part.height
-        )
-    mesh = part_mesh(part, T_world_part @ np.linalg.inv(part.T_object_part))
-    rs = o3d.t.geometry.RaycastingScene()
-    rs.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    return rs.compute_occupancy(o3d.core.Tensor(points.astype(np.float32))).numpy() > 0.5
-
-
 def _arm_frames(robot: RobotModel) -> list[str]:
     """The links that the arm joints move (arm, hand, fingers), in the model's order, then the camera."""
     qa = robot.clip(np.zeros(robot.n_joints))
@@ -158,7 +139,7 @@ class Clearance:
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         d = self._raycast.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy().astype(float)
         for part, T in self._parts:
-            d[_inside_part(part, T, pts)] = 0.0
+            d[inside_part(part, T, pts)] = 0.0
         return d
 
     def arm_points(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
