@@ -223,16 +223,12 @@ def _reachable(
     q_start: NDArray[np.float64],
     options: GraspOptions,
     rng: np.random.Generator,
-    limit: int,
-) -> list[_Reach]:
-    out: list[_Reach] = []
-    for pose in candidates[: options.ik_candidates]:
-        r = _reach(robot, gripper, pose, q_start, options.approach_steps, rng)
-        if r is not None:
-            out.append(r)
-            if len(out) >= limit:
-                break
-    return out
+) -> bool:
+    """Whether IK reaches the pre-grasp and approach of one of the first candidates."""
+    return any(
+        _reach(robot, gripper, pose, q_start, options.approach_steps, rng) is not None
+        for pose in candidates[: options.ik_candidates]
+    )
 
 
 def _handle_neighbourhood(h: Handle, margin: float) -> list[tuple[NDArray[np.float64], float]]:
@@ -323,7 +319,7 @@ def plan_grasp(
 
     is_free = free_space_lookup(tsdf_map)
     base = robot.pin_model.frames[robot.pin_model.getFrameId(robot.base_frame)].placement.translation
-    reaches: dict[str, list[_Reach]] = {}
+    reachable: dict[str, bool] = {}
     candidates: dict[str, list[GraspPose]] = {}
     scores: dict[str, HandleScore] = {}
     for h in detection.handles:
@@ -341,7 +337,7 @@ def plan_grasp(
         )
         candidates[h.id] = cands
         too_wide = h.radius > gripper.max_radius
-        reaches[h.id] = [] if too_wide else _reachable(robot, gripper, cands, q_start, options, rng, limit=1)
+        reachable[h.id] = not too_wide and _reachable(robot, gripper, cands, q_start, options, rng)
         scores[h.id] = handle_score(
             h.centre,
             h.axis,
@@ -351,7 +347,7 @@ def plan_grasp(
             gripper=gripper,
             is_free=is_free,
             surface_points=surface_points,
-            reachable=bool(reaches[h.id]),
+            reachable=reachable[h.id],
         )
     seconds["score"] = time.perf_counter() - t0
 
@@ -371,7 +367,7 @@ def plan_grasp(
                 f"{hid}: no approach with {options.min_free:.0%} of its corridor in observed free space"
             )
             continue
-        if not reaches[hid]:
+        if not reachable[hid]:
             attempts.append(
                 f"{hid}: no IK for the pre-grasp and approach of {min(len(candidates[hid]), options.ik_candidates)} poses tried"
             )
@@ -381,18 +377,17 @@ def plan_grasp(
             break
         # The path to the pre-grasp avoids the whole map, the handle included; only the straight
         # approach may enter the handle's neighbourhood (its unseen back, where the fingers go).
-        cell = max(options.cell, float(tsdf_map.voxel_size))
-        kw = {
-            "free_configurations": recorded_joints,
-            "robot": geometry or robot,
-            "table": table,
-            "views": views,
-        }
         if transit is None:
-            obstacles = map_obstacles(tsdf_map, cell=cell, **kw)
+            obstacles = map_obstacles(
+                tsdf_map,
+                cell=max(options.cell, float(tsdf_map.voxel_size)),
+                free_configurations=recorded_joints,
+                robot=geometry or robot,
+                table=table,
+                views=views,
+            )
             transit = CollisionChecker(robot, geometry, obstacles, padding=options.padding)
             geometry = transit.geometry
-            kw["robot"] = geometry
             if not transit.is_free(q_start):
                 attempts.append(f"the start configuration is in collision ({transit.first_contact(q_start)})")
                 break
