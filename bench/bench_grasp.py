@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from bench_handles import Cylinder, cylinders
+from bench_handles import Cylinder, truth_cylinders
 from sessions import reveal_sessions, seen_handles
 from tables import fmt, med, pct, table
 
@@ -57,7 +57,7 @@ from occlugrasp_cli.grasping import (
 from occlugrasp_cli.mapping import fuse_session
 from occlugrasp_cli.robot import ArmGeometry
 from occlugrasp_cli.session import open_session
-from occlugrasp_cli.sim import BUILTIN_SCENES, load_scene
+from occlugrasp_cli.sim import BUILTIN_SCENES
 
 # isort: split
 import open3d as o3d  # after occlugrasp_cli, which preloads libusb for open3d
@@ -102,8 +102,7 @@ def load_trial(session: Path) -> Trial:
         surface_mesh=mesh,
     )
     seconds = time.perf_counter() - t0
-    doc = json.loads((session / "truth.json").read_text())
-    trial = load_scene(doc["scene"]).perturbed(np.random.default_rng(doc["seed"]))
+    truth = json.loads((session / "truth.json").read_text())
     return Trial(
         session.name,
         session,
@@ -117,7 +116,7 @@ def load_trial(session: Path) -> Trial:
         plan,
         table_,
         seconds,
-        cylinders(trial),
+        truth_cylinders(truth),
         seen_handles(session),
     )
 

@@ -56,14 +56,15 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from sessions import handle_sightings, reveal_sessions, seen_handles
+from sessions import frame_sightings, handle_sightings, reveal_sessions, seen_handles
 from tables import fmt, med, table
 
 import occlugrasp_cli  # first: preloads libusb for open3d
-from occlugrasp_cli.grasping.handles import HandleDetection, HandleOptions, detect_handles
+from occlugrasp_cli.grasping.handles import Handle, HandleDetection, HandleOptions, detect_handles
 from occlugrasp_cli.grasping.score import free_space_lookup
 from occlugrasp_cli.mapping import fuse_session
 from occlugrasp_cli.mapping.tsdf import Bounds, TsdfMap
+from occlugrasp_cli.robot import look_at
 from occlugrasp_cli.session import open_session
 from occlugrasp_cli.sim import BUILTIN_SCENES, Scene, SimWorld, load_scene
 
@@ -118,15 +119,24 @@ def cylinders(scene: Scene) -> list[Cylinder]:
     return out
 
 
-def look_at(eye: NDArray[np.float64], target: NDArray[np.float64]) -> NDArray[np.float64]:
-    """T_world_camera (4, 4) of an optical frame at ``eye`` looking at ``target``, image up = world up."""
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, eye
-    return T
+def classify(
+    det: HandleDetection, cyl: list[Cylinder]
+) -> tuple[set[str], int, list[tuple[Handle, Cylinder | None]]]:
+    """Match detections to the true cylinders: the labels of the true handles matched, how many
+    detections matched one, and the rest with the non-handle cylinder part each lies on (or None)."""
+    true_handles = [c for c in cyl if c.handle]
+    matched: set[str] = set()
+    n_matched = 0
+    unmatched: list[tuple[Handle, Cylinder | None]] = []
+    for h in det.handles:
+        hit = [c for c in true_handles if c.matches(h.centre, h.axis, h.radius)]
+        if hit:
+            n_matched += 1
+            matched.update(c.label for c in hit)
+            continue
+        other = [c for c in cyl if not c.handle and c.matches(h.centre, h.axis, h.radius)]
+        unmatched.append((h, other[0] if other else None))
+    return matched, n_matched, unmatched
 
 
 def views_of(world: SimWorld, handle: Cylinder, n_views: int) -> tuple[list[NDArray[np.float64]], int]:
@@ -248,18 +258,11 @@ def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, 
             free = free_space_lookup(m) if args.free_space else None
             det = detect_handles(P, N, options, rng=np.random.default_rng(seed), is_free=free)
             times.append(time.perf_counter() - t)
-            matched_truth: set[str] = set()
-            det_match = det_other = 0
-            for h in det.handles:
-                hit = [c for c in true_handles if c.matches(h.centre, h.axis, h.radius)]
-                if hit:
-                    det_match += 1
-                    matched_truth.update(c.label for c in hit)
-                    continue
-                other = [c for c in cyl if not c.handle and c.matches(h.centre, h.axis, h.radius)]
-                if other:
-                    det_other += 1
-                    false_pos.append(f"{name}/{seed} {h.id} on {other[0].label} (r {h.radius * 1000:.1f} mm)")
+            matched_truth, det_match, unmatched = classify(det, cyl)
+            det_other = sum(other is not None for _, other in unmatched)
+            for h, other in unmatched:
+                if other is not None:
+                    false_pos.append(f"{name}/{seed} {h.id} on {other.label} (r {h.radius * 1000:.1f} mm)")
                 else:
                     false_pos.append(
                         f"{name}/{seed} {h.id} at {np.round(h.centre, 3).tolist()} axis "
@@ -427,33 +430,27 @@ def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bo
         times.append(time.perf_counter() - t)
         cyl = truth_cylinders(truth)
         true_handles = [c for c in cyl if c.handle]
-        pixels = seen_handles(path, side_only=side_only)
+        frames = list(frame_sightings(path))  # renders every frame: once for all three uses
+        pixels = seen_handles(path, side_only=side_only, frames=frames)
         seen = [c for c in true_handles if pixels.get(c.object, 0) >= args.reveal_pixels]
-        matched_truth: set[str] = set()
-        det_match = det_other = 0
-        for h in det.handles:
-            hit = [c for c in true_handles if c.matches(h.centre, h.axis, h.radius)]
-            if hit:
-                det_match += 1
-                matched_truth.update(c.label for c in hit)
-                continue
+        matched_truth, det_match, unmatched = classify(det, cyl)
+        det_other = sum(other is not None for _, other in unmatched)
+        for h, other in unmatched:
             where = f"{path.name} {h.id} at {np.round(h.centre, 3).tolist()} r {h.radius * 1000:.1f} mm, " + (
                 f"{h.length * 100:.0f} cm, {h.inliers} shells"
             )
-            other = [c for c in cyl if not c.handle and c.matches(h.centre, h.axis, h.radius)]
-            if other:
-                det_other += 1
-                false_pos.append(f"{where}: on the non-handle cylinder {other[0].label}")
+            if other is not None:
+                false_pos.append(f"{where}: on the non-handle cylinder {other.label}")
             else:
                 false_pos.append(f"{where}: on {nearest_part(truth, h.centre)}")
         found_seen = [c for c in seen if c.label in matched_truth]
         missed = [c for c in seen if c.label not in matched_truth]
-        other_rule = seen_handles(path, side_only=not side_only)
+        other_rule = seen_handles(path, side_only=not side_only, frames=frames)
         unseen = [
             c for c in true_handles if c not in seen and other_rule.get(c.object, 0) >= args.reveal_pixels
         ]
         if missed or unseen:
-            sights = handle_sightings(path)
+            sights = handle_sightings(path, frames)
             for c in missed + unseen:
                 s = sights[c.object]
                 line = (

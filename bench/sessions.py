@@ -151,10 +151,14 @@ def frame_sightings(session: str | Path) -> Iterator[dict[str, HandleSight]]:
         yield out
 
 
-def handle_sightings(session: str | Path) -> dict[str, HandleSight]:
-    """Per handle: the most of each field of :class:`HandleSight` over the frames (each its own best frame)."""
+def handle_sightings(
+    session: str | Path, frames: Sequence[dict[str, HandleSight]] | None = None
+) -> dict[str, HandleSight]:
+    """Per handle: the most of each field of :class:`HandleSight` over the frames (each its own best
+    frame). ``frames``: the session's :func:`frame_sightings`, when already at hand (they render
+    every frame)."""
     best: dict[str, HandleSight] = {}
-    for frame in frame_sightings(session):
+    for frame in frames if frames is not None else frame_sightings(session):
         for name, s in frame.items():
             b = best.get(name, HandleSight(0, 0, 0.0))
             best[name] = HandleSight(
@@ -163,7 +167,9 @@ def handle_sightings(session: str | Path) -> dict[str, HandleSight]:
     return best
 
 
-def seen_handles(session: str | Path, side_only: bool = True) -> dict[str, int]:
+def seen_handles(
+    session: str | Path, side_only: bool = True, frames: Sequence[dict[str, HandleSight]] | None = None
+) -> dict[str, int]:
     """How well each graspable's handle shows in the session, as pixels of its best frame.
 
     ``side_only`` (default): the most pixels of the handle's **side** returning depth in one frame,
@@ -180,9 +186,10 @@ def seen_handles(session: str | Path, side_only: bool = True) -> dict[str, int]:
 
     ``side_only=False``: the former count, the most pixels of the whole handle part (caps
     included) within the depth range in one frame (``SimWorld.visible_handle_pixels``).
+    ``frames`` as in :func:`handle_sightings`.
     """
     best: dict[str, int] = {}
-    for frame in frame_sightings(session):
+    for frame in frames if frames is not None else frame_sightings(session):
         for name, s in frame.items():
             shows_side = s.side_length >= MIN_SIDE_LENGTH - 1e-9
             px = (s.side_pixels if shows_side else 0) if side_only else s.pixels
