@@ -172,6 +172,27 @@ class TsdfMap:
         self.frames = 0
         self._grids = None
 
+    def forget(self, lo: ArrayLike, hi: ArrayLike) -> int:
+        """Make every voxel whose centre lies in the box ``lo``–``hi`` (3,) [m] unknown again (weight 0).
+
+        For space whose content has changed (an object grasped and carried away): what was seen
+        there no longer holds, so it must be observed anew. Returns how many voxels were reset.
+        """
+        lo_i = np.ceil((np.asarray(lo, float) - self.origin) / self.voxel_size - 0.5).astype(int)
+        hi_i = np.floor((np.asarray(hi, float) - self.origin) / self.voxel_size - 0.5).astype(int)
+        lo_i = np.clip(lo_i, 0, np.asarray(self.shape))
+        hi_i = np.clip(hi_i + 1, 0, np.asarray(self.shape))
+        if np.any(hi_i <= lo_i):
+            return 0
+        R = self.resolution
+        tw = np.asarray(self._volume.extract_volume_tsdf(), dtype=np.float64).reshape(R, R, R, 2)
+        box = tw[lo_i[0] : hi_i[0], lo_i[1] : hi_i[1], lo_i[2] : hi_i[2]]
+        n = int(np.count_nonzero(box[..., 1]))
+        box[...] = 0.0
+        self._volume.inject_volume_tsdf(o3d.utility.Vector2dVector(tw.reshape(-1, 2)))
+        self._grids = None
+        return n
+
     # -- reading -----------------------------------------------------------------------
 
     def _extract(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:

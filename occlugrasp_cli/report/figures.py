@@ -10,7 +10,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ..mapping import FuseResult
 
-__all__ = ["frontiers_figure", "fuse_figure", "plan_figure"]
+__all__ = ["frontiers_figure", "fuse_figure", "grasp_figure", "plan_figure", "run_figure"]
 
 
 def _pyplot():
@@ -308,4 +308,46 @@ def grasp_figure(
         else plan.status[:120]
     )
     fig.suptitle(title, fontsize=11)
+    _save(fig, path)
+
+
+def run_figure(doc: dict, surface: np.ndarray, cameras: np.ndarray, path: str | Path) -> None:
+    """A run at a glance: the camera path over the final map's surface (top view) with each grasp
+    attempt marked by its outcome, and where the time went (robot motion and computing)."""
+    plt = _pyplot()
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1.4, 1]})
+    pts = _subsample(np.asarray(surface).reshape(-1, 3), 40_000)
+    if len(pts):
+        sc = ax0.scatter(pts[:, 0], pts[:, 1], c=pts[:, 2], s=0.3, cmap="viridis")
+        fig.colorbar(sc, ax=ax0, label="height z [m]")
+    cams = np.asarray(cameras).reshape(-1, 3)
+    if len(cams):
+        ax0.plot(cams[:, 0], cams[:, 1], "r-", lw=1, label="camera path")
+        ax0.plot(cams[:1, 0], cams[:1, 1], "ro", ms=6, label="start")
+    colours = {"grasped": "tab:green", "missed": "tab:orange", "collision": "tab:red"}
+    for k, a in enumerate(doc.get("attempts", [])):
+        c = np.asarray(a["handle"]["centre"])
+        ax0.plot(c[0], c[1], "X", ms=11, color=colours.get(a["outcome"], "k"), mec="k")
+        ax0.annotate(f"{k}: {a['outcome']}", c[:2], textcoords="offset points", xytext=(6, 6), fontsize=8)
+    outcome = doc["outcome"]
+    ax0.set(
+        xlabel="x [m]",
+        ylabel="y [m]",
+        aspect="equal",
+        title=f"{doc['robot']} {doc['method']}: {outcome['outcome']}, grasped {doc['grasped']}, "
+        f"missed {doc['missed']}",
+    )
+    ax0.legend(loc="upper right", fontsize=8)
+    t = doc["time_s"]
+    parts = ["frontiers", "planning", "exploring", "grasping", "fusing", "detecting"]
+    values = [t[p] or 0.0 for p in parts]
+    ax1.barh(parts, values, color=["tab:blue", "tab:purple", "tab:green", "tab:red", "tab:gray", "tab:olive"])
+    for i, v in enumerate(values):
+        share = 100 * v / t["total"] if t["total"] else 0.0
+        ax1.text(v, i, f" {v:.1f} s ({share:.0f} %)", va="center", fontsize=8)
+    ax1.invert_yaxis()
+    ax1.set(
+        xlabel="seconds",
+        title=f"time: {t['total']:.0f} s in all, {t['robot']:.0f} s robot, {t['computing']:.1f} s computing",
+    )
     _save(fig, path)

@@ -7,7 +7,17 @@ and ``MSG: pkg/msg/Type`` (the layout rosbag2's MCAP storage plugin writes).
 
 from __future__ import annotations
 
-__all__ = ["CAMERA_INFO", "COMPRESSED_IMAGE", "IMAGE", "JOINT_STATE", "STRING", "TF_MESSAGE", "schema_text"]
+__all__ = [
+    "CAMERA_INFO",
+    "COMPRESSED_IMAGE",
+    "GRIPPER_COMMAND",
+    "IMAGE",
+    "JOINT_STATE",
+    "JOINT_TRAJECTORY",
+    "STRING",
+    "TF_MESSAGE",
+    "schema_text",
+]
 
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -15,9 +25,20 @@ COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 STRING = "std_msgs/msg/String"
+JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+GRIPPER_COMMAND = "control_msgs/msg/GripperCommand"
 
 _DEFS: dict[str, str] = {
     "builtin_interfaces/msg/Time": "int32 sec\nuint32 nanosec\n",
+    "builtin_interfaces/msg/Duration": "int32 sec\nuint32 nanosec\n",
+    "trajectory_msgs/msg/JointTrajectoryPoint": (
+        "float64[] positions\nfloat64[] velocities\nfloat64[] accelerations\nfloat64[] effort\n"
+        "builtin_interfaces/Duration time_from_start\n"
+    ),
+    "trajectory_msgs/msg/JointTrajectory": (
+        "std_msgs/Header header\nstring[] joint_names\nJointTrajectoryPoint[] points\n"
+    ),
+    "control_msgs/msg/GripperCommand": "float64 position\nfloat64 max_effort\n",
     "std_msgs/msg/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
     "std_msgs/msg/String": "string data\n",
     "geometry_msgs/msg/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
@@ -52,6 +73,11 @@ _DEPS: dict[str, tuple[str, ...]] = {
     "sensor_msgs/msg/CompressedImage": ("std_msgs/msg/Header",),
     "sensor_msgs/msg/CameraInfo": ("std_msgs/msg/Header", "sensor_msgs/msg/RegionOfInterest"),
     "sensor_msgs/msg/JointState": ("std_msgs/msg/Header",),
+    "trajectory_msgs/msg/JointTrajectoryPoint": ("builtin_interfaces/msg/Duration",),
+    "trajectory_msgs/msg/JointTrajectory": (
+        "std_msgs/msg/Header",
+        "trajectory_msgs/msg/JointTrajectoryPoint",
+    ),
 }
 
 

@@ -1,0 +1,448 @@
+"""The safety check every trajectory passes before it is sent to a robot.
+
+:func:`check_trajectory` refuses a :class:`~occlugrasp_cli.live.link.Trajectory` that breaks one of
+these rules, in this order, naming the first broken one with its numbers:
+
+1. **shape**: ``t_s`` (K,) with K ≥ 2, from 0, strictly increasing; ``q`` (K, n) finite, n the
+   robot's joints.
+2. **start**: the first point is within ``start_tolerance`` [rad] of the current joints, per joint.
+3. **motion**, on dense samples of the path as the robot executes it (linear in time and joints),
+   no joint moving more than ``resolution`` [rad] between samples: joint position limits; joint
+   velocities (exact per segment for linear interpolation); the Cartesian speed of the camera
+   frame (``explore``) or of the gripper's tool point (every other kind) against its limit ×
+   ``speed_margin``; with a table, camera and tool point at least ``table_clearance`` above it.
+4. **map**: only an ``approach`` (and the ``retreat`` back out of it, the object in the hand) may
+   carry ``allowed`` spheres; with a collision checker, no arm shape touches the obstacles at any
+   sample (those obstacles carved by the spheres).
+
+Speeds and heights are judged on the continuous path, not only at the samples: between two
+samples the point's path is a cubic Hermite curve through the samples' positions and tangents
+(the tangents by a tiny finite step of forward kinematics), whose error at 0.01 rad steps is far
+below a micrometre, so a sample-by-sample check can't miss a dip below the table or a speed peak
+between samples. :class:`Guard` is where a loop sends trajectories: it checks, and only a
+trajectory that passed reaches :meth:`RobotLink.execute`.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..frontiers.geometry import Plane, project
+from ..grasping.collision import CollisionChecker, trajectory_contacts
+from ..grasping.poses import Gripper
+from ..robot import RobotModel
+from .link import LinkError, RobotLink, Trajectory
+
+__all__ = ["Guard", "SafetyError", "SafetyOptions", "Verdict", "check_trajectory"]
+
+_T0_TOLERANCE = 1e-9  # [s] how far from 0 the first time may be
+_EPS = 1e-5  # fraction of a sample step for the finite-difference tangents
+# Where the speed along a step is evaluated (fractions of the step); the chord speed is added.
+_SPEED_GRID = np.linspace(0.0, 1.0, 9)
+_CARVED_KEEP = 8  # carved checkers kept per map checker
+
+
+# The only trajectories that may enter the target handle's neighbourhood despite the map.
+NEIGHBOURHOOD_KINDS = ("approach", "retreat")
+
+
+class SafetyError(LinkError):
+    """The safety check was used wrongly (bad options, a robot without a camera or tool frame)."""
+
+
+@dataclass(frozen=True)
+class SafetyOptions:
+    """Limits of :func:`check_trajectory`.
+
+    Attributes:
+        camera_speed: camera-centre speed limit for kind ``explore`` [m/s] (the paper's 5 cm/s).
+        tool_speed: tool-point (``gripper.tcp_frame``) speed limit for every other kind [m/s].
+        start_tolerance: largest difference between the first point and the current joints, per
+            joint [rad].
+        table_clearance: least height of the camera frame and the tool point above the table [m].
+        resolution: largest joint step between checked interpolated samples [rad].
+        speed_margin: factor on the speed limits, for the numerical slack of the timing [1].
+    """
+
+    camera_speed: float = 0.05
+    tool_speed: float = 0.08
+    start_tolerance: float = 0.02
+    table_clearance: float = 0.01
+    resolution: float = 0.01
+    speed_margin: float = 1.02
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
+            if not ok or not (math.isfinite(float(value)) and float(value) > 0):
+                raise SafetyError(f"safety option {f.name} must be a finite number > 0, got {value!r}")
+            object.__setattr__(self, f.name, float(value))
+
+
+class Verdict(NamedTuple):
+    """The outcome of a safety check.
+
+    Attributes:
+        ok: whether the trajectory may be sent.
+        reason: "" when ok; else one line naming the first broken rule with its numbers.
+        checked: interpolated samples checked (0 when refused before sampling).
+    """
+
+    ok: bool
+    reason: str
+    checked: int
+
+
+def _frame_positions(robot: RobotModel, q: NDArray[np.float64], frame: str) -> NDArray[np.float64]:
+    return robot.T_world_frame(q, frame)[:, :3, 3]
+
+
+class _Path:
+    """One frame's positions along the dense samples and its tangents at both ends of every step.
+
+    ``p`` (M, 3) [m] at the samples; ``m0``, ``m1`` (M − 1, 3) [m per step] the derivatives of the
+    position with respect to the step fraction s ∈ [0, 1] at the start and end of each step.
+    """
+
+    def __init__(self, robot: RobotModel, frame: str, Q: NDArray[np.float64]) -> None:
+        D = np.diff(Q, axis=0)
+        M = len(Q)
+        # One FK batch: the samples, a tiny step into each step from its start, and back from its end.
+        P = _frame_positions(robot, np.concatenate([Q, Q[:-1] + _EPS * D, Q[1:] - _EPS * D]), frame)
+        self.p = P[:M]
+        self.m0 = (P[M : 2 * M - 1] - self.p[:-1]) / _EPS
+        self.m1 = (self.p[1:] - P[2 * M - 1 :]) / _EPS
+
+    def top_speed(self, dt: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Highest speed [m/s] along every step of ``dt`` (M − 1,) [s], and where (step fraction)."""
+        s = _SPEED_GRID[None, :, None]
+        p0, p1 = self.p[:-1, None, :], self.p[1:, None, :]
+        # Derivative of the cubic Hermite curve through (p0, m0) and (p1, m1).
+        dp = (
+            (6 * s**2 - 6 * s) * (p0 - p1)
+            + (3 * s**2 - 4 * s + 1) * self.m0[:, None]
+            + (3 * s**2 - 2 * s) * self.m1[:, None]
+        )
+        speeds = np.linalg.norm(dp, axis=2)  # (M − 1, G) [m per step]
+        chord = np.linalg.norm(self.p[1:] - self.p[:-1], axis=1)
+        best = np.argmax(speeds, axis=1)
+        top = np.maximum(speeds[np.arange(len(best)), best], chord)
+        return top / dt, _SPEED_GRID[best]
+
+    def lowest(self, table: Plane) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Lowest height [m] above the table along every step, and where (step fraction)."""
+        n = np.asarray(table.normal, dtype=float)
+        h = table.height(self.p)
+        h0, h1 = h[:-1], h[1:]
+        g0, g1 = project(self.m0, n), project(self.m1, n)
+        # The height along a step is a cubic in s; its minimum is at an end or a root of h'(s) = A s² + B s + C.
+        A = 6 * (h0 - h1) + 3 * (g0 + g1)
+        B = -6 * (h0 - h1) - 4 * g0 - 2 * g1
+        C = g0
+        disc = B * B - 4 * A * C
+        root = np.sqrt(np.maximum(disc, 0.0))
+        qq = -0.5 * (B + np.where(B >= 0, root, -root))  # the cancellation-free quadratic formula
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r1 = qq / A
+            r2 = C / qq
+        candidates = [np.zeros_like(h0), np.ones_like(h0)]
+        for r in (r1, r2):
+            candidates.append(np.clip(np.where(np.isfinite(r) & (disc >= 0), r, 0.0), 0.0, 1.0))
+        s = np.stack(candidates, axis=1)  # (M − 1, 4)
+
+        def height(s: NDArray[np.float64]) -> NDArray[np.float64]:
+            s2, s3 = s * s, s * s * s
+            return (
+                (2 * s3 - 3 * s2 + 1) * h0[:, None]
+                + (s3 - 2 * s2 + s) * g0[:, None]
+                + (-2 * s3 + 3 * s2) * h1[:, None]
+                + (s3 - s2) * g1[:, None]
+            )
+
+        heights = height(s)
+        best = np.argmin(heights, axis=1)
+        rows = np.arange(len(best))
+        return heights[rows, best], s[rows, best]
+
+
+def _dense(
+    t_s: NDArray[np.float64], q: NDArray[np.float64], resolution: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Samples (M,) [s], (M, n) [rad] of the linear path, no joint moving more than ``resolution``
+    between two: the waypoints and the same points between them as
+    :func:`~occlugrasp_cli.grasping.collision.trajectory_contacts` checks."""
+    dq = np.diff(q, axis=0)
+    steps = np.maximum(1, np.ceil(np.max(np.abs(dq), axis=1) / resolution - 1e-9)).astype(np.intp)
+    segment = np.repeat(np.arange(len(dq)), steps)
+    first = np.cumsum(steps) - steps
+    s = (np.arange(len(segment)) - first[segment] + 1) / steps[segment]
+    Q = q[segment] + s[:, None] * dq[segment]
+    T = t_s[segment] + s * np.diff(t_s)[segment]
+    end = s == 1.0
+    # Exactly the waypoints at segment ends: a waypoint on a limit must not drift past it by rounding.
+    Q[end] = q[segment[end] + 1]
+    T[end] = t_s[segment[end] + 1]
+    return np.concatenate([t_s[:1], T]), np.vstack([q[:1], Q])
+
+
+def _shape_problem(trajectory: Trajectory, n: int) -> str:
+    t = np.asarray(trajectory.t_s)
+    q = np.asarray(trajectory.q)
+    if t.ndim != 1 or len(t) < 2:
+        return f"t_s must be (K,) times with K ≥ 2, got shape {t.shape}"
+    if q.shape != (len(t), n):
+        return f"q must be ({len(t)}, {n}) joint angles for {len(t)} times, got shape {q.shape}"
+    if not np.issubdtype(t.dtype, np.number) or not np.issubdtype(q.dtype, np.number):
+        return "t_s and q must be numbers"
+    if not np.all(np.isfinite(t)):
+        return f"t_s is not finite at point {int(np.flatnonzero(~np.isfinite(t))[0])}"
+    bad = ~np.all(np.isfinite(q), axis=1)
+    if np.any(bad):
+        return f"q is not finite at point {int(np.flatnonzero(bad)[0])}"
+    if abs(float(t[0])) > _T0_TOLERANCE:
+        return f"t_s must start at 0, got {float(t[0]):.6g} s"
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        k = int(np.flatnonzero(steps <= 0)[0])
+        return f"t_s must strictly increase; t[{k + 1}] = {t[k + 1]:.6g} s follows t[{k}] = {t[k]:.6g} s"
+    for i, sphere in enumerate(trajectory.allowed):
+        try:
+            centre, radius = np.asarray(sphere[0], dtype=float), float(sphere[1])
+        except (TypeError, ValueError, IndexError):
+            return f"allowed sphere {i} must be (centre (3,) [m], radius [m]), got {sphere!r}"
+        if (
+            centre.shape != (3,)
+            or not np.all(np.isfinite(centre))
+            or not (math.isfinite(radius) and radius >= 0)
+        ):
+            return f"allowed sphere {i} must be (centre (3,) [m], radius ≥ 0 [m]), got {sphere!r}"
+    return ""
+
+
+# Carved checkers by map checker, then by the allowed spheres; weak so a dropped map is freed.
+_CARVED: weakref.WeakKeyDictionary[CollisionChecker, dict[tuple, CollisionChecker]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _carved(
+    robot: RobotModel, checker: CollisionChecker, allowed: tuple[tuple[ArrayLike, float], ...]
+) -> CollisionChecker:
+    key = tuple((tuple(float(x) for x in np.asarray(c, dtype=float).ravel()), float(r)) for c, r in allowed)
+    cache = _CARVED.setdefault(checker, {})
+    carved = cache.get(key)
+    if carved is None:
+        carved = CollisionChecker(
+            robot, checker.geometry, checker.obstacles.carved(allowed), padding=checker.padding
+        )
+        if len(cache) >= _CARVED_KEEP:
+            cache.pop(next(iter(cache)))
+        cache[key] = carved
+    return carved
+
+
+def _require_frames(robot: RobotModel, gripper: Gripper) -> str:
+    """The camera frame; SafetyError when the robot lacks it or the gripper's tool frame."""
+    if robot.camera_frame is None:
+        raise SafetyError(
+            f"the safety check needs robot {robot.name}'s camera frame; mount one with with_camera()"
+        )
+    if not robot.has_frame(gripper.tcp_frame):
+        raise SafetyError(
+            f"robot {robot.name} has no tool frame {gripper.tcp_frame!r} (gripper {gripper.robot})"
+        )
+    return robot.camera_frame
+
+
+def check_trajectory(
+    trajectory: Trajectory,
+    robot: RobotModel,
+    gripper: Gripper,
+    q_now: ArrayLike,
+    *,
+    options: SafetyOptions | None = None,
+    table: Plane | None = None,
+    checker: CollisionChecker | None = None,
+) -> Verdict:
+    """Whether ``trajectory`` is safe to send from joints ``q_now`` (n,) [rad] (module docstring).
+
+    Args:
+        trajectory: the timed joint trajectory.
+        robot: the arm, with its camera frame.
+        gripper: its gripper (the tool point is ``gripper.tcp_frame``).
+        q_now: the current joints (n,) [rad].
+        options: the limits; default :class:`SafetyOptions`.
+        table: the table plane; None skips the clearance check.
+        checker: the map's obstacles; None skips the collision check.
+
+    Returns:
+        The verdict: ok, or the first broken rule.
+
+    Raises:
+        SafetyError: a robot without camera or tool frame, ``q_now`` not n finite angles, or a
+            checker built for other joints.
+    """
+    opts = options if options is not None else SafetyOptions()
+    camera = _require_frames(robot, gripper)
+    n = robot.n_joints
+    now = np.asarray(q_now, dtype=float)
+    if now.shape != (n,) or not np.all(np.isfinite(now)):
+        raise SafetyError(
+            f"the current joints must be {n} finite angles [rad], got {np.asarray(q_now).tolist()}"
+        )
+    if checker is not None and checker.robot.joint_names != robot.joint_names:
+        raise SafetyError("the collision checker was built for another robot's joints")
+    names = robot.joint_names
+
+    # 1. shape
+    problem = _shape_problem(trajectory, n)
+    if problem:
+        return Verdict(False, problem, 0)
+    t = np.asarray(trajectory.t_s, dtype=float)
+    q = np.asarray(trajectory.q, dtype=float)
+
+    # 2. start
+    gap = np.abs(q[0] - now)
+    j = int(np.argmax(gap))
+    if gap[j] > opts.start_tolerance:
+        return Verdict(
+            False,
+            f"first point is {gap[j]:.3g} rad from the current joints ({names[j]}; "
+            f"tolerance {opts.start_tolerance:g})",
+            0,
+        )
+
+    # 3. motion on dense samples
+    ts, qs = _dense(t, q, opts.resolution)
+    M = len(ts)
+    limits = robot.limits
+    outside = (qs < limits.lower) | (qs > limits.upper)
+    if np.any(outside):
+        i, j = np.argwhere(outside)[0]
+        return Verdict(
+            False,
+            f"{names[j]} at {qs[i, j]:.3f} rad at t={ts[i]:.2f} s is outside "
+            f"[{limits.lower[j]:.3f}, {limits.upper[j]:.3f}]",
+            M,
+        )
+    velocity = np.abs(np.diff(q, axis=0)) / np.diff(t)[:, None]
+    bounded = (limits.velocity > 0) & np.isfinite(limits.velocity)
+    # A trajectory timed exactly to the limit must not fail by rounding.
+    fast = (velocity > limits.velocity * (1 + 1e-9)) & bounded
+    if np.any(fast):
+        k, j = np.argwhere(fast)[0]
+        return Verdict(
+            False,
+            f"{names[j]} at {velocity[k, j]:.2f} rad/s at t={t[k]:.2f} s (limit {limits.velocity[j]:.2f} rad/s)",
+            M,
+        )
+
+    explore = trajectory.kind == "explore"
+    speed_frame = camera if explore else gripper.tcp_frame
+    paths = {speed_frame: _Path(robot, speed_frame, qs)}
+    dt = np.diff(ts)
+    limit = opts.camera_speed if explore else opts.tool_speed
+    speed, where = paths[speed_frame].top_speed(dt)
+    over = np.flatnonzero(speed > limit * opts.speed_margin)
+    if len(over):
+        i = int(over[0])
+        label = "camera" if explore else gripper.tcp_frame
+        return Verdict(
+            False,
+            f"{label} at {100 * speed[i]:.1f} cm/s at t={ts[i] + where[i] * dt[i]:.2f} s "
+            f"(limit {100 * limit:.1f} cm/s)",
+            M,
+        )
+    if table is not None:
+        for frame, label in ((camera, "camera"), (gripper.tcp_frame, gripper.tcp_frame)):
+            if frame not in paths:
+                paths[frame] = _Path(robot, frame, qs)
+            height, where = paths[frame].lowest(table)
+            low = np.flatnonzero(height < opts.table_clearance)
+            if len(low):
+                i = int(low[0])
+                return Verdict(
+                    False,
+                    f"{label} {100 * height[i]:.1f} cm above the table at t={ts[i] + where[i] * dt[i]:.2f} s "
+                    f"(least {100 * opts.table_clearance:.1f} cm)",
+                    M,
+                )
+
+    # 4. map
+    if trajectory.allowed and trajectory.kind not in NEIGHBOURHOOD_KINDS:
+        return Verdict(
+            False,
+            f"only an approach or its retreat may enter the target's neighbourhood; this {trajectory.kind} has "
+            f"{len(trajectory.allowed)} allowed sphere(s)",
+            M,
+        )
+    if checker is not None:
+        use = _carved(robot, checker, trajectory.allowed) if trajectory.allowed else checker
+        contacts = trajectory_contacts(use, q, opts.resolution, limit=1)
+        if contacts:
+            c = contacts[0]
+            when = t[c.segment] + c.s * (t[c.segment + 1] - t[c.segment])
+            return Verdict(False, f"{c.what} at t={when:.2f} s", M)
+    return Verdict(True, "", M)
+
+
+class Guard:
+    """Every trajectory a loop sends goes through here: check, and only then ``link.execute``.
+
+    Args:
+        link: the robot link trajectories go to.
+        robot: the arm with its camera frame.
+        gripper: its gripper.
+        options: the limits; default :class:`SafetyOptions`.
+
+    Attributes:
+        refused: every refused trajectory with its verdict, oldest first, for the run's record.
+        table: the table plane of the current world (None: no clearance check).
+        checker: the current map's obstacles (None: no map check).
+    """
+
+    def __init__(
+        self, link: RobotLink, robot: RobotModel, gripper: Gripper, options: SafetyOptions | None = None
+    ) -> None:
+        _require_frames(robot, gripper)
+        self.link = link
+        self.robot = robot
+        self.gripper = gripper
+        self.options = options if options is not None else SafetyOptions()
+        self.table: Plane | None = None
+        self.checker: CollisionChecker | None = None
+        self.refused: list[tuple[Trajectory, Verdict]] = []
+
+    def set_world(self, table: Plane | None, checker: CollisionChecker | None) -> None:
+        """The table and the current map's obstacles as a checker (None: no such check)."""
+        self.table = table
+        self.checker = checker
+
+    def check(self, trajectory: Trajectory, q_now: ArrayLike) -> Verdict:
+        """:func:`check_trajectory` against the current world, from joints ``q_now`` (n,) [rad]."""
+        return check_trajectory(
+            trajectory,
+            self.robot,
+            self.gripper,
+            q_now,
+            options=self.options,
+            table=self.table,
+            checker=self.checker,
+        )
+
+    def execute(self, trajectory: Trajectory, q_now: ArrayLike) -> Verdict:
+        """Check, and start the trajectory on the link only if it passed; a refusal is recorded in
+        :attr:`refused` and never sent. Returns the verdict."""
+        verdict = self.check(trajectory, q_now)
+        if verdict.ok:
+            self.link.execute(trajectory)
+        else:
+            self.refused.append((trajectory, verdict))
+        return verdict
