@@ -605,6 +605,99 @@ def sim_record(scene_spec: str, seed: int, out: Path, motion: str, force: bool, 
         click.echo(f"wrote {rec.path}: {rec.frames} frames over {rec.duration_s:.1f} s of scene {scene.name}")
 
 
+@cli.command("run")
+@click.option(
+    "--robot",
+    "robot_uri",
+    required=True,
+    help="The arm: sim:NAME|PATH[?seed=N] (a simulated trial of a scene, as `sim record --seed N`).",
+)
+@click.option("--method", type=click.Choice(["optimize", "sample"]), default="optimize", show_default=True)
+@click.option("--samples", type=int, default=10, show_default=True, help="N sampled plans (--method sample).")
+@click.option(
+    "--horizon", type=int, default=5, show_default=True, help="T steps per plan; T - 1 are executed."
+)
+@click.option("--regions", type=int, default=2, show_default=True, help="M occluded regions planned for.")
+@click.option("--budget", type=float, default=300.0, show_default=True, help="Most robot time [s].")
+@click.option("--max-plans", type=int, default=40, show_default=True, help="Most exploration plans.")
+@click.option(
+    "--bounds",
+    metavar="XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX",
+    help="Map box in the robot base frame [m] (default: the arm's reach above the table, toward the start view).",
+)
+@click.option("--voxel-size", type=float, help="Map voxel [m] (default: as `fuse` chooses for the bounds).")
+@click.option(
+    "--drop-joints", metavar="Q1,...,Qn", help="Where grasped objects go [rad] (default: the robot's)."
+)
+@click.option(
+    "--seed", type=int, default=0, show_default=True, help="Randomness of planners, detector, IK, OMPL."
+)
+@click.option(
+    "--out", type=click.Path(path_type=Path), required=True, help="Run folder to write (new or empty)."
+)
+@click.option(
+    "--dry-run", is_flag=True, help="Plan one iteration and print what would be sent; send nothing."
+)
+@json_option
+@handle_errors
+def run_command(robot_uri: str, out: Path, as_json: bool, **kw: Any) -> None:
+    """Explore until a handle is seen, grasp it, go on: the paper's closed loop on an arm.
+
+    Model-predictive exploration (plan T steps, execute T - 1 at <= 5 cm/s camera speed, fuse,
+    replan) with handle detection after each execution and a grasp (<= 8 cm/s tool speed) as soon
+    as one is planned; every trajectory passes the safety checks first. Everything seen and sent is
+    recorded in OUT/session (a session the offline commands read); OUT/run.json holds the outcome,
+    attempts and time split, OUT/run.png the picture, OUT/iterations/ each iteration's artifacts.
+    Exit code 0 when the run ends done or out of budget, 1 on a robot fault (a collision), 130 on Ctrl-C.
+
+    \b
+    Example:
+      occlugrasp run --robot sim:pantry --method optimize --out runs/pantry-0
+      occlugrasp run --robot 'sim:kitchen?seed=3' --method sample --samples 50 --budget 120 --out runs/k3
+    """
+    from .live import LinkError, RunOptions, open_link, run
+    from .mapping import Bounds
+
+    drop = kw.pop("drop_joints")
+    bounds = kw.pop("bounds")
+    try:
+        drop_joints = None if drop is None else tuple(float(v) for v in drop.split(","))
+    except ValueError as err:
+        raise LinkError(f"--drop-joints must be comma-separated joint angles [rad], got {drop!r}") from err
+    options = RunOptions(
+        drop_joints=drop_joints, bounds=None if bounds is None else Bounds.parse(bounds), **kw
+    )
+    link = open_link(robot_uri)
+    n = link.describe().robot.n_joints
+    if drop_joints is not None and len(drop_joints) != n:
+        raise LinkError(f"--drop-joints needs {n} joint angles [rad], got {len(drop_joints)}")
+    say = (lambda line: None) if as_json else (lambda line: click.echo(line, err=True))
+    try:
+        result = run(link, options, out, progress=say)
+    finally:
+        link.close()
+    doc = result.doc
+    if as_json:
+        click.echo(json.dumps(doc, indent=2))
+    else:
+        t = doc["time_s"]
+        o = doc["outcome"]
+        click.echo(
+            f"{o['outcome']}: {o['reason']}\n"
+            f"  grasped {doc['grasped']}"
+            + (f" of {doc['objects']}" if doc["objects"] is not None else "")
+            + f", missed {doc['missed']}, collisions {doc['collisions']}; {doc['plans']} plans, "
+            f"camera {doc['distance_m']:.2f} m\n"
+            f"  time {t['total']:.1f} s: robot {t['robot']:.1f} s, computing {t['computing']:.1f} s "
+            f"(frontiers {t['frontiers']:.1f}, planning {t['planning']:.1f}, fusing {t['fusing']:.1f}, "
+            f"detecting {t['detecting']:.1f}, grasp planning {t['grasp_planning']:.1f})\n"
+            f"  report {result.out / 'run.json'} and {result.out / 'run.png'}; recording {result.out / 'session'}"
+        )
+    code = {"fault": 1, "interrupted": 130}.get(doc["outcome"]["outcome"], 0)
+    if code:
+        sys.exit(code)
+
+
 @contextlib.contextmanager
 def _progress(label: str, quiet: bool) -> Iterator[Callable[[int, int], None]]:
     """A progress callback (done, total): a bar on a terminal, nothing otherwise."""

@@ -12,14 +12,41 @@ from occlugrasp_cli.live.link import (
     RobotLink,
     Trajectory,
 )
+from occlugrasp_cli.live.links import SCHEMES, open_link
+from occlugrasp_cli.live.loop import (
+    OUTCOMES,
+    RUN_SCHEMA,
+    RunError,
+    RunOptions,
+    RunResult,
+    run,
+    workspace_bounds,
+)
+from occlugrasp_cli.live.safety import Guard, SafetyError, SafetyOptions, Verdict, check_trajectory
+from occlugrasp_cli.live.simlink import SimLink
 
 __all__ = [
     "KINDS",
+    "OUTCOMES",
+    "RUN_SCHEMA",
+    "SCHEMES",
     "ExecutionStatus",
     "GripperResult",
+    "Guard",
     "JointState",
     "LinkError",
     "RobotInfo",
     "RobotLink",
+    "RunError",
+    "RunOptions",
+    "RunResult",
+    "SafetyError",
+    "SafetyOptions",
+    "SimLink",
     "Trajectory",
+    "Verdict",
+    "check_trajectory",
+    "open_link",
+    "run",
+    "workspace_bounds",
 ]

@@ -11,7 +11,8 @@ the camera would leave the map) at ≤ 5 cm/s camera speed. Every trajectory pas
 What the map forgets: after a grasp, the object has left with the hand, so the space it held (a box
 around the handle, :data:`FORGET_MARGIN` wider, down to the table) becomes unknown again and is
 observed anew; the rest of the map stays (the paper reset the whole map because KinFu assumed a
-static scene). After a miss nothing is forgotten, and handles within :data:`TRIED_RADIUS` of the
+static scene). Handles that continue sideways into a surface (box and board edges) are not tried
+(:func:`_isolated`). After a miss nothing is forgotten, and handles within :data:`TRIED_RADIUS` of the
 missed one are not tried again (the object may still be there, but the same grasp would miss).
 
 The run ends ``done`` when no occluded region of at least ``min_region_volume`` is left and no
@@ -355,6 +356,7 @@ class _Run:
             detection = detect_handles(
                 points, normals, self.options.handles, self.rng, is_free=free_space_lookup(self.map)
             )
+            detection = _isolated(detection, points)
             kept = tuple(
                 h
                 for h in detection.handles
@@ -604,6 +606,35 @@ class _Run:
         if self.info.drop_joints is not None:
             return self.info.drop_joints
         return self.q_start
+
+
+def _isolated(detection: Any, points: NDArray[np.float64]) -> Any:
+    """The detection without handles that continue sideways into a surface (module docstring).
+
+    A box's or board's edge, rounded by the map to a few millimetres, can pass the detector's
+    cylinder tests once the loop has seen both its faces; but its faces go on beyond the "handle":
+    a real handle has (almost) no surface in the ring from 1.2 to 4 cm outside its radius along
+    its length, an edge has its faces there. Handles whose ring holds more than a third as many
+    points as their shell are dropped.
+    """
+    kept, dropped = [], []
+    for h in detection.handles:
+        d = points - h.centre
+        s = d @ h.axis
+        along = np.abs(s) <= 0.5 * h.length
+        r = np.linalg.norm(d[along] - s[along, None] * h.axis, axis=1)
+        shell = int(np.count_nonzero(r <= h.radius + 0.006))
+        ring = int(np.count_nonzero((r > h.radius + 0.012) & (r < h.radius + 0.04)))
+        (kept if ring <= shell / 3 else dropped).append(h)
+    if not dropped:
+        return detection
+    why = f"{len(dropped)} handle(s) continue into a surface (an edge, not a handle)"
+    return replace(
+        detection,
+        handles=tuple(kept),
+        found=bool(kept),
+        reason=detection.reason if kept else why,
+    )
 
 
 def _spread(qs: list[NDArray[np.float64]], step: float = 0.05, most: int = 80) -> NDArray[np.float64]:
