@@ -6,6 +6,7 @@ STAMP := $(VENV)/.installed
 SAMPLES := bathroom kitchen shelf
 DEMO_SESSION := sample_sessions/kitchen
 GRASP_SESSION := sample_sessions/pantry-reveal
+RUN_OUT := occlugrasp-out/run-pantry
 
 .PHONY: demo test lint setup clean sample-sessions
 
@@ -29,7 +30,10 @@ demo: $(STAMP)
 	$(BIN)/occlugrasp grasp $(DEMO_SESSION)
 	$(BIN)/occlugrasp status $(DEMO_SESSION)
 	$(BIN)/occlugrasp grasp $(GRASP_SESSION)
+	rm -rf $(RUN_OUT)
+	$(BIN)/occlugrasp run --robot sim:pantry --method optimize --budget 90 --out $(RUN_OUT)
 	@echo "artifacts and figures: occlugrasp-out/$(notdir $(DEMO_SESSION))/ and occlugrasp-out/$(notdir $(GRASP_SESSION))/"
+	@echo "closed-loop run: report $(RUN_OUT)/run.json and $(RUN_OUT)/run.png, recording $(RUN_OUT)/session"
 
 # Remake the committed sample sessions (same scene + seed => same content).
 sample-sessions: $(STAMP)
