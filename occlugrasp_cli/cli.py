@@ -668,11 +668,11 @@ def run_command(robot_uri: str, out: Path, as_json: bool, **kw: Any) -> None:
         drop_joints=drop_joints, bounds=None if bounds is None else Bounds.parse(bounds), **kw
     )
     link = open_link(robot_uri)
-    n = link.describe().robot.n_joints
-    if drop_joints is not None and len(drop_joints) != n:
-        raise LinkError(f"--drop-joints needs {n} joint angles [rad], got {len(drop_joints)}")
     say = (lambda line: None) if as_json else (lambda line: click.echo(line, err=True))
     try:
+        n = link.describe().robot.n_joints
+        if drop_joints is not None and len(drop_joints) != n:
+            raise LinkError(f"--drop-joints needs {n} joint angles [rad], got {len(drop_joints)}")
         result = run(link, options, out, progress=say)
     finally:
         link.close()

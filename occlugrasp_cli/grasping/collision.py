@@ -219,6 +219,16 @@ def _share(
     return np.divide(out, count, out=np.zeros_like(out), where=count > 0)
 
 
+def _region_mask(
+    shape: tuple[int, ...], k_lo: NDArray[np.int64], cell: float, region: tuple[ArrayLike, ArrayLike]
+) -> NDArray[np.bool_]:
+    """(X, Y, Z) whether each cell of a grid starting at cell index ``k_lo`` overlaps the box ``region``."""
+    lo = np.floor(np.asarray(region[0], dtype=float) / cell + _EPS).astype(np.int64) - k_lo
+    hi = np.floor(np.asarray(region[1], dtype=float) / cell - _EPS).astype(np.int64) - k_lo
+    axes = [(np.arange(n) >= lo[a]) & (np.arange(n) <= hi[a]) for a, n in enumerate(shape)]
+    return axes[0][:, None, None] & axes[1][None, :, None] & axes[2][None, None, :]
+
+
 def _planes(geometry: coal.CollisionGeometry) -> NDArray[np.float64]:
     """Half-spaces (P, 4) ``n·x + d ≤ 0`` (unit n) bounding a convex shape in its frame."""
     if isinstance(geometry, coal.Box):
@@ -416,6 +426,7 @@ def map_obstacles(
     clearance: float = 0.015,
     table_thickness: float = 0.05,
     views: CameraViews | None = None,
+    region: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> Obstacles:
     """The fused map as obstacles: solid (on or behind a measured surface) ∪ unknown, coarsened,
     carved, plus the table.
@@ -437,6 +448,9 @@ def map_obstacles(
             (occlusion shadows, the insides of objects). Unknown space no camera looked into
             (around and behind the arm, rays that returned nothing) is taken as free, as space
             outside the map is; without ``views`` every unknown voxel is occupied.
+        region: (lo (3,), hi (3,)) [m]: only map cells overlapping this box count (the rest is
+            left free), for checks of motions known to stay inside it; the hidden-space test,
+            the costly part, then runs on those cells only.
     Raises:
         GraspError: a bad cell size, clearance, sphere or configuration array.
     """
@@ -457,6 +471,10 @@ def map_obstacles(
         # frustum's edge or outside every view would wall in the arm for no reason.
         surface_cells, k_lo = _coarsen(tsdf_map.solid, origin, voxel, cell)
         unknown_cells = _share(tsdf_map.unknown, origin, voxel, cell, surface_cells.shape) >= 0.5
+        if region is not None:
+            keep = _region_mask(surface_cells.shape, k_lo, cell, region)
+            surface_cells &= keep
+            unknown_cells &= keep
         ijk = np.argwhere(unknown_cells & ~surface_cells)
         open_ = ijk[~views.hidden((ijk + k_lo + 0.5) * cell, margin=0.5 * cell)]
         unknown_cells[open_[:, 0], open_[:, 1], open_[:, 2]] = False
@@ -465,6 +483,8 @@ def map_obstacles(
     else:
         fine_count = int(np.count_nonzero(fine))
         grid, k_lo = _coarsen(fine, origin, voxel, cell)
+        if region is not None:
+            grid &= _region_mask(grid.shape, k_lo, cell, region)
     counts = {"fine_occupied": fine_count, "cells": int(np.count_nonzero(grid))}
 
     carved = _carve_spheres(grid, k_lo, cell, free_spheres)

@@ -23,6 +23,7 @@ simulation). The recording is closed readable in every case.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -58,6 +59,10 @@ FORGET_MARGIN = 0.06  # [m] around a grasped handle: the object's body is in the
 TRIED_RADIUS = 0.03  # [m] a missed handle's neighbourhood, not tried again
 _WAIT_S = 0.5  # [s] robot time between looks at an execution (frames are fused meanwhile)
 _LIFT = 0.10  # [m] straight up after the retreat
+_KEY_MOVE, _KEY_TURN = 0.02, np.radians(2.0)  # [m], [rad] camera motion since the last fused frame
+_VIEWS = 20  # cameras that tell hidden from unlooked-at unknown space in the map's obstacles
+_REGION_MARGIN = 0.25  # [m] around the arm's link frames along a motion: the map checked against it
+_COARSE_CELL = 0.02  # [m] obstacle cells for the carry (checked over the whole map)
 _IDLE_LIMIT = 5  # iterations in a row that move nothing before the run gives up
 
 
@@ -172,7 +177,7 @@ class _Clock:
 
     def __init__(self) -> None:
         self.compute: dict[str, float] = dict.fromkeys(
-            ("fusing", "frontiers", "planning", "detecting", "grasp_planning"), 0.0
+            ("fusing", "frontiers", "planning", "detecting", "grasp_planning", "checking"), 0.0
         )
         self.robot: dict[str, float] = dict.fromkeys(("exploring", "grasping", "idle"), 0.0)
 
@@ -228,6 +233,9 @@ class _Run:
         self.map_why: dict[str, Any] = {}
         self.q_start = self.q_now
         self.last_handles = 0
+        self.fused = 0
+        self.map_version = 0
+        self._views: tuple[tuple[int, int], CameraViews] | None = None
 
     # -- robot data ------------------------------------------------------------------------
 
@@ -242,16 +250,28 @@ class _Run:
                 cams = np.vstack([self.cam_prev, cams])
             self.distance += float(np.sum(np.linalg.norm(np.diff(cams, axis=0), axis=1)))
             self.cam_prev = cams[-1:]
-        for f in frames:
+        # Frames from (nearly) where the last fused one was seen add no view, only noise averaging:
+        # they are recorded, not fused.
+        new = [f for f in frames if self._keyframe(f.T_world_camera)]
+        for f in new:
             self.T_cams.append(f.T_world_camera)
             self.q_frames.append(f.joints if f.joints is not None else self.q_now)
         if self.map is None:
-            self.pending += frames
+            self.pending += new
             return
         with self.clock.timed("fusing"):
-            for f in self.pending + frames:
+            for f in self.pending + new:
                 self.map.integrate(f)
+                self.fused += 1
         self.pending = []
+
+    def _keyframe(self, T: NDArray[np.float64]) -> bool:
+        if not self.T_cams:
+            return True
+        last = self.T_cams[-1]
+        moved = float(np.linalg.norm(T[:3, 3] - last[:3, 3]))
+        cos = np.clip((np.trace(last[:3, :3].T @ T[:3, :3]) - 1) / 2, -1.0, 1.0)
+        return moved >= _KEY_MOVE or float(np.arccos(cos)) >= _KEY_TURN
 
     def now_s(self) -> float:
         return (self.link.now_ns() - self.t0_ns) / 1e9
@@ -328,20 +348,33 @@ class _Run:
     # -- the world model ----------------------------------------------------------------------
 
     def views(self) -> CameraViews:
+        """The cameras so far and the surface they saw (made again only after new frames were fused)."""
         assert self.map is not None
-        return CameraViews.spread(np.asarray(self.T_cams), self.info.intrinsics, self.map.mesh())
+        key = (self.map.frames, self.map_version)
+        if self._views is None or self._views[0] != key:
+            views = CameraViews.spread(
+                np.asarray(self.T_cams), self.info.intrinsics, self.map.mesh(), most=_VIEWS
+            )
+            self._views = (key, views)
+        return self._views[1]
 
-    def checker(self, views: CameraViews) -> CollisionChecker:
-        """The map as the safety check's obstacles (what the grasp planner treats as occupied)."""
+    def checker(
+        self, joints: NDArray[np.float64] | None = None, cell: float | None = None
+    ) -> CollisionChecker:
+        """The map as the safety check's obstacles (what the grasp planner treats as occupied):
+        around the arm along ``joints`` (K, n) [rad] when given (cheaper), else everywhere."""
         assert self.map is not None
-        obstacles = map_obstacles(
-            self.map,
-            free_configurations=_spread([*self.q_frames, self.q_now]),
-            robot=self.geometry,
-            table=self.table,
-            cell=max(self.options.grasp.cell, self.map.voxel_size),
-            views=views,
-        )
+        region = None if joints is None else _swept_box(self.robot, self.geometry, joints, _REGION_MARGIN)
+        with self.clock.timed("checking"):
+            obstacles = map_obstacles(
+                self.map,
+                free_configurations=_spread([*self.q_frames, self.q_now]),
+                robot=self.geometry,
+                table=self.table,
+                cell=max(cell or self.options.grasp.cell, self.map.voxel_size),
+                views=self.views(),
+                region=region,
+            )
         return CollisionChecker(self.robot, self.geometry, obstacles, padding=0.0)
 
     # -- one iteration -----------------------------------------------------------------------
@@ -387,7 +420,7 @@ class _Run:
                 rng=self.rng,
                 geometry=self.geometry,
             )
-            checker = self.checker(views)
+        checker = self.checker(plan.trajectory) if plan.found else None
         _write(
             it_dir / "handles.json",
             {
@@ -429,6 +462,7 @@ class _Run:
                 continue
             status = self.send(traj, what)
             if status is None:
+                self.tried.append(handle.centre.copy())  # the same grasp would be refused again
                 return self._end_attempt(
                     record, "refused", self.refused[-1] if self.refused else "dry run", t_start
                 )
@@ -478,6 +512,7 @@ class _Run:
         if self.table is not None:
             lo[2] = min(lo[2], -self.table.d + 0.005)
         self.map.forget(lo, hi)
+        self.map_version += 1
 
     def retreat(
         self, approach: NDArray[np.float64], spheres: tuple[tuple[NDArray[np.float64], float], ...]
@@ -501,7 +536,7 @@ class _Run:
         """To the drop pose, by a collision-free path in the map where one is found."""
         drop = self.drop_joints
         assert self.map is not None
-        checker = self.checker(self.views())
+        checker = self.checker(cell=_COARSE_CELL)
         self.guard.set_world(self.table, checker)
         found = plan_path(checker, self.q_now, drop, PathOptions(time_budget=2.0), self.rng)
         path = found.path if found.found else np.stack([self.q_now, drop])
@@ -555,7 +590,7 @@ class _Run:
                 f"plan {result.status}: nothing to execute ({ex.reason if steps == ex.steps else 'the camera would leave the map'})",
                 fields,
             )
-        self.guard.set_world(self.table, self.checker(self.views()))
+        self.guard.set_world(self.table, self.checker(joints))
         traj = self.executable(joints)
         if traj is None:
             # The planner knows no obstacles: when the plan's first step already hits the map, a
@@ -571,7 +606,9 @@ class _Run:
                     regions=o.regions,
                 )
             ex = controls_to_execute(other, self.robot, fs.table, table_clearance=o.safety.table_clearance)
-            traj = self.executable(ex.joints[: _inside_map(self.robot, ex.joints, self.map) + 1])
+            joints = ex.joints[: _inside_map(self.robot, ex.joints, self.map) + 1]
+            self.guard.set_world(self.table, self.checker(joints))
+            traj = self.executable(joints)
         if traj is None:
             verdict = self.guard.check(self.explore_trajectory(joints), self.q_now)
             self.refused.append(f"exploration: {verdict.reason}")
@@ -635,6 +672,17 @@ def _isolated(detection: Any, points: NDArray[np.float64]) -> Any:
         found=bool(kept),
         reason=detection.reason if kept else why,
     )
+
+
+def _swept_box(
+    robot: RobotModel, geometry: ArmGeometry, joints: NDArray[np.float64], margin: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(lo, hi) [m] around the arm's link frames along ``joints`` (K, n), densified, ± ``margin``."""
+    q = np.asarray(joints, dtype=float)
+    steps = [np.linspace(a, b, 6)[:-1] for a, b in itertools.pairwise(q)]
+    dense = np.vstack([*steps, q[-1:]])
+    p = np.vstack([robot.T_world_frame(dense, link)[:, :3, 3] for link in geometry.link_names])
+    return p.min(axis=0) - margin, p.max(axis=0) + margin
 
 
 def _spread(qs: list[NDArray[np.float64]], step: float = 0.05, most: int = 80) -> NDArray[np.float64]:
@@ -709,7 +757,6 @@ def run(
             r.recorder.event(link.now_ns(), event="end", outcome=outcome, reason=reason)
             r.recorder.close()
     doc = _summary(r, outcome, reason, time.perf_counter() - wall0)
-    write_json_atomic(out / "run.json", doc)
     from ..report.figures import run_figure
 
     try:
@@ -718,6 +765,7 @@ def run(
         run_figure(doc, surface, cams, out / "run.png")
     except Exception as err:  # a figure must never lose a run's record
         doc["figure_error"] = str(err)
+    write_json_atomic(out / "run.json", doc)
     return RunResult(out, doc)
 
 
@@ -734,6 +782,9 @@ def _loop(r: _Run) -> tuple[str, str]:
         t_it = time.perf_counter()
         grasp = r.detect_and_grasp(it_dir)
         fields: dict[str, Any] = {"handles": r.last_handles}
+        if grasp is not None and o.dry_run:
+            r.say(_line(r, fields, "dry run: a grasp planned, nothing sent", t_it))
+            return "done", "dry run: one iteration planned, nothing sent"
         if grasp is not None:
             did = f"attempt: {grasp} ({r.attempts[-1]['why']})"
             if grasp in ("collision", "fault"):
@@ -753,7 +804,7 @@ def _loop(r: _Run) -> tuple[str, str]:
                 return "done", "dry run: one iteration planned, nothing sent"
         r.say(_line(r, fields, did, t_it))
         r.iteration += 1
-        if r.distance > moved_before or grasp is not None:
+        if r.distance > moved_before:
             idle = 0
         else:
             # Nothing moved: let a little robot time pass (new frames, a new plan) but not forever.
@@ -796,6 +847,7 @@ def _summary(r: _Run, outcome: str, reason: str, wall_s: float) -> dict[str, Any
         "grasp_planning": c["grasp_planning"],
         "fusing": c["fusing"],
         "detecting": c["detecting"],
+        "checking": c["checking"],
         "per_object_s": total / grasped if grasped else None,
     }
     return {
@@ -818,6 +870,7 @@ def _summary(r: _Run, outcome: str, reason: str, wall_s: float) -> dict[str, Any
         "distance_m": r.distance,
         "time_s": time_s,
         "frames": r.recorder.frames,
+        "fused_frames": r.fused,
         "refused": r.refused,
         "map": r.map_why,
         "options": {k: v for k, v in asdict(r.options).items() if k not in ("safety", "handles", "grasp")},

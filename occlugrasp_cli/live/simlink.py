@@ -149,10 +149,11 @@ class SimLink:
 
     def wait(self, timeout_s: float) -> ExecutionStatus:
         ticks = max(1, int(round(float(timeout_s) * 1e9 / TICK_NS)))
+        running = self._status.state == "running"
         for _ in range(ticks):
             self._advance()
-            if self._status.state != "running":
-                break
+            if running and self._status.state != "running":
+                break  # the execution ended: return at once, as a real controller's result would
         return self._status
 
     def gripper(self, close: bool) -> GripperResult:

@@ -1,0 +1,323 @@
+"""The run loop end to end on a tiny pantry: explore, see the thermos, grasp it; Ctrl-C; dry run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from occlugrasp_cli.grasping.poses import between_fingers
+from occlugrasp_cli.live import OUTCOMES, RUN_SCHEMA, RunError, RunOptions, SimLink, Trajectory, run
+from occlugrasp_cli.live.recording import EVENTS_TOPIC, TRAJECTORY_TOPIC
+from occlugrasp_cli.mapping import Bounds
+from occlugrasp_cli.session import open_session
+from occlugrasp_cli.sim.recorder import EPOCH_NS
+from occlugrasp_cli.sim.scene import Scene, parse_scene
+
+# The built-in pantry at 160×120, unperturbed: the thermos is hidden behind the cereal box from the
+# start pose and one exploration step shows it; without the box it is in plain view.
+PANTRY = {
+    "schema": "occlugrasp/scene/1",
+    "name": "tiny_pantry",
+    "robot": "panda",
+    "start_joints": [-0.22, -0.87, 1.0, -2.21, -0.18, 1.74, 0.74],
+    "camera": {
+        "width": 160,
+        "height": 120,
+        "fx": 131.25,
+        "fy": 131.25,
+        "cx": 79.5,
+        "cy": 59.5,
+        "min_range": 0.35,
+        "max_range": 1.4,
+        "noise": "kinect",
+        "rate_hz": 5,
+    },
+    "mount": {
+        "parent": "panda_link8",
+        "xyz": [0.0227, -0.0479, 0.0572],
+        "quat_xyzw": [-0.0073, -0.0029, 0.3852, 0.9228],
+    },
+    "objects": [
+        {
+            "name": "table",
+            "role": "support",
+            "shape": "box",
+            "size": [1.4, 1.4, 0.04],
+            "xyz": [0.55, 0.0, -0.02],
+        },
+        {
+            "name": "cereal_box",
+            "role": "occluder",
+            "shape": "box",
+            "size": [0.07, 0.22, 0.32],
+            "xyz": [0.492, 0.11, 0.16],
+            "rpy": [0, 0, -0.896],
+        },
+        {
+            "name": "thermos",
+            "role": "graspable",
+            "xyz": [0.62, -0.05, 0.0],
+            "parts": [
+                {"shape": "cylinder", "radius": 0.025, "height": 0.13, "xyz": [0, 0, 0.065], "handle": True}
+            ],
+        },
+    ],
+}
+# The table top in front of the robot and the camera's start (0.30, 0.35, 0.50): 0.5 M voxels of 1 cm.
+BOUNDS = Bounds((0.15, -0.3, -0.03), (0.9, 0.6, 0.8))
+JOINT_NAMES = [f"panda_joint{i}" for i in range(1, 8)]
+
+
+def tiny_pantry(occluded: bool = True) -> Scene:
+    doc = json.loads(json.dumps(PANTRY))
+    if not occluded:
+        doc["objects"] = [o for o in doc["objects"] if o["name"] != "cereal_box"]
+    return parse_scene(doc, source="tiny pantry")
+
+
+def options(**kw: Any) -> RunOptions:
+    return RunOptions(**{"budget": 30.0, "max_plans": 2, "voxel_size": 0.01, "bounds": BOUNDS, **kw})
+
+
+class Spy:
+    """A link that passes everything to a SimLink, notes what the loop sent, and can raise
+    KeyboardInterrupt (Ctrl-C) from its ``interrupt_at``-th wait."""
+
+    def __init__(self, inner: SimLink, interrupt_at: int | None = None) -> None:
+        self.inner = inner
+        self.interrupt_at = interrupt_at
+        self.sent: list[Trajectory] = []
+        self.grips: list[bool] = []
+        self.waits = 0
+        self.stops = 0
+
+    def describe(self):
+        return self.inner.describe()
+
+    def now_ns(self) -> int:
+        return self.inner.now_ns()
+
+    def joint_states(self):
+        return self.inner.joint_states()
+
+    def frames(self):
+        return self.inner.frames()
+
+    def execute(self, trajectory: Trajectory) -> None:
+        self.sent.append(trajectory)
+        self.inner.execute(trajectory)
+
+    def wait(self, timeout_s: float):
+        self.waits += 1
+        status = self.inner.wait(timeout_s)
+        if self.waits == self.interrupt_at:
+            raise KeyboardInterrupt
+        return status
+
+    def gripper(self, close: bool):
+        self.grips.append(close)
+        return self.inner.gripper(close)
+
+    def stop(self) -> None:
+        self.stops += 1
+        self.inner.stop()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def messages(session: Path, topic: str) -> list[tuple[int, Any]]:
+    """(stamp [ns], message) of a topic, read with rosbags; [] when the topic is absent."""
+    with AnyReader([session], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:  # (no connections would read every topic)
+            return []
+        return [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=conns)]
+
+
+def recorded_joints(session: Path) -> np.ndarray:
+    return np.array([m.position[:7] for _, m in messages(session, "/joint_states")])
+
+
+@pytest.fixture(scope="module")
+def grasp_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Spy, Any, list[str]]:
+    link = Spy(SimLink(tiny_pantry(), 0))
+    lines: list[str] = []
+    result = run(link, options(), tmp_path_factory.mktemp("run") / "out", progress=lines.append)
+    return link, result, lines
+
+
+def test_run_json_has_every_documented_field(grasp_run) -> None:
+    link, result, _ = grasp_run
+    out = result.out
+    doc = json.loads((out / "run.json").read_text())
+    assert doc == json.loads(json.dumps(result.doc))
+    assert doc["schema"] == RUN_SCHEMA == "occlugrasp/run/1"
+    assert doc["robot"] == "sim:tiny_pantry?seed=0"
+    assert doc["method"] == "optimize" and doc["samples"] is None and doc["seed"] == 0
+    assert doc["outcome"]["outcome"] in OUTCOMES and doc["outcome"]["reason"]
+    assert doc["outcome"]["outcome"] != "fault", doc["outcome"]
+    assert doc["objects"] == 1
+    assert doc["joint_names"] == JOINT_NAMES
+    for key in ("grasped", "missed", "collisions", "plans"):
+        assert isinstance(doc[key], int) and doc[key] >= 0, key
+    assert doc["collisions"] == 0 and link.inner.collisions == []
+    assert 1 <= doc["plans"] <= 2
+    assert doc["distance_m"] > 0.1
+    assert doc["attempts"], doc["outcome"]
+    for a in doc["attempts"]:
+        assert {"handle", "object", "outcome", "t_s", "joints_at_close"} <= set(a)
+        assert len(a["handle"]["centre"]) == 3 and a["t_s"] > 0
+    t = doc["time_s"]
+    for key in ("total", "motion", "frontiers", "planning", "exploring", "grasping", "fusing", "detecting"):
+        assert isinstance(t[key], float) and t[key] >= 0, key
+    assert "per_object_s" in t
+    assert t["total"] == pytest.approx(t["robot"] + t["computing"])
+    assert t["exploring"] > 0 and t["grasping"] > 0 and t["motion"] <= t["robot"] + 1e-9
+    assert t["robot"] == pytest.approx((link.now_ns() - EPOCH_NS) / 1e9)  # the run began at the epoch
+    assert (out / "run.png").stat().st_size > 0
+    assert (out / "session" / "truth.json").exists() and (out / "session" / "truth_mesh.ply").exists()
+    assert (out / "iterations" / "000" / "plan.json").exists()  # the first iteration explored
+
+
+def test_the_thermos_is_seen_and_grasped(grasp_run) -> None:
+    link, result, lines = grasp_run
+    doc = result.doc
+    first = doc["attempts"][0]
+    assert first["outcome"] == "grasped" and first["object"] == "thermos", first
+    assert doc["grasped"] >= 1 and doc["time_s"]["per_object_s"] == pytest.approx(
+        doc["time_s"]["total"] / doc["grasped"]
+    )
+    # The true handle was between the fingers where the gripper closed.
+    (h,) = link.inner.trial.handles()
+    robot, gripper = link.inner.robot, link.inner.gripper_model
+    T = robot.T_world_frame(np.array(first["joints_at_close"]), gripper.tcp_frame)
+    assert between_fingers(T, h.centre, h.axis, h.radius, h.length, gripper)
+    assert np.linalg.norm(np.array(first["handle"]["centre"]) - h.centre) < 0.03
+    assert link.grips[:2] == [True, False]  # closed on it, opened at the drop pose
+    assert any("grasped" in line for line in lines)
+    # Explored first: the first trajectory was an exploration, then the grasp's.
+    kinds = [t.kind for t in link.sent]
+    assert kinds[0] == "explore" and kinds[1:5] == ["transit", "approach", "retreat", "carry"]
+
+
+def test_the_session_holds_what_was_seen_and_sent(grasp_run) -> None:
+    link, result, _ = grasp_run
+    session_dir = result.out / "session"
+    session = open_session(session_dir)
+    assert session.pose_source == "joints"
+    frames = list(session.frames())
+    assert len(frames) == result.doc["frames"] > 100
+    assert session.poses.valid.all()
+    for f in frames[:: max(1, len(frames) // 5)]:
+        np.testing.assert_allclose(f.T_world_camera, link.inner.robot.T_world_camera(f.joints), atol=1e-6)
+    # One trajectory message per trajectory sent, each as it was sent and from where the arm was.
+    sent = messages(session_dir, TRAJECTORY_TOPIC)
+    assert len(sent) == len(link.sent) >= 5
+    joints = messages(session_dir, "/joint_states")
+    stamps = np.array([t for t, _ in joints])
+    for (stamp, msg), traj in zip(sent, link.sent, strict=True):
+        assert list(msg.joint_names) == JOINT_NAMES
+        np.testing.assert_allclose([p.positions for p in msg.points], traj.q, atol=1e-12)
+        before = joints[np.searchsorted(stamps, stamp, side="right") - 1][1]
+        np.testing.assert_allclose(traj.q[0], before.position[:7], atol=1e-6)
+    events = [json.loads(m.data) for _, m in messages(session_dir, EVENTS_TOPIC)]
+    assert sum(e["event"] == "executed" for e in events) == len(link.sent)
+    assert {"event": "attempt", "outcome": "grasped", "object": "thermos"}.items() <= next(
+        e for e in events if e["event"] == "attempt"
+    ).items()
+    assert events[-1]["event"] == "end" and events[-1]["outcome"] == result.outcome
+    # Carried to the drop pose (the scene's start pose) at the end of the grasp.
+    q = np.array([m.position[:7] for _, m in joints])
+    carry = link.sent.index(next(t for t in link.sent if t.kind == "carry"))
+    np.testing.assert_allclose(link.sent[carry].q[-1], link.inner.trial.start_joints, atol=1e-9)
+    if carry == len(link.sent) - 1:
+        np.testing.assert_allclose(q[-1], link.inner.trial.start_joints, atol=1e-9)
+
+
+def test_ctrl_c_stops_the_arm_and_keeps_a_readable_record(tmp_path: Path) -> None:
+    # Wait 1 is the start's look; 2 and 3 follow the first exploration; Ctrl-C comes during wait 4.
+    link = Spy(SimLink(tiny_pantry(), 0), interrupt_at=4)
+    result = run(link, options(), tmp_path / "out")
+    assert result.outcome == "interrupted" and "Ctrl-C" in result.doc["outcome"]["reason"]
+    doc = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert doc["outcome"]["outcome"] == "interrupted"
+    # The arm was stopped part way along the one trajectory sent, and stays there.
+    assert link.stops >= 1 and len(link.sent) == 1
+    status = link.inner.wait(0.5)
+    assert status.state == "stopped"
+    traj = link.sent[0]
+    assert 0 < status.t_s < traj.duration
+    assert np.max(np.abs(status.q - traj.q[-1])) > 1e-3
+    session_dir = tmp_path / "out" / "session"
+    assert open_session(session_dir).poses.valid.all()
+    assert len(list(open_session(session_dir).frames())) == doc["frames"] > 0
+    assert len(messages(session_dir, TRAJECTORY_TOPIC)) == 1
+    np.testing.assert_allclose(recorded_joints(session_dir)[-1], status.q, atol=1e-12)
+    events = [json.loads(m.data) for _, m in messages(session_dir, EVENTS_TOPIC)]
+    assert events[-1] == {"event": "end", "outcome": "interrupted", "reason": doc["outcome"]["reason"]}
+
+
+def test_a_dry_run_sends_nothing(tmp_path: Path) -> None:
+    link = Spy(SimLink(tiny_pantry(), 0))
+    lines: list[str] = []
+    result = run(link, options(dry_run=True), tmp_path / "out", progress=lines.append)
+    assert result.outcome == "done" and "dry run" in result.doc["outcome"]["reason"]
+    assert any("dry run: would send exploration" in line for line in lines), lines
+    assert link.sent == [] and link.grips == [] and result.doc["distance_m"] == 0.0
+    assert result.doc["plans"] == 1
+    session_dir = tmp_path / "out" / "session"
+    assert messages(session_dir, TRAJECTORY_TOPIC) == []
+    q = recorded_joints(session_dir)
+    np.testing.assert_array_equal(q[0], q[-1])
+    np.testing.assert_array_equal(q[-1], link.inner.trial.start_joints)
+
+
+class RunawayError(Exception):
+    """The loop went on iterating where it should have stopped."""
+
+
+def test_a_dry_run_with_a_handle_in_view_ends(tmp_path: Path) -> None:
+    link = Spy(SimLink(tiny_pantry(occluded=False), 0))
+    iterations = 0
+
+    def progress(line: str) -> None:
+        nonlocal iterations
+        iterations += line.startswith("it ")
+        if iterations > 2:
+            raise RunawayError(line)
+
+    result = run(link, options(dry_run=True), tmp_path / "out", progress=progress)
+    assert result.outcome == "done" and link.sent == []
+
+
+def test_run_refuses_a_folder_in_use(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine\n")
+    with pytest.raises(RunError, match="not empty"):
+        run(Spy(SimLink(tiny_pantry(), 0)), options(), out)
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+
+@pytest.mark.parametrize(
+    ("kw", "needle"),
+    [
+        ({"method": "random"}, "unknown method"),
+        ({"horizon": 0}, "--horizon"),
+        ({"samples": 0}, "--samples"),
+        ({"budget": -1.0}, "--budget"),
+        ({"budget": 0.0}, "--budget"),
+        ({"voxel_size": 0.0}, "--voxel-size"),
+        ({"seed": -2}, "--seed"),
+    ],
+)
+def test_bad_run_options(kw: dict[str, Any], needle: str) -> None:
+    with pytest.raises(RunError, match=needle):
+        RunOptions(**kw)
