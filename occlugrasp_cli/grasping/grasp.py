@@ -282,6 +282,7 @@ def plan_grasp(
     options: GraspOptions | None = None,
     rng: np.random.Generator | None = None,
     geometry: ArmGeometry | None = None,
+    region: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> GraspPlan:
     """Score the detected handles and plan a grasp of the best one (module docstring).
 
@@ -299,6 +300,9 @@ def plan_grasp(
         options: :class:`GraspOptions`.
         rng: randomness of IK restarts and OMPL; default ``np.random.default_rng(0)``.
         geometry: the arm's collision shapes (default: from its URDF).
+        region: (lo (3,), hi (3,)) [m]: only the map inside this box is an obstacle (see
+            :func:`.collision.map_obstacles`); a caller that passes it checks the result against
+            the map where the trajectory actually goes.
 
     Raises:
         GraspError: ``options.handle`` is not one of the detected ids, or the robot has no known gripper.
@@ -385,6 +389,7 @@ def plan_grasp(
                 robot=geometry or robot,
                 table=table,
                 views=views,
+                region=region,
             )
             transit = CollisionChecker(robot, geometry, obstacles, padding=options.padding)
             geometry = transit.geometry

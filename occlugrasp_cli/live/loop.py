@@ -62,6 +62,7 @@ _LIFT = 0.10  # [m] straight up after the retreat
 _KEY_MOVE, _KEY_TURN = 0.02, np.radians(2.0)  # [m], [rad] camera motion since the last fused frame
 _VIEWS = 20  # cameras that tell hidden from unlooked-at unknown space in the map's obstacles
 _REGION_MARGIN = 0.25  # [m] around the arm's link frames along a motion: the map checked against it
+_GRASP_MARGIN = 0.3  # [m] around the arm and the handles: the map the grasp planner avoids
 _COARSE_CELL = 0.02  # [m] obstacle cells for the carry (checked over the whole map)
 _IDLE_LIMIT = 5  # iterations in a row that move nothing before the run gives up
 
@@ -233,6 +234,7 @@ class _Run:
         self.map_why: dict[str, Any] = {}
         self.q_start = self.q_now
         self.last_handles = 0
+        self.last_grasp = ""
         self.fused = 0
         self.map_version = 0
         self._views: tuple[tuple[int, int], CameraViews] | None = None
@@ -412,13 +414,14 @@ class _Run:
                 detection,
                 self.q_now,
                 surface_points=points,
-                recorded_joints=np.asarray(self.q_frames),
+                recorded_joints=_spread([*self.q_frames, self.q_now]),
                 viewpoint=self.T_cams[-1][:3, 3],
                 table=self.table,
                 views=views,
                 options=self.options.grasp,
                 rng=self.rng,
                 geometry=self.geometry,
+                region=_grasp_region(self.robot, self.geometry, self.q_now, detection.handles),
             )
         checker = self.checker(plan.trajectory) if plan.found else None
         _write(
@@ -433,6 +436,7 @@ class _Run:
             it_dir / "grasp.json",
             {"schema": "occlugrasp/grasp/1", **plan.to_dict(), "joint_names": list(self.robot.joint_names)},
         )
+        self.last_grasp = plan.status
         if not plan.found:
             return None
         self.guard.set_world(self.table, checker)
@@ -685,6 +689,16 @@ def _swept_box(
     return p.min(axis=0) - margin, p.max(axis=0) + margin
 
 
+def _grasp_region(
+    robot: RobotModel, geometry: ArmGeometry, q: NDArray[np.float64], handles: Any
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(lo, hi) [m]: the arm now and every handle, ± :data:`_GRASP_MARGIN` (where a transit and
+    approach go; the safety check then covers the planned trajectory's own swept box)."""
+    lo, hi = _swept_box(robot, geometry, q[None], 0.0)
+    c = np.asarray([h.centre for h in handles]).reshape(-1, 3)
+    return np.minimum(lo, c.min(axis=0)) - _GRASP_MARGIN, np.maximum(hi, c.max(axis=0)) + _GRASP_MARGIN
+
+
 def _spread(qs: list[NDArray[np.float64]], step: float = 0.05, most: int = 80) -> NDArray[np.float64]:
     """Configurations (K, n) the arm was in, at least ``step`` [rad] apart (the last always kept)."""
     kept = [qs[0]]
@@ -795,6 +809,11 @@ def _loop(r: _Run) -> tuple[str, str]:
             fields.update(more)
             if did == "nothing to explore":
                 r.say(_line(r, fields, did, t_it))
+                if r.last_handles:
+                    return "done", (
+                        f"no occluded region above the least volume is left; {r.last_handles} handle(s) "
+                        f"in the map could not be grasped ({r.last_grasp})"
+                    )
                 return "done", "no occluded region above the least volume and no handle is left"
             if did.startswith("fault"):
                 r.say(_line(r, fields, did, t_it))
