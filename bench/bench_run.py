@@ -204,7 +204,7 @@ def report(rows: list[dict], args: argparse.Namespace) -> None:
         + "".join(f"\n    {r['scene']} {r['method']} {r['seed']}: {r['error']}" for r in errors)
     )
     # 3. attempts
-    attempts = [a for r in ok for a in r["doc"]["attempts"]]
+    attempts = [a for r in ok for a in r["doc"]["attempts"] if a["outcome"] != "refused"]
     good = sum(a["outcome"] == "grasped" for a in attempts)
     table(
         "3. grasp attempts",

@@ -230,7 +230,6 @@ class _Run:
         self.plans = 0
         self.iteration = 0
         self.collisions = 0
-        self.grasp_times: list[float] = []
         self.map_why: dict[str, Any] = {}
         self.q_start = self.q_now
         self.last_handles = 0
@@ -445,7 +444,6 @@ class _Run:
 
     def attempt(self, plan: Any, handle: Any) -> str:
         """Execute a planned grasp and what follows it; the attempt's outcome."""
-        t_start = self.now_s()
         K = len(plan.path)
         target = handle.centre.copy()
         spheres = tuple(_handle_neighbourhood(handle, self.options.grasp.handle_margin))
@@ -466,13 +464,13 @@ class _Run:
                 continue
             status = self.send(traj, what)
             if status is None:
-                self.tried.append(handle.centre.copy())  # the same grasp would be refused again
-                return self._end_attempt(
-                    record, "refused", self.refused[-1] if self.refused else "dry run", t_start
-                )
+                # Never sent, so not an attempt (the refusal is in ``refused``); the same grasp
+                # would be refused again.
+                self.tried.append(handle.centre.copy())
+                return "refused"
             if status.state != "succeeded":
                 outcome = "collision" if status.reason.startswith("collision") else "fault"
-                return self._end_attempt(record, outcome, status.reason, t_start)
+                return self._end_attempt(record, outcome, status.reason)
         self.recorder.gripper(0.0, self.link.now_ns())
         result = self.grip(close=True)
         record["joints_at_close"] = self.q_now.tolist()
@@ -491,20 +489,19 @@ class _Run:
         back = self.retreat(plan.approach, spheres)
         if back is not None and back.state == "fault":
             return self._end_attempt(
-                record, "collision" if back.reason.startswith("collision") else outcome, back.reason, t_start
+                record, "collision" if back.reason.startswith("collision") else outcome, back.reason
             )
         if result.holding:
             self.carry()
         self.recorder.gripper(self.gripper.max_opening, self.link.now_ns())
         self.grip(close=False)
-        return self._end_attempt(record, outcome, why, t_start)
+        return self._end_attempt(record, outcome, why)
 
-    def _end_attempt(self, record: dict[str, Any], outcome: str, why: str, t_start: float) -> str:
+    def _end_attempt(self, record: dict[str, Any], outcome: str, why: str) -> str:
         record["outcome"], record["why"] = outcome, why
         if record["t_s"] is None:
             record["t_s"] = self.now_s()
         self.attempts.append(record)
-        self.grasp_times.append(self.now_s() - t_start)
         return outcome
 
     def forget(self, handle: Any) -> None:
@@ -799,7 +796,9 @@ def _loop(r: _Run) -> tuple[str, str]:
         if grasp is not None and o.dry_run:
             r.say(_line(r, fields, "dry run: a grasp planned, nothing sent", t_it))
             return "done", "dry run: one iteration planned, nothing sent"
-        if grasp is not None:
+        if grasp == "refused":
+            did = f"grasp refused: {r.refused[-1]}"
+        elif grasp is not None:
             did = f"attempt: {grasp} ({r.attempts[-1]['why']})"
             if grasp in ("collision", "fault"):
                 r.say(_line(r, fields, did, t_it))
