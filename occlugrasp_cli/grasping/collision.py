@@ -463,14 +463,39 @@ def map_obstacles(
     if not (math.isfinite(table_thickness) and table_thickness > 0):
         raise GraspError(f"table thickness must be positive [m], got {table_thickness}")
     origin = np.asarray(tsdf_map.origin, dtype=float)
-    fine = tsdf_map.solid | tsdf_map.unknown
+    solid, unknown = tsdf_map.solid, tsdf_map.unknown
+    if region is not None:
+        # Only the voxels inside the region matter: crop before coarsening (the costly part).
+        shape = np.asarray(solid.shape)
+        i0 = np.clip(np.floor((np.asarray(region[0], float) - origin) / voxel).astype(int), 0, shape)
+        i1 = np.clip(np.ceil((np.asarray(region[1], float) - origin) / voxel).astype(int), 0, shape)
+        if np.any(i1 <= i0):  # the region misses the map: only the table is left
+            parts = (
+                []
+                if table is None
+                else [
+                    _table_part(
+                        table,
+                        np.asarray(tsdf_map.bounds.lo, float),
+                        np.asarray(tsdf_map.bounds.hi, float),
+                        table_thickness,
+                    )
+                ]
+            )
+            return Obstacles(
+                tuple(parts), cell, None, np.zeros(3, dtype=np.int64), {}, time.perf_counter() - t0
+            )
+        window = tuple(slice(a, b) for a, b in zip(i0, i1, strict=True))
+        solid, unknown = solid[window], unknown[window]
+        origin = origin + i0 * voxel
+    fine = solid | unknown
     if views is not None:
         # Looked-at is decided per coarse cell: unknown cells outside every view are dropped.
         # A cell counts as hidden unknown space when most of its voxels are unknown and a camera
         # saw a surface in front of it; unknown space on rays that returned nothing, at a
         # frustum's edge or outside every view would wall in the arm for no reason.
-        surface_cells, k_lo = _coarsen(tsdf_map.solid, origin, voxel, cell)
-        unknown_cells = _share(tsdf_map.unknown, origin, voxel, cell, surface_cells.shape) >= 0.5
+        surface_cells, k_lo = _coarsen(solid, origin, voxel, cell)
+        unknown_cells = _share(unknown, origin, voxel, cell, surface_cells.shape) >= 0.5
         if region is not None:
             keep = _region_mask(surface_cells.shape, k_lo, cell, region)
             surface_cells &= keep

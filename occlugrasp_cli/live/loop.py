@@ -59,11 +59,11 @@ FORGET_MARGIN = 0.06  # [m] around a grasped handle: the object's body is in the
 TRIED_RADIUS = 0.03  # [m] a missed handle's neighbourhood, not tried again
 _WAIT_S = 0.5  # [s] robot time between looks at an execution (frames are fused meanwhile)
 _LIFT = 0.10  # [m] straight up after the retreat
-_KEY_MOVE, _KEY_TURN = 0.02, np.radians(2.0)  # [m], [rad] camera motion since the last fused frame
+_KEY_MOVE, _KEY_TURN = 0.04, np.radians(3.0)  # [m], [rad] camera motion since the last fused frame
 _VIEWS = 20  # cameras that tell hidden from unlooked-at unknown space in the map's obstacles
 _REGION_MARGIN = 0.25  # [m] around the arm's link frames along a motion: the map checked against it
 _GRASP_MARGIN = 0.3  # [m] around the arm and the handles: the map the grasp planner avoids
-_COARSE_CELL = 0.02  # [m] obstacle cells for the carry (checked over the whole map)
+_COARSE_CELL = 0.02  # [m] obstacle cells for exploration and the carry (the grasp's are finer)
 _IDLE_LIMIT = 5  # iterations in a row that move nothing before the run gives up
 
 
@@ -237,6 +237,7 @@ class _Run:
         self.fused = 0
         self.map_version = 0
         self._views: tuple[tuple[int, int], CameraViews] | None = None
+        self._surface: tuple[int, int, NDArray[np.float64]] | None = None
 
     # -- robot data ------------------------------------------------------------------------
 
@@ -386,6 +387,7 @@ class _Run:
         with self.clock.timed("detecting"):
             cloud = self.map.surface_cloud()
             points = np.asarray(cloud.points)
+            self._surface = (self.map.frames, self.map_version, points)
             normals = np.asarray(cloud.normals) if cloud.has_normals() else None
             detection = detect_handles(
                 points, normals, self.options.handles, self.rng, is_free=free_space_lookup(self.map)
@@ -552,8 +554,14 @@ class _Run:
         fields: dict[str, Any] = {}
         with self.clock.timed("frontiers"):
             try:
+                seen = self._surface
+                fresh = seen is not None and seen[:2] == (self.map.frames, self.map_version)
                 fs = extract_regions(
-                    self.map, cam[:3, 3], FrontierOptions(), np.random.default_rng(self.iteration)
+                    self.map,
+                    cam[:3, 3],
+                    FrontierOptions(),
+                    np.random.default_rng(self.iteration),
+                    surface_points=seen[2] if fresh and seen is not None else None,
                 )
             except FrontierError as err:
                 return f"no frontiers: {err}", fields
@@ -591,7 +599,7 @@ class _Run:
                 f"plan {result.status}: nothing to execute ({ex.reason if steps == ex.steps else 'the camera would leave the map'})",
                 fields,
             )
-        self.guard.set_world(self.table, self.checker(joints))
+        self.guard.set_world(self.table, self.checker(joints, _COARSE_CELL))
         traj = self.executable(joints)
         if traj is None:
             # The planner knows no obstacles: when the plan's first step already hits the map, a
@@ -608,7 +616,7 @@ class _Run:
                 )
             ex = controls_to_execute(other, self.robot, fs.table, table_clearance=o.safety.table_clearance)
             joints = ex.joints[: _inside_map(self.robot, ex.joints, self.map) + 1]
-            self.guard.set_world(self.table, self.checker(joints))
+            self.guard.set_world(self.table, self.checker(joints, _COARSE_CELL))
             traj = self.executable(joints)
         if traj is None:
             verdict = self.guard.check(self.explore_trajectory(joints), self.q_now)

@@ -307,3 +307,19 @@ def test_bad_input(panda: RobotModel, tsdf_map: TsdfMap) -> None:
         box_obstacles([((0, 0, 0), (0.1, 0.0, 0.1))])
     with pytest.raises(GraspError, match=r"shape \(7,\)"):
         CollisionChecker(panda, None, box_obstacles([BOX])).is_free(np.zeros(6))
+
+
+@pytest.mark.parametrize("with_views", [False, True])
+def test_a_region_keeps_the_cells_inside_it_and_nothing_else(tsdf_map: TsdfMap, with_views: bool) -> None:
+    views = CameraViews(make_transform([0.0, 0.0, 0.0])[None], INTR, tsdf_map.mesh()) if with_views else None
+    whole = map_obstacles(tsdf_map, cell=0.02, views=views)
+    lo, hi = np.array([-0.1, -0.1, 0.5]), np.array([0.1, 0.1, 0.9])  # the box, its face and inside
+    part = map_obstacles(tsdf_map, cell=0.02, views=views, region=(lo, hi))
+    every = whole.cell_centres()
+    inside = np.all((every >= lo + 0.01) & (every <= hi - 0.01), axis=1)
+    assert inside.any() and (~inside).any()  # the case tells something
+    np.testing.assert_array_equal(part.occupied(every[inside]), True)
+    centres = part.cell_centres()
+    assert np.all((centres >= lo - 0.02) & (centres <= hi + 0.02))
+    outside = map_obstacles(tsdf_map, cell=0.02, region=(np.full(3, 5.0), np.full(3, 6.0)))
+    assert outside.grid is None and not outside.parts
