@@ -64,6 +64,7 @@ _VIEWS = 20  # cameras that tell hidden from unlooked-at unknown space in the ma
 _REGION_MARGIN = 0.25  # [m] around the arm's link frames along a motion: the map checked against it
 _GRASP_MARGIN = 0.3  # [m] around the arm and the handles: the map the grasp planner avoids
 _COARSE_CELL = 0.02  # [m] obstacle cells for exploration and the carry (the grasp's are finer)
+_FALLBACK_SAMPLES = 50  # sampled plans tried when a plan's first step can't be executed
 _IDLE_LIMIT = 5  # iterations in a row that move nothing before the run gives up
 
 
@@ -145,8 +146,9 @@ def workspace_bounds(
 ) -> tuple[Bounds, str]:
     """The arm's reachable workspace above the table, in front of the camera's start pose.
 
-    Camera and tool positions of 4000 random joint samples, kept within ±50° of the start camera's
-    viewing azimuth about the base and from 3 cm below the table (or the base) to 0.8 m above it.
+    Camera and tool positions of 4000 random joint samples, kept within ±50° of the azimuth about
+    the base of the point the start camera looks at, from 3 cm below the table (or the base) up;
+    the shorter sides are then grown to the longest (the map's volume is a cube of it anyway).
     """
     rng = np.random.default_rng(0)
     lim = robot.limits
@@ -161,14 +163,22 @@ def workspace_bounds(
     near = np.abs((az - az0 + np.pi) % (2 * np.pi) - np.pi) <= np.radians(50)
     near &= np.hypot(pts[:, 0], pts[:, 1]) >= 0.1
     z0 = float(-table.d) if table is not None else 0.0
-    near &= (pts[:, 2] >= z0 - 0.03) & (pts[:, 2] <= z0 + 0.8)
+    near &= pts[:, 2] >= z0 - 0.03
     p = np.vstack([pts[near], T_world_camera[:3, 3] + 0.1, T_world_camera[:3, 3] - 0.1])
     lo3, hi3 = p.min(axis=0), p.max(axis=0)
     lo3[2] = z0 - 0.03
+    # The map's volume is a cube of its longest side: up to that side, the shorter ones grow for
+    # nothing, the horizontal ones toward the base (plans may look from above it), the height up.
+    side = float(np.max(hi3 - lo3))
+    for axis in (0, 1):
+        spare = side - (hi3[axis] - lo3[axis])
+        down = spare if lo3[axis] > 0 else (0.0 if hi3[axis] < 0 else 0.5 * spare)
+        lo3[axis], hi3[axis] = lo3[axis] - down, hi3[axis] + spare - down
+    hi3[2] = min(float(pts[:, 2].max()), lo3[2] + side)
     why = (
         "the camera's and tool's reach within ±50° of the start view, "
         + (f"from 3 cm below the table (z = {z0:.3f} m)" if table is not None else "from 3 cm below the base")
-        + " to 0.8 m above it"
+        + " up to the reach; the shorter sides grown to the longest (toward the base)"
     )
     return Bounds(tuple(lo3.round(3)), tuple(hi3.round(3))), why  # type: ignore[arg-type]
 
@@ -591,37 +601,25 @@ class _Run:
             it_dir / "plan.json",
             {"schema": "occlugrasp/plan/1", **result.to_dict(), "joint_names": list(self.robot.joint_names)},
         )
-        ex = controls_to_execute(result, self.robot, fs.table, table_clearance=o.safety.table_clearance)
-        steps = _inside_map(self.robot, ex.joints, self.map)
-        joints = ex.joints[: steps + 1]
-        if len(joints) < 2:
-            return (
-                f"plan {result.status}: nothing to execute ({ex.reason if steps == ex.steps else 'the camera would leave the map'})",
-                fields,
-            )
-        self.guard.set_world(self.table, self.checker(joints, _COARSE_CELL))
-        traj = self.executable(joints)
+        traj, why = self.to_execute(result, fs)
         if traj is None:
-            # The planner knows no obstacles: when the plan's first step already hits the map, a
-            # sampled plan (this iteration's draw) is tried instead.
+            # The planner knows neither obstacles nor the map's bounds: when the plan's first step
+            # already leaves the map or hits it, a sampled plan (this iteration's draw) is tried.
             with self.clock.timed("planning"):
                 other = plan_exploration(
                     self.robot,
                     fs,
                     self.q_now,
-                    make_planner("sample", samples=50),
+                    make_planner("sample", samples=_FALLBACK_SAMPLES),
                     self.rng,
                     horizon=o.horizon,
                     regions=o.regions,
                 )
-            ex = controls_to_execute(other, self.robot, fs.table, table_clearance=o.safety.table_clearance)
-            joints = ex.joints[: _inside_map(self.robot, ex.joints, self.map) + 1]
-            self.guard.set_world(self.table, self.checker(joints, _COARSE_CELL))
-            traj = self.executable(joints)
+            traj, why2 = self.to_execute(other, fs)
+            why = f"{why}; sampled instead: {why2}"
         if traj is None:
-            verdict = self.guard.check(self.explore_trajectory(joints), self.q_now)
-            self.refused.append(f"exploration: {verdict.reason}")
-            return f"exploration refused: {verdict.reason}", fields
+            self.refused.append(f"exploration: {why}")
+            return f"plan {result.status}, nothing to execute: {why}", fields
         joints = traj.q
         before = self.distance
         status = self.send(traj, f"exploration ({len(joints) - 1} steps)")
@@ -631,6 +629,22 @@ class _Run:
         if status.state == "fault":
             return f"fault: {status.reason}", fields
         return f"explored {len(joints) - 1} of {o.horizon} steps", fields
+
+    def to_execute(self, result: Any, fs: Any) -> tuple[Trajectory | None, str]:
+        """The longest start of a plan's first T − 1 steps that stays in the map and passes the safety
+        checks, or None and why not."""
+        assert self.map is not None
+        o = self.options
+        ex = controls_to_execute(result, self.robot, fs.table, table_clearance=o.safety.table_clearance)
+        steps = _inside_map(self.robot, ex.joints, self.map)
+        joints = ex.joints[: steps + 1]
+        if len(joints) < 2:
+            return None, ex.reason if steps == ex.steps else "the camera would leave the map"
+        self.guard.set_world(self.table, self.checker(joints, _COARSE_CELL))
+        traj = self.executable(joints)
+        if traj is None:
+            return None, self.guard.check(self.explore_trajectory(joints[:2]), self.q_now).reason
+        return traj, ""
 
     def explore_trajectory(self, joints: NDArray[np.float64]) -> Trajectory:
         frame = self.robot.camera_frame or self.robot.tip_link
