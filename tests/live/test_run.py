@@ -11,8 +11,10 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
+from occlugrasp_cli.grasping.handles import Handle, HandleDetection
 from occlugrasp_cli.grasping.poses import between_fingers
 from occlugrasp_cli.live import OUTCOMES, RUN_SCHEMA, RunError, RunOptions, SimLink, Trajectory, run
+from occlugrasp_cli.live.loop import _isolated
 from occlugrasp_cli.live.recording import EVENTS_TOPIC, TRAJECTORY_TOPIC
 from occlugrasp_cli.mapping import Bounds
 from occlugrasp_cli.session import open_session
@@ -321,3 +323,28 @@ def test_run_refuses_a_folder_in_use(tmp_path: Path) -> None:
 def test_bad_run_options(kw: dict[str, Any], needle: str) -> None:
     with pytest.raises(RunError, match=needle):
         RunOptions(**kw)
+
+
+def _handle(centre: np.ndarray, radius: float) -> Handle:
+    return Handle("h0", centre, np.array([0.0, 0.0, 1.0]), radius, 0.1, ())
+
+
+def test_an_edge_is_not_a_handle_but_a_free_standing_cylinder_is() -> None:
+    rng = np.random.default_rng(0)
+    z = rng.uniform(-0.05, 0.05, 4000)
+    # A box's vertical edge at the origin, its faces along +x and +y, rounded to a 1.5 cm "handle".
+    s = rng.uniform(0.0, 0.1, 4000)
+    faces = np.where(rng.random(4000) < 0.5, 0, 1)
+    edge = np.zeros((4000, 3))
+    edge[np.arange(4000), faces] = s
+    edge[:, 2] = z
+    cylinder = np.stack([0.02 * np.cos(s * 60), 0.02 * np.sin(s * 60), z], axis=1)
+    for points, handle, kept in (
+        (edge, _handle(np.array([0.015, 0.015, 0.0]), 0.015), False),
+        (cylinder, _handle(np.zeros(3), 0.02), True),
+    ):
+        detection = HandleDetection(True, (handle,), (), "")
+        out = _isolated(detection, points)
+        assert out.found is kept and len(out.handles) == int(kept)
+        if not kept:
+            assert "edge" in out.reason

@@ -149,3 +149,17 @@ def test_bad_voxel_and_memory() -> None:
             TsdfMap(BOUNDS, bad)
     with pytest.raises(FusionError, match=r"would need 76\.37 GiB.*limit is 1\.00 GiB"):
         TsdfMap(Bounds((0, 0, 0), (2, 2, 2)), 0.002)
+
+
+def test_forget_makes_a_box_unknown_and_leaves_the_rest() -> None:
+    m = fused()
+    before_w = m.weight.copy()
+    lo, hi = np.array([-0.1, -0.1, 0.4]), np.array([0.1, 0.1, 0.8])
+    centres = m.index_to_world(np.argwhere(np.ones(m.shape, dtype=bool))).reshape(*m.shape, 3)
+    inside = np.all((centres >= lo) & (centres <= hi), axis=-1)
+    assert np.count_nonzero(before_w[inside]) > 0  # something observed there to forget
+    n = m.forget(lo, hi)
+    assert n == np.count_nonzero(before_w[inside])
+    assert np.all(m.weight[inside] == 0) and np.all(m.unknown[inside])
+    np.testing.assert_array_equal(m.weight[~inside], before_w[~inside])
+    assert m.forget(np.full(3, 5.0), np.full(3, 6.0)) == 0  # a box outside the map: nothing
