@@ -94,7 +94,6 @@ class Trajectory:
     kind: str
     target: NDArray[np.float64] | None = None
     allowed: tuple[tuple[NDArray[np.float64], float], ...] = ()
-    info: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
