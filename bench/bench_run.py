@@ -223,7 +223,7 @@ def report(rows: list[dict], args: argparse.Namespace) -> None:
                 print(f"  {r['scene']} {r['method']} {r['seed']}: {a['outcome']}: {a.get('why', '')[:150]}")
     # 4. computing
     docs = [r["doc"] for r in ok]
-    frames = sum(d["frames"] for d in docs)
+    frames = sum(d["fused_frames"] for d in docs)
     fusing = sum(d["time_s"]["fusing"] for d in docs)
     computing = sum(d["time_s"]["computing"] for d in docs)
     robot = sum(d["time_s"]["robot"] for d in docs)
@@ -236,7 +236,7 @@ def report(rows: list[dict], args: argparse.Namespace) -> None:
         ["target", "measured", "result"],
         [
             [
-                "fusing per frame vs the camera period (100 ms at 10 Hz)",
+                "fusing per fused frame vs the camera period (100 ms at 10 Hz)",
                 f"{1000 * fusing / max(frames, 1):.1f} ms",
                 "PASS" if fusing / max(frames, 1) < 0.1 else "FAIL",
             ],

@@ -11,8 +11,8 @@ the camera would leave the map) at ≤ 5 cm/s camera speed. Every trajectory pas
 What the map forgets: after a grasp, the object has left with the hand, so the space it held (a box
 around the handle, :data:`FORGET_MARGIN` wider, down to the table) becomes unknown again and is
 observed anew; the rest of the map stays (the paper reset the whole map because KinFu assumed a
-static scene). Handles that continue sideways into a surface (box and board edges) are not tried
-(:func:`_isolated`). After a miss nothing is forgotten, and handles within :data:`TRIED_RADIUS` of the
+static scene). Handles that continue sideways into a surface or past both ends (box rims and
+board edges) are not tried (:func:`_isolated`). After a miss nothing is forgotten, and handles within :data:`TRIED_RADIUS` of the
 missed one are not tried again (the object may still be there, but the same grasp would miss).
 
 The run ends ``done`` when no occluded region of at least ``min_region_volume`` is left and no
@@ -65,6 +65,7 @@ _REGION_MARGIN = 0.25  # [m] around the arm's link frames along a motion: the ma
 _GRASP_MARGIN = 0.3  # [m] around the arm and the handles: the map the grasp planner avoids
 _COARSE_CELL = 0.02  # [m] obstacle cells for exploration and the carry (the grasp's are finer)
 _FALLBACK_SAMPLES = 50  # sampled plans tried when a plan's first step can't be executed
+_END = 0.10  # [m] beyond a handle's ends where its surface must not go on
 _IDLE_LIMIT = 5  # iterations in a row that move nothing before the run gives up
 
 
@@ -669,32 +670,36 @@ class _Run:
 
 
 def _isolated(detection: Any, points: NDArray[np.float64]) -> Any:
-    """The detection without handles that continue sideways into a surface (module docstring).
+    """The detection without what only looks like a handle in a loop's map: edges (module docstring).
 
-    A box's or board's edge, rounded by the map to a few millimetres, can pass the detector's
-    cylinder tests once the loop has seen both its faces; but its faces go on beyond the "handle":
-    a real handle has (almost) no surface in the ring from 1.2 to 4 cm outside its radius along
-    its length, an edge has its faces there. Handles whose ring holds more than a third as many
-    points as their shell are dropped.
+    A box's rim or a board's front edge, rounded by the map to a few millimetres, can pass the
+    detector's cylinder tests once the loop has seen its faces from several sides. Two things give
+    it away: its faces go on sideways (a handle has almost no surface 1.2–4 cm outside its radius
+    along its length), or the same "cylinder" goes on beyond both its ends (a handle ends at
+    least on one side: its object's top, a cap narrower than it, the table). A handle is dropped
+    when its side ring holds more than a third as many points as its shell, or when the shell
+    continues over the 10 cm beyond each end at half its own density or more.
     """
     kept, dropped = [], []
     for h in detection.handles:
         d = points - h.centre
         s = d @ h.axis
+        r = np.linalg.norm(d - s[:, None] * h.axis, axis=1)
         along = np.abs(s) <= 0.5 * h.length
-        r = np.linalg.norm(d[along] - s[along, None] * h.axis, axis=1)
-        shell = int(np.count_nonzero(r <= h.radius + 0.006))
-        ring = int(np.count_nonzero((r > h.radius + 0.012) & (r < h.radius + 0.04)))
-        (kept if ring <= shell / 3 else dropped).append(h)
+        shell = int(np.count_nonzero(along & (r <= h.radius + 0.006)))
+        ring = int(np.count_nonzero(along & (r > h.radius + 0.012) & (r < h.radius + 0.04)))
+        on_shell = np.abs(r - h.radius) <= 0.006
+        beyond = [
+            int(np.count_nonzero(on_shell & (sign * s > 0.5 * h.length) & (sign * s < 0.5 * h.length + _END)))
+            for sign in (1.0, -1.0)
+        ]
+        density = shell / max(h.length, 1e-6)
+        goes_on = min(beyond) / _END >= 0.5 * density
+        (dropped if ring > shell / 3 or goes_on else kept).append(h)
     if not dropped:
         return detection
-    why = f"{len(dropped)} handle(s) continue into a surface (an edge, not a handle)"
-    return replace(
-        detection,
-        handles=tuple(kept),
-        found=bool(kept),
-        reason=detection.reason if kept else why,
-    )
+    why = f"{len(dropped)} handle(s) continue into a surface or past both ends (an edge, not a handle)"
+    return replace(detection, handles=tuple(kept), found=bool(kept), reason=detection.reason if kept else why)
 
 
 def _swept_box(

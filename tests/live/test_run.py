@@ -348,3 +348,14 @@ def test_an_edge_is_not_a_handle_but_a_free_standing_cylinder_is() -> None:
         assert out.found is kept and len(out.handles) == int(kept)
         if not kept:
             assert "edge" in out.reason
+
+
+def test_a_cylinder_that_goes_on_past_both_ends_is_not_a_handle() -> None:
+    rng = np.random.default_rng(1)
+    z = rng.uniform(-0.3, 0.3, 12000)  # a 60 cm pole (or a board's rounded edge), detected in its middle
+    a = rng.uniform(0, 2 * np.pi, 12000)
+    pole = np.stack([0.02 * np.cos(a), 0.02 * np.sin(a), z], axis=1)
+    out = _isolated(HandleDetection(True, (_handle(np.zeros(3), 0.02),), (), ""), pole)
+    assert not out.found and "past both ends" in out.reason
+    ends_on_one_side = pole[pole[:, 2] < 0.06]  # the same pole ending just above the "handle"
+    assert _isolated(HandleDetection(True, (_handle(np.zeros(3), 0.02),), (), ""), ends_on_one_side).found
