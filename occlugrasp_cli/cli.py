@@ -690,7 +690,8 @@ def run_command(robot_uri: str, out: Path, as_json: bool, **kw: Any) -> None:
             f"camera {doc['distance_m']:.2f} m\n"
             f"  time {t['total']:.1f} s: robot {t['robot']:.1f} s, computing {t['computing']:.1f} s "
             f"(frontiers {t['frontiers']:.1f}, planning {t['planning']:.1f}, fusing {t['fusing']:.1f}, "
-            f"detecting {t['detecting']:.1f}, grasp planning {t['grasp_planning']:.1f})\n"
+            f"detecting {t['detecting']:.1f}, grasp planning {t['grasp_planning']:.1f}, "
+            f"safety map {t['checking']:.1f})\n"
             f"  report {result.out / 'run.json'} and {result.out / 'run.png'}; recording {result.out / 'session'}"
         )
     code = {"fault": 1, "interrupted": 130}.get(doc["outcome"]["outcome"], 0)
