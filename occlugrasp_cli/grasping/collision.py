@@ -219,6 +219,23 @@ def _share(
     return np.divide(out, count, out=np.zeros_like(out), where=count > 0)
 
 
+def _crop(
+    solid: NDArray[np.bool_],
+    unknown: NDArray[np.bool_],
+    origin: NDArray[np.float64],
+    voxel: float,
+    region: tuple[ArrayLike, ArrayLike],
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.float64]] | None:
+    """The voxel grids cut to the box ``region`` [m] and the new origin; None when it misses them."""
+    shape = np.asarray(solid.shape)
+    i0 = np.clip(np.floor((np.asarray(region[0], float) - origin) / voxel).astype(int), 0, shape)
+    i1 = np.clip(np.ceil((np.asarray(region[1], float) - origin) / voxel).astype(int), 0, shape)
+    if np.any(i1 <= i0):
+        return None
+    window = tuple(slice(a, b) for a, b in zip(i0, i1, strict=True))
+    return solid[window], unknown[window], origin + i0 * voxel
+
+
 def _region_mask(
     shape: tuple[int, ...], k_lo: NDArray[np.int64], cell: float, region: tuple[ArrayLike, ArrayLike]
 ) -> NDArray[np.bool_]:
@@ -465,29 +482,12 @@ def map_obstacles(
     origin = np.asarray(tsdf_map.origin, dtype=float)
     solid, unknown = tsdf_map.solid, tsdf_map.unknown
     if region is not None:
-        # Only the voxels inside the region matter: crop before coarsening (the costly part).
-        shape = np.asarray(solid.shape)
-        i0 = np.clip(np.floor((np.asarray(region[0], float) - origin) / voxel).astype(int), 0, shape)
-        i1 = np.clip(np.ceil((np.asarray(region[1], float) - origin) / voxel).astype(int), 0, shape)
-        if np.any(i1 <= i0):  # the region misses the map: only the table is left
-            parts = (
-                []
-                if table is None
-                else [
-                    _table_part(
-                        table,
-                        np.asarray(tsdf_map.bounds.lo, float),
-                        np.asarray(tsdf_map.bounds.hi, float),
-                        table_thickness,
-                    )
-                ]
-            )
-            return Obstacles(
-                tuple(parts), cell, None, np.zeros(3, dtype=np.int64), {}, time.perf_counter() - t0
-            )
-        window = tuple(slice(a, b) for a, b in zip(i0, i1, strict=True))
-        solid, unknown = solid[window], unknown[window]
-        origin = origin + i0 * voxel
+        cropped = _crop(solid, unknown, origin, voxel, region)
+        if cropped is None:  # the region misses the map: only the table is left
+            lo, hi = np.asarray(tsdf_map.bounds.lo, float), np.asarray(tsdf_map.bounds.hi, float)
+            parts = () if table is None else (_table_part(table, lo, hi, table_thickness),)
+            return Obstacles(parts, cell, None, np.zeros(3, dtype=np.int64), {}, time.perf_counter() - t0)
+        solid, unknown, origin = cropped
     fine = solid | unknown
     if views is not None:
         # Looked-at is decided per coarse cell: unknown cells outside every view are dropped.
@@ -496,10 +496,6 @@ def map_obstacles(
         # frustum's edge or outside every view would wall in the arm for no reason.
         surface_cells, k_lo = _coarsen(solid, origin, voxel, cell)
         unknown_cells = _share(unknown, origin, voxel, cell, surface_cells.shape) >= 0.5
-        if region is not None:
-            keep = _region_mask(surface_cells.shape, k_lo, cell, region)
-            surface_cells &= keep
-            unknown_cells &= keep
         ijk = np.argwhere(unknown_cells & ~surface_cells)
         open_ = ijk[~views.hidden((ijk + k_lo + 0.5) * cell, margin=0.5 * cell)]
         unknown_cells[open_[:, 0], open_[:, 1], open_[:, 2]] = False
@@ -508,8 +504,8 @@ def map_obstacles(
     else:
         fine_count = int(np.count_nonzero(fine))
         grid, k_lo = _coarsen(fine, origin, voxel, cell)
-        if region is not None:
-            grid &= _region_mask(grid.shape, k_lo, cell, region)
+    if region is not None:
+        grid &= _region_mask(grid.shape, k_lo, cell, region)  # the cells the crop cut through
     counts = {"fine_occupied": fine_count, "cells": int(np.count_nonzero(grid))}
 
     carved = _carve_spheres(grid, k_lo, cell, free_spheres)

@@ -504,11 +504,8 @@ def _plan_handle(
     elbow that clears the obstacle.
     """
     reasons: list[str] = []
-    limits = robot.limits
-    lower = np.where(np.isfinite(limits.lower), limits.lower, -np.pi)
-    upper = np.where(np.isfinite(limits.upper), limits.upper, np.pi)
     for pose in candidates[: options.ik_candidates]:
-        seeds = [q_start] + [rng.uniform(lower, upper) for _ in range(options.ik_retries)]
+        seeds = [q_start] + [robot.limits.sample(rng) for _ in range(options.ik_retries)]
         for seed in seeds:
             if time.perf_counter() - t0 > options.time_budget:
                 reasons.append(f"the {options.time_budget:g} s budget is spent")

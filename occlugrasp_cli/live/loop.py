@@ -44,7 +44,7 @@ from ..grasping.grasp import _handle_neighbourhood, table_plane
 from ..grasping.paths import PathOptions, plan_path, time_path
 from ..grasping.score import free_space_lookup
 from ..mapping import Bounds, TsdfMap
-from ..mapping.fusion import choose_voxel_size
+from ..mapping.fusion import choose_voxel_size, frame_points
 from ..planning import METHODS, controls_to_execute, make_planner, plan_exploration
 from ..robot import ArmGeometry, IKOptions, RobotModel, solve_ik
 from .link import ExecutionStatus, RobotLink, Trajectory
@@ -151,11 +151,7 @@ def workspace_bounds(
     the base of the point the start camera looks at, from 3 cm below the table (or the base) up;
     the shorter sides are then grown to the longest (the map's volume is a cube of it anyway).
     """
-    rng = np.random.default_rng(0)
-    lim = robot.limits
-    lo = np.where(np.isfinite(lim.lower), lim.lower, -np.pi)
-    hi = np.where(np.isfinite(lim.upper), lim.upper, np.pi)
-    q = rng.uniform(lo, hi, size=(4000, len(lo)))
+    q = robot.limits.sample(np.random.default_rng(0), 4000)
     pts = np.concatenate([robot.T_world_camera(q)[:, :3, 3], robot.T_world_frame(q, tool_frame)[:, :3, 3]])
     # The sector around the point the camera looks at (0.7 m along its optical axis).
     look = T_world_camera[:3, 3] + 0.7 * T_world_camera[:3, 2]
@@ -294,7 +290,8 @@ class _Run:
         if o.bounds is not None:
             bounds, why = o.bounds, "given with --bounds"
         else:
-            pts = _points(self.pending[-3:])
+            frames = self.pending[-3:]
+            pts = np.concatenate([frame_points(f) for f in frames]) if frames else np.zeros((0, 3))
             self.table = table_plane(pts, np.random.default_rng(0)) if len(pts) else None
             bounds, why = workspace_bounds(
                 self.robot, self.gripper.tcp_frame, self.table, self.pending[-1].T_world_camera
@@ -734,19 +731,6 @@ def _spread(qs: list[NDArray[np.float64]], step: float = 0.05, most: int = 80) -
     if len(out) > most:
         out = np.vstack([out[np.linspace(0, len(out) - 2, most - 1).astype(int)], out[-1:]])
     return out
-
-
-def _points(frames: list[Any]) -> NDArray[np.float64]:
-    out = []
-    for f in frames:
-        d = f.depth[::4, ::4]
-        v, u = np.nonzero(d > 0)
-        z = d[v, u]
-        i = f.intrinsics
-        c = np.stack([(u * 4 - i.cx) / i.fx * z, (v * 4 - i.cy) / i.fy * z, z], axis=1)
-        T = f.T_world_camera
-        out.append(c @ T[:3, :3].T + T[:3, 3])
-    return np.concatenate(out) if out else np.zeros((0, 3))
 
 
 def _inside_map(robot: RobotModel, joints: NDArray[np.float64], m: TsdfMap, margin: float = 0.05) -> int:

@@ -299,7 +299,6 @@ def check_trajectory(
         )
     if checker is not None and checker.robot.joint_names != robot.joint_names:
         raise SafetyError("the collision checker was built for another robot's joints")
-    names = robot.joint_names
 
     # 1. shape
     problem = _shape_problem(trajectory, n)
@@ -307,30 +306,48 @@ def check_trajectory(
         return Verdict(False, problem, 0)
     t = np.asarray(trajectory.t_s, dtype=float)
     q = np.asarray(trajectory.q, dtype=float)
-
     # 2. start
-    gap = np.abs(q[0] - now)
-    j = int(np.argmax(gap))
-    if gap[j] > opts.start_tolerance:
-        return Verdict(
-            False,
-            f"first point is {gap[j]:.3g} rad from the current joints ({names[j]}; "
-            f"tolerance {opts.start_tolerance:g})",
-            0,
-        )
-
-    # 3. motion on dense samples
+    problem = _start_problem(robot, q[0], now, opts.start_tolerance)
+    if problem:
+        return Verdict(False, problem, 0)
+    # 3. motion on dense samples, then 4. the map
     ts, qs = _dense(t, q, opts.resolution)
-    M = len(ts)
-    limits = robot.limits
+    problem = (
+        _limit_problem(robot, t, q, ts, qs)
+        or _motion_problem(trajectory.kind, robot, gripper, camera, ts, qs, opts, table)
+        or _map_problem(trajectory, robot, t, q, opts.resolution, checker)
+    )
+    return Verdict(not problem, problem, len(ts))
+
+
+def _start_problem(
+    robot: RobotModel, q0: NDArray[np.float64], now: NDArray[np.float64], tolerance: float
+) -> str:
+    gap = np.abs(q0 - now)
+    j = int(np.argmax(gap))
+    if gap[j] > tolerance:
+        return (
+            f"first point is {gap[j]:.3g} rad from the current joints ({robot.joint_names[j]}; "
+            f"tolerance {tolerance:g})"
+        )
+    return ""
+
+
+def _limit_problem(
+    robot: RobotModel,
+    t: NDArray[np.float64],
+    q: NDArray[np.float64],
+    ts: NDArray[np.float64],
+    qs: NDArray[np.float64],
+) -> str:
+    """Joint positions on the dense samples ``qs`` at ``ts``, velocities per waypoint segment."""
+    names, limits = robot.joint_names, robot.limits
     outside = (qs < limits.lower) | (qs > limits.upper)
     if np.any(outside):
         i, j = np.argwhere(outside)[0]
-        return Verdict(
-            False,
+        return (
             f"{names[j]} at {qs[i, j]:.3f} rad at t={ts[i]:.2f} s is outside "
-            f"[{limits.lower[j]:.3f}, {limits.upper[j]:.3f}]",
-            M,
+            f"[{limits.lower[j]:.3f}, {limits.upper[j]:.3f}]"
         )
     velocity = np.abs(np.diff(q, axis=0)) / np.diff(t)[:, None]
     bounded = (limits.velocity > 0) & np.isfinite(limits.velocity)
@@ -338,13 +355,22 @@ def check_trajectory(
     fast = (velocity > limits.velocity * (1 + 1e-9)) & bounded
     if np.any(fast):
         k, j = np.argwhere(fast)[0]
-        return Verdict(
-            False,
-            f"{names[j]} at {velocity[k, j]:.2f} rad/s at t={t[k]:.2f} s (limit {limits.velocity[j]:.2f} rad/s)",
-            M,
-        )
+        return f"{names[j]} at {velocity[k, j]:.2f} rad/s at t={t[k]:.2f} s (limit {limits.velocity[j]:.2f} rad/s)"
+    return ""
 
-    explore = trajectory.kind == "explore"
+
+def _motion_problem(
+    kind: str,
+    robot: RobotModel,
+    gripper: Gripper,
+    camera: str,
+    ts: NDArray[np.float64],
+    qs: NDArray[np.float64],
+    opts: SafetyOptions,
+    table: Plane | None,
+) -> str:
+    """The camera's (exploring) or tool's (otherwise) speed, and both frames' height above the table."""
+    explore = kind == "explore"
     speed_frame = camera if explore else gripper.tcp_frame
     paths = {speed_frame: _Path(robot, speed_frame, qs)}
     dt = np.diff(ts)
@@ -354,43 +380,49 @@ def check_trajectory(
     if len(over):
         i = int(over[0])
         label = "camera" if explore else gripper.tcp_frame
-        return Verdict(
-            False,
+        return (
             f"{label} at {100 * speed[i]:.1f} cm/s at t={ts[i] + where[i] * dt[i]:.2f} s "
-            f"(limit {100 * limit:.1f} cm/s)",
-            M,
+            f"(limit {100 * limit:.1f} cm/s)"
         )
-    if table is not None:
-        for frame, label in ((camera, "camera"), (gripper.tcp_frame, gripper.tcp_frame)):
-            if frame not in paths:
-                paths[frame] = _Path(robot, frame, qs)
-            height, where = paths[frame].lowest(table)
-            low = np.flatnonzero(height < opts.table_clearance)
-            if len(low):
-                i = int(low[0])
-                return Verdict(
-                    False,
-                    f"{label} {100 * height[i]:.1f} cm above the table at t={ts[i] + where[i] * dt[i]:.2f} s "
-                    f"(least {100 * opts.table_clearance:.1f} cm)",
-                    M,
-                )
+    if table is None:
+        return ""
+    for frame, label in ((camera, "camera"), (gripper.tcp_frame, gripper.tcp_frame)):
+        if frame not in paths:
+            paths[frame] = _Path(robot, frame, qs)
+        height, where = paths[frame].lowest(table)
+        low = np.flatnonzero(height < opts.table_clearance)
+        if len(low):
+            i = int(low[0])
+            return (
+                f"{label} {100 * height[i]:.1f} cm above the table at t={ts[i] + where[i] * dt[i]:.2f} s "
+                f"(least {100 * opts.table_clearance:.1f} cm)"
+            )
+    return ""
 
-    # 4. map
+
+def _map_problem(
+    trajectory: Trajectory,
+    robot: RobotModel,
+    t: NDArray[np.float64],
+    q: NDArray[np.float64],
+    resolution: float,
+    checker: CollisionChecker | None,
+) -> str:
+    """Allowed spheres only where they may be, and no contact with the (carved) obstacles."""
     if trajectory.allowed and trajectory.kind not in NEIGHBOURHOOD_KINDS:
-        return Verdict(
-            False,
+        return (
             f"only an approach or its retreat may enter the target's neighbourhood; this {trajectory.kind} has "
-            f"{len(trajectory.allowed)} allowed sphere(s)",
-            M,
+            f"{len(trajectory.allowed)} allowed sphere(s)"
         )
-    if checker is not None:
-        use = _carved(robot, checker, trajectory.allowed) if trajectory.allowed else checker
-        contacts = trajectory_contacts(use, q, opts.resolution, limit=1)
-        if contacts:
-            c = contacts[0]
-            when = t[c.segment] + c.s * (t[c.segment + 1] - t[c.segment])
-            return Verdict(False, f"{c.what} at t={when:.2f} s", M)
-    return Verdict(True, "", M)
+    if checker is None:
+        return ""
+    use = _carved(robot, checker, trajectory.allowed) if trajectory.allowed else checker
+    contacts = trajectory_contacts(use, q, resolution, limit=1)
+    if not contacts:
+        return ""
+    c = contacts[0]
+    when = t[c.segment] + c.s * (t[c.segment + 1] - t[c.segment])
+    return f"{c.what} at t={when:.2f} s"
 
 
 class Guard:

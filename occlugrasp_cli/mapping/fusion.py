@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import FusionError
-from ..session import Session
+from ..session import DepthFrame, Session
 from .tsdf import MAX_MAP_BYTES, PEAK_BYTES_PER_VOXEL, Bounds, TsdfMap
 
 __all__ = [
@@ -21,6 +21,7 @@ __all__ = [
     "FuseOptions",
     "FuseResult",
     "choose_voxel_size",
+    "frame_points",
     "fuse_session",
     "session_bounds",
 ]
@@ -81,14 +82,22 @@ def _reach_box(session: Session) -> tuple[NDArray[np.float64], NDArray[np.float6
     robot = session.robot
     if session.pose_source != "joints" or robot is None:
         return None
-    rng = np.random.default_rng(0)
-    lo = np.where(np.isfinite(robot.limits.lower), robot.limits.lower, -np.pi)
-    hi = np.where(np.isfinite(robot.limits.upper), robot.limits.upper, np.pi)
-    q = rng.uniform(lo, hi, size=(4000, len(lo)))
+    q = robot.limits.sample(np.random.default_rng(0), 4000)
     p = robot.T_world_camera(q)[:, :3, 3]
     centre = robot.T_world_frame(q[0], robot.joint_names[0])[:3, 3]  # the first joint doesn't move itself
     radius = float(np.max(np.linalg.norm(p - centre, axis=1))) + 0.1
     return centre - radius, centre + radius, radius
+
+
+def frame_points(frame: DepthFrame, stride: int = 4) -> NDArray[np.float64]:
+    """World points (N, 3) [m] of a posed frame's depth returns, every ``stride``-th pixel each way."""
+    d = frame.depth[::stride, ::stride]
+    v, u = np.nonzero(d > 0)
+    z = d[v, u]
+    intr = frame.intrinsics
+    cam = np.stack([(u * stride - intr.cx) / intr.fx * z, (v * stride - intr.cy) / intr.fy * z, z], axis=1)
+    T = frame.T_world_camera
+    return cam @ T[:3, :3].T + T[:3, 3]
 
 
 def session_bounds(session: Session, truncation_hint: float = 0.02) -> tuple[Bounds, str]:
@@ -110,15 +119,7 @@ def session_bounds(session: Session, truncation_hint: float = 0.02) -> tuple[Bou
         k = int(posed[index])
         if k not in chosen:
             continue
-        d = frame.depth[::4, ::4]
-        v, u = np.nonzero(d > 0)
-        if len(v) == 0:
-            continue
-        z = d[v, u]
-        intr = frame.intrinsics
-        cam = np.stack([(u * 4 - intr.cx) / intr.fx * z, (v * 4 - intr.cy) / intr.fy * z, z], axis=1)
-        T = frame.T_world_camera
-        pts.append(cam @ T[:3, :3].T + T[:3, 3])
+        pts.append(frame_points(frame))
     allp = np.concatenate(pts)
     if len(allp) <= len(centres):
         raise FusionError("no depth returns in the session's posed frames: nothing to fuse")

@@ -108,6 +108,13 @@ class JointLimits:
                 messages.append(f"{name} = {value:.3f} rad is below its lower limit {self.lower[i]:.3f}")
         return messages
 
+    def sample(self, rng: np.random.Generator, size: int | None = None) -> NDArray[np.float64]:
+        """Joint angles drawn uniformly within the limits, continuous joints over [-π, π]:
+        (n,) [rad], or (size, n) with ``size``."""
+        lo = np.where(np.isfinite(self.lower), self.lower, -np.pi)
+        hi = np.where(np.isfinite(self.upper), self.upper, np.pi)
+        return rng.uniform(lo, hi, size=None if size is None else (size, len(lo)))
+
     def clip(self, q: ArrayLike, margin: float = 1e-4) -> NDArray[np.float64]:
         """Joint angles clamped to ``margin`` inside the limits (continuous joints are left alone).
 
