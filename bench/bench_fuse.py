@@ -58,7 +58,7 @@ from tables import fmt, med, mem_available, table
 import occlugrasp_cli  # first: preloads libusb for open3d
 from occlugrasp_cli.mapping import FuseOptions, fuse_session
 from occlugrasp_cli.mapping.fusion import DEFAULT_RESOLUTION, FuseResult
-from occlugrasp_cli.mapping.tsdf import BYTES_PER_VOXEL, Bounds, TsdfMap
+from occlugrasp_cli.mapping.tsdf import BLOCK, BYTES_PER_VOXEL, Bounds, TsdfMap
 from occlugrasp_cli.session import DepthFrame, Intrinsics, open_session
 from occlugrasp_cli.sim import BUILTIN_SCENES, SimWorld, load_scene, record_session
 from occlugrasp_cli.transforms import invert
@@ -139,10 +139,12 @@ class Pinhole:
 
 
 def raw_volume(m: TsdfMap) -> o3d.pipelines.integration.UniformTSDFVolume:
-    """An open3d volume with the same cube, resolution, truncation and origin as ``m``."""
+    """open3d's dense cube around ``m``'s bounds (the store before the block grid): the same voxel,
+    truncation and origin, ``max(m.shape)`` voxels a side."""
+    side = max(m.shape)
     return o3d.pipelines.integration.UniformTSDFVolume(
-        m.resolution * m.voxel_size,
-        m.resolution,
+        side * m.voxel_size,
+        side,
         m.truncation,
         o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
         m.origin.reshape(3, 1),
@@ -291,7 +293,7 @@ def bench_speed(args: argparse.Namespace, tmp: Path, targets: Targets) -> tuple[
     ]
     table(
         f"1a. fuse_session at the defaults, median of {args.repeats} runs "
-        f"(voxel {m.voxel_size * 1000:.2f} mm, map {m.shape}, open3d cube {m.resolution}³)",
+        f"(voxel {m.voxel_size * 1000:.2f} mm, map {m.shape} in {m.blocks} blocks of {BLOCK}³)",
         ["", "value", "target", "note"],
         rows,
         note="per-run frames/s: " + ", ".join(f"{r['fps']:.1f}" for r in reps),
@@ -330,14 +332,13 @@ def bench_speed(args: argparse.Namespace, tmp: Path, targets: Targets) -> tuple[
     paired = med(o / r)
     ratio_b = med(o) / (med(r) + med(b))
     # Same result as raw open3d? (same frames, same number of times)
-    tw = np.asarray(raw.extract_volume_tsdf(), dtype=np.float32).reshape(
-        ours.resolution, ours.resolution, ours.resolution, 2
-    )
+    side = max(ours.shape)
+    tw = np.asarray(raw.extract_volume_tsdf(), dtype=np.float32).reshape(side, side, side, 2)
     nx, ny, nz = ours.shape
-    same = (
-        float(np.max(np.abs(tw[:nx, :ny, :nz, 0] - ours.tsdf))),
-        float(np.max(np.abs(tw[:nx, :ny, :nz, 1] - ours.weight))),
-    )
+    # The cube's distance runs along the ray, ours along the optical axis: they differ off-centre.
+    seen = (tw[:nx, :ny, :nz, 1] > 0) == (ours.weight > 0)
+    dt = np.abs(tw[:nx, :ny, :nz, 0] - ours.tsdf)[(ours.weight > 0) & (tw[:nx, :ny, :nz, 1] > 0)]
+    same = (float(np.mean(seen)), float(np.median(dt)), float(np.percentile(dt, 99)))
     table(
         f"1b. integrate: TsdfMap.integrate vs raw open3d UniformTSDFVolume.integrate, {len(frames)} pre-decoded "
         f"frames × {args.rounds} rounds, interleaved",
@@ -364,10 +365,11 @@ def bench_speed(args: argparse.Namespace, tmp: Path, targets: Targets) -> tuple[
             ["frames/s at our integrate speed here", 1000 / (rdp_ms + med(o)), "", "", ""],
         ],
         note=(
-            f"same volume as raw open3d after all rounds: max |Δtsdf| {same[0]:.2g}, max |Δweight| {same[1]:.2g}\n"
-            f"cube {ours.resolution}³ = {ours.resolution**3 / 1e6:.1f} M voxels, of which the map (bounds) uses "
-            f"{np.prod(ours.shape) / 1e6:.1f} M ({np.prod(ours.shape) / ours.resolution**3:.0%}); "
-            f"integrate time scales with the cube"
+            f"vs the cube after all rounds: same observed voxels {same[0]:.2%}, |Δtsdf| median {same[1]:.2g}, "
+            f"p99 {same[2]:.2g}\n"
+            f"cube {side}³ = {side**3 / 1e6:.1f} M voxels, of which the map (bounds) uses "
+            f"{np.prod(ours.shape) / 1e6:.1f} M ({np.prod(ours.shape) / side**3:.0%}); "
+            f"the cube updates all of them every frame, ours the blocks in view"
         ),
     )
     targets.add(
@@ -401,7 +403,7 @@ def bench_growth(
         t = time.perf_counter()
         m = TsdfMap(bounds, voxel, max_bytes=4 << 30)
         t_alloc = time.perf_counter() - t
-        # open3d value-initializes the voxels, so the memory is touched on construction.
+        # Reserved, not yet touched: the memory grows as blocks are fused.
         r1 = rss_bytes()
         raw = raw_volume(m)
         times = interleaved(
@@ -434,7 +436,7 @@ def bench_growth(
         n_tri = len(m.mesh().triangles)
         t_mesh = time.perf_counter() - t
         oi, ri = med(times["ours"]) * 1000, med(times["raw"]) * 1000
-        vox = m.resolution**3
+        vox = int(np.prod(m.shape))
         cur = {"vox": vox, "int": oi, "ext": med(ext) * 1000, "mem": m.nbytes}
         if not base:
             base = cur
@@ -444,7 +446,7 @@ def bench_growth(
             [
                 f"{R}",
                 voxel * 1000,
-                f"{m.resolution}³={vox / 1e6:.1f}M",
+                f"{'×'.join(map(str, m.shape))}={vox / 1e6:.1f}M",
                 oi,
                 ri,
                 oi / ri,
@@ -819,7 +821,7 @@ def bench_real(args: argparse.Namespace, targets: Targets) -> None:
                 ]
             )
         print(
-            f"\n4. real [{name}]: {len(frames)} frames, voxel {v * 1000:.1f} mm, map {m.shape}, cube {m.resolution}³ "
+            f"\n4. real [{name}]: {len(frames)} frames, voxel {v * 1000:.1f} mm, map {m.shape}, cube {max(m.shape)}³ "
             f"({m.nbytes / 2**30:.2f} GiB; RSS +{(r1 - r0) / 2**30:.2f} GiB), fuse {t_fuse:.2f} s, "
             f"mesh {len(mesh.triangles):,} triangles in {t_mesh:.2f} s"
         )

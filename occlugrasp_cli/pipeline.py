@@ -5,6 +5,7 @@ A later stage runs the earlier ones it needs."""
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -72,9 +73,8 @@ def run_fuse(
         raise SessionError(f"{session_path} does not exist; give a rosbag2 folder or a .mcap file")
     if options.bounds is not None and options.voxel_size is not None:
         # Refuse an impossible map before reading anything.
-        side = float(np.max(options.bounds.extent))
-        res = int(np.ceil(side / options.voxel_size - 1e-9))
-        if TsdfMap.bytes_needed(res) > options.max_bytes:
+        shape = tuple(max(1, math.ceil(e / options.voxel_size - 1e-9)) for e in options.bounds.extent)
+        if TsdfMap.bytes_needed(shape) > options.max_bytes:  # type: ignore[arg-type]
             TsdfMap(options.bounds, options.voxel_size, options.truncation, max_bytes=options.max_bytes)
     params = {"artifact_schema": FUSE_SCHEMA, "session": asdict(session_options), **options.params()}
     work = _work(session_path, workdir)

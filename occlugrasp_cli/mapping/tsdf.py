@@ -7,8 +7,10 @@ Voxel classes (every voxel is exactly one):
   truncation distance in front of a surface);
 - ``surface``: weight > 0 and tsdf ≤ ``FREE_TSDF``: the band around measured surfaces.
 
-The tsdf is normalized to [-1, 1] (signed distance / truncation), positive in front of the surface.
-The volume is open3d's ``UniformTSDFVolume`` (a cube); the map is the part of it inside ``bounds``.
+The tsdf is normalized to [-1, 1] (signed distance / truncation, the distance along the optical
+axis), positive in front of the surface. The volume is open3d's ``VoxelBlockGrid`` over the blocks
+that cover ``bounds`` (not a cube around them: open3d's ``UniformTSDFVolume`` is one, and updates
+every voxel of it for every frame), mirrored in dense (x, y, z) grids for reading.
 """
 
 from __future__ import annotations
@@ -20,20 +22,33 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import open3d as o3d
+import open3d.core as o3c
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import FusionError
+from ..errors import FusionError, InternalError
 from ..transforms import invert
 
 if TYPE_CHECKING:
     from ..session import DepthFrame, Intrinsics
 
-__all__ = ["BYTES_PER_VOXEL", "FREE_TSDF", "MAX_MAP_BYTES", "PEAK_BYTES_PER_VOXEL", "Bounds", "TsdfMap"]
+__all__ = [
+    "BLOCK",
+    "BYTES_PER_VOXEL",
+    "FREE_TSDF",
+    "MAX_MAP_BYTES",
+    "PEAK_BYTES_PER_VOXEL",
+    "Bounds",
+    "TsdfMap",
+]
 
 FREE_TSDF = 0.5
-BYTES_PER_VOXEL = 48  # open3d's UniformTSDFVolume, measured (REFERENCE.md)
-# Peak while reading the grids (float64 pairs from open3d + float32 copies) or loading: measured 82 B.
-PEAK_BYTES_PER_VOXEL = 82
+BLOCK = 8  # voxels a side of one block
+# The blocks' tsdf and weight (float32, all reserved) and the dense mirror of both.
+BYTES_PER_VOXEL = 16
+# Peak while reading the grids: the above, the copies handed out and the previous ones a reader
+# still holds; loading adds the file's arrays.
+PEAK_BYTES_PER_VOXEL = 36
+_DEPTH_MAX = 1e4  # [m] no return is dropped for its range here (the session's reader does that)
 MAX_MAP_BYTES = 1 << 30  # refuse maps whose peak memory exceeds 1 GiB unless asked
 
 
@@ -82,6 +97,10 @@ class TsdfMap:
     Build it incrementally with :meth:`integrate`; read the voxel grids (x, y, z) with
     :attr:`tsdf`, :attr:`weight` and the class masks. ``max_bytes`` guards memory: a map that
     would need more is refused before anything is allocated.
+
+    Voxels live in blocks of :data:`BLOCK`³ over the bounds (open3d's ``VoxelBlockGrid``, all
+    blocks reserved up front): a frame updates only the blocks in its view frustum, and reading
+    the grids copies only the blocks changed since the last read into the dense mirror.
     """
 
     def __init__(
@@ -107,34 +126,49 @@ class TsdfMap:
         self.shape: tuple[int, int, int] = tuple(  # type: ignore[assignment]
             max(1, math.ceil(e / voxel_size - 1e-9)) for e in bounds.extent
         )
-        self.resolution = max(self.shape)  # the open3d volume is a cube of this many voxels a side
-        need = self.bytes_needed(self.resolution)
+        need = self.bytes_needed(self.shape)
         if need > max_bytes:
+            nx, ny, nz = self.shape
             raise FusionError(
-                f"the map would need {need / 2**30:.2f} GiB ({self.resolution}³ voxels of {voxel_size * 1000:.1f} mm "
-                f"over a {self.resolution * voxel_size:.2f} m cube); the limit is {max_bytes / 2**30:.2f} GiB: "
-                "use a larger --voxel-size or smaller --bounds"
+                f"the map would need {need / 2**30:.2f} GiB ({nx}×{ny}×{nz} voxels of {voxel_size * 1000:.1f} mm); "
+                f"the limit is {max_bytes / 2**30:.2f} GiB: use a larger --voxel-size or smaller --bounds"
             )
         self.origin = np.asarray(bounds.lo, dtype=float)
         self.frames = 0
-        self._volume = self._new_volume()
-        self._grids: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
-        self._rgbd: o3d.geometry.RGBDImage | None = None
-        self._pinhole: tuple[Intrinsics, o3d.camera.PinholeCameraIntrinsic] | None = None
+        self.blocks: tuple[int, int, int] = tuple(-(-n // BLOCK) for n in self.shape)  # type: ignore[assignment]
+        # The block grid's voxel (i, j, k) sits at (i, j, k)·voxel in its own frame; this puts it
+        # at the centre of the map's voxel (i, j, k).
+        self._T_world_grid = np.eye(4)
+        self._T_world_grid[:3, 3] = self.origin + 0.5 * self.voxel_size
+        keys = np.indices(self.blocks).reshape(3, -1).T
+        self._keys = np.ascontiguousarray(keys, dtype=np.int32)
+        self._key_centres = (keys * BLOCK + 0.5 * (BLOCK - 1)) * self.voxel_size  # grid frame [m]
+        self._new_volume()
 
     @staticmethod
-    def bytes_needed(resolution: int) -> int:
-        """Peak memory [B] of a map whose open3d cube has ``resolution`` voxels a side."""
-        return int(resolution) ** 3 * PEAK_BYTES_PER_VOXEL
+    def bytes_needed(shape: tuple[int, int, int]) -> int:
+        """Peak memory [B] of a map of ``shape`` (nx, ny, nz) voxels (padded to whole blocks)."""
+        n = 1
+        for s in shape:
+            n *= -(-int(s) // BLOCK) * BLOCK
+        return n * PEAK_BYTES_PER_VOXEL
 
-    def _new_volume(self) -> o3d.pipelines.integration.UniformTSDFVolume:
-        return o3d.pipelines.integration.UniformTSDFVolume(
-            self.resolution * self.voxel_size,
-            self.resolution,
-            self.truncation,
-            o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
-            self.origin.reshape(3, 1),
+    def _new_volume(self) -> None:
+        n_blocks = len(self._keys)
+        self._volume = o3d.t.geometry.VoxelBlockGrid(
+            ("tsdf", "weight"),
+            (o3c.float32, o3c.float32),
+            ((1), (1)),
+            self.voxel_size,
+            BLOCK,
+            n_blocks,
+            o3c.Device("CPU:0"),
         )
+        padded = tuple(b * BLOCK for b in self.blocks)
+        self._dense = (np.zeros(padded, dtype=np.float32), np.zeros(padded, dtype=np.float32))
+        self._dirty = np.zeros(n_blocks, dtype=bool)
+        self._shared = False  # whether readers hold views of self._dense (then it is copied before a change)
+        self._grids: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
 
     # -- building ----------------------------------------------------------------------
 
@@ -147,30 +181,54 @@ class TsdfMap:
     ) -> None:
         """Fuse depth (H, W) float32 [m] (0 = no return) seen from ``T_world_camera`` (4, 4)."""
         depth = np.ascontiguousarray(depth, dtype=np.float32)
-        h, w = depth.shape
-        if self._pinhole is None or self._pinhole[0] != intrinsics:
-            i = intrinsics
-            self._pinhole = (i, o3d.camera.PinholeCameraIntrinsic(i.width, i.height, i.fx, i.fy, i.cx, i.cy))
-            self._rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-                o3d.geometry.Image(np.zeros((h, w, 3), dtype=np.uint8)),
-                o3d.geometry.Image(depth),
-                depth_scale=1.0,
-                depth_trunc=1e6,
-                convert_rgb_to_intensity=False,
-            )
-        else:
-            # Reuse the RGBD image: copying into its depth buffer costs 0.1 ms, building one 1 ms.
-            np.asarray(self._rgbd.depth)[...] = depth
-        self._volume.integrate(self._rgbd, self._pinhole[1], invert(np.asarray(T_world_camera, dtype=float)))
+        T_camera_grid = invert(np.asarray(T_world_camera, dtype=float)) @ self._T_world_grid
+        view = self._in_view(depth, intrinsics, T_camera_grid)
         self.frames += 1
+        if not view.any():  # no return reaches the map: nothing changes
+            return
+        i = intrinsics
+        K = np.array([[i.fx, 0.0, i.cx], [0.0, i.fy, i.cy], [0.0, 0.0, 1.0]])
+        self._volume.integrate(
+            o3c.Tensor(self._keys[view]),
+            o3d.t.geometry.Image(o3c.Tensor(depth)),
+            o3c.Tensor(K),
+            o3c.Tensor(T_camera_grid),
+            1.0,
+            _DEPTH_MAX,
+            self.truncation / self.voxel_size,
+        )
+        self._dirty |= view
         self._grids = None
+
+    def _in_view(
+        self, depth: NDArray[np.float32], intrinsics: Intrinsics, T_camera_grid: NDArray[np.float64]
+    ) -> NDArray[np.bool_]:
+        """Which blocks a frame can update: any part in the image, nearer than its farthest return
+        plus the truncation (a conservative test on each block's bounding sphere)."""
+        far = float(depth.max()) if depth.size else 0.0
+        if not far > 0:
+            return np.zeros(len(self._keys), dtype=bool)
+        p = self._key_centres @ T_camera_grid[:3, :3].T + T_camera_grid[:3, 3]
+        radius = 0.5 * math.sqrt(3.0) * BLOCK * self.voxel_size
+        z = p[:, 2]
+        zs = np.maximum(z, 1e-6)
+        i = intrinsics
+        pad = radius * max(i.fx, i.fy) / zs  # the sphere's image radius [px] (huge near the camera)
+        u = i.fx * p[:, 0] / zs + i.cx
+        v = i.fy * p[:, 1] / zs + i.cy
+        return (
+            (z > -radius)
+            & (z - radius < far + self.truncation)
+            & (u > -0.5 - pad)
+            & (u < i.width - 0.5 + pad)
+            & (v > -0.5 - pad)
+            & (v < i.height - 0.5 + pad)
+        )
 
     def reset(self) -> None:
         """Forget everything observed (the paper resets the map after each grasp)."""
-        # open3d's own reset() leaves weights behind (seen in 0.19/0.20): start a new volume.
-        self._volume = self._new_volume()
+        self._new_volume()
         self.frames = 0
-        self._grids = None
 
     def forget(self, lo: ArrayLike, hi: ArrayLike) -> int:
         """Make every voxel whose centre lies in the box ``lo``–``hi`` (3,) [m] unknown again (weight 0).
@@ -184,30 +242,73 @@ class TsdfMap:
         hi_i = np.clip(hi_i + 1, 0, np.asarray(self.shape))
         if np.any(hi_i <= lo_i):
             return 0
-        R = self.resolution
-        tw = np.asarray(self._volume.extract_volume_tsdf(), dtype=np.float64).reshape(R, R, R, 2)
-        box = tw[lo_i[0] : hi_i[0], lo_i[1] : hi_i[1], lo_i[2] : hi_i[2]]
-        n = int(np.count_nonzero(box[..., 1]))
-        box[...] = 0.0
-        self._volume.inject_volume_tsdf(o3d.utility.Vector2dVector(tw.reshape(-1, 2)))
+        self._sync()
+        self._unshare()
+        tsdf, weight = self._dense
+        box = (slice(lo_i[0], hi_i[0]), slice(lo_i[1], hi_i[1]), slice(lo_i[2], hi_i[2]))
+        n = int(np.count_nonzero(weight[box]))
+        tsdf[box] = 0.0
+        weight[box] = 0.0
+        # The same voxels in the blocks, so later frames average from nothing there.
+        b_lo, b_hi = lo_i // BLOCK, (hi_i - 1) // BLOCK + 1
+        nb = np.asarray(self.blocks)
+        flat = np.ravel_multi_index(np.indices(b_hi - b_lo).reshape(3, -1) + b_lo[:, None], nb)
+        buf, found = self._volume.hashmap().find(o3c.Tensor(self._keys[flat]))
+        found = found.numpy()
+        if found.any():
+            self._write_blocks(buf.numpy()[found].astype(np.int64), self._keys[flat[found]].astype(np.int64))
         self._grids = None
         return n
 
     # -- reading -----------------------------------------------------------------------
 
+    def _block_view(self, dense: NDArray[np.float32]) -> NDArray[np.float32]:
+        bx, by, bz = self.blocks
+        return dense.reshape(bx, BLOCK, by, BLOCK, bz, BLOCK)
+
+    def _store(self, name: str) -> NDArray[np.float32]:
+        # A block stores its voxels z-major ([z, y, x]); the mirror is (x, y, z).
+        return self._volume.attribute(name).numpy().reshape(-1, BLOCK, BLOCK, BLOCK)
+
+    def _write_blocks(self, buf: NDArray[np.int64], keys: NDArray[np.int64]) -> None:
+        """The mirror's blocks ``keys`` (K, 3) into the volume's buffers ``buf`` (K,)."""
+        for name, dense in zip(("tsdf", "weight"), self._dense, strict=True):
+            block = self._block_view(dense)[keys[:, 0], :, keys[:, 1], :, keys[:, 2], :]
+            self._store(name)[buf] = block.transpose(0, 3, 2, 1)
+
+    def _unshare(self) -> None:
+        """Copy the mirror if readers hold views of it: the grids they were given never change."""
+        if self._shared:
+            self._dense = (self._dense[0].copy(), self._dense[1].copy())
+            self._shared = False
+            self._grids = None
+
+    def _sync(self) -> None:
+        """Copy the blocks changed since the last read into the dense mirror."""
+        if not self._dirty.any():
+            return
+        self._unshare()
+        flat = np.flatnonzero(self._dirty)
+        buf, found = self._volume.hashmap().find(o3c.Tensor(self._keys[flat]))
+        found = found.numpy()
+        buf = buf.numpy()[found].astype(np.int64)
+        k = self._keys[flat[found]].astype(np.int64)
+        for name, dense in zip(("tsdf", "weight"), self._dense, strict=True):
+            self._block_view(dense)[k[:, 0], :, k[:, 1], :, k[:, 2], :] = self._store(name)[buf].transpose(
+                0, 3, 2, 1
+            )
+        self._dirty[:] = False
+
     def _extract(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         if self._grids is None:
-            R = self.resolution
-            # A view of open3d's float64 pairs, cast once per grid (a float32 copy of the whole
-            # cube first would touch every byte twice).
-            tw = np.asarray(self._volume.extract_volume_tsdf()).reshape(R, R, R, 2)
+            self._sync()
             nx, ny, nz = self.shape
-            # open3d indexes voxel (x, y, z) as (x·R + y)·R + z: a C-order (x, y, z) grid.
-            self._grids = (
-                tw[:nx, :ny, :nz, 0].astype(np.float32),
-                tw[:nx, :ny, :nz, 1].astype(np.float32),
-            )
-        return self._grids
+            views = (self._dense[0][:nx, :ny, :nz], self._dense[1][:nx, :ny, :nz])
+            for v in views:
+                v.flags.writeable = False
+            self._grids = views  # type: ignore[assignment]
+            self._shared = True
+        return self._grids  # type: ignore[return-value]
 
     @property
     def tsdf(self) -> NDArray[np.float32]:
@@ -261,8 +362,18 @@ class TsdfMap:
         return geometry.crop(box)
 
     def surface_cloud(self) -> o3d.geometry.PointCloud:
-        """Zero crossings of the tsdf, interpolated between voxels, with normals (open3d), inside the bounds."""
-        return self._crop(self._volume.extract_point_cloud())
+        """Zero crossings of the tsdf, interpolated between voxels, with normals, inside the bounds.
+
+        Between two observed neighbours (along x, y or z) whose distances lie within ±0.98 and
+        differ in sign; the normal is the tsdf's central-difference gradient (toward free space),
+        interpolated the same way.
+        """
+        self._sync()
+        points, normals = _zero_crossings(*self._dense)  # padded: its extra voxels are unseen
+        cloud = o3d.geometry.PointCloud()
+        cloud.points = o3d.utility.Vector3dVector(self.origin + (points + 0.5) * self.voxel_size)
+        cloud.normals = o3d.utility.Vector3dVector(normals)
+        return self._crop(cloud)
 
     def surface_points(self) -> NDArray[np.float64]:
         """(N, 3) [m] sub-voxel surface points."""
@@ -270,14 +381,18 @@ class TsdfMap:
 
     def mesh(self) -> o3d.geometry.TriangleMesh:
         """The marching-cubes mesh of the tsdf zero level, inside the bounds."""
-        mesh = self._crop(self._volume.extract_triangle_mesh())
+        self._sync()
+        mesh = self._volume.extract_triangle_mesh(weight_threshold=0.5).to_legacy()
+        mesh.transform(self._T_world_grid)
+        mesh = self._crop(mesh)
         mesh.compute_vertex_normals()
         return mesh
 
     @property
     def nbytes(self) -> int:
-        """Memory of the open3d volume [B] (the peak while reading grids is :meth:`bytes_needed`)."""
-        return self.resolution**3 * BYTES_PER_VOXEL
+        """Memory of the volume and its dense mirror [B] (the peak while reading grids is :meth:`bytes_needed`)."""
+        n = len(self._keys) * BLOCK**3
+        return n * BYTES_PER_VOXEL
 
     # -- files ---------------------------------------------------------------------------
 
@@ -314,12 +429,57 @@ class TsdfMap:
             raise FusionError(f"{path} is not a saved TSDF map: {err}") from err
         if tsdf.shape != m.shape or weight.shape != m.shape:
             raise FusionError(f"{path}: grids of shape {tsdf.shape} don't match the bounds ({m.shape})")
-        R = m.resolution
-        full = np.zeros((R, R, R, 2), dtype=np.float64)
-        full[..., 0] = 1.0
         nx, ny, nz = m.shape
-        full[:nx, :ny, :nz, 0] = tsdf
-        full[:nx, :ny, :nz, 1] = weight
-        m._volume.inject_volume_tsdf(o3d.utility.Vector2dVector(full.reshape(-1, 2)))
-        m._grids = (tsdf, weight)
+        m._dense[0][:nx, :ny, :nz] = tsdf
+        m._dense[1][:nx, :ny, :nz] = weight
+        seen = m._block_view(m._dense[1]).any(axis=(1, 3, 5)).reshape(-1)
+        if seen.any():
+            buf, ok = m._volume.hashmap().activate(o3c.Tensor(m._keys[seen]))
+            if not ok.numpy().all():
+                raise InternalError(f"{path}: the map's blocks could not be allocated")
+            m._write_blocks(buf.numpy().astype(np.int64), m._keys[seen].astype(np.int64))
         return m
+
+
+def _zero_crossings(
+    tsdf: NDArray[np.float32], weight: NDArray[np.float32]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Sub-voxel zero crossings (N, 3) [voxel index units] and unit normals (N, 3) (see
+    :meth:`TsdfMap.surface_cloud`)."""
+    t, w = tsdf.reshape(-1), weight.reshape(-1)
+    ok = (w > 0) & (t < 0.98) & (t >= -0.98)
+    band = np.flatnonzero(ok)  # the few voxels near a surface: the rest is never touched
+    ijk = np.stack(np.unravel_index(band, tsdf.shape), axis=1)
+    strides = np.cumprod((1, *tsdf.shape[:0:-1]))[::-1]  # C order: (ny·nz, nz, 1)
+    points, normals = [], []
+    for axis in range(3):
+        inner = ijk[:, axis] < tsdf.shape[axis] - 1
+        i0 = band[inner]
+        i1 = i0 + strides[axis]
+        f0, f1 = t[i0], t[i1]
+        cross = ok[i1] & (f0 * f1 < 0)
+        i0, i1 = i0[cross], i1[cross]
+        r0, r1 = np.abs(f0[cross]).astype(np.float64), np.abs(f1[cross]).astype(np.float64)
+        s = r0 / (r0 + r1)
+        p = ijk[inner][cross].astype(np.float64)
+        p[:, axis] += s
+        points.append(p)
+        normals.append(
+            (1 - s)[:, None] * _gradient(t, i0, tsdf.shape) + s[:, None] * _gradient(t, i1, tsdf.shape)
+        )
+    p, n = np.concatenate(points), np.concatenate(normals)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return p, np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def _gradient(t: NDArray[np.float32], flat: NDArray[np.int64], shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """Central differences of the flat tsdf ``t`` at flat voxel indices (N,) (one-sided at the grid's faces)."""
+    ijk = np.unravel_index(flat, shape)
+    strides = np.cumprod((1, *shape[:0:-1]))[::-1]
+    g = np.empty((len(flat), 3))
+    for axis in range(3):
+        c = ijk[axis]
+        lo = flat - strides[axis] * (c > 0)
+        hi = flat + strides[axis] * (c < shape[axis] - 1)
+        g[:, axis] = t[hi].astype(np.float64) - t[lo]
+    return g

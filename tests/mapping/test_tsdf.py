@@ -147,7 +147,7 @@ def test_bad_voxel_and_memory() -> None:
     for bad in (0.0, -0.01, float("nan")):
         with pytest.raises(FusionError, match="voxel size"):
             TsdfMap(BOUNDS, bad)
-    with pytest.raises(FusionError, match=r"would need 76\.37 GiB.*limit is 1\.00 GiB"):
+    with pytest.raises(FusionError, match=r"would need 33\.53 GiB \(1000×1000×1000 voxels.*limit is 1\.00 GiB"):
         TsdfMap(Bounds((0, 0, 0), (2, 2, 2)), 0.002)
 
 
@@ -163,3 +163,32 @@ def test_forget_makes_a_box_unknown_and_leaves_the_rest() -> None:
     assert np.all(m.weight[inside] == 0) and np.all(m.unknown[inside])
     np.testing.assert_array_equal(m.weight[~inside], before_w[~inside])
     assert m.forget(np.full(3, 5.0), np.full(3, 6.0)) == 0  # a box outside the map: nothing
+
+
+def test_frames_update_every_block_they_see(monkeypatch) -> None:
+    # The frustum test picks the blocks a frame may change; fusing into every block must agree.
+    m = fused()
+    monkeypatch.setattr(TsdfMap, "_in_view", lambda self, *a: np.ones(len(self._keys), dtype=bool))
+    every = fused()
+    np.testing.assert_array_equal(m.weight, every.weight)
+    np.testing.assert_array_equal(m.tsdf, every.tsdf)
+
+
+def test_forgotten_space_is_fused_anew() -> None:
+    m = fused()
+    lo, hi = np.array([-0.6, -0.6, 0.0]), np.array([0.6, 0.6, 1.6])
+    m.forget(lo, hi)
+    T = views()[1]
+    m.integrate_depth(box_scene_depth(T), INTR, T)
+    fresh = TsdfMap(BOUNDS, 0.02)
+    fresh.integrate_depth(box_scene_depth(T), INTR, T)
+    np.testing.assert_array_equal(m.weight, fresh.weight)  # nothing of the earlier frames is left
+    np.testing.assert_allclose(m.tsdf, fresh.tsdf, atol=1e-6)
+
+
+def test_surface_normals_face_the_camera() -> None:
+    cloud = fused(0.01).surface_cloud()
+    pts, normals = np.asarray(cloud.points), np.asarray(cloud.normals)
+    front = np.all(np.abs(pts[:, :2]) < 0.08, axis=1) & (np.abs(pts[:, 2] - 0.6) < 0.01)
+    assert np.count_nonzero(front) > 50
+    assert np.median(normals[front, 2]) < -0.95  # toward the camera at z = 0 (free space)
