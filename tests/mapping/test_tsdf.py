@@ -147,7 +147,9 @@ def test_bad_voxel_and_memory() -> None:
     for bad in (0.0, -0.01, float("nan")):
         with pytest.raises(FusionError, match="voxel size"):
             TsdfMap(BOUNDS, bad)
-    with pytest.raises(FusionError, match=r"would need 33\.53 GiB \(1000×1000×1000 voxels.*limit is 1\.00 GiB"):
+    with pytest.raises(
+        FusionError, match=r"would need 33\.53 GiB \(1000×1000×1000 voxels.*limit is 1\.00 GiB"
+    ):
         TsdfMap(Bounds((0, 0, 0), (2, 2, 2)), 0.002)
 
 
