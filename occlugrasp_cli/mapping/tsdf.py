@@ -166,6 +166,8 @@ class TsdfMap:
         )
         padded = tuple(b * BLOCK for b in self.blocks)
         self._dense = (np.zeros(padded, dtype=np.float32), np.zeros(padded, dtype=np.float32))
+        # Voxels that can hold a zero crossing (observed, |tsdf| < 0.98), kept per changed block.
+        self._band = np.zeros(padded, dtype=bool)
         self._dirty = np.zeros(n_blocks, dtype=bool)
         self._shared = False  # whether readers hold views of self._dense (then it is copied before a change)
         self._grids: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
@@ -249,6 +251,7 @@ class TsdfMap:
         n = int(np.count_nonzero(weight[box]))
         tsdf[box] = 0.0
         weight[box] = 0.0
+        self._band[box] = False
         # The same voxels in the blocks, so later frames average from nothing there.
         b_lo, b_hi = lo_i // BLOCK, (hi_i - 1) // BLOCK + 1
         nb = np.asarray(self.blocks)
@@ -298,6 +301,9 @@ class TsdfMap:
                 0, 3, 2, 1
             )
         self._dirty[:] = False
+        t = self._store("tsdf")[buf].transpose(0, 3, 2, 1)
+        w = self._store("weight")[buf].transpose(0, 3, 2, 1)
+        self._block_view(self._band)[k[:, 0], :, k[:, 1], :, k[:, 2], :] = _in_band(t, w)
 
     def _extract(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         if self._grids is None:
@@ -369,7 +375,7 @@ class TsdfMap:
         interpolated the same way.
         """
         self._sync()
-        points, normals = _zero_crossings(*self._dense)  # padded: its extra voxels are unseen
+        points, normals = _zero_crossings(self._dense[0], self._band)  # padded: its extra voxels are unseen
         cloud = o3d.geometry.PointCloud()
         cloud.points = o3d.utility.Vector3dVector(self.origin + (points + 0.5) * self.voxel_size)
         cloud.normals = o3d.utility.Vector3dVector(normals)
@@ -438,30 +444,33 @@ class TsdfMap:
             if not ok.numpy().all():
                 raise InternalError(f"{path}: the map's blocks could not be allocated")
             m._write_blocks(buf.numpy().astype(np.int64), m._keys[seen].astype(np.int64))
+        m._band = _in_band(*m._dense)
         return m
 
 
+def _in_band(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> NDArray[np.bool_]:
+    """Voxels a zero crossing may start or end at: observed, the distance within ±0.98."""
+    return (weight > 0) & (tsdf < 0.98) & (tsdf >= -0.98)
+
+
 def _zero_crossings(
-    tsdf: NDArray[np.float32], weight: NDArray[np.float32]
+    tsdf: NDArray[np.float32], band: NDArray[np.bool_]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Sub-voxel zero crossings (N, 3) [voxel index units] and unit normals (N, 3) (see
-    :meth:`TsdfMap.surface_cloud`)."""
-    t, w = tsdf.reshape(-1), weight.reshape(-1)
-    ok = (w > 0) & (t < 0.98) & (t >= -0.98)
+    """Sub-voxel zero crossings (N, 3) [voxel index units] and unit normals (N, 3) between
+    neighbours in the ``band`` (:func:`_in_band`; see :meth:`TsdfMap.surface_cloud`)."""
+    t, ok = tsdf.reshape(-1), band.reshape(-1)
     band = np.flatnonzero(ok)  # the few voxels near a surface: the rest is never touched
-    ijk = np.stack(np.unravel_index(band, tsdf.shape), axis=1)
     strides = np.cumprod((1, *tsdf.shape[:0:-1]))[::-1]  # C order: (ny·nz, nz, 1)
     points, normals = [], []
     for axis in range(3):
-        inner = ijk[:, axis] < tsdf.shape[axis] - 1
-        i0 = band[inner]
+        i0 = band[(band // strides[axis]) % tsdf.shape[axis] < tsdf.shape[axis] - 1]
         i1 = i0 + strides[axis]
         f0, f1 = t[i0], t[i1]
         cross = ok[i1] & (f0 * f1 < 0)
         i0, i1 = i0[cross], i1[cross]
         r0, r1 = np.abs(f0[cross]).astype(np.float64), np.abs(f1[cross]).astype(np.float64)
         s = r0 / (r0 + r1)
-        p = ijk[inner][cross].astype(np.float64)
+        p = np.stack(np.unravel_index(i0, tsdf.shape), axis=1).astype(np.float64)
         p[:, axis] += s
         points.append(p)
         normals.append(
