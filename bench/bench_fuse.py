@@ -620,7 +620,7 @@ def bench_accuracy(args: argparse.Namespace, tmp: Path, targets: Targets) -> Non
         runs = [("default", res.map)]
         for v, c in zip(fine_voxels, configs[1:], strict=True):
             b = truth.object_bounds(res.map.bounds)
-            need = TsdfMap.bytes_needed(math.ceil(float(np.max(b.extent)) / v - 1e-9))
+            need = TsdfMap.bytes_needed(b, v)
             runs.append(
                 (
                     c,
@@ -772,8 +772,7 @@ def bench_real(args: argparse.Namespace, targets: Targets) -> None:
     fine = 0.02
     if not args.quick:
         res0 = fuse_session(session)
-        R = math.ceil(float(np.max(res0.map.bounds.extent)) / fine - 1e-9)
-        need = TsdfMap.bytes_needed(R)
+        need = TsdfMap.bytes_needed(res0.map.bounds, fine)
         del res0
         if 2.5 * need < mem_available():
             configs.append(("finer", FuseOptions(voxel_size=fine, max_bytes=need + (64 << 20))))

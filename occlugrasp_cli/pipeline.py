@@ -5,7 +5,6 @@ A later stage runs the earlier ones it needs."""
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -71,11 +70,13 @@ def run_fuse(
         from .errors import SessionError
 
         raise SessionError(f"{session_path} does not exist; give a rosbag2 folder or a .mcap file")
-    if options.bounds is not None and options.voxel_size is not None:
-        # Refuse an impossible map before reading anything.
-        shape = tuple(max(1, math.ceil(e / options.voxel_size - 1e-9)) for e in options.bounds.extent)
-        if TsdfMap.bytes_needed(shape) > options.max_bytes:  # type: ignore[arg-type]
-            TsdfMap(options.bounds, options.voxel_size, options.truncation, max_bytes=options.max_bytes)
+    if (
+        options.bounds is not None
+        and options.voxel_size is not None
+        and TsdfMap.bytes_needed(options.bounds, options.voxel_size) > options.max_bytes
+    ):
+        # Refused with the map's own message, before anything is read.
+        TsdfMap(options.bounds, options.voxel_size, options.truncation, max_bytes=options.max_bytes)
     params = {"artifact_schema": FUSE_SCHEMA, "session": asdict(session_options), **options.params()}
     work = _work(session_path, workdir)
     with work.run("fuse", params, {"session": session_path}, force=force) as run:

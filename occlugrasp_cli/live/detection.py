@@ -36,10 +36,7 @@ class HandleTracker:
     """Handle detection over the successive states of one map (module docstring)."""
 
     def __init__(self) -> None:
-        self._last: (
-            tuple[TsdfMap, NDArray[np.float32], NDArray[np.float32], NDArray[np.float64], tuple[Handle, ...]]
-            | None
-        ) = None
+        self._last: tuple[TsdfMap, NDArray[np.int8], NDArray[np.float64], tuple[Handle, ...]] | None = None
 
     def detect(
         self,
@@ -51,19 +48,18 @@ class HandleTracker:
     ) -> HandleDetection:
         """Handles on the map's surface ``points`` (N, 3) [m] (with ``normals``, or None), the
         unchanged ones kept from the last search; ids ``h0``, ``h1``, … by inlier count."""
-        # The map hands out new grids after every change, so the last ones can be kept as they are.
-        tsdf, weight = tsdf_map.tsdf, tsdf_map.weight
+        state = _quantized(tsdf_map)
         focus: tuple[NDArray[np.float64], float] | None = None
         kept: tuple[Handle, ...] = ()
         changes = -1
         if self._last is not None and self._last[0] is tsdf_map:
-            _, tsdf0, weight0, points0, before = self._last
+            _, state0, points0, before = self._last
             # Surface points now or then whose voxel was unseen at the other time or whose
             # distance moved: where the surface appeared, moved or vanished.
             where = np.vstack(
                 [
-                    points[_changed(tsdf_map, points, (tsdf0, weight0), (tsdf, weight))],
-                    points0[_changed(tsdf_map, points0, (tsdf, weight), (tsdf0, weight0))],
+                    points[_changed(tsdf_map, points, state0, state)],
+                    points0[_changed(tsdf_map, points0, state, state0)],
                 ]
             )
             where = _thinned(where)
@@ -80,27 +76,36 @@ class HandleTracker:
             )
         handles = sorted(kept + found.handles, key=lambda h: -h.inliers)
         handles = [replace(h, id=f"h{i}") for i, h in enumerate(handles)]
-        self._last = (tsdf_map, tsdf, weight, np.asarray(points, dtype=float), tuple(handles))
+        self._last = (tsdf_map, state, np.asarray(points, dtype=float), tuple(handles))
         counts = {**found.counts, "kept": len(kept), "changed": changes}
         shells = found.shells + tuple(s for h in kept for s in h.shells)
         reason = "" if handles else found.reason
         return HandleDetection(bool(handles), tuple(handles), shells, reason, counts, found.seconds)
 
 
+_UNSEEN = -128  # the quantized state of a voxel never observed
+_LEVELS = 100  # quantization steps per unit of normalized tsdf (0.01, far below CHANGE_TSDF)
+
+
+def _quantized(m: TsdfMap) -> NDArray[np.int8]:
+    """The map's state as one byte per voxel: tsdf·100 rounded, or :data:`_UNSEEN` (a quarter of
+    the grids' memory: the tracker keeps it until the next search while the map goes on)."""
+    q = np.rint(m.tsdf * _LEVELS).astype(np.int8)
+    q[m.weight <= 0] = _UNSEEN
+    return q
+
+
 def _changed(
-    m: TsdfMap,
-    points: NDArray[np.float64],
-    other: tuple[NDArray[np.float32], NDArray[np.float32]],
-    own: tuple[NDArray[np.float32], NDArray[np.float32]],
+    m: TsdfMap, points: NDArray[np.float64], other: NDArray[np.int8], own: NDArray[np.int8]
 ) -> NDArray[np.bool_]:
-    """Which surface points (N, 3) [m] of grids ``own`` (tsdf, weight) have a voxel that ``other``
-    did not see or saw more than :data:`CHANGE_TSDF` away."""
+    """Which surface points (N, 3) [m] of state ``own`` have a voxel that state ``other`` (both
+    :func:`_quantized`) did not see or saw more than :data:`CHANGE_TSDF` away."""
     ijk = m.world_to_index(points)
     inside = m.in_map(ijk)
     out = np.zeros(len(points), dtype=bool)
     i, j, k = ijk[inside].T
-    moved = np.abs(own[0][i, j, k] - other[0][i, j, k]) > CHANGE_TSDF
-    out[inside] = (other[1][i, j, k] <= 0) | moved
+    a, b = own[i, j, k].astype(np.int16), other[i, j, k].astype(np.int16)
+    out[inside] = (b == _UNSEEN) | ((a != _UNSEEN) & (np.abs(a - b) > CHANGE_TSDF * _LEVELS))
     return out
 
 

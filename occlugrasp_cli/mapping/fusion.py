@@ -234,7 +234,7 @@ def fuse_session(
         "blocks": list(tsdf_map.blocks),
         "voxels": counts,
         "memory_bytes": tsdf_map.nbytes,
-        "peak_memory_bytes": tsdf_map.bytes_needed(tsdf_map.shape),
+        "peak_memory_bytes": tsdf_map.bytes_needed(tsdf_map.bounds, tsdf_map.voxel_size),
         "intrinsics": session.intrinsics.to_dict(),
         "pose_source": session.pose_source,
         "world_frame": session.world_frame,

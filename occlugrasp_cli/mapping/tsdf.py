@@ -16,6 +16,7 @@ every voxel of it for every frame), mirrored in dense (x, y, z) grids for readin
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -49,6 +50,7 @@ BYTES_PER_VOXEL = 16
 # still holds; loading adds the file's arrays.
 PEAK_BYTES_PER_VOXEL = 36
 _DEPTH_MAX = 1e4  # [m] no return is dropped for its range here (the session's reader does that)
+_OWN_REFS = 2  # sys.getrefcount of a mirror array that no view refers to (its tuple, the call)
 MAX_MAP_BYTES = 1 << 30  # refuse maps whose peak memory exceeds 1 GiB unless asked
 
 
@@ -123,10 +125,8 @@ class TsdfMap:
         self.bounds = bounds
         self.voxel_size = float(voxel_size)
         self.truncation = float(truncation)
-        self.shape: tuple[int, int, int] = tuple(  # type: ignore[assignment]
-            max(1, math.ceil(e / voxel_size - 1e-9)) for e in bounds.extent
-        )
-        need = self.bytes_needed(self.shape)
+        self.shape = self.grid_shape(bounds, self.voxel_size)
+        need = self.bytes_needed(bounds, self.voxel_size)
         if need > max_bytes:
             nx, ny, nz = self.shape
             raise FusionError(
@@ -146,11 +146,16 @@ class TsdfMap:
         self._new_volume()
 
     @staticmethod
-    def bytes_needed(shape: tuple[int, int, int]) -> int:
-        """Peak memory [B] of a map of ``shape`` (nx, ny, nz) voxels (padded to whole blocks)."""
+    def grid_shape(bounds: Bounds, voxel_size: float) -> tuple[int, int, int]:
+        """(nx, ny, nz) voxels of ``voxel_size`` [m] that cover ``bounds``."""
+        return tuple(max(1, math.ceil(e / voxel_size - 1e-9)) for e in bounds.extent)  # type: ignore[return-value]
+
+    @staticmethod
+    def bytes_needed(bounds: Bounds, voxel_size: float) -> int:
+        """Peak memory [B] of a map over ``bounds`` with voxels of ``voxel_size`` [m] (whole blocks)."""
         n = 1
-        for s in shape:
-            n *= -(-int(s) // BLOCK) * BLOCK
+        for s in TsdfMap.grid_shape(bounds, voxel_size):
+            n *= -(-s // BLOCK) * BLOCK
         return n * PEAK_BYTES_PER_VOXEL
 
     def _new_volume(self) -> None:
@@ -280,11 +285,15 @@ class TsdfMap:
             self._store(name)[buf] = block.transpose(0, 3, 2, 1)
 
     def _unshare(self) -> None:
-        """Copy the mirror if readers hold views of it: the grids they were given never change."""
+        """Before the mirror changes: copy it if a reader still holds a view of it (the grids a
+        reader was given never change), else change it in place."""
         if self._shared:
-            self._dense = (self._dense[0].copy(), self._dense[1].copy())
-            self._shared = False
             self._grids = None
+            # Every view (and view of a view) refers to the array that owns the memory, so the
+            # owner's reference count tells whether one is left: here only the tuple and the call.
+            if any(sys.getrefcount(self._dense[i]) > _OWN_REFS for i in (0, 1)):
+                self._dense = (self._dense[0].copy(), self._dense[1].copy())
+            self._shared = False
 
     def _sync(self) -> None:
         """Copy the blocks changed since the last read into the dense mirror."""

@@ -194,3 +194,21 @@ def test_surface_normals_face_the_camera() -> None:
     front = np.all(np.abs(pts[:, :2]) < 0.08, axis=1) & (np.abs(pts[:, 2] - 0.6) < 0.01)
     assert np.count_nonzero(front) > 50
     assert np.median(normals[front, 2]) < -0.95  # toward the camera at z = 0 (free space)
+
+
+def test_grids_a_reader_holds_never_change() -> None:
+    m = TsdfMap(BOUNDS, 0.02)
+    T0, T1, T2 = views()
+    m.integrate_depth(box_scene_depth(T0), INTR, T0)
+    held, part = m.weight, m.tsdf[2:5]
+    w0, t0 = held.copy(), part.copy()
+    m.integrate_depth(box_scene_depth(T1), INTR, T1)
+    assert not np.array_equal(m.weight, w0)  # the map went on
+    np.testing.assert_array_equal(held, w0)
+    np.testing.assert_array_equal(part, t0)
+    with pytest.raises(ValueError):
+        m.weight[0, 0, 0] = 1.0  # read-only: the map's own state
+    # Nothing held any more: the next change may reuse the memory, and the result is the same.
+    del held, part
+    m.integrate_depth(box_scene_depth(T2), INTR, T2)
+    np.testing.assert_array_equal(m.weight, fused().weight)
