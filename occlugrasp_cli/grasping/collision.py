@@ -155,23 +155,15 @@ def _transform(T: NDArray[np.float64]) -> coal.Transform3s:
     return coal.Transform3s(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
 
 
-def _pool_axis(
-    grid: NDArray[np.bool_], first: NDArray[np.int64], last: NDArray[np.int64], size: int, axis: int
-) -> NDArray[np.bool_]:
-    """OR-pool ``grid`` along ``axis``: fine slice i goes to coarse slices first[i] and last[i].
-
-    ``first`` and ``last`` are non-decreasing (neighbouring voxels map to neighbouring cells).
-    """
-    shape = list(grid.shape)
-    shape[axis] = size
-    out = np.zeros(shape, dtype=bool)
-    for index in (first, last):
-        values, starts = np.unique(index, return_index=True)
-        pooled = np.logical_or.reduceat(grid, starts, axis=axis)
-        where = [slice(None)] * grid.ndim
-        where[axis] = values
-        out[tuple(where)] |= pooled
-    return out
+def _range_sums(
+    values: NDArray[Any], lo: NDArray[np.int64], hi: NDArray[np.int64], axis: int
+) -> NDArray[np.int64]:
+    """Sums of ``values`` along ``axis`` over the index ranges [lo[c], hi[c]) (empty ranges sum to 0)."""
+    s = np.cumsum(values, axis=axis, dtype=np.int32)
+    pad = [(0, 0)] * values.ndim
+    pad[axis] = (1, 0)
+    s = np.pad(s, pad)
+    return np.take(s, hi, axis=axis) - np.take(s, lo, axis=axis)
 
 
 def _coarsen(
@@ -181,12 +173,16 @@ def _coarsen(
     k_lo = np.floor(origin / cell + _EPS).astype(np.int64)
     hi = origin + np.asarray(fine.shape) * voxel
     k_hi = np.floor(hi / cell - _EPS).astype(np.int64)
-    grid = fine
+    grid: NDArray[Any] = fine
     for axis in range(3):
         i = np.arange(fine.shape[axis])
         first = np.floor((origin[axis] + i * voxel) / cell + _EPS).astype(np.int64) - k_lo[axis]
         last = np.floor((origin[axis] + (i + 1) * voxel) / cell - _EPS).astype(np.int64) - k_lo[axis]
-        grid = _pool_axis(grid, first, np.maximum(first, last), int(k_hi[axis] - k_lo[axis] + 1), axis)
+        last = np.maximum(first, last)
+        c = np.arange(int(k_hi[axis] - k_lo[axis] + 1))
+        # Voxel i touches cells first[i] … last[i]; both rise with i, so a cell's voxels are a range.
+        lo, end = np.searchsorted(last, c, side="left"), np.searchsorted(first, c, side="right")
+        grid = _range_sums(grid, lo, np.maximum(lo, end), axis) > 0
     return grid, k_lo
 
 
@@ -199,25 +195,17 @@ def _share(
 ) -> NDArray[np.float64]:
     """Share of the fine voxels whose centre lies in each cell (same cells as :func:`_coarsen`)."""
     k_lo = np.floor(origin / cell + _EPS).astype(np.int64)
-    out: NDArray[np.float64] = fine.astype(np.float32)
+    out: NDArray[Any] = fine
     per_axis = []
     for axis in range(3):
         centres = origin[axis] + (np.arange(fine.shape[axis]) + 0.5) * voxel
         index = np.floor(centres / cell).astype(np.int64) - k_lo[axis]
-        values, starts = np.unique(index, return_index=True)
-        summed = np.add.reduceat(out, starts, axis=axis)
-        shape = list(out.shape)
-        shape[axis] = grid_shape[axis]
-        full = np.zeros(shape, dtype=np.float32)
-        where = [slice(None)] * 3
-        where[axis] = values
-        full[tuple(where)] = summed
-        out = full
-        n = np.zeros(grid_shape[axis])
-        n[values] = np.diff(np.append(starts, len(index)))
-        per_axis.append(n)
+        c = np.arange(grid_shape[axis])
+        lo, end = np.searchsorted(index, c, side="left"), np.searchsorted(index, c, side="right")
+        out = _range_sums(out, lo, end, axis)
+        per_axis.append(end - lo)
     count = per_axis[0][:, None, None] * per_axis[1][None, :, None] * per_axis[2][None, None, :]
-    return np.divide(out, count, out=np.zeros_like(out), where=count > 0)
+    return np.divide(out, count, out=np.zeros(out.shape), where=count > 0)
 
 
 def _crop(
