@@ -23,6 +23,7 @@ from ..grasping import HandleOptions, detect_handles
 from ..grasping.handles import Handle, HandleDetection
 from ..grasping.score import free_space_lookup
 from ..mapping import TsdfMap
+from ..mapping.tsdf import CODE_SCALE, CODE_UNSEEN
 
 __all__ = ["CHANGE_TSDF", "FOCUS_RADIUS", "HandleTracker", "isolated"]
 
@@ -48,7 +49,7 @@ class HandleTracker:
     ) -> HandleDetection:
         """Handles on the map's surface ``points`` (N, 3) [m] (with ``normals``, or None), the
         unchanged ones kept from the last search; ids ``h0``, ``h1``, … by inlier count."""
-        state = _quantized(tsdf_map)
+        state = tsdf_map.codes()
         focus: tuple[NDArray[np.float64], float] | None = None
         kept: tuple[Handle, ...] = ()
         changes = -1
@@ -83,29 +84,17 @@ class HandleTracker:
         return HandleDetection(bool(handles), tuple(handles), shells, reason, counts, found.seconds)
 
 
-_UNSEEN = -128  # the quantized state of a voxel never observed
-_LEVELS = 100  # quantization steps per unit of normalized tsdf (0.01, far below CHANGE_TSDF)
-
-
-def _quantized(m: TsdfMap) -> NDArray[np.int8]:
-    """The map's state as one byte per voxel: tsdf·100 rounded, or :data:`_UNSEEN` (a quarter of
-    the grids' memory: the tracker keeps it until the next search while the map goes on)."""
-    q = np.rint(m.tsdf * _LEVELS).astype(np.int8)
-    q[m.weight <= 0] = _UNSEEN
-    return q
-
-
 def _changed(
     m: TsdfMap, points: NDArray[np.float64], other: NDArray[np.int8], own: NDArray[np.int8]
 ) -> NDArray[np.bool_]:
     """Which surface points (N, 3) [m] of state ``own`` have a voxel that state ``other`` (both
-    :func:`_quantized`) did not see or saw more than :data:`CHANGE_TSDF` away."""
+    :meth:`TsdfMap.codes`) did not see or saw more than :data:`CHANGE_TSDF` away."""
     ijk = m.world_to_index(points)
     inside = m.in_map(ijk)
     out = np.zeros(len(points), dtype=bool)
     i, j, k = ijk[inside].T
     a, b = own[i, j, k].astype(np.int16), other[i, j, k].astype(np.int16)
-    out[inside] = (b == _UNSEEN) | ((a != _UNSEEN) & (np.abs(a - b) > CHANGE_TSDF * _LEVELS))
+    out[inside] = (b == CODE_UNSEEN) | ((a != CODE_UNSEEN) & (np.abs(a - b) > CHANGE_TSDF * CODE_SCALE))
     return out
 
 

@@ -50,6 +50,8 @@ BYTES_PER_VOXEL = 16
 # still holds; loading adds the file's arrays.
 PEAK_BYTES_PER_VOXEL = 36
 _DEPTH_MAX = 1e4  # [m] no return is dropped for its range here (the session's reader does that)
+CODE_UNSEEN = -128  # codes(): a voxel never observed
+CODE_SCALE = 100  # codes(): steps per unit of normalized tsdf
 _OWN_REFS = 2  # sys.getrefcount of a mirror array that no view refers to (its tuple, the call)
 MAX_MAP_BYTES = 1 << 30  # refuse maps whose peak memory exceeds 1 GiB unless asked
 
@@ -173,6 +175,7 @@ class TsdfMap:
         self._dense = (np.zeros(padded, dtype=np.float32), np.zeros(padded, dtype=np.float32))
         # Voxels that can hold a zero crossing (observed, |tsdf| < 0.98), kept per changed block.
         self._band = np.zeros(padded, dtype=bool)
+        self._codes = np.full(padded, CODE_UNSEEN, dtype=np.int8)  # see codes()
         self._dirty = np.zeros(n_blocks, dtype=bool)
         self._shared = False  # whether readers hold views of self._dense (then it is copied before a change)
         self._grids: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
@@ -257,6 +260,7 @@ class TsdfMap:
         tsdf[box] = 0.0
         weight[box] = 0.0
         self._band[box] = False
+        self._codes[box] = CODE_UNSEEN
         # The same voxels in the blocks, so later frames average from nothing there.
         b_lo, b_hi = lo_i // BLOCK, (hi_i - 1) // BLOCK + 1
         nb = np.asarray(self.blocks)
@@ -313,6 +317,7 @@ class TsdfMap:
         t = self._store("tsdf")[buf].transpose(0, 3, 2, 1)
         w = self._store("weight")[buf].transpose(0, 3, 2, 1)
         self._block_view(self._band)[k[:, 0], :, k[:, 1], :, k[:, 2], :] = _in_band(t, w)
+        self._block_view(self._codes)[k[:, 0], :, k[:, 1], :, k[:, 2], :] = _codes(t, w)
 
     def _extract(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         if self._grids is None:
@@ -334,6 +339,14 @@ class TsdfMap:
     def weight(self) -> NDArray[np.float32]:
         """(nx, ny, nz) integration weight; 0 = never observed."""
         return self._extract()[1]
+
+    def codes(self) -> NDArray[np.int8]:
+        """(nx, ny, nz) the map's state in one byte per voxel, a copy to keep while the map goes
+        on (a quarter of the grids): the tsdf in steps of 1/:data:`CODE_SCALE`, rounded, or
+        :data:`CODE_UNSEEN` where never observed. Kept per changed block, so it costs one copy."""
+        self._sync()
+        nx, ny, nz = self.shape
+        return self._codes[:nx, :ny, :nz].copy()
 
     @property
     def unknown(self) -> NDArray[np.bool_]:
@@ -454,7 +467,13 @@ class TsdfMap:
                 raise InternalError(f"{path}: the map's blocks could not be allocated")
             m._write_blocks(buf.numpy().astype(np.int64), m._keys[seen].astype(np.int64))
         m._band = _in_band(*m._dense)
+        m._codes = _codes(*m._dense)
         return m
+
+
+def _codes(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> NDArray[np.int8]:
+    """One byte per voxel: tsdf·:data:`CODE_SCALE` rounded, or :data:`CODE_UNSEEN`."""
+    return np.where(weight > 0, np.rint(tsdf * CODE_SCALE), CODE_UNSEEN).astype(np.int8)
 
 
 def _in_band(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> NDArray[np.bool_]:

@@ -212,3 +212,23 @@ def test_grids_a_reader_holds_never_change() -> None:
     del held, part
     m.integrate_depth(box_scene_depth(T2), INTR, T2)
     np.testing.assert_array_equal(m.weight, fused().weight)
+
+
+def test_codes_follow_the_grids_through_changes(tmp_path) -> None:
+    from occlugrasp_cli.mapping.tsdf import CODE_SCALE, CODE_UNSEEN
+
+    def expected(m: TsdfMap) -> np.ndarray:
+        return np.where(m.weight > 0, np.rint(m.tsdf * CODE_SCALE), CODE_UNSEEN).astype(np.int8)
+
+    m = TsdfMap(BOUNDS, 0.02)
+    T0, T1, _ = views()
+    m.integrate_depth(box_scene_depth(T0), INTR, T0)
+    first = m.codes()
+    np.testing.assert_array_equal(first, expected(m))
+    m.integrate_depth(box_scene_depth(T1), INTR, T1)
+    np.testing.assert_array_equal(m.codes(), expected(m))
+    assert not np.array_equal(first, m.codes())  # a kept copy stays as it was
+    m.forget([-0.1, -0.1, 0.4], [0.1, 0.1, 0.8])
+    np.testing.assert_array_equal(m.codes(), expected(m))
+    m.save(tmp_path / "m.npz")
+    np.testing.assert_array_equal(TsdfMap.load(tmp_path / "m.npz").codes(), expected(m))
