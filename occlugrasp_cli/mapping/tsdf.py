@@ -49,6 +49,7 @@ BYTES_PER_VOXEL = 16
 # Peak while reading the grids: the above, the copies handed out and the previous ones a reader
 # still holds; loading adds the file's arrays.
 PEAK_BYTES_PER_VOXEL = 36
+_TILE = 8  # [px] the tiles in which the farthest return is looked up, to pick the blocks a frame updates
 _DEPTH_MAX = 1e4  # [m] no return is dropped for its range here (the session's reader does that)
 CODE_UNSEEN = -128  # codes(): a voxel never observed
 CODE_SCALE = 100  # codes(): steps per unit of normalized tsdf
@@ -144,7 +145,11 @@ class TsdfMap:
         self._T_world_grid[:3, 3] = self.origin + 0.5 * self.voxel_size
         keys = np.indices(self.blocks).reshape(3, -1).T
         self._keys = np.ascontiguousarray(keys, dtype=np.int32)
+        # Each block's 8 corners in the grid frame [m] (its voxels' centres and half a voxel more).
         self._key_centres = (keys * BLOCK + 0.5 * (BLOCK - 1)) * self.voxel_size  # grid frame [m]
+        # A block's 8 corners from its centre (its voxels' centres and half a voxel more) [m].
+        self._corner_offsets = (np.indices((2, 2, 2)).reshape(3, -1).T - 0.5) * BLOCK * self.voxel_size
+        self._radius = 0.5 * math.sqrt(3.0) * BLOCK * self.voxel_size  # a block's bounding sphere [m]
         self._new_volume()
 
     @staticmethod
@@ -213,27 +218,33 @@ class TsdfMap:
     def _in_view(
         self, depth: NDArray[np.float32], intrinsics: Intrinsics, T_camera_grid: NDArray[np.float64]
     ) -> NDArray[np.bool_]:
-        """Which blocks a frame can update: any part in the image, nearer than its farthest return
-        plus the truncation (a conservative test on each block's bounding sphere)."""
-        far = float(depth.max()) if depth.size else 0.0
-        if not far > 0:
-            return np.zeros(len(self._keys), dtype=bool)
-        p = self._key_centres @ T_camera_grid[:3, :3].T + T_camera_grid[:3, 3]
-        radius = 0.5 * math.sqrt(3.0) * BLOCK * self.voxel_size
-        z = p[:, 2]
-        zs = np.maximum(z, 1e-6)
-        i = intrinsics
-        pad = radius * max(i.fx, i.fy) / zs  # the sphere's image radius [px] (huge near the camera)
-        u = i.fx * p[:, 0] / zs + i.cx
-        v = i.fy * p[:, 1] / zs + i.cy
-        return (
-            (z > -radius)
-            & (z - radius < far + self.truncation)
-            & (u > -0.5 - pad)
-            & (u < i.width - 0.5 + pad)
-            & (v > -0.5 - pad)
-            & (v < i.height - 0.5 + pad)
-        )
+        """Which blocks a frame can update: a return in the image rectangle of the block's corners
+        farther than the block's nearest corner less the truncation (blocks across the camera's
+        plane: any return). Conservative: a voxel is updated only where these hold."""
+        out = np.zeros(len(self._keys), dtype=bool)
+        table = _RangeMax(depth)
+        if not table.top > 0:
+            return out
+        R, t = T_camera_grid[:3, :3], T_camera_grid[:3, 3]
+        i, r = intrinsics, self._radius
+        # First on bounding spheres (cheap, the most blocks), then on the corners of the rest.
+        c = self._key_centres @ R.T + t
+        cand = np.flatnonzero(_sphere_in_view(c, r, i) & (c[:, 2] - r < table.top + self.truncation))
+        p = c[cand, None, :] + (self._corner_offsets @ R.T)[None]  # (K, 8, 3)
+        z = p[..., 2]
+        near = z.min(axis=1)
+        ahead = near > 1e-3
+        zs = np.where(ahead[:, None], z, 1.0)
+        u, v = i.fx * p[..., 0] / zs + i.cx, i.fy * p[..., 1] / zs + i.cy
+        # A voxel reads the pixel nearest its projection: one pixel of slack on either side.
+        x0, x1 = np.floor(u.min(axis=1)) - 1, np.ceil(u.max(axis=1)) + 1
+        y0, y1 = np.floor(v.min(axis=1)) - 1, np.ceil(v.max(axis=1)) + 1
+        # Across the camera's plane the corners' images mean nothing: the sphere test stands.
+        seen = ~ahead | ((x1 >= 0) & (x0 <= i.width - 1) & (y1 >= 0) & (y0 <= i.height - 1))
+        far = np.full(len(cand), table.top)
+        far[ahead] = table.query(x0[ahead], x1[ahead], y0[ahead], y1[ahead])
+        out[cand] = seen & (far > 0) & (near < far + self.truncation)
+        return out
 
     def reset(self) -> None:
         """Forget everything observed (the paper resets the map after each grasp)."""
@@ -469,6 +480,63 @@ class TsdfMap:
         m._band = _in_band(*m._dense)
         m._codes = _codes(*m._dense)
         return m
+
+
+def _sphere_in_view(centres: NDArray[np.float64], radius: float, i: Intrinsics) -> NDArray[np.bool_]:
+    """Which spheres (centres (N, 3) in the camera frame [m]) reach within ``radius`` of the
+    wedge the image's four sides bound (pixels −0.5 … size − 0.5)."""
+    x, y, z = centres.T
+    out = np.ones(len(centres), dtype=bool)
+    for a, b, f, c, n in ((x, z, i.fx, i.cx, i.width), (y, z, i.fy, i.cy, i.height)):
+        lo, hi = (-0.5 - c) / f, (n - 0.5 - c) / f  # the sides: a = lo·z and a = hi·z
+        out &= (a - lo * b) / math.hypot(1.0, lo) >= -radius
+        out &= (hi * b - a) / math.hypot(1.0, hi) >= -radius
+    return out
+
+
+class _RangeMax:
+    """The farthest return [m] in any rectangle of pixels, to the next :data:`_TILE`: a sparse
+    table over tiles (the max of 2^a × 2^b tiles at every tile), four look-ups per rectangle."""
+
+    def __init__(self, depth: NDArray[np.float32]) -> None:
+        h, w = depth.shape
+        ny, nx = -(-h // _TILE), -(-w // _TILE)
+        padded = np.zeros((ny * _TILE, nx * _TILE), dtype=np.float32)
+        padded[:h, :w] = depth
+        tiles = padded.reshape(ny, _TILE, nx, _TILE).max(axis=(1, 3))
+        self.top = float(tiles.max())
+        self.shape = (ny, nx)
+        rows = [tiles]
+        for a in range(1, max(1, (ny - 1).bit_length()) + 1):
+            prev, step = rows[-1], 1 << (a - 1)
+            rows.append(np.maximum(prev, np.vstack([prev[step:], prev[-1:].repeat(step, axis=0)])))
+        table = []
+        for row in rows:
+            cols = [row]
+            for b in range(1, max(1, (nx - 1).bit_length()) + 1):
+                prev, step = cols[-1], 1 << (b - 1)
+                cols.append(np.maximum(prev, np.hstack([prev[:, step:], prev[:, -1:].repeat(step, axis=1)])))
+            table.append(np.stack(cols))
+        self._table = np.stack(table)  # (A, B, ny, nx)
+
+    def query(
+        self,
+        x0: NDArray[np.float64],
+        x1: NDArray[np.float64],
+        y0: NDArray[np.float64],
+        y1: NDArray[np.float64],
+    ) -> NDArray[np.float32]:
+        """Max over pixel rectangles [x0, x1] × [y0, y1] (N,) each, clipped to the image."""
+        ny, nx = self.shape
+        tx0 = np.clip(x0 // _TILE, 0, nx - 1).astype(np.int64)
+        tx1 = np.clip(x1 // _TILE, 0, nx - 1).astype(np.int64)
+        ty0 = np.clip(y0 // _TILE, 0, ny - 1).astype(np.int64)
+        ty1 = np.clip(y1 // _TILE, 0, ny - 1).astype(np.int64)
+        a = np.floor(np.log2(ty1 - ty0 + 1)).astype(np.int64)
+        b = np.floor(np.log2(tx1 - tx0 + 1)).astype(np.int64)
+        ya, xb = ty1 - (1 << a) + 1, tx1 - (1 << b) + 1
+        t = self._table
+        return np.maximum.reduce([t[a, b, ty0, tx0], t[a, b, ya, tx0], t[a, b, ty0, xb], t[a, b, ya, xb]])
 
 
 def _codes(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> NDArray[np.int8]:
