@@ -503,19 +503,28 @@ class _RangeMax:
         ny, nx = -(-h // _TILE), -(-w // _TILE)
         padded = np.zeros((ny * _TILE, nx * _TILE), dtype=np.float32)
         padded[:h, :w] = depth
-        tiles = padded.reshape(ny, _TILE, nx, _TILE).max(axis=(1, 3))
+        # Max over strided slices: numpy reduces small inner axes slowly (0.4 vs 1.8 ms at VGA).
+        cols = padded[:, 0::_TILE].copy()
+        for k in range(1, _TILE):
+            np.maximum(cols, padded[:, k::_TILE], out=cols)
+        tiles = cols[0::_TILE].copy()
+        for k in range(1, _TILE):
+            np.maximum(tiles, cols[k::_TILE], out=tiles)
         self.top = float(tiles.max())
         self.shape = (ny, nx)
+        # Windows past the last tile keep what they cover; a query never reads one.
         rows = [tiles]
         for a in range(1, max(1, (ny - 1).bit_length()) + 1):
-            prev, step = rows[-1], 1 << (a - 1)
-            rows.append(np.maximum(prev, np.vstack([prev[step:], prev[-1:].repeat(step, axis=0)])))
+            step, row = 1 << (a - 1), rows[-1].copy()
+            row[:-step] = np.maximum(row[:-step], rows[-1][step:])
+            rows.append(row)
         table = []
         for row in rows:
             cols = [row]
             for b in range(1, max(1, (nx - 1).bit_length()) + 1):
-                prev, step = cols[-1], 1 << (b - 1)
-                cols.append(np.maximum(prev, np.hstack([prev[:, step:], prev[:, -1:].repeat(step, axis=1)])))
+                step, col = 1 << (b - 1), cols[-1].copy()
+                col[:, :-step] = np.maximum(col[:, :-step], cols[-1][:, step:])
+                cols.append(col)
             table.append(np.stack(cols))
         self._table = np.stack(table)  # (A, B, ny, nx)
 
