@@ -362,12 +362,14 @@ def extract_regions(
     rng: np.random.Generator | None = None,
     up: NDArray[np.float64] | None = _UP,
     surface_points: NDArray[np.float64] | None = None,
+    table: Plane | None = None,
 ) -> FrontierSet:
     """Frontiers and occluded regions of ``m`` seen from ``camera_position`` (3,) [m].
 
     ``up`` is the world's up direction (the robot base frame's +z) used to find the table; None to
     accept any plane. ``rng`` drives RANSAC (default: seeded 0, so results repeat).
-    ``surface_points`` (N, 3) are the map's surface points when already at hand (``surface.ply``).
+    ``surface_points`` (N, 3) are the map's surface points when already at hand (``surface.ply``);
+    ``table`` the table when already found (a loop over one map finds it once).
     """
     options = options or FrontierOptions()
     rng = rng if rng is not None else np.random.default_rng(0)
@@ -387,7 +389,7 @@ def extract_regions(
     empty = FrontierSet(camera, None, (), (), (), reason="")
     if len(pts) < 3:
         return _with(empty, reason="the map has no surface", seconds=seconds)
-    table = find_table(pts, options, rng, up)
+    table = find_table(pts, options, rng, up) if table is None else table
     t = lap("table", t)
     if table is None:
         return _with(

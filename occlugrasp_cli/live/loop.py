@@ -254,6 +254,7 @@ class _Run:
         self.map_version = 0
         self._surface: tuple[int, int, NDArray[np.float64]] | None = None
         self.tracker = HandleTracker()
+        self.frontier_table: Plane | None = None
         self.unplannable: dict[tuple[float, ...], int] = {}  # handle centre → observed voxels near it then
 
     # -- robot data ------------------------------------------------------------------------
@@ -621,9 +622,11 @@ class _Run:
                     FrontierOptions(),
                     np.random.default_rng(self.iteration),
                     surface_points=seen[2] if fresh and seen is not None else None,
+                    table=self.frontier_table,
                 )
             except FrontierError as err:
                 return f"no frontiers: {err}", fields
+        self.frontier_table = fs.table  # the table stays: found once, on the first map that shows it
         if self.table is None and fs.table is not None:
             self.table = fs.table
         big = [r for r in fs.regions if r.voxels * self.map.voxel_size**3 >= o.min_region_volume]
