@@ -156,10 +156,11 @@ def _transform(T: NDArray[np.float64]) -> coal.Transform3s:
 
 
 def _range_sums(
-    values: NDArray[Any], lo: NDArray[np.int64], hi: NDArray[np.int64], axis: int
-) -> NDArray[np.int64]:
-    """Sums of ``values`` along ``axis`` over the index ranges [lo[c], hi[c]) (empty ranges sum to 0)."""
-    s = np.cumsum(values, axis=axis, dtype=np.int32)
+    values: NDArray[Any], lo: NDArray[np.int64], hi: NDArray[np.int64], axis: int, dtype: type = np.int32
+) -> NDArray[Any]:
+    """Sums of ``values`` along ``axis`` over the index ranges [lo[c], hi[c]) (empty ranges sum
+    to 0), accumulated in ``dtype`` (it must hold the sum over the whole axis)."""
+    s = np.cumsum(values, axis=axis, dtype=dtype)
     pad = [(0, 0)] * values.ndim
     pad[axis] = (1, 0)
     s = np.pad(s, pad)
@@ -182,7 +183,8 @@ def _coarsen(
         c = np.arange(int(k_hi[axis] - k_lo[axis] + 1))
         # Voxel i touches cells first[i] … last[i]; both rise with i, so a cell's voxels are a range.
         lo, end = np.searchsorted(last, c, side="left"), np.searchsorted(first, c, side="right")
-        grid = _range_sums(grid, lo, np.maximum(lo, end), axis) > 0
+        # 0/1 along an axis of < 32768 voxels: int16 sums, half the memory traffic.
+        grid = _range_sums(grid, lo, np.maximum(lo, end), axis, np.int16) > 0
     return grid, k_lo
 
 
@@ -482,14 +484,14 @@ def map_obstacles(
     if not (math.isfinite(table_thickness) and table_thickness > 0):
         raise GraspError(f"table thickness must be positive [m], got {table_thickness}")
     origin = np.asarray(tsdf_map.origin, dtype=float)
-    tsdf, weight = tsdf_map.tsdf, tsdf_map.weight
-    if region is not None:  # cut first: the classes of the whole map cost more than the rest
-        cropped = _crop((tsdf, weight), origin, voxel, region)
+    solid, unknown = tsdf_map.solid, tsdf_map.unknown  # kept by the map as it changes
+    if region is not None:  # cut first: the cells of the whole map cost more than the rest
+        cropped = _crop((solid, unknown), origin, voxel, region)
         if cropped is None:  # the region misses the map: only the table is left
             parts = tuple(_table_parts(tsdf_map, table, table_thickness))
             return Obstacles(parts, cell, None, np.zeros(3, dtype=np.int64), {}, time.perf_counter() - t0)
-        (tsdf, weight), origin = cropped
-    grid, k_lo, fine_count = _occupied_cells(tsdf, weight, origin, voxel, cell, views)
+        (solid, unknown), origin = cropped
+    grid, k_lo, fine_count = _occupied_cells(solid, unknown, origin, voxel, cell, views)
     if region is not None:
         grid &= _region_mask(grid.shape, k_lo, cell, region)  # the cells the crop cut through
     counts = {"fine_occupied": fine_count, "cells": int(np.count_nonzero(grid))}
@@ -507,18 +509,17 @@ def map_obstacles(
 
 
 def _occupied_cells(
-    tsdf: NDArray[np.float32],
-    weight: NDArray[np.float32],
+    solid: NDArray[np.bool_],
+    unknown: NDArray[np.bool_],
     origin: NDArray[np.float64],
     voxel: float,
     cell: float,
     views: HiddenSpace | None,
 ) -> tuple[NDArray[np.bool_], NDArray[np.int64], int]:
-    """(occupied cells, the grid's first cell index, occupied fine voxels): solid ∪ unknown,
-    the unknown only where hidden when ``views`` are given (see :func:`map_obstacles`)."""
-    unknown = weight == 0
-    solid = ~unknown & (tsdf <= 0)  # TsdfMap.solid
-    fine_count = int(np.count_nonzero(solid | unknown))
+    """(occupied cells, the grid's first cell index, occupied fine voxels): solid ∪ unknown
+    (disjoint fine masks), the unknown only where hidden when ``views`` are given (see
+    :func:`map_obstacles`)."""
+    fine_count = int(np.count_nonzero(solid)) + int(np.count_nonzero(unknown))
     if views is None:
         grid, k_lo = _coarsen(solid | unknown, origin, voxel, cell)
         return grid, k_lo, fine_count

@@ -19,7 +19,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import open3d as o3d
@@ -53,7 +53,7 @@ _TILE = 8  # [px] the tiles in which the farthest return is looked up, to pick t
 _DEPTH_MAX = 1e4  # [m] no return is dropped for its range here (the session's reader does that)
 CODE_UNSEEN = -128  # codes(): a voxel never observed
 CODE_SCALE = 100  # codes(): steps per unit of normalized tsdf
-_OWN_REFS = 2  # sys.getrefcount of a mirror array that no view refers to (its tuple, the call)
+_OWN_REFS = 2  # sys.getrefcount of a mirror array that no view refers to (its dict, the call)
 MAX_MAP_BYTES = 1 << 30  # refuse maps whose peak memory exceeds 1 GiB unless asked
 
 
@@ -177,13 +177,10 @@ class TsdfMap:
             o3c.Device("CPU:0"),
         )
         padded = tuple(b * BLOCK for b in self.blocks)
-        self._dense = (np.zeros(padded, dtype=np.float32), np.zeros(padded, dtype=np.float32))
-        # Voxels that can hold a zero crossing (observed, |tsdf| < 0.98), kept per changed block.
-        self._band = np.zeros(padded, dtype=bool)
-        self._codes = np.full(padded, CODE_UNSEEN, dtype=np.int8)  # see codes()
+        # The dense mirror: the grids and what is derived from them, kept per changed block.
+        self._mirror = _derived(np.zeros(padded, dtype=np.float32), np.zeros(padded, dtype=np.float32))
         self._dirty = np.zeros(n_blocks, dtype=bool)
-        self._shared = False  # whether readers hold views of self._dense (then it is copied before a change)
-        self._grids: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
+        self._views: dict[str, NDArray[Any]] = {}  # read-only views handed out since the last change
 
     # -- building ----------------------------------------------------------------------
 
@@ -213,7 +210,6 @@ class TsdfMap:
             self.truncation / self.voxel_size,
         )
         self._dirty |= view
-        self._grids = None
 
     def _in_view(
         self, depth: NDArray[np.float32], intrinsics: Intrinsics, T_camera_grid: NDArray[np.float64]
@@ -265,13 +261,11 @@ class TsdfMap:
             return 0
         self._sync()
         self._unshare()
-        tsdf, weight = self._dense
         box = (slice(lo_i[0], hi_i[0]), slice(lo_i[1], hi_i[1]), slice(lo_i[2], hi_i[2]))
-        n = int(np.count_nonzero(weight[box]))
-        tsdf[box] = 0.0
-        weight[box] = 0.0
-        self._band[box] = False
-        self._codes[box] = CODE_UNSEEN
+        n = int(np.count_nonzero(self._mirror["weight"][box]))
+        zero = np.zeros(tuple(hi_i - lo_i), dtype=np.float32)
+        for name, value in _derived(zero, zero).items():
+            self._mirror[name][box] = value
         # The same voxels in the blocks, so later frames average from nothing there.
         b_lo, b_hi = lo_i // BLOCK, (hi_i - 1) // BLOCK + 1
         nb = np.asarray(self.blocks)
@@ -280,7 +274,6 @@ class TsdfMap:
         found = found.numpy()
         if found.any():
             self._write_blocks(buf.numpy()[found].astype(np.int64), self._keys[flat[found]].astype(np.int64))
-        self._grids = None
         return n
 
     # -- reading -----------------------------------------------------------------------
@@ -295,20 +288,19 @@ class TsdfMap:
 
     def _write_blocks(self, buf: NDArray[np.int64], keys: NDArray[np.int64]) -> None:
         """The mirror's blocks ``keys`` (K, 3) into the volume's buffers ``buf`` (K,)."""
-        for name, dense in zip(("tsdf", "weight"), self._dense, strict=True):
-            block = self._block_view(dense)[keys[:, 0], :, keys[:, 1], :, keys[:, 2], :]
+        for name in ("tsdf", "weight"):
+            block = self._block_view(self._mirror[name])[keys[:, 0], :, keys[:, 1], :, keys[:, 2], :]
             self._store(name)[buf] = block.transpose(0, 3, 2, 1)
 
     def _unshare(self) -> None:
-        """Before the mirror changes: copy it if a reader still holds a view of it (the grids a
-        reader was given never change), else change it in place."""
-        if self._shared:
-            self._grids = None
+        """Before the mirror changes: copy each array a reader still holds a view of (what a
+        reader was given never changes), change the others in place."""
+        for name in self._views:
             # Every view (and view of a view) refers to the array that owns the memory, so the
-            # owner's reference count tells whether one is left: here only the tuple and the call.
-            if any(sys.getrefcount(self._dense[i]) > _OWN_REFS for i in (0, 1)):
-                self._dense = (self._dense[0].copy(), self._dense[1].copy())
-            self._shared = False
+            # owner's reference count tells whether one is left: here only the dict and the call.
+            if sys.getrefcount(self._mirror[name]) > _OWN_REFS:
+                self._mirror[name] = self._mirror[name].copy()
+        self._views = {}
 
     def _sync(self) -> None:
         """Copy the blocks changed since the last read into the dense mirror."""
@@ -320,36 +312,31 @@ class TsdfMap:
         found = found.numpy()
         buf = buf.numpy()[found].astype(np.int64)
         k = self._keys[flat[found]].astype(np.int64)
-        for name, dense in zip(("tsdf", "weight"), self._dense, strict=True):
-            self._block_view(dense)[k[:, 0], :, k[:, 1], :, k[:, 2], :] = self._store(name)[buf].transpose(
-                0, 3, 2, 1
-            )
-        self._dirty[:] = False
         t = self._store("tsdf")[buf].transpose(0, 3, 2, 1)
         w = self._store("weight")[buf].transpose(0, 3, 2, 1)
-        self._block_view(self._band)[k[:, 0], :, k[:, 1], :, k[:, 2], :] = _in_band(t, w)
-        self._block_view(self._codes)[k[:, 0], :, k[:, 1], :, k[:, 2], :] = _codes(t, w)
+        for name, value in _derived(t, w).items():
+            self._block_view(self._mirror[name])[k[:, 0], :, k[:, 1], :, k[:, 2], :] = value
+        self._dirty[:] = False
 
-    def _extract(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        if self._grids is None:
-            self._sync()
+    def _view(self, name: str) -> NDArray[Any]:
+        """A read-only (nx, ny, nz) view of a mirrored array, valid until the map changes."""
+        self._sync()  # a change first drops the views handed out
+        if name not in self._views:
             nx, ny, nz = self.shape
-            views = (self._dense[0][:nx, :ny, :nz], self._dense[1][:nx, :ny, :nz])
-            for v in views:
-                v.flags.writeable = False
-            self._grids = views  # type: ignore[assignment]
-            self._shared = True
-        return self._grids  # type: ignore[return-value]
+            view = self._mirror[name][:nx, :ny, :nz]
+            view.flags.writeable = False
+            self._views[name] = view
+        return self._views[name]
 
     @property
     def tsdf(self) -> NDArray[np.float32]:
         """(nx, ny, nz) normalized signed distance in [-1, 1], positive in front of surfaces."""
-        return self._extract()[0]
+        return self._view("tsdf")
 
     @property
     def weight(self) -> NDArray[np.float32]:
         """(nx, ny, nz) integration weight; 0 = never observed."""
-        return self._extract()[1]
+        return self._view("weight")
 
     def codes(self) -> NDArray[np.int8]:
         """(nx, ny, nz) the map's state in one byte per voxel, a copy to keep while the map goes
@@ -357,11 +344,12 @@ class TsdfMap:
         :data:`CODE_UNSEEN` where never observed. Kept per changed block, so it costs one copy."""
         self._sync()
         nx, ny, nz = self.shape
-        return self._codes[:nx, :ny, :nz].copy()
+        return self._mirror["codes"][:nx, :ny, :nz].copy()
 
     @property
     def unknown(self) -> NDArray[np.bool_]:
-        return self.weight == 0
+        """(nx, ny, nz) never observed (weight 0), read-only."""
+        return self._view("unknown")
 
     @property
     def free(self) -> NDArray[np.bool_]:
@@ -374,8 +362,8 @@ class TsdfMap:
     @property
     def solid(self) -> NDArray[np.bool_]:
         """Observed voxels on or behind a measured surface (tsdf ≤ 0): the band's half that is
-        matter, not the free space just in front of it (what collision checks count)."""
-        return (self.weight > 0) & (self.tsdf <= 0)
+        matter, not the free space just in front of it (what collision checks count); read-only."""
+        return self._view("solid")
 
     def class_counts(self) -> dict[str, int]:
         w, t = self.weight, self.tsdf
@@ -408,7 +396,8 @@ class TsdfMap:
         interpolated the same way.
         """
         self._sync()
-        points, normals = _zero_crossings(self._dense[0], self._band)  # padded: its extra voxels are unseen
+        # On the padded mirror: its extra voxels are unseen.
+        points, normals = _zero_crossings(self._mirror["tsdf"], self._mirror["band"])
         cloud = o3d.geometry.PointCloud()
         cloud.points = o3d.utility.Vector3dVector(self.origin + (points + 0.5) * self.voxel_size)
         cloud.normals = o3d.utility.Vector3dVector(normals)
@@ -437,7 +426,7 @@ class TsdfMap:
 
     def save(self, path: str | Path) -> None:
         """Write ``tsdf``, ``weight``, ``origin``, ``voxel_size``, ``truncation``, ``bounds``, ``frames`` (npz)."""
-        tsdf, weight = self._extract()
+        tsdf, weight = self.tsdf, self.weight
         with open(path, "wb") as f:
             np.savez_compressed(
                 f,
@@ -469,16 +458,16 @@ class TsdfMap:
         if tsdf.shape != m.shape or weight.shape != m.shape:
             raise FusionError(f"{path}: grids of shape {tsdf.shape} don't match the bounds ({m.shape})")
         nx, ny, nz = m.shape
-        m._dense[0][:nx, :ny, :nz] = tsdf
-        m._dense[1][:nx, :ny, :nz] = weight
-        seen = m._block_view(m._dense[1]).any(axis=(1, 3, 5)).reshape(-1)
+        padded = tuple(b * BLOCK for b in m.blocks)
+        full = np.zeros(padded, dtype=np.float32), np.zeros(padded, dtype=np.float32)
+        full[0][:nx, :ny, :nz], full[1][:nx, :ny, :nz] = tsdf, weight
+        m._mirror = _derived(*full)
+        seen = ~m._block_view(m._mirror["unknown"]).all(axis=(1, 3, 5)).reshape(-1)
         if seen.any():
             buf, ok = m._volume.hashmap().activate(o3c.Tensor(m._keys[seen]))
             if not ok.numpy().all():
                 raise InternalError(f"{path}: the map's blocks could not be allocated")
             m._write_blocks(buf.numpy().astype(np.int64), m._keys[seen].astype(np.int64))
-        m._band = _in_band(*m._dense)
-        m._codes = _codes(*m._dense)
         return m
 
 
@@ -546,6 +535,20 @@ class _RangeMax:
         ya, xb = ty1 - (1 << a) + 1, tx1 - (1 << b) + 1
         t = self._table
         return np.maximum.reduce([t[a, b, ty0, tx0], t[a, b, ya, tx0], t[a, b, ty0, xb], t[a, b, ya, xb]])
+
+
+def _derived(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> dict[str, NDArray[Any]]:
+    """The mirror's arrays for grids (or blocks) ``tsdf`` and ``weight``: themselves, ``unknown``,
+    ``solid``, ``band`` (:func:`_in_band`) and ``codes`` (:func:`_codes`)."""
+    unknown = weight <= 0
+    return {
+        "tsdf": tsdf,
+        "weight": weight,
+        "unknown": unknown,
+        "solid": ~unknown & (tsdf <= 0),
+        "band": _in_band(tsdf, weight),
+        "codes": _codes(tsdf, weight),
+    }
 
 
 def _codes(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> NDArray[np.int8]:
