@@ -12,10 +12,13 @@ fused surface, the table, a grasp from the last recorded joints).
    collision-free against ``truth_mesh.ply`` (the arm's collision shapes vs the true scene mesh,
    padding 0, every 0.01 rad; independent of the planner's own map) and the grasp pose puts the
    true handle between the fingers (``between_fingers`` with the true centre, axis, radius and
-   length). A handle is *reachable* when an oracle that knows the true scene finds a grasp: every
-   candidate pose around the true handle (free corridor judged on the true mesh), IK, approach and
-   pre-grasp collision-free against the true mesh, and an OMPL path from the same start. The
-   targets are on the reachable handles.
+   length). A handle is *reachable* when the simulator's oracle (``occlugrasp_cli.sim.oracle_grasp``)
+   finds a grasp in the session's true trial: every candidate pose around the true handle (free
+   corridor judged on the true scene), IK, the approach collision-free against the true objects
+   (the target's handle excepted, as the simulator's judge allows) and the true handle between the
+   fingers, and an OMPL path from the same start; here with no padding and no reach margin (the
+   bench asks whether a grasp exists at all, not whether it is a good test case). The targets are
+   on the reachable handles.
 2. **Baseline** in the same run: the same problems planned with OMPL's plain RRT instead of
    RRT-Connect + shortcutting (ratio of median planning times).
 
@@ -45,19 +48,16 @@ from occlugrasp_cli.grasping import (
     CollisionChecker,
     GraspOptions,
     PathOptions,
-    approach_ik,
     between_fingers,
     find_and_plan_grasp,
-    grasp_candidates,
     mesh_obstacles,
     plan_grasp,
-    plan_path,
     trajectory_contacts,
 )
 from occlugrasp_cli.mapping import fuse_session
 from occlugrasp_cli.robot import ArmGeometry
 from occlugrasp_cli.session import open_session
-from occlugrasp_cli.sim import BUILTIN_SCENES
+from occlugrasp_cli.sim import BUILTIN_SCENES, OracleOptions, Scene, load_scene, oracle_grasp, trial
 
 # isort: split
 import open3d as o3d  # after occlugrasp_cli, which preloads libusb for open3d
@@ -82,6 +82,7 @@ class Trial:
     seconds: float
     truth: list[Cylinder]
     seen: dict[str, int]
+    scene: Scene  # the session's trial (the built-in scene perturbed by its seed)
 
 
 def load_trial(session: Path) -> Trial:
@@ -103,6 +104,13 @@ def load_trial(session: Path) -> Trial:
     )
     seconds = time.perf_counter() - t0
     truth = json.loads((session / "truth.json").read_text())
+    scene = trial(load_scene(truth["scene"]), int(truth["seed"]))
+    # The oracle judges the scene as it is now: a session recorded from an older version of the
+    # scene file would be judged against other objects.
+    if [h.centre.round(6).tolist() for h in scene.handles()] != [
+        np.round(h["centre"], 6).tolist() for h in truth["handles"]
+    ]:
+        raise SystemExit(f"{session}: recorded from another version of scene {truth['scene']}; re-record it")
     return Trial(
         session.name,
         session,
@@ -118,6 +126,7 @@ def load_trial(session: Path) -> Trial:
         seconds,
         truth_cylinders(truth),
         seen_handles(session),
+        scene,
     )
 
 
@@ -126,35 +135,21 @@ def truth_checker(trial: Trial, geometry: ArmGeometry) -> CollisionChecker:
     return CollisionChecker(trial.robot, geometry, mesh_obstacles(mesh), padding=0.0)
 
 
-def truth_free(trial: Trial):
-    """Probe points (K, 3) → outside every true object by 5 mm (the true scene's free space)."""
-    mesh = o3d.t.geometry.TriangleMesh.from_legacy(
-        o3d.io.read_triangle_mesh(str(trial.session / "truth_mesh.ply"))
-    )
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(mesh)
-
-    def is_free(points: np.ndarray) -> np.ndarray:
-        q = o3d.core.Tensor(np.asarray(points, dtype=np.float32))
-        return scene.compute_signed_distance(q).numpy() > 0.005
-
-    return is_free
+# Whether any grasp exists: the true scene touched at no distance, every candidate pose tried.
+ORACLE = OracleOptions(
+    approaches=16,
+    padding=0.0,
+    free_margin=0.005,
+    reach_margin=0.0,
+    ik_retries=0,
+    max_candidates=10_000,
+    path=PathOptions(time_budget=1.0),
+)
 
 
-def oracle_reachable(trial: Trial, c: Cylinder, checker: CollisionChecker, rng: np.random.Generator) -> bool:
+def oracle_reachable(trial: Trial, c: Cylinder, rng: np.random.Generator) -> bool:
     """Whether a grasp of the true handle exists with the true scene known (module docstring)."""
-    gripper = GRIPPERS[trial.robot.name]
-    q0 = trial.fused.joints[-1]
-    poses = grasp_candidates(
-        c.centre, c.axis, c.radius, c.length, gripper, is_free=truth_free(trial), n_approaches=16
-    )
-    for pose in poses:
-        approach = approach_ik(trial.robot, gripper, pose, q0, 5, rng)
-        if approach is None or not all(checker.is_free(q) for q in approach):
-            continue
-        if plan_path(checker, q0, approach[0], PathOptions(time_budget=1.0), rng).found:
-            return True
-    return False
+    return oracle_grasp(trial.scene, c.object, rng, q_start=trial.fused.joints[-1], options=ORACLE).found
 
 
 def plan_trial(
@@ -203,7 +198,7 @@ def plan_trial(
             T = t.robot.T_world_frame(p.approach[-1], GRIPPERS[t.robot.name].tcp_frame)
             between = between_fingers(T, c.centre, c.axis, c.radius, c.length, GRIPPERS[t.robot.name])
         ok = p.found and free and between
-        reach = oracle_reachable(t, c, truth, np.random.default_rng(0))
+        reach = oracle_reachable(t, c, np.random.default_rng(0))
         if not p.found and reach:
             notes.append(f"{t.name} {c.object}: {p.status[:160]}")
         rows.append(

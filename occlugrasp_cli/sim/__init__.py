@@ -1,4 +1,7 @@
-"""The simulator: scene files and built-in scenes, the depth renderer, the simulated arm and recorder."""
+"""The simulator: scene files and built-in scenes, the depth renderer, the simulated arm and recorder,
+and the oracle that judges what a trial allows from the truth."""
+
+from typing import TYPE_CHECKING, Any
 
 from .motion import (
     MOTIONS,
@@ -16,6 +19,22 @@ from .scene import BUILTIN_SCENES, Handle, Scene, SceneObject, load_scene, parse
 from .views import Clearance, HandleView, ViewOptions, handle_views
 from .world import SimWorld
 
+if TYPE_CHECKING:
+    from .oracle import OracleGrasp, OracleOptions, ViewPixels, oracle_grasp, start_view_pixels, trial
+
+# The oracle needs the grasp planner (OMPL, coal): it is imported on first use, so the commands
+# that only record, render or list scenes don't pay for it.
+_ORACLE = ("OracleGrasp", "OracleOptions", "ViewPixels", "oracle_grasp", "start_view_pixels", "trial")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _ORACLE:
+        from . import oracle
+
+        return getattr(oracle, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 __all__ = [
     "BUILTIN_SCENES",
     "MOTIONS",
@@ -26,18 +45,24 @@ __all__ = [
     "JointTrajectory",
     "MotionPlan",
     "NoiseModel",
+    "OracleGrasp",
+    "OracleOptions",
     "Recording",
     "RevealOptions",
     "Scene",
     "SceneObject",
     "SimWorld",
     "ViewOptions",
+    "ViewPixels",
     "handle_views",
     "load_motion",
     "load_scene",
+    "oracle_grasp",
     "parse_scene",
     "plan_reveal",
     "record_session",
     "reveal",
+    "start_view_pixels",
+    "trial",
     "write_motion_file",
 ]
