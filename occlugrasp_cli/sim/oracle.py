@@ -383,8 +383,9 @@ def _try(
     often clears an obstacle).
     """
     none = np.zeros((0, robot.n_joints))
-    # The open hand's palm and fingers inside an object (the target's handle aside) at the
-    # pre-grasp, half way or at the grasp: no IK can help (the loop's planner screens the same way).
+    # The open hand's palm and fingers (boxes inside its real shape) closer than the padding to an
+    # object (the target's handle aside) at the pre-grasp, half way or at the grasp: no IK can
+    # help (the loop's planner screens its candidates the same way).
     local = _body_points(gripper)
     R = pose.T_world_tcp[:3, :3]
     ends = np.stack(
@@ -394,7 +395,7 @@ def _try(
             pose.T_world_tcp[:3, 3],
         ]
     )
-    if not np.all(free((local @ R.T)[None] + ends[:, None], 0.0)):
+    if not np.all(free((local @ R.T)[None] + ends[:, None], opts.padding)):
         return "hand inside an object", "", none, none
     why, detail = "no IK", ""
     for k in range(1 + opts.ik_retries):

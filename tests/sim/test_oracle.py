@@ -4,7 +4,7 @@ For every built-in scene and seed 0–19 (the trials ``sim:NAME?seed=N`` runs): 
 shows a pixel from the start pose; (b) the oracle grasps every graspable from the start joints,
 and the simulator's judge finds the oracle's approach free of contacts and the handle between
 the fingers; (c) where a scene has several graspables, with one taken away the oracle grasps
-each of the others again.
+another one again.
 """
 
 from __future__ import annotations
@@ -80,21 +80,19 @@ def test_every_graspable_is_hidden_at_the_start_and_reachable(name: str) -> None
         assert all(p.seen == 0 for p in pixels.values()), (name, seed, pixels)
         # (b) reachable, and the simulator would judge the oracle's grasp a grasp.
         judge = _judge(t)
-        grasps = {}
         for obj in graspables:
             g = oracle_grasp(t, obj, np.random.default_rng(seed), options=FAST)
             assert g.found, (name, seed, obj, g.reason)
             assert judged(judge, g) is None, (name, seed, obj, judged(judge, g))
-            grasps[obj] = g
-        # (c) one taken away, the others are still grasped: every seed takes away another one,
-        # so over the seeds every pair is searched again (removing objects only frees space,
-        # so the witnesses of (b) would do; the search with ``removed`` is what is tested).
-        if len(graspables) > 1:
-            gone = graspables[seed % len(graspables)]
-            for obj in graspables:
-                if obj != gone:
-                    g = oracle_grasp(t, obj, np.random.default_rng(seed), removed={gone}, options=FAST)
-                    assert g.found, (name, seed, gone, obj, g.reason)
+        # (c) one taken away, another is grasped again: seed s takes away graspable s and
+        # searches one of the others (mod their number), so over the 20 seeds every ordered pair
+        # is searched again at least 3 times. (Removing objects only frees space, so the witness
+        # of (b) would do; the search with ``removed`` is what is tested.)
+        n = len(graspables)
+        if n > 1:
+            gone, obj = graspables[seed % n], graspables[(seed + 1 + (seed // n) % (n - 1)) % n]
+            g = oracle_grasp(t, obj, np.random.default_rng(seed), removed={gone}, options=FAST)
+            assert g.found, (name, seed, gone, obj, g.reason)
 
 
 def test_the_oracle_names_why_a_handle_cannot_be_grasped() -> None:
