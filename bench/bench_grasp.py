@@ -57,7 +57,7 @@ from occlugrasp_cli.grasping import (
 from occlugrasp_cli.mapping import fuse_session
 from occlugrasp_cli.robot import ArmGeometry
 from occlugrasp_cli.session import open_session
-from occlugrasp_cli.sim import BUILTIN_SCENES, OracleOptions, Scene, load_scene, oracle_grasp, trial
+from occlugrasp_cli.sim import BUILTIN_SCENES, OracleOptions, Scene, load_scene, oracle_grasp, seeded_trial
 
 # isort: split
 import open3d as o3d  # after occlugrasp_cli, which preloads libusb for open3d
@@ -104,7 +104,7 @@ def load_trial(session: Path) -> Trial:
     )
     seconds = time.perf_counter() - t0
     truth = json.loads((session / "truth.json").read_text())
-    scene = trial(load_scene(truth["scene"]), int(truth["seed"]))
+    scene = seeded_trial(load_scene(truth["scene"]), int(truth["seed"]))
     # The oracle judges the scene as it is now: a session recorded from an older version of the
     # scene file would be judged against other objects.
     if [h.centre.round(6).tolist() for h in scene.handles()] != [

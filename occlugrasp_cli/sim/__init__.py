@@ -20,11 +20,11 @@ from .views import Clearance, HandleView, ViewOptions, handle_views
 from .world import SimWorld
 
 if TYPE_CHECKING:
-    from .oracle import OracleGrasp, OracleOptions, ViewPixels, oracle_grasp, start_view_pixels, trial
+    from .oracle import OracleGrasp, OracleOptions, ViewPixels, oracle_grasp, seeded_trial, start_view_pixels
 
 # The oracle needs the grasp planner (OMPL, coal): it is imported on first use, so the commands
 # that only record, render or list scenes don't pay for it.
-_ORACLE = ("OracleGrasp", "OracleOptions", "ViewPixels", "oracle_grasp", "start_view_pixels", "trial")
+_ORACLE = ("OracleGrasp", "OracleOptions", "ViewPixels", "oracle_grasp", "seeded_trial", "start_view_pixels")
 
 
 def __getattr__(name: str) -> Any:
@@ -62,7 +62,7 @@ __all__ = [
     "plan_reveal",
     "record_session",
     "reveal",
+    "seeded_trial",
     "start_view_pixels",
-    "trial",
     "write_motion_file",
 ]

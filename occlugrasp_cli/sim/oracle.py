@@ -67,15 +67,15 @@ __all__ = [
     "OracleOptions",
     "ViewPixels",
     "oracle_grasp",
+    "seeded_trial",
     "start_view_pixels",
-    "trial",
 ]
 
 # IK of the pose beyond the grasp (the reach margin), as tight as the grasp's own pre-grasp IK.
 _REACH_IK = IKOptions(position_tolerance=2e-3, rotation_tolerance=1e-2, restarts=2, max_iterations=150)
 
 
-def trial(scene: Scene, seed: int) -> Scene:
+def seeded_trial(scene: Scene, seed: int) -> Scene:
     """Trial ``seed`` of ``scene``: the draw of ``sim:NAME?seed=N`` and ``sim record --seed N``."""
     return scene.perturbed(np.random.default_rng(seed))
 
@@ -288,7 +288,7 @@ def oracle_grasp(
     """A grasp of ``target``'s true handle with the true ``scene`` known (module docstring).
 
     Args:
-        scene: one trial (already perturbed, e.g. :func:`trial`).
+        scene: one trial (already perturbed, e.g. :func:`seeded_trial`).
         target: a graspable object of the scene.
         rng: IK restarts and OMPL's seed.
         removed: objects taken out of the scene first (already grasped).

@@ -28,8 +28,8 @@ from occlugrasp_cli.sim import (
     load_scene,
     oracle_grasp,
     parse_scene,
+    seeded_trial,
     start_view_pixels,
-    trial,
 )
 from occlugrasp_cli.sim.judge import GraspJudge
 
@@ -73,7 +73,7 @@ def test_every_graspable_is_hidden_at_the_start_and_reachable(name: str) -> None
     scene = load_scene(name)
     graspables = [o.name for o in scene.objects if o.role == "graspable"]
     for seed in SEEDS:
-        t = trial(scene, seed)
+        t = seeded_trial(scene, seed)
         # (a) hidden: no pixel of any part of a graspable, whatever the depth range or noise.
         pixels = start_view_pixels(t)
         assert sorted(pixels) == sorted(graspables)
