@@ -86,7 +86,7 @@ class ViewPixels(NamedTuple):
     Attributes:
         seen: pixels whose first hit is one of the object's parts, the whole scene present.
         alone: pixels the object would cover were it alone in the scene (0: out of the view, so
-            ``seen == 0`` says nothing about occluders).
+            ``seen == 0`` says nothing about occluders; -1: not counted).
     """
 
     seen: int
@@ -106,9 +106,14 @@ def _geometry(robot_name: str) -> ArmGeometry:
     return ArmGeometry.from_robot(builtin_robot(robot_name))
 
 
-def start_view_pixels(scene: Scene, q: NDArray[np.float64] | None = None) -> dict[str, ViewPixels]:
+def start_view_pixels(
+    scene: Scene, q: NDArray[np.float64] | None = None, *, alone: bool = True
+) -> dict[str, ViewPixels]:
     """Pixels of every graspable object seen from the camera at joints ``q`` (n,) [rad] (default:
-    the scene's start joints), exact ray casts, no noise and no range limits (module docstring)."""
+    the scene's start joints), exact ray casts, no noise and no range limits (module docstring).
+
+    ``alone=False`` skips the render per graspable that counts :attr:`ViewPixels.alone` (then -1).
+    """
     robot = _robot(scene)
     q = scene.start_joints if q is None else np.asarray(q, dtype=float)
     T = robot.T_world_camera(q)
@@ -122,8 +127,11 @@ def start_view_pixels(scene: Scene, q: NDArray[np.float64] | None = None) -> dic
         if obj.role != "graspable":
             continue
         own = [k for k, name in enumerate(owner) if name == obj.name]
-        alone = DepthRenderer([meshes[k][2] for k in own], scene.camera.intrinsics, noise).cast(T)
-        out[obj.name] = ViewPixels(int(counts[own].sum()), int(np.count_nonzero(alone.geometry >= 0)))
+        n_alone = -1
+        if alone:
+            cast = DepthRenderer([meshes[k][2] for k in own], scene.camera.intrinsics, noise).cast(T)
+            n_alone = int(np.count_nonzero(cast.geometry >= 0))
+        out[obj.name] = ViewPixels(int(counts[own].sum()), n_alone)
     return out
 
 

@@ -75,7 +75,7 @@ def test_every_graspable_is_hidden_at_the_start_and_reachable(name: str) -> None
     for seed in SEEDS:
         t = seeded_trial(scene, seed)
         # (a) hidden: no pixel of any part of a graspable, whatever the depth range or noise.
-        pixels = start_view_pixels(t)
+        pixels = start_view_pixels(t, alone=False)
         assert sorted(pixels) == sorted(graspables)
         assert all(p.seen == 0 for p in pixels.values()), (name, seed, pixels)
         # (b) reachable, and the simulator would judge the oracle's grasp a grasp.
@@ -131,3 +131,4 @@ def test_start_view_pixels_counts_a_graspable_in_plain_sight() -> None:
     doc["objects"] = [o for o in doc["objects"] if o["role"] != "occluder"]
     pixels = start_view_pixels(parse_scene(doc))
     assert pixels["thermos"].seen == pixels["thermos"].alone > 400
+    assert start_view_pixels(parse_scene(doc), alone=False)["thermos"] == (pixels["thermos"].seen, -1)
