@@ -67,15 +67,15 @@ __all__ = [
     "OracleOptions",
     "ViewPixels",
     "oracle_grasp",
+    "seeded_trial",
     "start_view_pixels",
-    "trial",
 ]
 
 # IK of the pose beyond the grasp (the reach margin), as tight as the grasp's own pre-grasp IK.
 _REACH_IK = IKOptions(position_tolerance=2e-3, rotation_tolerance=1e-2, restarts=2, max_iterations=150)
 
 
-def trial(scene: Scene, seed: int) -> Scene:
+def seeded_trial(scene: Scene, seed: int) -> Scene:
     """Trial ``seed`` of ``scene``: the draw of ``sim:NAME?seed=N`` and ``sim record --seed N``."""
     return scene.perturbed(np.random.default_rng(seed))
 
@@ -86,7 +86,7 @@ class ViewPixels(NamedTuple):
     Attributes:
         seen: pixels whose first hit is one of the object's parts, the whole scene present.
         alone: pixels the object would cover were it alone in the scene (0: out of the view, so
-            ``seen == 0`` says nothing about occluders).
+            ``seen == 0`` says nothing about occluders; -1: not counted).
     """
 
     seen: int
@@ -106,9 +106,14 @@ def _geometry(robot_name: str) -> ArmGeometry:
     return ArmGeometry.from_robot(builtin_robot(robot_name))
 
 
-def start_view_pixels(scene: Scene, q: NDArray[np.float64] | None = None) -> dict[str, ViewPixels]:
+def start_view_pixels(
+    scene: Scene, q: NDArray[np.float64] | None = None, *, alone: bool = True
+) -> dict[str, ViewPixels]:
     """Pixels of every graspable object seen from the camera at joints ``q`` (n,) [rad] (default:
-    the scene's start joints), exact ray casts, no noise and no range limits (module docstring)."""
+    the scene's start joints), exact ray casts, no noise and no range limits (module docstring).
+
+    ``alone=False`` skips the render per graspable that counts :attr:`ViewPixels.alone` (then -1).
+    """
     robot = _robot(scene)
     q = scene.start_joints if q is None else np.asarray(q, dtype=float)
     T = robot.T_world_camera(q)
@@ -122,8 +127,11 @@ def start_view_pixels(scene: Scene, q: NDArray[np.float64] | None = None) -> dic
         if obj.role != "graspable":
             continue
         own = [k for k, name in enumerate(owner) if name == obj.name]
-        alone = DepthRenderer([meshes[k][2] for k in own], scene.camera.intrinsics, noise).cast(T)
-        out[obj.name] = ViewPixels(int(counts[own].sum()), int(np.count_nonzero(alone.geometry >= 0)))
+        n_alone = -1
+        if alone:
+            cast = DepthRenderer([meshes[k][2] for k in own], scene.camera.intrinsics, noise).cast(T)
+            n_alone = int(np.count_nonzero(cast.geometry >= 0))
+        out[obj.name] = ViewPixels(int(counts[own].sum()), n_alone)
     return out
 
 
@@ -288,7 +296,7 @@ def oracle_grasp(
     """A grasp of ``target``'s true handle with the true ``scene`` known (module docstring).
 
     Args:
-        scene: one trial (already perturbed, e.g. :func:`trial`).
+        scene: one trial (already perturbed, e.g. :func:`seeded_trial`).
         target: a graspable object of the scene.
         rng: IK restarts and OMPL's seed.
         removed: objects taken out of the scene first (already grasped).
@@ -383,8 +391,9 @@ def _try(
     often clears an obstacle).
     """
     none = np.zeros((0, robot.n_joints))
-    # The open hand's palm and fingers inside an object (the target's handle aside) at the
-    # pre-grasp, half way or at the grasp: no IK can help (the loop's planner screens the same way).
+    # The open hand's palm and fingers (boxes inside its real shape) closer than the padding to an
+    # object (the target's handle aside) at the pre-grasp, half way or at the grasp: no IK can
+    # help (the loop's planner screens its candidates the same way).
     local = _body_points(gripper)
     R = pose.T_world_tcp[:3, :3]
     ends = np.stack(
@@ -394,7 +403,7 @@ def _try(
             pose.T_world_tcp[:3, 3],
         ]
     )
-    if not np.all(free((local @ R.T)[None] + ends[:, None], 0.0)):
+    if not np.all(free((local @ R.T)[None] + ends[:, None], opts.padding)):
         return "hand inside an object", "", none, none
     why, detail = "no IK", ""
     for k in range(1 + opts.ik_retries):
