@@ -83,6 +83,8 @@ class SimLink:
         self._frames: list[DepthFrame] = []
         self._attempt: dict[str, str | None] | None = None
         self._holding: str | None = None
+        # The object a missed attempt left the hand touching: moving off it is no new collision.
+        self._leaving: str | None = None
         self.collisions: list[str] = []
         self.rendered = 0
         fingers = _FINGERS.get(self.robot.name, ())
@@ -211,6 +213,7 @@ class SimLink:
             self._finger_open = self.judge.handle_radius(target)
         else:
             self._finger_open = 0.0
+            self._leaving = target
         holding = self._holding is not None
         return GripperResult(True, self._opening(), holding, truth["why"], truth)
 
@@ -258,12 +261,15 @@ class SimLink:
             return None
         self._q_checked = q.copy()
         attempt = self._attempt
-        target = attempt["object"] if attempt else self._holding
+        target = attempt["object"] if attempt else self._holding or self._leaving
         contact = self.judge.contact(q, target, approach=traj.kind == "approach")
         if contact is None:
+            self._leaving = None  # clear of the missed object: touching it again is a collision
             return None
         if contact.kind == "collision":
             return contact.what
+        if attempt is None:
+            return None  # still on the object the attempt missed, moving off it
         if attempt is not None and attempt["body"] is None:
             attempt["body"] = contact.what
         return None

@@ -177,6 +177,29 @@ def test_a_grasp_through_the_link(link: SimLink) -> None:
     assert released.opening == pytest.approx(link.gripper_model.max_opening)
 
 
+def test_moving_off_the_object_a_miss_touches_is_no_collision(link: SimLink) -> None:
+    q0 = link.trial.start_joints
+    (handle,) = link.trial.handles()
+    g = side_grasp(link.trial)
+    q_grasp = ik(g.T_world_tcp, q0)
+    q_pre = ik(g.T_world_pregrasp, q_grasp)
+    # A finger comes down on the handle (allowed while approaching): the close misses.
+    q_on = moved_to(g.T_world_tcp, handle.centre + 0.025 * g.T_world_tcp[:3, 1], q_grasp)
+    assert link.judge.contact(q_on, None) is not None  # outside an attempt, a collision
+    link.execute(line(q0, q_pre, 2.0))
+    assert link.wait(3.0).state == "succeeded"
+    link.execute(line(q_pre, q_on, 2.0, "approach", target=handle.centre))
+    assert link.wait(3.0).state == "succeeded"
+    result = link.gripper(close=True)
+    assert result.truth is not None and result.truth["outcome"] == "missed"
+    # Backing off the bottle the hand rests on is no new collision ...
+    link.execute(line(q_on, q_pre, 2.0, "retreat"))
+    assert link.wait(3.0).state == "succeeded" and link.collisions == []
+    # ... but once clear of it, the bottle is an obstacle again.
+    link.execute(line(q_pre, q_on, 2.0))
+    assert link.wait(3.0).state == "fault" and "bottle" in link.collisions[-1]
+
+
 def test_closing_on_nothing_is_a_miss(link: SimLink) -> None:
     result = link.gripper(close=True)
     assert result.ok and not result.holding and result.opening == 0.0
