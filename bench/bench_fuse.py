@@ -499,10 +499,10 @@ def bench_growth(
         rows,
         note=(
             f"fit: integrate time ∝ voxels^{k_int:.2f}, extract time ∝ voxels^{k_ext:.2f}; "
-            f"nbytes = {BYTES_PER_VOXEL} B × cube; RSS Δ = resident growth on constructing the map; "
-            "extract peak Δ = peak RSS above the map during the first class-count extraction (VmHWM; open3d returns the\n"
-            "whole cube as float64 pairs, 16 B/voxel, then a float32 copy); grids = the cached tsdf + weight grids kept;\n"
-            "alloc = TsdfMap construction (open3d zero-fills the cube); 1st extract = first class counts of the map "
+            f"nbytes = {BYTES_PER_VOXEL} B × voxels of the blocks; RSS Δ = resident growth on constructing the map; "
+            "extract peak Δ = peak RSS above the map during the first class-count extraction (VmHWM; the changed\n"
+            "blocks are copied into the dense mirror); grids = the tsdf + weight mirror handed out;\n"
+            "alloc = TsdfMap construction (blocks reserved, not touched); 1st extract = first class counts of the map "
             "(fresh pages), extract = median of 3"
         ),
     )
