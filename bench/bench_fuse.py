@@ -820,7 +820,7 @@ def bench_real(args: argparse.Namespace, targets: Targets) -> None:
                 ]
             )
         print(
-            f"\n4. real [{name}]: {len(frames)} frames, voxel {v * 1000:.1f} mm, map {m.shape}, cube {max(m.shape)}³ "
+            f"\n4. real [{name}]: {len(frames)} frames, voxel {v * 1000:.1f} mm, map {m.shape} in {m.blocks} blocks "
             f"({m.nbytes / 2**30:.2f} GiB; RSS +{(r1 - r0) / 2**30:.2f} GiB), fuse {t_fuse:.2f} s, "
             f"mesh {len(mesh.triangles):,} triangles in {t_mesh:.2f} s"
         )
