@@ -139,13 +139,13 @@ class TsdfMap:
         self.origin = np.asarray(bounds.lo, dtype=float)
         self.frames = 0
         self.blocks: tuple[int, int, int] = tuple(-(-n // BLOCK) for n in self.shape)  # type: ignore[assignment]
+        self._padded = tuple(b * BLOCK for b in self.blocks)  # the mirror's shape: whole blocks
         # The block grid's voxel (i, j, k) sits at (i, j, k)·voxel in its own frame; this puts it
         # at the centre of the map's voxel (i, j, k).
         self._T_world_grid = np.eye(4)
         self._T_world_grid[:3, 3] = self.origin + 0.5 * self.voxel_size
         keys = np.indices(self.blocks).reshape(3, -1).T
         self._keys = np.ascontiguousarray(keys, dtype=np.int32)
-        # Each block's 8 corners in the grid frame [m] (its voxels' centres and half a voxel more).
         self._key_centres = (keys * BLOCK + 0.5 * (BLOCK - 1)) * self.voxel_size  # grid frame [m]
         # A block's 8 corners from its centre (its voxels' centres and half a voxel more) [m].
         self._corner_offsets = (np.indices((2, 2, 2)).reshape(3, -1).T - 0.5) * BLOCK * self.voxel_size
@@ -160,10 +160,10 @@ class TsdfMap:
     @staticmethod
     def bytes_needed(bounds: Bounds, voxel_size: float) -> int:
         """Peak memory [B] of a map over ``bounds`` with voxels of ``voxel_size`` [m] (whole blocks)."""
-        n = 1
-        for s in TsdfMap.grid_shape(bounds, voxel_size):
-            n *= -(-s // BLOCK) * BLOCK
-        return n * PEAK_BYTES_PER_VOXEL
+        return (
+            math.prod(-(-s // BLOCK) * BLOCK for s in TsdfMap.grid_shape(bounds, voxel_size))
+            * PEAK_BYTES_PER_VOXEL
+        )
 
     def _new_volume(self) -> None:
         n_blocks = len(self._keys)
@@ -176,9 +176,9 @@ class TsdfMap:
             n_blocks,
             o3c.Device("CPU:0"),
         )
-        padded = tuple(b * BLOCK for b in self.blocks)
         # The dense mirror: the grids and what is derived from them, kept per changed block.
-        self._mirror = _derived(np.zeros(padded, dtype=np.float32), np.zeros(padded, dtype=np.float32))
+        zero = np.zeros(self._padded, dtype=np.float32)
+        self._mirror = _derived(zero, zero.copy())
         self._dirty = np.zeros(n_blocks, dtype=bool)
         self._views: dict[str, NDArray[Any]] = {}  # read-only views handed out since the last change
 
@@ -270,10 +270,7 @@ class TsdfMap:
         b_lo, b_hi = lo_i // BLOCK, (hi_i - 1) // BLOCK + 1
         nb = np.asarray(self.blocks)
         flat = np.ravel_multi_index(np.indices(b_hi - b_lo).reshape(3, -1) + b_lo[:, None], nb)
-        buf, found = self._volume.hashmap().find(o3c.Tensor(self._keys[flat]))
-        found = found.numpy()
-        if found.any():
-            self._write_blocks(buf.numpy()[found].astype(np.int64), self._keys[flat[found]].astype(np.int64))
+        self._write_blocks(*self._allocated(flat))
         return n
 
     # -- reading -----------------------------------------------------------------------
@@ -282,15 +279,27 @@ class TsdfMap:
         bx, by, bz = self.blocks
         return dense.reshape(bx, BLOCK, by, BLOCK, bz, BLOCK)
 
+    @staticmethod
+    def _at(keys: NDArray[np.int64]) -> tuple[Any, ...]:
+        """Index of the blocks ``keys`` (K, 3) in a :meth:`_block_view`: (K, 8, 8, 8) in x, y, z."""
+        return keys[:, 0], slice(None), keys[:, 1], slice(None), keys[:, 2], slice(None)
+
     def _store(self, name: str) -> NDArray[np.float32]:
         # A block stores its voxels z-major ([z, y, x]); the mirror is (x, y, z).
         return self._volume.attribute(name).numpy().reshape(-1, BLOCK, BLOCK, BLOCK)
 
+    def _allocated(self, flat: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """The volume's buffer indices (K,) and keys (K, 3) of those blocks ``flat`` that it holds."""
+        buf, found = self._volume.hashmap().find(o3c.Tensor(self._keys[flat]))
+        found = found.numpy()
+        return buf.numpy()[found].astype(np.int64), self._keys[flat[found]].astype(np.int64)
+
     def _write_blocks(self, buf: NDArray[np.int64], keys: NDArray[np.int64]) -> None:
         """The mirror's blocks ``keys`` (K, 3) into the volume's buffers ``buf`` (K,)."""
         for name in ("tsdf", "weight"):
-            block = self._block_view(self._mirror[name])[keys[:, 0], :, keys[:, 1], :, keys[:, 2], :]
-            self._store(name)[buf] = block.transpose(0, 3, 2, 1)
+            self._store(name)[buf] = self._block_view(self._mirror[name])[self._at(keys)].transpose(
+                0, 3, 2, 1
+            )
 
     def _unshare(self) -> None:
         """Before the mirror changes: copy each array a reader still holds a view of (what a
@@ -307,15 +316,11 @@ class TsdfMap:
         if not self._dirty.any():
             return
         self._unshare()
-        flat = np.flatnonzero(self._dirty)
-        buf, found = self._volume.hashmap().find(o3c.Tensor(self._keys[flat]))
-        found = found.numpy()
-        buf = buf.numpy()[found].astype(np.int64)
-        k = self._keys[flat[found]].astype(np.int64)
+        buf, keys = self._allocated(np.flatnonzero(self._dirty))
         t = self._store("tsdf")[buf].transpose(0, 3, 2, 1)
         w = self._store("weight")[buf].transpose(0, 3, 2, 1)
         for name, value in _derived(t, w).items():
-            self._block_view(self._mirror[name])[k[:, 0], :, k[:, 1], :, k[:, 2], :] = value
+            self._block_view(self._mirror[name])[self._at(keys)] = value
         self._dirty[:] = False
 
     def _view(self, name: str) -> NDArray[Any]:
@@ -458,8 +463,7 @@ class TsdfMap:
         if tsdf.shape != m.shape or weight.shape != m.shape:
             raise FusionError(f"{path}: grids of shape {tsdf.shape} don't match the bounds ({m.shape})")
         nx, ny, nz = m.shape
-        padded = tuple(b * BLOCK for b in m.blocks)
-        full = np.zeros(padded, dtype=np.float32), np.zeros(padded, dtype=np.float32)
+        full = np.zeros(m._padded, dtype=np.float32), np.zeros(m._padded, dtype=np.float32)
         full[0][:nx, :ny, :nz], full[1][:nx, :ny, :nz] = tsdf, weight
         m._mirror = _derived(*full)
         seen = ~m._block_view(m._mirror["unknown"]).all(axis=(1, 3, 5)).reshape(-1)

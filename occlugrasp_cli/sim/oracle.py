@@ -314,18 +314,13 @@ def oracle_grasp(
     present = replace(scene, objects=tuple(o for o in scene.objects if o.name not in removed))
     robot = _robot(scene)
     gripper = gripper_for(robot.name, robot.has_frame)
-    geometry = _geometry(scene.robot)
     q0 = scene.start_joints if q_start is None else np.asarray(q_start, dtype=float)
-    everything = [p for o in present.objects for p in _object_obstacles(present, o.name, True)]
-    but_handle = [p for o in present.objects for p in _object_obstacles(present, o.name, o.name != target)]
-    transit = CollisionChecker(robot, geometry, Obstacles(tuple(everything)), padding=opts.padding)
-    approach_checker = CollisionChecker(robot, geometry, Obstacles(tuple(but_handle)), padding=opts.padding)
+    transit, approach_checker = _checkers(present, target, robot, opts.padding)
     free = _free_space(present)
     # The open fingers straddle the target's handle: the hand's screen leaves it out.
     free_of_others = _free_space(
         present, {(h.object, h.part) for h in present.handles() if h.object == target}
     )
-    n = robot.n_joints
     refused: Counter[str] = Counter()
     first: dict[str, str] = {}
     candidates = tried = 0
@@ -361,15 +356,32 @@ def oracle_grasp(
                 )
             refused[why] += 1
             first.setdefault(why, detail)
-    if candidates == 0:
-        reason = "no grasp pose has a free approach corridor"
-    else:
-        parts = [f"{k} {why}" + (f" ({first[why]})" if first[why] else "") for why, k in refused.items()]
-        reason = f"no grasp among {tried} of {candidates} candidates: " + "; ".join(parts)
-    empty = np.zeros((0, n))
+    empty = np.zeros((0, robot.n_joints))
+    reason = _refusal(refused, first, tried, candidates)
     return OracleGrasp(
         target, False, reason, None, None, empty, empty, candidates, tried, time.perf_counter() - t0
     )
+
+
+def _checkers(
+    present: Scene, target: str, robot: RobotModel, padding: float
+) -> tuple[CollisionChecker, CollisionChecker]:
+    """The judge's shapes as checkers: everything (transit), and all but ``target``'s handle (approach)."""
+    geometry = _geometry(present.robot)
+    everything = [p for o in present.objects for p in _object_obstacles(present, o.name, True)]
+    but_handle = [p for o in present.objects for p in _object_obstacles(present, o.name, o.name != target)]
+    return (
+        CollisionChecker(robot, geometry, Obstacles(tuple(everything)), padding=padding),
+        CollisionChecker(robot, geometry, Obstacles(tuple(but_handle)), padding=padding),
+    )
+
+
+def _refusal(refused: Counter[str], first: dict[str, str], tried: int, candidates: int) -> str:
+    """Why no candidate made a grasp: each reason's count, with its first detail."""
+    if candidates == 0:
+        return "no grasp pose has a free approach corridor"
+    parts = [f"{k} {why}" + (f" ({first[why]})" if first[why] else "") for why, k in refused.items()]
+    return f"no grasp among {tried} of {candidates} candidates: " + "; ".join(parts)
 
 
 def _try(
