@@ -409,7 +409,7 @@ def plan_grasp(
         near = obstacles.carved(_handle_neighbourhood(h, options.handle_margin))
         approach = CollisionChecker(robot, geometry, near, padding=options.padding)
         # Poses where the hand itself would be in the map are dropped before any IK.
-        clear = [g for g in candidates[hid] if _hand_clear(near, gripper, g)]
+        clear = [g for g in candidates[hid] if _hand_clear(obstacles, near, gripper, g)]
         if not clear:
             attempts.append(
                 f"{hid}: the hand meets the map at every one of {len(candidates[hid])} grasp poses"
@@ -473,13 +473,17 @@ def plan_grasp(
     )
 
 
-def _hand_clear(obstacles: Obstacles, gripper: Gripper, pose: GraspPose) -> bool:
+def _hand_clear(obstacles: Obstacles, near: Obstacles, gripper: Gripper, pose: GraspPose) -> bool:
     """Whether the open hand's body stays out of the occupied cells at the grasp, the pre-grasp and
-    halfway between."""
+    halfway between: the fingers out of ``near`` (the handle's neighbourhood carved), the palm out
+    of ``obstacles`` (the whole map). The carve is for the fingers: what is unseen beyond the
+    handle's ends (a spray can's cap above the part detected) is where a palm coming down lands."""
     T = pose.T_world_tcp.copy()
     for s in (0.0, 0.5, 1.0):
         T[:3, 3] = (1 - s) * pose.T_world_tcp[:3, 3] + s * pose.T_world_pregrasp[:3, 3]
-        if obstacles.occupied(gripper.body_points(T)).any():
+        if obstacles.occupied(gripper.body_points(T, parts=slice(0, 1))).any():
+            return False
+        if near.occupied(gripper.body_points(T, parts=slice(1, None))).any():
             return False
     return True
 

@@ -59,8 +59,8 @@ class Gripper:
     pad_half_depth: float = 0.012
     pregrasp_distance: float = 0.10
     speed: float = GRASP_SPEED
-    # Boxes (lo, hi) [m] inside the open hand's palm and fingers, in the tool frame: a cheap first
-    # test of a grasp pose against the map before IK (slightly inside the real shapes).
+    # Boxes (lo, hi) [m] inside the open hand's palm, then its fingers, in the tool frame: a cheap
+    # first test of a grasp pose against the map before IK (slightly inside the real shapes).
     body: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
 
     @property
@@ -68,10 +68,13 @@ class Gripper:
         """Largest handle radius the open fingers go around [m]."""
         return 0.5 * self.max_opening
 
-    def body_points(self, T_world_tcp: NDArray[np.float64], step: float = 0.01) -> NDArray[np.float64]:
-        """(K, 3) world points [m] filling :attr:`body` at the tool pose, ``step`` apart."""
+    def body_points(
+        self, T_world_tcp: NDArray[np.float64], step: float = 0.01, parts: slice = slice(None)
+    ) -> NDArray[np.float64]:
+        """(K, 3) world points [m] filling :attr:`body` (its boxes ``parts``: ``slice(0, 1)`` the
+        palm, ``slice(1, None)`` the fingers) at the tool pose, ``step`` apart."""
         pts = []
-        for lo, hi in self.body:
+        for lo, hi in self.body[parts]:
             axes = [
                 np.linspace(a, b, max(2, int(np.ceil((b - a) / step)) + 1))
                 for a, b in zip(lo, hi, strict=True)

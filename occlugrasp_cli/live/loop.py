@@ -239,6 +239,9 @@ class _Run:
         self.distance = 0.0
         self.finger = 0.5 * self.gripper.max_opening
         self.holding = False
+        # From the approach until backed out: the hand may touch (or, in simulation, be inside) the
+        # object, so where the arm was then is not known to be free space.
+        self.touching = False
         self.table: Plane | None = None
         self.attempts: list[dict[str, Any]] = []
         self.tried: list[NDArray[np.float64]] = []
@@ -277,7 +280,8 @@ class _Run:
             if not self.holding and self._keyframe(f.T_world_camera):
                 new.append(f)
                 self.T_cams.append(f.T_world_camera)
-                self.q_frames.append(f.joints if f.joints is not None else self.q_now)
+                if not self.touching:
+                    self.q_frames.append(f.joints if f.joints is not None else self.q_now)
         if self.map is None:
             self.pending += new
             return
@@ -502,6 +506,12 @@ class _Run:
 
     def attempt(self, plan: Any, handle: Any) -> str:
         """Execute a planned grasp and what follows it; the attempt's outcome."""
+        try:
+            return self._attempt(plan, handle)
+        finally:
+            self.touching = False
+
+    def _attempt(self, plan: Any, handle: Any) -> str:
         K = len(plan.path)
         target = handle.centre.copy()
         spheres = tuple(_handle_neighbourhood(handle, self.options.grasp.handle_margin))
@@ -520,6 +530,7 @@ class _Run:
         for traj, what in ((transit, "transit to the pre-grasp"), (approach, "approach")):
             if len(traj.t_s) < 2:
                 continue
+            self.touching = traj.kind == "approach"
             status = self.send(traj, what)
             if status is None:
                 # Never sent, so not an attempt (the refusal is in ``refused``); the same grasp
@@ -545,6 +556,7 @@ class _Run:
         )
         # Back out along the approach and up, whatever happened (a missed object may still be there).
         back = self.retreat(plan.approach, spheres)
+        self.touching = False
         if back is not None and back.state == "fault":
             return self._end_attempt(
                 record, "collision" if back.reason.startswith("collision") else outcome, back.reason

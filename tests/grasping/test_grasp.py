@@ -143,3 +143,39 @@ def test_falls_back_to_the_next_handle_and_honours_a_chosen_one(scene) -> None:
 def test_grasp_options_refuse_impossible_values(bad) -> None:
     with pytest.raises(GraspError):
         GraspOptions(**bad)
+
+
+def test_the_palm_is_checked_against_the_map_the_fingers_against_the_carved_one() -> None:
+    # An end grasp of an upright handle: the carve around the handle reaches past its upper end,
+    # where a cap the camera never saw may sit; the palm coming down must not land on it.
+    from occlugrasp_cli.grasping.collision import Obstacles
+    from occlugrasp_cli.grasping.grasp import _hand_clear, _handle_neighbourhood
+    from occlugrasp_cli.grasping.poses import GraspPose
+
+    h = Handle("h0", np.array([0.5, 0.0, 0.1]), UP, 0.03, 0.12, ())
+    tip = h.centre + (0.5 * h.length - PANDA.pad_half_depth - 0.005) * UP
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = (1.0, 0.0, 0.0), (0.0, -1.0, 0.0), -UP, tip
+    P = T.copy()
+    P[:3, 3] = tip + PANDA.pregrasp_distance * UP
+    pose = GraspPose(T, P, -UP, 1.0, 1.0)
+    cell = 0.01
+    origin = np.floor(np.array([0.4, -0.1, 0.0]) / cell).astype(np.int64)
+
+    def grid_with(*points: np.ndarray) -> Obstacles:
+        grid = np.zeros((20, 20, 40), dtype=bool)
+        for p in points:
+            i, j, k = np.floor(p / cell + 1e-9).astype(np.int64) - origin
+            grid[i, j, k] = True
+        return Obstacles((), cell, grid, origin)
+
+    cap = tip + 0.07 * UP  # under the palm, inside the carve's end sphere
+    beside = tip + np.array([0.0, 0.05, 0.02])  # where a finger comes down
+    spheres = _handle_neighbourhood(h, 0.045)
+    for point, clear in ((cap, False), (beside, True)):
+        whole = grid_with(point + [0.005, 0.005, 0.005])
+        near = whole.carved(spheres)
+        assert near.counts["occupied"] == 0  # the carve frees both
+        assert _hand_clear(whole, near, PANDA, pose) is clear
+        assert not _hand_clear(whole, whole, PANDA, pose)  # the hand does pass there
+    assert _hand_clear(grid_with(), grid_with(), PANDA, pose)

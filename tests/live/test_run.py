@@ -285,6 +285,38 @@ def test_fused_frames_are_apart_and_none_while_an_object_is_held(
         assert moved >= loop._KEY_MOVE - 1e-9 or turned >= loop._KEY_TURN - 1e-9
 
 
+def test_where_the_hand_was_while_it_could_touch_the_object_is_not_known_free(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The arm's recorded configurations are carved free of the map; those of an approach may have
+    # the hand in contact with (in simulation: inside) the object, and a missed object stays.
+    from occlugrasp_cli.grasping import grasp as grasp_module
+    from occlugrasp_cli.live import loop
+
+    carved: list[np.ndarray] = []
+    build = loop.map_obstacles
+
+    def noting(*args: Any, **kw: Any) -> Any:
+        if kw.get("free_configurations") is not None:
+            carved.append(np.asarray(kw["free_configurations"]))
+        return build(*args, **kw)
+
+    monkeypatch.setattr(loop, "map_obstacles", noting)
+    monkeypatch.setattr(grasp_module, "map_obstacles", noting)
+    link = Spy(SimLink(tiny_pantry(), 0))
+    result = run(link, options(), tmp_path / "out")
+    assert result.doc["grasped"] == 1
+    robot, gripper = link.inner.robot, link.inner.gripper_model
+    (approach,) = [t for t in link.sent if t.kind == "approach"]
+    grasp_point = robot.T_world_frame(approach.q[-1], gripper.tcp_frame)[:3, 3]
+    # The approach fused frames on its way in (so the rule matters here) …
+    along = np.array([robot.T_world_frame(q, gripper.tcp_frame)[:3, 3] for q in approach.q])
+    assert np.linalg.norm(along[0] - grasp_point) > 0.05
+    # … yet no configuration carved free, before or after, has the tool near the grasp point.
+    tools = np.array([robot.T_world_frame(q, gripper.tcp_frame)[:3, 3] for c in carved for q in c])
+    assert len(tools) and np.min(np.linalg.norm(tools - grasp_point, axis=1)) > 0.05
+
+
 def test_ctrl_c_stops_the_arm_and_keeps_a_readable_record(tmp_path: Path) -> None:
     # Wait 1 is the start's look; 2 and 3 follow the first exploration; Ctrl-C comes during wait 4.
     link = Spy(SimLink(tiny_pantry(), 0), interrupt_at=4)
