@@ -173,7 +173,7 @@ def test_the_palm_is_checked_against_the_map_the_fingers_against_the_carved_one(
     beside = tip + np.array([0.0, 0.05, 0.02])  # where a finger comes down
     spheres = _handle_neighbourhood(h, 0.045)
     for point, clear in ((cap, False), (beside, True)):
-        whole = grid_with(point + [0.005, 0.005, 0.005])
+        whole = grid_with(point + 0.005)
         near = whole.carved(spheres)
         assert near.counts["occupied"] == 0  # the carve frees both
         assert _hand_clear(whole, near, PANDA, pose) is clear
