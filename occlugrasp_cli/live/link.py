@@ -32,11 +32,26 @@ __all__ = [
     "RobotInfo",
     "RobotLink",
     "Trajectory",
+    "new_view",
 ]
+
+# A frame is a new view when the camera moved or turned this much since the last one kept: frames
+# from (nearly) where the last was seen add no view, only noise averaging.
+KEY_MOVE, KEY_TURN = 0.08, float(np.radians(6.0))  # [m], [rad]
 
 # What a trajectory is for; the safety limits depend on it (camera speed while exploring, tool speed
 # while grasping) and so does the map check (only the approach may enter the target's neighbourhood).
 KINDS = ("explore", "transit", "approach", "retreat", "carry")
+
+
+def new_view(T_last: NDArray[np.float64] | None, T: NDArray[np.float64]) -> bool:
+    """Whether a camera at ``T`` (4, 4) moved ≥ :data:`KEY_MOVE` or turned ≥ :data:`KEY_TURN` from
+    ``T_last`` (4, 4; None: nothing kept yet)."""
+    if T_last is None:
+        return True
+    moved = float(np.linalg.norm(T[:3, 3] - T_last[:3, 3]))
+    cos = np.clip((np.trace(T_last[:3, :3].T @ T[:3, :3]) - 1) / 2, -1.0, 1.0)
+    return moved >= KEY_MOVE or float(np.arccos(cos)) >= KEY_TURN
 
 
 class LinkError(OcclugraspError):

@@ -52,7 +52,7 @@ from ..mapping.fusion import choose_voxel_size, frame_points
 from ..planning import METHODS, controls_to_execute, make_planner, plan_exploration
 from ..robot import ArmGeometry, IKOptions, RobotModel, solve_ik
 from .detection import HandleTracker, isolated
-from .link import ExecutionStatus, RobotLink, Trajectory
+from .link import ExecutionStatus, RobotLink, Trajectory, new_view
 from .recording import RunRecorder
 from .safety import Guard, SafetyOptions
 
@@ -64,7 +64,6 @@ FORGET_MARGIN = 0.06  # [m] around a grasped handle: the object's body is in the
 TRIED_RADIUS = 0.03  # [m] a missed handle's neighbourhood, not tried again
 _WAIT_S = 0.5  # [s] robot time between looks at an execution (frames are fused meanwhile)
 _LIFT = 0.10  # [m] straight up after the retreat
-_KEY_MOVE, _KEY_TURN = 0.08, np.radians(6.0)  # [m], [rad] camera motion since the last fused frame
 _REGION_MARGIN = 0.05  # [m] beyond the arm's shapes along a motion: the map checked against it
 _GRASP_MARGIN = 0.3  # [m] around the arm and the handles: the map the grasp planner avoids
 _COARSE_CELL = 0.02  # [m] obstacle cells for exploration and the carry (the grasp's are finer)
@@ -293,12 +292,7 @@ class _Run:
         self.pending = []
 
     def _keyframe(self, T: NDArray[np.float64]) -> bool:
-        if not self.T_cams:
-            return True
-        last = self.T_cams[-1]
-        moved = float(np.linalg.norm(T[:3, 3] - last[:3, 3]))
-        cos = np.clip((np.trace(last[:3, :3].T @ T[:3, :3]) - 1) / 2, -1.0, 1.0)
-        return moved >= _KEY_MOVE or float(np.arccos(cos)) >= _KEY_TURN
+        return new_view(self.T_cams[-1] if self.T_cams else None, T)
 
     def now_s(self) -> float:
         return (self.link.now_ns() - self.t0_ns) / 1e9

@@ -7,6 +7,12 @@ advances only in :meth:`SimLink.wait` and the gripper commands, in 10 ms ticks: 
 rendering and checking cost. Contacts and grasps are judged from the truth
 (:class:`~occlugrasp_cli.sim.judge.GraspJudge`): a collision stops the arm with a fault; a grasped
 object leaves the rendered scene.
+
+With ``keyframes=True`` only the frames the run loop fuses are rendered: a frame is a new view
+(:func:`~occlugrasp_cli.live.link.new_view`) from the last one rendered, and no object is held (the
+loop fuses neither other frames nor those). The loop then sees, fuses and decides exactly as with
+every frame, for a fifth of the rendering; the recording holds those frames only. For sweeps of
+trials whose recordings nobody replays at the camera rate.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from ..sim.judge import GraspJudge
 from ..sim.recorder import EPOCH_NS, TRUTH_SCHEMA
 from ..sim.scene import Scene, load_scene
 from ..sim.world import SimWorld
-from .link import ExecutionStatus, GripperResult, JointState, LinkError, RobotInfo, Trajectory
+from .link import ExecutionStatus, GripperResult, JointState, LinkError, RobotInfo, Trajectory, new_view
 
 __all__ = ["SimLink", "parse_sim_uri"]
 
@@ -61,8 +67,12 @@ def parse_sim_uri(uri: str) -> tuple[Scene, int]:
 class SimLink:
     """One simulated trial behind the :class:`~occlugrasp_cli.live.link.RobotLink` protocol (module docstring)."""
 
-    def __init__(self, scene: Scene, seed: int = 0, *, uri: str | None = None) -> None:
+    def __init__(
+        self, scene: Scene, seed: int = 0, *, uri: str | None = None, keyframes: bool = False
+    ) -> None:
         self.seed = int(seed)
+        self.keyframes = keyframes
+        self._T_rendered: NDArray[np.float64] | None = None
         self.uri = uri or f"sim:{scene.name}?seed={self.seed}"
         self.trial = scene.perturbed(np.random.default_rng(self.seed))
         self._world = SimWorld(self.trial)
@@ -93,9 +103,9 @@ class SimLink:
         self._render_next()  # a frame at t = 0, as a camera streaming before the run
 
     @classmethod
-    def from_uri(cls, uri: str) -> SimLink:
+    def from_uri(cls, uri: str, *, keyframes: bool = False) -> SimLink:
         scene, seed = parse_sim_uri(uri)
-        return cls(scene, seed, uri=uri)
+        return cls(scene, seed, uri=uri, keyframes=keyframes)
 
     # -- the protocol ------------------------------------------------------------------------
 
@@ -276,17 +286,13 @@ class SimLink:
 
     def _render_next(self) -> None:
         k = self._frame_k
+        self._frame_k += 1  # frame k's noise is drawn from (seed, k), rendered or not
+        T = self.robot.T_world_camera(self._q)
+        if self.keyframes and (self._holding is not None or not new_view(self._T_rendered, T)):
+            return
+        self._T_rendered = T
         depth = self._world.render(self._q, np.random.default_rng([self.seed, k]))
-        self._frames.append(
-            DepthFrame(
-                self.now_ns(),
-                depth,
-                self.trial.camera.intrinsics,
-                self.robot.T_world_camera(self._q),
-                self._q.copy(),
-            )
-        )
-        self._frame_k += 1
+        self._frames.append(DepthFrame(self.now_ns(), depth, self.trial.camera.intrinsics, T, self._q.copy()))
         self.rendered += 1
 
 

@@ -247,7 +247,7 @@ def test_the_session_holds_what_was_seen_and_sent(grasp_run) -> None:
 def test_fused_frames_are_apart_and_none_while_an_object_is_held(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from occlugrasp_cli.live import loop
+    from occlugrasp_cli.live import link as link_module
     from occlugrasp_cli.mapping import TsdfMap
 
     fused: list[Any] = []
@@ -282,7 +282,7 @@ def test_fused_frames_are_apart_and_none_while_an_object_is_held(
         moved = np.linalg.norm(b.T_world_camera[:3, 3] - a.T_world_camera[:3, 3])
         cos = (np.trace(a.T_world_camera[:3, :3].T @ b.T_world_camera[:3, :3]) - 1) / 2
         turned = np.arccos(np.clip(cos, -1, 1))
-        assert moved >= loop._KEY_MOVE - 1e-9 or turned >= loop._KEY_TURN - 1e-9
+        assert moved >= link_module.KEY_MOVE - 1e-9 or turned >= link_module.KEY_TURN - 1e-9
 
 
 def test_where_the_hand_was_while_it_could_touch_the_object_is_not_known_free(
@@ -315,6 +315,21 @@ def test_where_the_hand_was_while_it_could_touch_the_object_is_not_known_free(
     # … yet no configuration carved free, before or after, has the tool near the grasp point.
     tools = np.array([robot.T_world_frame(q, gripper.tcp_frame)[:3, 3] for c in carved for q in c])
     assert len(tools) and np.min(np.linalg.norm(tools - grasp_point, axis=1)) > 0.05
+
+
+def test_rendering_only_the_frames_the_loop_fuses_changes_nothing_it_decides(
+    grasp_run, tmp_path: Path
+) -> None:
+    eager_link, eager, _ = grasp_run
+    link = Spy(SimLink(tiny_pantry(), 0, keyframes=True))
+    lazy = run(link, options(), tmp_path / "out")
+    assert link.inner.rendered < eager_link.inner.rendered / 2
+    same = ("outcome", "grasped", "missed", "collisions", "plans", "distance_m")
+    assert {k: lazy.doc[k] for k in same} == {k: eager.doc[k] for k in same}
+    assert [a["joints_at_close"] for a in lazy.doc["attempts"]] == [
+        a["joints_at_close"] for a in eager.doc["attempts"]
+    ]
+    assert [t.q.tolist() for t in link.sent] == [t.q.tolist() for t in eager_link.sent]
 
 
 def test_ctrl_c_stops_the_arm_and_keeps_a_readable_record(tmp_path: Path) -> None:
