@@ -521,6 +521,65 @@ def status(session: Path, workdir: Path | None, as_json: bool) -> None:
         click.echo(line + (f" ({r.reason})" if r.reason and r.state != "up to date" else ""))
 
 
+@cli.command()
+@click.argument("path", type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path, dir_okay=False),
+    help="Also write the page here (default: only the report stage's report.html).",
+)
+@click.option(
+    "--foxglove", is_flag=True, help="Also write <name>.viz.mcap: the 3-D results with Foxglove schemas."
+)
+@click.option("--open", "open_page", is_flag=True, help="Open the page in the default browser.")
+@workdir_option
+@force_option
+@json_option
+@handle_errors
+def report(
+    path: Path,
+    out: Path | None,
+    foxglove: bool,
+    open_page: bool,
+    workdir: Path | None,
+    force: bool,
+    as_json: bool,
+) -> None:
+    """One self-contained HTML page of a session's cached stages, a run folder or a trial set.
+
+    PATH is a session (rosbag2 folder or .mcap; its work folder's stages are reported as they are,
+    missing or stale ones say so), a run folder (from `run`) or a trial set (a folder with
+    trials.jsonl, from `sim trials`). The page goes into the report stage folder (the session's
+    <workdir>/report/, or PATH/report/) and is cached like every stage.
+
+    \b
+    Example:
+      occlugrasp report sample_sessions/kitchen
+      occlugrasp report runs/pantry-0 --foxglove --out pantry.html
+    """
+    from .report import make_report
+
+    result = make_report(path, out=out, foxglove=foxglove, workdir=workdir, force=force)
+    shown = result.out or result.html
+    if as_json:
+        doc = {
+            "kind": result.kind,
+            "html": str(result.html),
+            "out": None if result.out is None else str(result.out),
+            "viz": None if result.viz is None else str(result.viz),
+            "cached": result.cached,
+            "seconds": result.seconds,
+        }
+        click.echo(json.dumps(doc, indent=2))
+    else:
+        how = "up to date (cached)" if result.cached else f"made in {result.seconds:.2f} s"
+        click.echo(f"report ({result.kind}): {shown} {how}")
+        if result.viz is not None:
+            click.echo(f"  3-D view for Foxglove: {result.viz}")
+    if open_page:
+        click.launch(str(shown))
+
+
 @cli.group()
 def sim() -> None:
     """The simulator: built-in and hand-written scenes, recorded as sessions.

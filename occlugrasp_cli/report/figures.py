@@ -10,7 +10,15 @@ import numpy as np
 if TYPE_CHECKING:
     from ..mapping import FuseResult
 
-__all__ = ["frontiers_figure", "fuse_figure", "grasp_figure", "plan_figure", "run_figure"]
+__all__ = [
+    "frontiers_figure",
+    "fuse_figure",
+    "grasp_figure",
+    "iteration_thumbnail",
+    "plan_figure",
+    "run_figure",
+    "trials_figure",
+]
 
 
 def _pyplot():
@@ -353,3 +361,147 @@ def run_figure(doc: dict, surface: np.ndarray, cameras: np.ndarray, path: str | 
         title=f"time: {t['total']:.0f} s in all, {t['robot']:.0f} s robot, {t['computing']:.1f} s computing",
     )
     _save(fig, path)
+
+
+def _png(fig, dpi: int) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    fig.clf()
+    _pyplot().close(fig)
+    return buf.getvalue()
+
+
+def iteration_thumbnail(
+    regions: dict | None,
+    plan: dict | None,
+    handles: dict | None,
+    grasp: dict | None,
+    bounds: tuple[float, float, float, float] | None,
+    size_px: int = 180,
+) -> bytes:
+    """A small top view (x, y) of one run iteration, as PNG bytes: the occluders' boxes (orange), the
+    frontiers (red), the regions' 2σ ellipses (blue), the camera (black triangle) and the planned
+    camera path (magenta), the handles (dark orange) and the planned grasp's tool point (green X).
+    ``bounds`` (xmin, ymin, xmax, ymax) [m] keeps every thumbnail of a run on the same axes."""
+    plt = _pyplot()
+    dpi = 60
+    fig, ax = plt.subplots(figsize=(size_px / dpi, size_px / dpi))
+    fig.subplots_adjust(0.02, 0.02, 0.98, 0.98)
+    if regions:
+        for box in regions.get("boxes", []):
+            c = np.asarray(box["corners"])
+            ax.fill(*_hull2(c[:, :2]).T, color="orange", alpha=0.35, lw=0.8)
+        for f in regions.get("frontiers", []):
+            c = np.asarray(f["corners"])
+            ax.plot(*np.vstack([c, c[:1]])[:, :2].T, color="red", lw=1.5)
+        for r in regions.get("regions", []):
+            _ellipse(ax, np.asarray(r["mean"])[:2], np.asarray(r["covariance"])[:2, :2], color="blue", lw=1.2)
+        T = regions.get("T_world_camera")
+        if T is not None:
+            ax.plot(T[0][3], T[1][3], "k^", ms=6)
+    if plan and plan.get("camera_poses"):
+        cams = np.asarray(plan["camera_poses"])[:, :3, 3]
+        ax.plot(cams[:, 0], cams[:, 1], "m.-", lw=1.2, ms=3)
+    for h in (handles or {}).get("handles", []):
+        c, a = np.asarray(h["centre"]), np.asarray(h["axis"])
+        e = 0.5 * h["length"] * a
+        ax.plot([c[0] - e[0], c[0] + e[0]], [c[1] - e[1], c[1] + e[1]], color="darkorange", lw=3)
+        ax.plot(c[0], c[1], "o", color="darkorange", ms=4)
+    if grasp and grasp.get("found"):
+        T = np.asarray(grasp["grasp"]["T_world_tcp"])
+        ax.plot(T[0, 3], T[1, 3], "X", color="green", ms=8, mec="k", mew=0.5)
+    if bounds is not None:
+        ax.set_xlim(bounds[0], bounds[2])
+        ax.set_ylim(bounds[1], bounds[3])
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    return _png(fig, dpi)
+
+
+def _hull2(points: np.ndarray) -> np.ndarray:
+    """The convex hull (counter-clockwise) of 2-D points (monotone chain)."""
+    pts = sorted(map(tuple, np.round(points, 9)))
+    if len(pts) <= 2:
+        return np.asarray(pts)
+
+    def cross(o, a, b) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    upper: list = []
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.asarray(lower[:-1] + upper[:-1])
+
+
+def trials_figure(table) -> bytes:
+    """Table I as bars, one group per (scene, method): objects grasped and missed beside the paper's
+    (hollow), time per object and plans per grasp with their std, and the time split stacked.
+    Returns the PNG bytes."""
+    from .paper import paper_value
+
+    plt = _pyplot()
+    cols = table.columns
+    labels = [f"{s}\n{m}" for s, m in cols]
+    x = np.arange(len(cols))
+    fig, axes = plt.subplots(2, 2, figsize=(max(9, 1.1 * len(cols) + 4), 7.5))
+
+    def values(key: str) -> tuple[np.ndarray, np.ndarray]:
+        cells = table.rows[key]
+        v = np.array([np.nan if c.value is None else c.value for c in cells])
+        e = np.array([np.nan if c.std is None else c.std for c in cells])
+        return v, e
+
+    def paper(key: str) -> np.ndarray:
+        out = []
+        for s, m in cols:
+            p = paper_value(s, m, key)
+            out.append(np.nan if p is None else (p[0] if isinstance(p, tuple) else p))
+        return np.array(out, dtype=float)
+
+    ax = axes[0, 0]
+    g, _ = values("grasped")
+    mi, _ = values("missed")
+    ax.bar(x - 0.2, g, 0.4, color="tab:green", label="grasped")
+    ax.bar(x + 0.2, mi, 0.4, color="tab:orange", label="missed")
+    ax.bar(x - 0.2, paper("grasped"), 0.4, fill=False, edgecolor="k", ls="--", label="paper")
+    ax.bar(x + 0.2, paper("missed"), 0.4, fill=False, edgecolor="k", ls="--")
+    ax.set(title="objects grasped / missed (dashed: the paper)", ylabel="objects")
+    ax.legend(fontsize=8)
+    for ax, key, title, unit in (
+        (axes[0, 1], "time_per_object", "time per object", "s"),
+        (axes[1, 0], "plans_per_grasp", "plans per grasp attempt", "plans"),
+    ):
+        v, e = values(key)
+        ax.bar(x, v, 0.6, yerr=np.nan_to_num(e), capsize=3, color="tab:blue", label="ours")
+        ax.plot(x, paper(key), "k_", ms=18, mew=2, label="paper")
+        ax.set(title=title, ylabel=unit)
+        ax.legend(fontsize=8)
+    ax = axes[1, 1]
+    bottom = np.zeros(len(cols))
+    for key, colour, name in (
+        ("frontier_pct", "tab:blue", "frontier detection"),
+        ("planning_pct", "tab:purple", "planning"),
+        ("exploration_pct", "tab:green", "exploration"),
+        ("grasping_pct", "tab:red", "grasping"),
+    ):
+        v = np.nan_to_num(values(key)[0])
+        ax.bar(x, v, 0.6, bottom=bottom, color=colour, label=name)
+        bottom += v
+    ax.set(
+        title="time split (rest: fusing, detection, checks, idle)", ylabel="% of total time", ylim=(0, 100)
+    )
+    ax.legend(fontsize=7, loc="upper right")
+    for ax in axes.flat:
+        ax.set_xticks(x, labels, fontsize=7)
+    fig.tight_layout()
+    return _png(fig, 80)

@@ -1,0 +1,149 @@
+"""The paper's Table I (Kahn et al., ICRA 2015): 10 trials per scene and exploration method on a PR2.
+
+Values as printed; ``(mean, std)`` where the paper gives a spread. Methods are named as ``sim trials``
+names them: ``sample:N`` for the cheapest of N sampled trajectories, ``optimize`` for trajectory
+optimization.
+"""
+
+from __future__ import annotations
+
+__all__ = ["PAPER_METHODS", "PAPER_ROWS", "PAPER_SCENES", "PAPER_TABLE_I", "paper_value"]
+
+PAPER_SCENES: tuple[str, ...] = ("bathroom", "kitchen", "shelf")
+PAPER_METHODS: tuple[str, ...] = ("sample:10", "sample:50", "sample:100", "sample:200", "optimize")
+
+# Row key → (label as in the paper, unit). The order is the paper's.
+PAPER_ROWS: dict[str, tuple[str, str]] = {
+    "objects": ("Total number of objects", ""),
+    "grasped": ("Objects grasped", ""),
+    "missed": ("Objects missed", ""),
+    "time_per_object": ("Avg. time per object", "s"),
+    "time_to_plan": ("Avg. time to plan", "s"),
+    "plans_per_grasp": ("Plans per grasp", ""),
+    "distance": ("Avg. distance travelled", "m"),
+    "frontier_pct": ("Frontier detection", "%"),
+    "planning_pct": ("Planning", "%"),
+    "exploration_pct": ("Exploration movement", "%"),
+    "grasping_pct": ("Grasping", "%"),
+}
+
+_COLUMNS = [(scene, method) for scene in PAPER_SCENES for method in PAPER_METHODS]
+_RAW: dict[str, list[float | tuple[float, float]]] = {
+    "objects": [20] * 5 + [30] * 5 + [10] * 5,
+    "grasped": [14, 19, 18, 20, 20, 15, 21, 23, 28, 27, 6, 8, 7, 8, 9],
+    "missed": [7, 6, 6, 4, 0, 14, 21, 12, 9, 7, 5, 6, 5, 8, 1],
+    "time_per_object": [
+        (130, 72),
+        (133, 49),
+        (122, 30),
+        (141, 61),
+        (112, 25),
+        (159, 74),
+        (146, 56),
+        (139, 38),
+        (132, 37),
+        (115, 24),
+        (165, 83),
+        (129, 31),
+        (140, 42),
+        (131, 15),
+        (122, 33),
+    ],  # fmt: skip
+    "time_to_plan": [
+        (0.09, 0.1),
+        (0.51, 0.4),
+        (1.05, 0.7),
+        (2.41, 3.2),
+        (0.96, 0.4),
+        (0.13, 0.2),
+        (0.70, 1.4),
+        (0.73, 0.8),
+        (1.80, 1.7),
+        (0.82, 0.3),
+        (0.14, 0.1),
+        (0.68, 0.6),
+        (0.93, 0.8),
+        (1.92, 1.2),
+        (0.86, 0.4),
+    ],  # fmt: skip
+    "plans_per_grasp": [
+        (4.8, 3.0),
+        (4.5, 2.2),
+        (4.0, 1.5),
+        (4.6, 2.5),
+        (3.7, 0.8),
+        (6.2, 3.7),
+        (5.2, 2.8),
+        (4.9, 1.9),
+        (4.4, 1.6),
+        (4.0, 1.5),
+        (6.6, 3.7),
+        (4.8, 1.5),
+        (5.2, 2.0),
+        (4.6, 1.0),
+        (4.6, 1.4),
+    ],  # fmt: skip
+    "distance": [3.38, 3.70, 3.48, 3.68, 3.16, 3.77, 3.70, 3.63, 3.40, 3.29, 3.71, 3.25, 3.23, 3.29, 3.15],
+    "frontier_pct": [
+        39.3,
+        36.3,
+        33.5,
+        34.8,
+        32.7,
+        43.8,
+        37.8,
+        37.0,
+        34.2,
+        32.6,
+        50.9,
+        45.0,
+        45.4,
+        39.2,
+        43.7,
+    ],
+    "planning_pct": [0.3, 1.7, 3.5, 7.9, 3.2, 0.5, 2.5, 2.5, 5.9, 2.8, 0.5, 2.5, 3.5, 6.8, 3.3],
+    "exploration_pct": [
+        33.1,
+        33.0,
+        29.9,
+        30.7,
+        30.5,
+        33.8,
+        31.6,
+        33.0,
+        31.0,
+        30.5,
+        36.1,
+        32.7,
+        35.3,
+        32.9,
+        35.9,
+    ],
+    "grasping_pct": [
+        27.3,
+        29.0,
+        33.0,
+        26.6,
+        33.6,
+        21.9,
+        28.1,
+        27.5,
+        28.8,
+        34.1,
+        12.5,
+        19.8,
+        15.9,
+        21.1,
+        17.2,
+    ],
+}
+
+PAPER_TABLE_I: dict[tuple[str, str], dict[str, float | tuple[float, float]]] = {
+    column: {row: values[i] for row, values in _RAW.items()} for i, column in enumerate(_COLUMNS)
+}
+"""``{(scene, method): {row key: value or (mean, std)}}``."""
+
+
+def paper_value(scene: str, method: str, row: str) -> float | tuple[float, float] | None:
+    """The paper's value of a row for a scene and method, or None where the paper has no such column."""
+    return PAPER_TABLE_I.get((scene, method), {}).get(row)
