@@ -28,61 +28,25 @@ PAPER_ROWS: dict[str, tuple[str, str]] = {
 }
 
 _COLUMNS = [(scene, method) for scene in PAPER_SCENES for method in PAPER_METHODS]
-_RAW: dict[str, list[float | tuple[float, float]]] = {
+# Rows with a spread are (means, stds), column by column.
+_SPREAD: dict[str, tuple[list[float], list[float]]] = {
+    "time_per_object": (
+        [130, 133, 122, 141, 112, 159, 146, 139, 132, 115, 165, 129, 140, 131, 122],
+        [72, 49, 30, 61, 25, 74, 56, 38, 37, 24, 83, 31, 42, 15, 33],
+    ),
+    "time_to_plan": (
+        [0.09, 0.51, 1.05, 2.41, 0.96, 0.13, 0.70, 0.73, 1.80, 0.82, 0.14, 0.68, 0.93, 1.92, 0.86],
+        [0.1, 0.4, 0.7, 3.2, 0.4, 0.2, 1.4, 0.8, 1.7, 0.3, 0.1, 0.6, 0.8, 1.2, 0.4],
+    ),
+    "plans_per_grasp": (
+        [4.8, 4.5, 4.0, 4.6, 3.7, 6.2, 5.2, 4.9, 4.4, 4.0, 6.6, 4.8, 5.2, 4.6, 4.6],
+        [3.0, 2.2, 1.5, 2.5, 0.8, 3.7, 2.8, 1.9, 1.6, 1.5, 3.7, 1.5, 2.0, 1.0, 1.4],
+    ),
+}
+_PLAIN: dict[str, list[float]] = {
     "objects": [20] * 5 + [30] * 5 + [10] * 5,
     "grasped": [14, 19, 18, 20, 20, 15, 21, 23, 28, 27, 6, 8, 7, 8, 9],
     "missed": [7, 6, 6, 4, 0, 14, 21, 12, 9, 7, 5, 6, 5, 8, 1],
-    "time_per_object": [
-        (130, 72),
-        (133, 49),
-        (122, 30),
-        (141, 61),
-        (112, 25),
-        (159, 74),
-        (146, 56),
-        (139, 38),
-        (132, 37),
-        (115, 24),
-        (165, 83),
-        (129, 31),
-        (140, 42),
-        (131, 15),
-        (122, 33),
-    ],  # fmt: skip
-    "time_to_plan": [
-        (0.09, 0.1),
-        (0.51, 0.4),
-        (1.05, 0.7),
-        (2.41, 3.2),
-        (0.96, 0.4),
-        (0.13, 0.2),
-        (0.70, 1.4),
-        (0.73, 0.8),
-        (1.80, 1.7),
-        (0.82, 0.3),
-        (0.14, 0.1),
-        (0.68, 0.6),
-        (0.93, 0.8),
-        (1.92, 1.2),
-        (0.86, 0.4),
-    ],  # fmt: skip
-    "plans_per_grasp": [
-        (4.8, 3.0),
-        (4.5, 2.2),
-        (4.0, 1.5),
-        (4.6, 2.5),
-        (3.7, 0.8),
-        (6.2, 3.7),
-        (5.2, 2.8),
-        (4.9, 1.9),
-        (4.4, 1.6),
-        (4.0, 1.5),
-        (6.6, 3.7),
-        (4.8, 1.5),
-        (5.2, 2.0),
-        (4.6, 1.0),
-        (4.6, 1.4),
-    ],  # fmt: skip
     "distance": [3.38, 3.70, 3.48, 3.68, 3.16, 3.77, 3.70, 3.63, 3.40, 3.29, 3.71, 3.25, 3.23, 3.29, 3.15],
     "frontier_pct": [
         39.3,
@@ -138,8 +102,16 @@ _RAW: dict[str, list[float | tuple[float, float]]] = {
     ],
 }
 
+
+def _value(row: str, i: int) -> float | tuple[float, float]:
+    if row in _SPREAD:
+        means, stds = _SPREAD[row]
+        return (float(means[i]), float(stds[i]))
+    return float(_PLAIN[row][i])
+
+
 PAPER_TABLE_I: dict[tuple[str, str], dict[str, float | tuple[float, float]]] = {
-    column: {row: values[i] for row, values in _RAW.items()} for i, column in enumerate(_COLUMNS)
+    column: {row: _value(row, i) for row in PAPER_ROWS} for i, column in enumerate(_COLUMNS)
 }
 """``{(scene, method): {row key: value or (mean, std)}}``."""
 

@@ -267,14 +267,21 @@ def _grasp_messages(
     to_x = np.stack([R[:, 2], R[:, 0], R[:, 1]], axis=1)
     length = float(np.linalg.norm(T[:3, 3] - pre[:3, 3])) or 0.1
     arrow = m.ArrowPrimitive(
-        pose=_pose(pre[:3, 3], to_x), shaft_length=0.8 * length, shaft_diameter=0.006,
-        head_length=0.2 * length, head_diameter=0.015, color=_colour(0.1, 0.7, 0.2),
-    )  # fmt: skip
+        pose=_pose(pre[:3, 3], to_x),
+        shaft_length=0.8 * length,
+        shaft_diameter=0.006,
+        head_length=0.2 * length,
+        head_diameter=0.015,
+        color=_colour(0.1, 0.7, 0.2),
+    )
     fingers = [
-        m.CubePrimitive(pose=_pose(T[:3, 3] + s * 0.5 * opening * R[:, 1] - 0.025 * R[:, 2], R),
-                        size=_v3((0.02, 0.01, 0.05)), color=_colour(0.1, 0.7, 0.2, 0.9))
+        m.CubePrimitive(
+            pose=_pose(T[:3, 3] + s * 0.5 * opening * R[:, 1] - 0.025 * R[:, 2], R),
+            size=_v3((0.02, 0.01, 0.05)),
+            color=_colour(0.1, 0.7, 0.2, 0.9),
+        )
         for s in (-1.0, 1.0)
-    ]  # fmt: skip
+    ]
     lines = [_line(tool_path, _colour(0.8, 0.0, 0.8))] if tool_path is not None and len(tool_path) else []
     meta = {"handle": doc.get("handle"), "status": doc.get("status")}
     update = _update(
@@ -284,8 +291,13 @@ def _grasp_messages(
     return update, pose
 
 
-def _arm_update(stamp: int, frame: str, T_cam: NDArray[np.float64] | None, intr: dict[str, Any] | None,
-                path: NDArray[np.float64]) -> Any:  # fmt: skip
+def _arm_update(
+    stamp: int,
+    frame: str,
+    T_cam: NDArray[np.float64] | None,
+    intr: dict[str, Any] | None,
+    path: NDArray[np.float64],
+) -> Any:
     lines = [_line(path, _colour(0.2, 0.2, 0.2))] if len(path) > 1 else []
     if T_cam is not None and intr is not None:
         lines.append(_frustum(T_cam, intr, _colour(0.0, 0.0, 0.0)))
