@@ -408,10 +408,10 @@ def iteration_thumbnail(
         c, a = np.asarray(h["centre"]), np.asarray(h["axis"])
         e = 0.5 * h["length"] * a
         ax.plot([c[0] - e[0], c[0] + e[0]], [c[1] - e[1], c[1] + e[1]], color="darkorange", lw=3)
-        ax.plot(c[0], c[1], "o", color="darkorange", ms=4)
+        ax.add_patch(_pyplot().Circle((c[0], c[1]), max(h["radius"], 0.015), color="darkorange", alpha=0.8))
     if grasp and grasp.get("found"):
         T = np.asarray(grasp["grasp"]["T_world_tcp"])
-        ax.plot(T[0, 3], T[1, 3], "X", color="green", ms=8, mec="k", mew=0.5)
+        ax.plot(T[0, 3], T[1, 3], "X", color="green", ms=6, mec="k", mew=0.5, alpha=0.8)
     if bounds is not None:
         ax.set_xlim(bounds[0], bounds[2])
         ax.set_ylim(bounds[1], bounds[3])

@@ -23,6 +23,7 @@ __all__ = [
     "Markup",
     "Page",
     "Section",
+    "bytes_text",
     "data_uri",
     "definition_list",
     "esc",
@@ -55,6 +56,18 @@ def number(value: Any, digits: int = 3, unit: str = "") -> str:
         return str(value)
     text = f"{value:,}" if isinstance(value, int) else f"{value:.{digits}g}"
     return f"{text} {unit}" if unit else text
+
+
+def bytes_text(n: int | None) -> str:
+    """A size in B, KiB, MiB or GiB."""
+    if n is None:
+        return "–"
+    size = float(n)
+    for unit in ("B", "KiB", "MiB"):
+        if size < 1024:
+            return f"{n} B" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1024
+    return f"{size:.1f} GiB"
 
 
 _MIME = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".svg": "image/svg+xml"}

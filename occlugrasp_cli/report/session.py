@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..cache import MANIFEST, UP_TO_DATE, StageStatus, WorkFolder
-from .html import Markup, Page, Section, definition_list, figure, link, notice, number, table
+from .html import Markup, Page, Section, bytes_text, definition_list, figure, link, notice, number, table
 
 __all__ = ["session_page", "session_stage_statuses"]
 
@@ -57,7 +57,7 @@ def _artifact_links(folder: Path, manifest: dict[str, Any] | None, base: Path) -
     for name in names:
         path = folder / name
         size = path.stat().st_size if path.is_file() else None
-        rows.append([link(path, name, base=base), number(size, unit="B") if size is not None else "missing"])
+        rows.append([link(path, name, base=base), bytes_text(size) if size is not None else "missing"])
     if (folder / MANIFEST).is_file():
         rows.append([link(folder / MANIFEST, MANIFEST, base=base), "the stage's manifest"])
     return table(["artifact", "size"], rows) if rows else Markup("")
@@ -267,9 +267,9 @@ def _info_section(info: dict[str, Any] | None, error: str | None, session: Path,
         ("recording", link(session, str(session), base=base)),
         (
             "storage",
-            f"{info['storage']}, {number(info['bytes'], unit='B')}, {info['message_count']:,} messages",
+            f"{info['storage']}, {bytes_text(info['bytes'])}, {info['message_count']:,} messages",
         ),
-        ("duration", number(duration, 4, "s")),
+        ("duration", "–" if duration is None else f"{duration:.2f} s"),
         (
             "depth",
             f"{dep['topic']} ({dep['type']}, {dep['encoding']}), {dep['frames']} frames"
