@@ -10,14 +10,17 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import yaml
 from PIL import Image
 
 from occlugrasp_cli.cache import WorkFolder
 from occlugrasp_cli.report import make_report
+from occlugrasp_cli.report.viz import TOPICS
 
 from ..test_cli_errors import run
 from . import browser
 from .conftest import SAMPLE
+from .viz_reading import read_viz, sphere_covariance
 
 
 def _copy(work: Path, tmp_path: Path) -> Path:
@@ -99,3 +102,49 @@ def test_the_page_renders_in_chromium_on_a_phone(session_work: Path, tmp_path: P
     assert r.text_length > 1000
     pixels = np.asarray(Image.open(io.BytesIO(r.screenshot)).convert("L"), dtype=float)
     assert pixels.shape == (844, 390) and pixels.std() > 10  # not a blank page
+
+
+def test_the_session_viz_is_on_the_sessions_clock_with_2_sigma_ellipsoids(
+    session_work: Path, tmp_path: Path
+) -> None:
+    work = _copy(session_work, tmp_path)
+    result = make_report(SAMPLE, workdir=work, foxglove=True)
+    assert result.viz == work / "report" / "kitchen.viz.mcap"
+    channels, messages = read_viz(result.viz)
+    assert set(channels) >= {TOPICS[k] for k in ("surface", "regions", "plan", "arm")}
+    assert all(schema.startswith("foxglove.") and enc == "protobuf" for schema, enc in channels.values())
+    meta = yaml.safe_load((SAMPLE / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    start = meta["starting_time"]["nanoseconds_since_epoch"]
+    end = start + meta["duration"]["nanoseconds"]
+    assert all(start <= t <= end for _, t, _ in messages)
+    with np.load(work / "fuse" / "poses.npz") as z:
+        stamps = z["stamps_ns"]
+    regions = json.loads((work / "frontiers" / "regions.json").read_text())
+    (upd,) = [(t, m) for topic, t, m in messages if topic == TOPICS["regions"]]
+    assert upd[0] == stamps[regions["camera_frame_index"]]  # cast from that frame's camera, at its stamp
+    assert all(e.frame_id == "panda_link0" for e in upd[1].entities)
+    spheres = [e for e in upd[1].entities if e.spheres]
+    assert len(spheres) == len(regions["regions"]) >= 1
+    for e, r in zip(spheres, regions["regions"], strict=True):
+        cov, mean = sphere_covariance(e.spheres[0])
+        np.testing.assert_allclose(cov, r["covariance"], atol=1e-9)
+        np.testing.assert_allclose(mean, r["mean"], atol=1e-9)
+        semi = np.array([e.spheres[0].size.x, e.spheres[0].size.y, e.spheres[0].size.z]) / 2
+        np.testing.assert_allclose(np.sort(semi), np.sort(2 * np.sqrt(np.linalg.eigvalsh(r["covariance"]))))
+    assert sum(len(e.cubes) for e in upd[1].entities) == len(regions["boxes"])
+    (plan,) = [m for topic, _, m in messages if topic == TOPICS["plan"]]
+    doc = json.loads((work / "plan" / "sample" / "sample.json").read_text())
+    path = plan.entities[0].lines[0].points
+    np.testing.assert_allclose([[p.x, p.y, p.z] for p in path], np.asarray(doc["camera_poses"])[:, :3, 3])
+    assert len(plan.entities[0].lines) == 1 + len(doc["camera_poses"])  # the path and a frustum per pose
+    # A cached report without the viz does not lose it.
+    again = make_report(SAMPLE, workdir=work)
+    assert again.cached and again.viz == result.viz
+
+
+def test_the_browser_check_sees_a_broken_image_and_a_console_error(tmp_path: Path, chromium: None) -> None:
+    page = tmp_path / "bad.html"
+    page.write_text('<html><body><img src="nowhere.png"><script>console.error("boom")</script></body></html>')
+    r = browser.render(page)
+    assert r.images[0]["natural_width"] == 0
+    assert any("boom" in e for e in r.errors) and any("load failed" in e for e in r.errors)
