@@ -32,8 +32,12 @@ demo: $(STAMP)
 	$(BIN)/occlugrasp grasp $(GRASP_SESSION)
 	rm -rf $(RUN_OUT)
 	$(BIN)/occlugrasp run --robot sim:pantry --method optimize --budget 90 --out $(RUN_OUT)
+	$(BIN)/occlugrasp report $(DEMO_SESSION) --foxglove
+	$(BIN)/occlugrasp report $(RUN_OUT) --foxglove
 	@echo "artifacts and figures: occlugrasp-out/$(notdir $(DEMO_SESSION))/ and occlugrasp-out/$(notdir $(GRASP_SESSION))/"
-	@echo "closed-loop run: report $(RUN_OUT)/run.json and $(RUN_OUT)/run.png, recording $(RUN_OUT)/session"
+	@echo "closed-loop run: $(RUN_OUT)/run.json and $(RUN_OUT)/run.png, recording $(RUN_OUT)/session"
+	@echo "demo report: $(CURDIR)/occlugrasp-out/$(notdir $(DEMO_SESSION))/report/report.html"
+	@echo "run report: $(CURDIR)/$(RUN_OUT)/report/report.html (3-D: $(RUN_OUT)/report/$(notdir $(RUN_OUT)).viz.mcap, opens in Foxglove)"
 
 # Remake the committed sample sessions (same scene + seed => same content).
 sample-sessions: $(STAMP)
@@ -44,7 +48,16 @@ lint: $(STAMP)
 	$(BIN)/ruff check occlugrasp_cli tests bench
 	$(BIN)/ruff format --check occlugrasp_cli tests bench
 
+# The report tests render pages in headless Chromium (Debian's package): install it when it is missing
+# and apt is there (as root); without it those tests are skipped, except in CI, where they fail.
+CHROMIUM := /usr/bin/chromium
+
 test: lint
+	@if [ ! -x $(CHROMIUM) ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "installing chromium for the report tests"; \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
+			|| echo "could not install chromium (not root?): the browser tests will be skipped outside CI"; \
+	fi
 	$(BIN)/python -m pytest
 
 clean:
