@@ -41,8 +41,8 @@ def trials_page(folder: Path, t: TableI, base: Path, plot: bytes) -> Page:
     """The page of a trial set from its Table I and its plot (PNG,
     :func:`~occlugrasp_cli.report.figures.trials_figure`); links relative to ``base``."""
     n, bad = len(t.trials), len(t.errors)
-    scenes = sorted({s for s, _ in t.columns})
-    methods = sorted({m for _, m in t.columns})
+    scenes = list(dict.fromkeys(s for s, _ in t.columns))  # in the table's order
+    methods = sorted({m for _, m in t.columns}, key=lambda m: [c[1] for c in t.columns].index(m))
     page = Page(
         f"occlugrasp report: trials {folder.name}",
         f"trial set {folder} · {n} trials, scenes {', '.join(scenes)}, methods {', '.join(methods)}",
