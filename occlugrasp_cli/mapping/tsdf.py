@@ -304,12 +304,12 @@ class TsdfMap:
     def _unshare(self) -> None:
         """Before the mirror changes: copy each array a reader still holds a view of (what a
         reader was given never changes), change the others in place."""
-        for name in self._views:
+        names, self._views = list(self._views), {}  # the map's own views first
+        for name in names:
             # Every view (and view of a view) refers to the array that owns the memory, so the
             # owner's reference count tells whether one is left: here only the dict and the call.
             if sys.getrefcount(self._mirror[name]) > _OWN_REFS:
                 self._mirror[name] = self._mirror[name].copy()
-        self._views = {}
 
     def _sync(self) -> None:
         """Copy the blocks changed since the last read into the dense mirror."""

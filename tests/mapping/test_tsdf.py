@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import pytest
 
@@ -208,10 +210,13 @@ def test_grids_a_reader_holds_never_change() -> None:
     np.testing.assert_array_equal(part, t0)
     with pytest.raises(ValueError):
         m.weight[0, 0, 0] = 1.0  # read-only: the map's own state
-    # Nothing held any more: the next change may reuse the memory, and the result is the same.
+    # Nothing held any more: the next change reuses the memory (no copy of the whole grid per
+    # frame), and the result is the same.
     del held, part
+    owner = weakref.ref(m.weight.base)  # (a reference would hold it: weak)
     m.integrate_depth(box_scene_depth(T2), INTR, T2)
     np.testing.assert_array_equal(m.weight, fused().weight)
+    assert m.weight.base is owner()
 
 
 def test_codes_follow_the_grids_through_changes(tmp_path) -> None:
