@@ -79,6 +79,7 @@ class RobotInfo:
         camera_frame_id: the depth images' optical frame.
         reported_joints: joint names as the robot reports them (the arm's, then e.g. fingers).
         drop_joints: (n,) [rad] where to carry a grasped object, if the robot's side knows; else None.
+        min_range: the depth camera's minimum range [m]: it returns nothing from closer surfaces.
         objects: how many graspable objects there are (simulation only; None on a real robot).
         truth_files: simulation only: files to keep beside the recording (``truth.json``,
             ``truth_mesh.ply`` as ``sim record`` writes them), by name.
@@ -92,6 +93,9 @@ class RobotInfo:
     camera_frame_id: str
     reported_joints: tuple[str, ...]
     drop_joints: NDArray[np.float64] | None = None
+    # Depth cameras for arms see from 0.1–0.5 m (RealSense D4xx ~0.2–0.3 m, Kinect 0.5 m): a
+    # cautious middle when the robot's side does not say.
+    min_range: float = 0.3
     objects: int | None = None
     truth_files: dict[str, bytes] = field(default_factory=dict)
 

@@ -19,8 +19,9 @@ missed one are not tried again (the object may still be there, but the same gras
 handle whose grasp could not be planned is planned again only when the tracker searched it anew
 (its surface changed) or :data:`_REPLAN_GROWTH` more of the space around it was observed.
 
-The run ends ``done`` when no occluded region of at least ``min_region_volume`` is left and no
-handle is, ``budget`` when the robot-time budget or the plan limit is reached, ``interrupted`` on
+The run ends ``done`` when every object is grasped (in simulation, where their number is known),
+or when no occluded region of at least ``min_region_volume`` is left and no handle is (a region an earlier extraction found counts as left while half of it is still unknown:
+:data:`_STILL_HIDDEN`), ``budget`` when the robot-time budget or the plan limit is reached, ``interrupted`` on
 Ctrl-C (the arm is stopped first), ``fault`` when the robot reports one (a collision in
 simulation). The recording is closed readable in every case.
 """
@@ -54,7 +55,7 @@ from ..robot import ArmGeometry, IKOptions, RobotModel, solve_ik
 from .detection import HandleTracker, isolated
 from .link import ExecutionStatus, RobotLink, Trajectory, new_view
 from .recording import RunRecorder
-from .safety import Guard, SafetyOptions
+from .safety import Guard, NearView, SafetyOptions
 
 __all__ = ["OUTCOMES", "RUN_SCHEMA", "RunError", "RunOptions", "RunResult", "run", "workspace_bounds"]
 
@@ -67,12 +68,22 @@ _LIFT = 0.10  # [m] straight up after the retreat
 _REGION_MARGIN = 0.05  # [m] beyond the arm's shapes along a motion: the map checked against it
 _GRASP_MARGIN = 0.3  # [m] around the arm and the handles: the map the grasp planner avoids
 _COARSE_CELL = 0.02  # [m] obstacle cells for exploration and the carry (the grasp's are finer)
+# [m] how close exploration and the carry may pass the map's obstacles: a measured surface's cells
+# sit within a voxel or two of the true surface (a finger grazing a box's top touched it). Below
+# the clearance carved around the arm's recorded configurations (map_obstacles: 1.5 cm).
+_PADDING = 0.01
 _FALLBACK_SAMPLES = 50  # sampled plans tried when a plan's first step can't be executed
 _CORRIDOR = 0.25  # [m] around a handle: where a grasp's approach and hand go
 _REPLAN_GROWTH = (
     0.10  # a handle that could not be grasped is planned again when this share more is seen near it
 )
 _IDLE_LIMIT = 5  # iterations in a row that move nothing before the run gives up
+# A region found before and missing from this extraction is explored still while this share of
+# it is unknown (its occluder seen from too close or askew no longer passes as one, but nothing
+# behind it was seen): a run is done when the hidden space was looked into, not when it stops
+# being recognised as a region.
+_STILL_HIDDEN = 0.5
+_HIDDEN_SAMPLES = 200  # points drawn from a region's Gaussian to tell how much of it is still unknown
 
 
 class RunError(OcclugraspError):
@@ -257,6 +268,7 @@ class _Run:
         self._surface: tuple[int, int, NDArray[np.float64]] | None = None
         self.tracker = HandleTracker()
         self.frontier_table: Plane | None = None
+        self.last_regions: Any = None  # the last frontier set with a region of the least volume
         self.unplannable: dict[tuple[float, ...], int] = {}  # handle centre → observed voxels near it then
 
     # -- robot data ------------------------------------------------------------------------
@@ -394,7 +406,7 @@ class _Run:
                 views=self.shadows,
                 region=region,
             )
-        return CollisionChecker(self.robot, self.geometry, obstacles, padding=0.0)
+        return CollisionChecker(self.robot, self.geometry, obstacles, padding=_PADDING)
 
     def covering(
         self,
@@ -480,7 +492,7 @@ class _Run:
             for h in detection.handles:
                 self.unplannable[_key(h.centre)] = self._observed_near(h.centre)
             return None
-        self.guard.set_world(self.table, checker)
+        self.guard.set_world(self.table, checker, self.near)
         handle = next(h for h in detection.handles if h.id == plan.handle)
         return self.attempt(plan, handle)
 
@@ -608,7 +620,7 @@ class _Run:
         checker = self.checker(cell=_COARSE_CELL, region=region)
         found = plan_path(checker, self.q_now, drop, PathOptions(time_budget=2.0), self.rng)
         path = found.path if found.found else np.stack([self.q_now, drop])
-        self.guard.set_world(self.table, self.covering(checker, region, path, _COARSE_CELL))
+        self.guard.set_world(self.table, self.covering(checker, region, path, _COARSE_CELL), self.near)
         t = time_path(self.robot, path, self.gripper.tcp_frame, 0.97 * self.options.safety.tool_speed)
         self.send(Trajectory(t, path, "carry"), "carry to the drop pose")
 
@@ -641,10 +653,23 @@ class _Run:
             regions=tuple(big),
             reason=fs.reason or ("" if big else "every occluded region is below the least volume"),
         )
+        if big:
+            self.last_regions = fs
+        elif self.last_regions is not None:
+            still = tuple(r for r in self.last_regions.regions if self._hidden_share(r) >= _STILL_HIDDEN)
+            if still:
+                fields["remembered"] = len(still)
+                fs = replace(self.last_regions, camera_position=cam[:3, 3], regions=still, reason="")
+                big = list(still)
         fields["regions"] = len(big)
         _write(
             it_dir / "regions.json",
-            {"schema": "occlugrasp/frontiers/1", "T_world_camera": cam.tolist(), **frontier_set_to_dict(fs)},
+            {
+                "schema": "occlugrasp/frontiers/1",
+                "T_world_camera": cam.tolist(),
+                **frontier_set_to_dict(fs),
+                "remembered": fields.get("remembered", 0),
+            },
         )
         if not big:
             return "nothing to explore", fields
@@ -688,6 +713,33 @@ class _Run:
             return f"fault: {status.reason}", fields
         return f"explored {len(joints) - 1} of {o.horizon} steps", fields
 
+    @functools.cached_property
+    def near(self) -> NearView:
+        """Where the map saw surfaces and what they hide, for the safety check's near-view rule."""
+        return NearView(self._seen_blocked, self.info.intrinsics, self.info.min_range)
+
+    def _seen_blocked(self, points: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Which points (K, 3) [m] are on or behind a surface the cameras saw."""
+        assert self.map is not None and self.shadows is not None
+        m = self.map
+        ijk = m.world_to_index(points)
+        inside = m.in_map(ijk)
+        out = np.zeros(len(points), dtype=bool)
+        i, j, k = ijk[inside].T
+        out[inside] = m.solid[i, j, k]
+        return out | self.shadows.hidden(points)
+
+    def _hidden_share(self, region: Any) -> float:
+        """Share of points drawn from ``region``'s Gaussian, inside the map, that are unknown in it."""
+        assert self.map is not None
+        rng = np.random.default_rng(0)  # the same draw each time: the share changes with the map only
+        pts = rng.multivariate_normal(region.mean, region.covariance, _HIDDEN_SAMPLES)
+        ijk = self.map.world_to_index(pts)
+        ijk = ijk[self.map.in_map(ijk)]
+        if not len(ijk):
+            return 0.0
+        return float(np.mean(self.map.unknown[ijk[:, 0], ijk[:, 1], ijk[:, 2]]))
+
     def to_execute(self, result: Any, fs: Any) -> tuple[Trajectory | None, str]:
         """The longest start of a plan's first T − 1 steps that stays in the map and passes the safety
         checks, or None and why not."""
@@ -698,7 +750,7 @@ class _Run:
         joints = ex.joints[: steps + 1]
         if len(joints) < 2:
             return None, ex.reason if steps == ex.steps else "the camera would leave the map"
-        self.guard.set_world(self.table, self.checker(joints, _COARSE_CELL))
+        self.guard.set_world(self.table, self.checker(joints, _COARSE_CELL), self.near)
         traj = self.executable(joints)
         if traj is None:
             return None, self.guard.check(self.explore_trajectory(joints[:2]), self.q_now).reason
@@ -843,6 +895,10 @@ def _loop(r: _Run) -> tuple[str, str]:
     idle = 0
     while True:
         moved_before = r.distance
+        grasped = sum(a["outcome"] == "grasped" for a in r.attempts)
+        if r.info.objects and grasped >= r.info.objects:
+            # Only a simulator knows how many there are; a real robot searches until nothing is left.
+            return "done", f"every object is grasped ({grasped} of {r.info.objects})"
         if r.now_s() >= o.budget:
             return "budget", f"the {o.budget:g} s budget is spent"
         if r.plans >= o.max_plans:
@@ -893,7 +949,9 @@ def _loop(r: _Run) -> tuple[str, str]:
 def _line(r: _Run, f: dict[str, Any], did: str, t_it: float) -> str:
     parts = [f"it {r.iteration:3d}", f"t {r.now_s():6.1f} s"]
     if "regions" in f:
-        parts.append(f"regions {f['regions']}")
+        parts.append(
+            f"regions {f['regions']}" + (f" (remembered {f['remembered']})" if "remembered" in f else "")
+        )
     if "cost" in f:
         parts.append(f"plan {f['cost']:.3g} in {f['plan_s']:.2f} s")
     if "travel" in f:

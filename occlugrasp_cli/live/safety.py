@@ -14,6 +14,15 @@ these rules, in this order, naming the first broken one with its numbers:
 4. **map**: only an ``approach`` (and the ``retreat`` back out of it, the object in the hand) may
    carry ``allowed`` spheres; with a collision checker, no arm shape touches the obstacles at any
    sample (those obstacles carved by the spheres).
+5. **near view**, with a :class:`NearView`, for ``explore`` only: the camera does not come within
+   its minimum range of surfaces the map saw. A depth camera returns nothing from a surface
+   closer than that, so what lies beyond the part it saw stays unseen however close it comes
+   (and the map's obstacles take space no camera saw into as free: a shelf's side wall going on
+   above the frame, the top of a box the camera rose beside). At camera poses along the path
+   (every ``near_step``), at most ``near_blocked`` of the points of its near view
+   (:data:`NEAR_FROM` to the minimum range, across the image) may lie on or behind a seen
+   surface. (Unknown space no camera saw into does not count: rays into the open return
+   nothing either, so it is everywhere around a camera that looks past the scene.)
 
 Speeds and heights are judged on the continuous path, not only at the samples: between two
 samples the point's path is a cubic Hermite curve through the samples' positions and tangents
@@ -25,8 +34,10 @@ trajectory that passed reaches :meth:`RobotLink.execute`.
 
 from __future__ import annotations
 
+import functools
 import math
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
@@ -37,15 +48,20 @@ from ..frontiers.geometry import Plane, project
 from ..grasping.collision import CollisionChecker, trajectory_contacts
 from ..grasping.poses import Gripper
 from ..robot import RobotModel
+from ..session import Intrinsics
 from .link import LinkError, RobotLink, Trajectory
 
-__all__ = ["Guard", "SafetyError", "SafetyOptions", "Verdict", "check_trajectory"]
+__all__ = ["NEAR_FROM", "Guard", "NearView", "SafetyError", "SafetyOptions", "Verdict", "check_trajectory"]
 
 _T0_TOLERANCE = 1e-9  # [s] how far from 0 the first time may be
 _EPS = 1e-5  # fraction of a sample step for the finite-difference tangents
 # Where the speed along a step is evaluated (fractions of the step); the chord speed is added.
 _SPEED_GRID = np.linspace(0.0, 1.0, 9)
 _CARVED_KEEP = 8  # carved checkers kept per map checker
+# [m] where the near view starts: closer, the arm's own hand and fingers fill the view.
+NEAR_FROM = 0.15
+_NEAR_RAYS = (6, 5)  # rays across the image (u, v) for the near view
+_NEAR_DEPTH_STEP = 0.04  # [m] between the near view's points along a ray
 
 
 # The only trajectories that may enter the target handle's neighbourhood despite the map.
@@ -68,6 +84,8 @@ class SafetyOptions:
         table_clearance: least height of the camera frame and the tool point above the table [m].
         resolution: largest joint step between checked interpolated samples [rad].
         speed_margin: factor on the speed limits, for the numerical slack of the timing [1].
+        near_blocked: largest share of the camera's near view on or behind seen surfaces (rule 5) [1].
+        near_step: camera travel between the poses whose near view is checked [m].
     """
 
     camera_speed: float = 0.05
@@ -76,6 +94,8 @@ class SafetyOptions:
     table_clearance: float = 0.01
     resolution: float = 0.01
     speed_margin: float = 1.02
+    near_blocked: float = 0.1
+    near_step: float = 0.02
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -84,6 +104,27 @@ class SafetyOptions:
             if not ok or not (math.isfinite(float(value)) and float(value) > 0):
                 raise SafetyError(f"safety option {f.name} must be a finite number > 0, got {value!r}")
             object.__setattr__(self, f.name, float(value))
+
+
+@dataclass(frozen=True, eq=False)
+class NearView:
+    """What rule 5 needs: ``blocked`` maps world points (K, 3) [m] to whether they lie on or behind
+    a surface the map saw (False outside the map), ``intrinsics`` of the depth camera, and its
+    ``min_range`` [m] (no return from closer)."""
+
+    blocked: Callable[[NDArray[np.float64]], NDArray[np.bool_]]
+    intrinsics: Intrinsics
+    min_range: float
+
+    @functools.cached_property
+    def points(self) -> NDArray[np.float64]:
+        """(K, 3) the near view's points in the camera's optical frame [m]."""
+        i = self.intrinsics
+        u = np.linspace(0.0, i.width - 1.0, _NEAR_RAYS[0])
+        v = np.linspace(0.0, i.height - 1.0, _NEAR_RAYS[1])
+        z = np.arange(NEAR_FROM, self.min_range + 1e-9, _NEAR_DEPTH_STEP)
+        uu, vv, zz = np.meshgrid(u, v, z, indexing="ij")
+        return np.stack([(uu - i.cx) / i.fx * zz, (vv - i.cy) / i.fy * zz, zz], -1).reshape(-1, 3)
 
 
 class Verdict(NamedTuple):
@@ -270,6 +311,7 @@ def check_trajectory(
     options: SafetyOptions | None = None,
     table: Plane | None = None,
     checker: CollisionChecker | None = None,
+    near: NearView | None = None,
 ) -> Verdict:
     """Whether ``trajectory`` is safe to send from joints ``q_now`` (n,) [rad] (module docstring).
 
@@ -281,6 +323,7 @@ def check_trajectory(
         options: the limits; default :class:`SafetyOptions`.
         table: the table plane; None skips the clearance check.
         checker: the map's obstacles; None skips the collision check.
+        near: where the map saw surfaces, for the near-view check; None skips it.
 
     Returns:
         The verdict: ok, or the first broken rule.
@@ -316,6 +359,11 @@ def check_trajectory(
         _limit_problem(robot, t, q, ts, qs)
         or _motion_problem(trajectory.kind, robot, gripper, camera, ts, qs, opts, table)
         or _map_problem(trajectory, robot, t, q, opts.resolution, checker)
+        or (
+            _near_problem(robot, ts, qs, opts, near)
+            if near is not None and trajectory.kind == "explore"
+            else ""
+        )
     )
     return Verdict(not problem, problem, len(ts))
 
@@ -425,6 +473,29 @@ def _map_problem(
     return f"{c.what} at t={when:.2f} s"
 
 
+def _near_problem(
+    robot: RobotModel, ts: NDArray[np.float64], qs: NDArray[np.float64], opts: SafetyOptions, near: NearView
+) -> str:
+    """Rule 5 at camera poses ``near_step`` apart along the samples (the first and last included)."""
+    T = robot.T_world_camera(qs)
+    keep, last = [], None
+    for k, p in enumerate(T[:, :3, 3]):
+        if last is None or np.linalg.norm(p - last) >= opts.near_step or k == len(T) - 1:
+            keep.append(k)
+            last = p
+    local = near.points
+    for k in keep[1:]:  # the pose it starts from is where the camera already is
+        world = local @ T[k, :3, :3].T + T[k, :3, 3]
+        share = float(np.mean(near.blocked(world)))
+        if share > opts.near_blocked:
+            return (
+                f"the camera would come within its {100 * near.min_range:.0f} cm minimum range of seen "
+                f"surfaces ({100 * share:.0f} % of its near view on or behind them at t={ts[k]:.2f} s, "
+                f"most {100 * opts.near_blocked:.0f} %)"
+            )
+    return ""
+
+
 class Guard:
     """Every trajectory a loop sends goes through here: check, and only then ``link.execute``.
 
@@ -438,6 +509,7 @@ class Guard:
         refused: every refused trajectory with its verdict, oldest first, for the run's record.
         table: the table plane of the current world (None: no clearance check).
         checker: the current map's obstacles (None: no map check).
+        near: where the current map saw surfaces (None: no near-view check).
     """
 
     def __init__(
@@ -450,12 +522,17 @@ class Guard:
         self.options = options if options is not None else SafetyOptions()
         self.table: Plane | None = None
         self.checker: CollisionChecker | None = None
+        self.near: NearView | None = None
         self.refused: list[tuple[Trajectory, Verdict]] = []
 
-    def set_world(self, table: Plane | None, checker: CollisionChecker | None) -> None:
-        """The table and the current map's obstacles as a checker (None: no such check)."""
+    def set_world(
+        self, table: Plane | None, checker: CollisionChecker | None, near: NearView | None = None
+    ) -> None:
+        """The table, the current map's obstacles as a checker, and where the map saw surfaces
+        (None: no such check)."""
         self.table = table
         self.checker = checker
+        self.near = near
 
     def check(self, trajectory: Trajectory, q_now: ArrayLike) -> Verdict:
         """:func:`check_trajectory` against the current world, from joints ``q_now`` (n,) [rad]."""
@@ -467,6 +544,7 @@ class Guard:
             options=self.options,
             table=self.table,
             checker=self.checker,
+            near=self.near,
         )
 
     def execute(self, trajectory: Trajectory, q_now: ArrayLike) -> Verdict:

@@ -130,6 +130,7 @@ class SimLink:
             camera_frame_id=trial.mount.frame,
             reported_joints=self._reported,
             drop_joints=np.asarray(trial.start_joints, dtype=float).copy(),
+            min_range=trial.camera.min_range,
             objects=sum(1 for o in trial.objects if o.role == "graspable"),
             truth_files={
                 "truth.json": (json.dumps(truth, indent=2) + "\n").encode(),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -330,6 +331,42 @@ def test_rendering_only_the_frames_the_loop_fuses_changes_nothing_it_decides(
         a["joints_at_close"] for a in eager.doc["attempts"]
     ]
     assert [t.q.tolist() for t in link.sent] == [t.q.tolist() for t in eager_link.sent]
+
+
+@pytest.mark.parametrize("hidden", [1.0, 0.0])
+def test_a_region_that_stops_being_found_is_explored_while_it_is_still_unknown(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, hidden: float
+) -> None:
+    from occlugrasp_cli.live import loop
+
+    found: list[Any] = []
+    extract = loop.extract_regions
+
+    def once(*args: Any, **kw: Any) -> Any:
+        fs = extract(*args, **kw)
+        found.append(fs)
+        return fs if len(found) == 1 else replace(fs, regions=(), reason="no clusters above the table")
+
+    monkeypatch.setattr(loop, "extract_regions", once)
+    monkeypatch.setattr(loop._Run, "_hidden_share", lambda self, region: hidden)
+
+    class Unknowing(Spy):
+        """As a real robot: how many objects there are is not known, the search goes on after one."""
+
+        def describe(self):
+            return replace(super().describe(), objects=None)
+
+    link = Unknowing(SimLink(tiny_pantry(), 0, keyframes=True))
+    result = run(link, options(max_plans=3, budget=120.0), tmp_path / "out")
+    assert found[0].regions  # the first extraction found the space behind the cereal box
+    later = sorted((tmp_path / "out" / "iterations").glob("*/regions.json"))[1:]
+    remembered = [json.loads(p.read_text())["remembered"] for p in later]
+    if hidden:  # still unknown: planned toward again, until the plan limit
+        assert remembered and all(n == len(found[0].regions) for n in remembered)
+        assert result.doc["plans"] == 3 and result.doc["outcome"]["outcome"] == "budget"
+    else:  # looked into: done at the first extraction that finds nothing
+        assert remembered == [0] and result.doc["outcome"]["outcome"] == "done"
+        assert result.doc["plans"] == 1
 
 
 def test_ctrl_c_stops_the_arm_and_keeps_a_readable_record(tmp_path: Path) -> None:

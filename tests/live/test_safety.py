@@ -23,7 +23,14 @@ from occlugrasp_cli.live.link import (
     RobotLink,
     Trajectory,
 )
-from occlugrasp_cli.live.safety import Guard, SafetyError, SafetyOptions, Verdict, check_trajectory
+from occlugrasp_cli.live.safety import (
+    Guard,
+    NearView,
+    SafetyError,
+    SafetyOptions,
+    Verdict,
+    check_trajectory,
+)
 from occlugrasp_cli.robot import ArmGeometry, builtin_robot
 
 from ..conftest import CAMERA_FRAME, MOUNT, Q_READY, SMALL
@@ -184,6 +191,23 @@ def test_camera_speed_while_exploring() -> None:
     assert check(line(Q_READY, moved(j1=delta), within_margin, "explore")).ok
     # The same motion is no problem for the tool point's 8 cm/s limit while exploring.
     assert check(line(Q_READY, moved(j1=delta), too_fast, "transit")).ok
+
+
+def test_an_exploration_that_brings_the_camera_within_its_range_of_a_seen_surface_is_refused() -> None:
+    q1 = moved(j1=0.2)
+    slow = 0.2 * radius_about_base(CAMERA_FRAME) / 0.03
+    T1 = ROBOT.T_world_camera(q1)
+
+    def wall(at: float) -> NearView:
+        """A seen surface across the view of the camera at q1, ``at`` [m] ahead of it (and what it hides)."""
+        return NearView(lambda p: (p - T1[:3, 3]) @ T1[:3, 2] > at, SMALL, 0.35)
+
+    verdict = check(line(Q_READY, q1, slow, "explore"), near=wall(0.25))
+    assert not verdict.ok
+    assert verdict.reason.startswith("the camera would come within its 35 cm minimum range of seen surfaces")
+    assert check(line(Q_READY, q1, slow, "explore"), near=wall(0.6)).ok
+    # Only exploring: a grasp comes close to its object on purpose.
+    assert check(line(Q_READY, q1, slow, "transit"), near=wall(0.25)).ok
 
 
 @pytest.mark.parametrize("kind", [k for k in KINDS if k != "explore"])
