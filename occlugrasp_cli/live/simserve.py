@@ -8,10 +8,14 @@ thread of its own and serves it with a :class:`~occlugrasp_cli.rosbridge.server.
   camera's mount) and ``/robot_description`` (the URDF), both latched, and each grasp's judged
   outcome (``std_msgs/String``, JSON);
 - a ``control_msgs/action/FollowJointTrajectory`` action, validated as ros2_control's joint
-  trajectory controller validates goals (joint names, time order, finite positions within the
-  limits, a first point at the current state) and answered with feedback at 10 Hz and a result
-  (``error_code`` 0; a collision aborts with PATH_TOLERANCE_VIOLATED); a cancel stops the arm;
-- franka_msgs' gripper actions ``grasp`` (close) and ``move`` (open).
+  trajectory controller validates goals (joint names, at least one point, time order, finite
+  positions within the limits, a first point at the current state) and answered with feedback at
+  10 Hz and a result (``error_code`` 0; a collision aborts with PATH_TOLERANCE_VIOLATED); a cancel
+  stops the arm where it is, a new goal preempts the running one;
+- the same controller's command topic (``trajectory_msgs/JointTrajectory``): a valid message
+  replaces whatever runs, an invalid one is logged and ignored (the controller has no way to answer);
+- franka_msgs' gripper actions ``grasp`` (close) and ``move`` (open), and control_msgs'
+  ``GripperCommand`` (position: one finger's opening [m]; below half the gripper's reach closes).
 
 A trajectory carries no intent over ROS, so the grasp judge learns it from the motion: a
 trajectory that ends with the tool centre within :data:`APPROACH_RADIUS` of a true handle is an
@@ -58,7 +62,7 @@ MAX_RATE_HZ = 100.0  # [Hz] fastest camera served (each frame is rendered)
 class Faults:
     """Faults to inject, for tests of the client (all off by default; may be switched at any time).
 
-    ``stall``: trajectory goals are accepted but the arm never moves and no result comes;
+    ``stall``: trajectories (goals or messages) are accepted but the arm never moves and no result comes;
     ``mute_joints``: joint states stop; ``garbage``: a malformed message beside each joint state
     and every other depth image, on the same topic.
     """
@@ -91,7 +95,7 @@ class SimServer:
         self.names = names or RobotConfig()  # what a client expects by default
         self.speed = float(speed)
         self.server = RosbridgeServer(host, port)
-        self._commands: queue.Queue[tuple[str, ActionGoal]] = queue.Queue()
+        self._commands: queue.Queue[tuple[str, Any]] = queue.Queue()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._goal: ActionGoal | None = None
@@ -99,7 +103,11 @@ class SimServer:
         self.outcomes: list[dict[str, Any]] = []
         self.faults = Faults()
         self._frame_ns = int(round(1e9 / self.link.trial.camera.rate_hz))
-        self.stalled: list[ActionGoal] = []
+        self.stalled: list[ActionGoal | dict[str, Any]] = []
+        # (monotonic time [s], how) of each running trajectory ended early: cancelled, preempted.
+        self.stops: list[tuple[float, str]] = []
+        self._running = False  # a trajectory (goal or topic message) is being executed
+        self.accepted: list[Trajectory] = []  # every trajectory the controller accepted, in order
 
     # -- life ----------------------------------------------------------------------------------
 
@@ -110,6 +118,8 @@ class SimServer:
         self.server.on_action(n.trajectory_action, lambda g: self._commands.put(("trajectory", g)))
         self.server.on_action(n.grasp_action, lambda g: self._commands.put(("grasp", g)))
         self.server.on_action(n.move_action, lambda g: self._commands.put(("move", g)))
+        self.server.on_action(n.gripper_action, lambda g: self._commands.put(("gripper_command", g)))
+        self.server.on_publish(n.trajectory_topic, lambda m: self._commands.put(("topic", m)))
         stamp = self.link.now_ns()
         self.server.publish("/robot_description", {"data": self.link.robot.urdf}, latch=True)
         mount = self.link.trial.mount
@@ -149,12 +159,13 @@ class SimServer:
         while not self._stop.is_set():
             self._take_commands()
             status = self.link.wait(TICK_NS / 1e9)
+            self._running = self._running and status.state == "running"
             self._publish_data()
             goal = self._goal
             if goal is not None:
                 now = self.link.now_ns()
                 if goal.cancelled.is_set() and status.state == "running":
-                    self.link.stop()
+                    self._halt("cancelled")
                     goal.finish("canceled", _result("invalid_goal", "cancelled"))
                     self._goal = None
                 elif status.state != "running":
@@ -177,28 +188,42 @@ class SimServer:
                 kind, goal = self._commands.get_nowait()
             except queue.Empty:
                 return
+            if kind == "topic":
+                self._topic_trajectory(goal)
+                continue
             try:
                 if kind == "trajectory":
                     self._start_trajectory(goal)
+                elif kind == "gripper_command":
+                    self._gripper_command(goal)
                 else:
                     self._gripper(goal, close=kind == "grasp")
-            except (KeyError, TypeError, ValueError) as err:
+            except (KeyError, TypeError, ValueError, AttributeError) as err:
                 goal.reject(f"malformed goal: {err}")
 
-    def _start_trajectory(self, goal: ActionGoal) -> None:
-        if self._goal is not None:  # ros2_control's controller preempts the goal it follows
-            self.link.stop()
+    def _halt(self, how: str) -> None:
+        """End what the arm runs now, where it is."""
+        if self._running:
+            self.stops.append((time.monotonic(), how))
+        self._running = False
+        self.link.stop()
+
+    def _preempt(self) -> None:
+        """A new trajectory replaces the running one (ros2_control's controller preempts its goal)."""
+        self._halt("preempted")
+        if self._goal is not None:
             self._goal.finish(
                 "canceled", _result("invalid_goal", "Current goal cancelled due to new incoming action")
             )
             self._goal = None
-        if not (goal.args.get("trajectory") or {}).get("points"):
-            goal.finish("succeeded", _result("successful", ""))  # an empty trajectory: hold (stopped above)
-            return
+
+    def _start_trajectory(self, goal: ActionGoal) -> None:
         traj, why = self.trajectory_of(goal.args)
-        if traj is None:
+        if traj is None:  # refused before it is accepted: the running goal goes on
             goal.reject(why)
             return
+        self._preempt()
+        self.accepted.append(traj)
         if self.faults.stall:  # accepted, as a controller accepts a valid goal, then nothing
             self.stalled.append(goal)
             return
@@ -207,21 +232,64 @@ class SimServer:
         except Exception as err:  # the simulated arm refuses (a collision ended the trial)
             goal.reject(str(err))
             return
-        self._goal = goal
+        self._goal, self._running = goal, True
 
-    def _gripper(self, goal: ActionGoal, close: bool) -> None:
-        if self._goal is not None:
-            goal.finish("aborted", {"success": False, "error": "the arm is moving"})
+    def _topic_trajectory(self, msg: dict[str, Any]) -> None:
+        try:
+            traj, why = self.trajectory_of({"trajectory": msg})
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            traj, why = None, f"malformed: {err}"
+        if traj is None:
+            log.warning("sim serve: a trajectory on %s ignored: %s", self.names.trajectory_topic, why)
             return
+        self._preempt()
+        self.accepted.append(traj)
+        if self.faults.stall:
+            self.stalled.append(msg)
+            return
+        try:
+            self.link.execute(traj)
+            self._running = True
+        except Exception as err:  # the simulated arm refuses (a collision ended the trial)
+            log.warning("sim serve: a trajectory on %s ignored: %s", self.names.trajectory_topic, err)
+
+    def _grip(self, close: bool) -> Any:
         result = self.link.gripper(close=close)
         self._publish_data()
         if close and result.truth is not None:
             self.outcomes.append(result.truth)
             self.server.publish(OUTCOME_TOPIC, {"data": json.dumps(result.truth)}, latch=True)
+        return result
+
+    def _gripper(self, goal: ActionGoal, close: bool) -> None:
+        if self._running:
+            goal.finish("aborted", {"success": False, "error": "the arm is moving"})
+            return
+        result = self._grip(close)
         ok = result.ok and (result.holding or not close)
         goal.finish(
             "succeeded" if result.ok else "aborted", {"success": ok, "error": "" if ok else result.reason}
         )
+
+    def _gripper_command(self, goal: ActionGoal) -> None:
+        command = goal.args["command"]
+        position, effort = float(command["position"]), float(command.get("max_effort", 0.0))
+        if self._running:
+            goal.finish(
+                "aborted",
+                {"position": 0.5 * self.link.opening, "effort": 0.0, "stalled": False, "reached_goal": False},
+            )
+            return
+        close = 2 * position < 0.5 * self.link.gripper_model.max_opening
+        result = self._grip(close)
+        held = bool(close and result.holding)
+        values = {
+            "position": 0.5 * result.opening,
+            "effort": effort if held else 0.0,
+            "stalled": held,
+            "reached_goal": result.ok and not held,
+        }
+        goal.finish("succeeded" if result.ok else "aborted", values)
 
     # -- ROS messages --------------------------------------------------------------------------
 
@@ -235,7 +303,7 @@ class SimServer:
         order = [names.index(n) for n in robot.joint_names]
         points = jt.get("points") or []
         if not points:
-            return None, "the trajectory has no points"
+            return None, "Empty trajectory received."  # the controller's words
         t, q = [], []
         for k, p in enumerate(points):
             pos = p.get("positions") or []
@@ -297,7 +365,8 @@ class SimServer:
                 # Every other frame: a throttled subscriber gets only the first message of an instant.
                 bad = {"header": {"stamp": {"sec": "?"}}, "data": "!!"}
                 self.server.publish(n.depth, bad, latest_only=True)
-            self.server.publish(n.depth, depth_image(f.stamp_ns, f.depth, frame_id), latest_only=True)
+            image = depth_image(f.stamp_ns, f.depth, frame_id, binary=True)
+            self.server.publish(n.depth, image, latest_only=True)
             info = camera_info(f.stamp_ns, f.intrinsics, frame_id)
             self.server.publish(n.camera_info, info, latest_only=True)
 
@@ -331,7 +400,10 @@ def serve(
         f"  topics: {n.joint_states}, {n.depth}, {n.camera_info}, /tf_static, /robot_description, {OUTCOME_TOPIC}"
     )
     say(
-        f"  actions: {n.trajectory_action} (FollowJointTrajectory), {n.grasp_action} and {n.move_action} (franka_msgs)"
+        f"  trajectories: {n.trajectory_action} (FollowJointTrajectory) or {n.trajectory_topic} (JointTrajectory)"
+    )
+    say(
+        f"  gripper: {n.grasp_action} and {n.move_action} (franka_msgs) or {n.gripper_action} (GripperCommand)"
     )
     try:
         sim.serve_forever()

@@ -112,9 +112,17 @@ def joints_of(
 
 
 def depth_image(
-    stamp_ns: int, depth_m: NDArray[np.floating], frame_id: str, encoding: str = "16UC1"
+    stamp_ns: int,
+    depth_m: NDArray[np.floating],
+    frame_id: str,
+    encoding: str = "16UC1",
+    *,
+    binary: bool = False,
 ) -> dict[str, Any]:
-    """``sensor_msgs/Image`` of depth (H, W) [m] (realsense-ros' 16UC1 in millimetres by default)."""
+    """``sensor_msgs/Image`` of depth (H, W) [m] (realsense-ros' 16UC1 in millimetres by default).
+
+    ``data`` is base64 text, as JSON carries ``uint8[]``; ``binary``: the bytes themselves, for a
+    server that encodes per subscriber (:func:`~.server.encode`: base64 in JSON, raw in CBOR)."""
     h, w = np.shape(depth_m)
     step, data = encode_image(depth_m, encoding)
     return {
@@ -124,16 +132,24 @@ def depth_image(
         "encoding": encoding,
         "is_bigendian": 0,
         "step": step,
-        "data": base64.b64encode(data).decode("ascii"),
+        "data": data if binary else base64.b64encode(data).decode("ascii"),
     }
 
 
 def depth_of(msg: Any) -> NDArray[np.float32]:
-    """(H, W) float32 [m] of a depth ``sensor_msgs/Image`` (base64 or a list of bytes)."""
+    """(H, W) float32 [m] of a depth ``sensor_msgs/Image`` (``data`` base64 as in JSON, bytes as in
+    CBOR, or a list of byte values)."""
     what = "an Image"
     raw = _field(msg, "data", what)
     try:
-        data = base64.b64decode(raw, validate=True) if isinstance(raw, str) else bytes(raw)
+        if isinstance(raw, str):
+            data = base64.b64decode(raw, validate=True)
+        elif isinstance(raw, (bytes, bytearray, memoryview)):
+            data = raw
+        elif isinstance(raw, list):
+            data = bytes(raw)
+        else:
+            raise TypeError(type(raw).__name__)
     except (binascii.Error, TypeError, ValueError) as err:
         raise MessageError(f"{what}'s data is neither base64 nor a list of bytes") from err
     fields = {k: _field(msg, k, what) for k in ("height", "width", "encoding", "step")}

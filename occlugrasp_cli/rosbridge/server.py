@@ -2,8 +2,11 @@
 the ops a robot client uses, served from this process.
 
 It runs in a thread of its own with its own asyncio loop; every method is safe to call from any
-thread. Topics are published with :meth:`RosbridgeServer.publish` (encoded once, sent to every
-subscriber; a latched topic's last message also goes to later subscribers). A client's
+thread. Topics are published with :meth:`RosbridgeServer.publish` (encoded once per wire format,
+sent to every subscriber; a latched topic's last message also goes to later subscribers). A
+subscription asks for JSON text (``compression`` ``"none"``, ``bytes`` values as base64, as
+rosbridge sends ``uint8[]``) or CBOR binary frames (``"cbor"``: ``bytes`` as byte strings, lists of
+floats as RFC 8746 float64 typed arrays, as rosbridge_library's cbor_conversion does). A client's
 ``publish`` reaches the callback given to :meth:`on_publish`; a ``send_action_goal`` reaches the
 handler given to :meth:`on_action` as an :class:`ActionGoal`, answered with feedback and one
 result, and cancelled by ``cancel_action_goal``. Like rosbridge, a malformed or unknown message
@@ -16,14 +19,18 @@ traffic never waits behind images.
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import logging
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import cbor2
+import numpy as np
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 
@@ -85,9 +92,37 @@ class ActionGoal:
         self._server._send(self._connection, {**reply, "status": 0, "result": False})
 
 
+COMPRESSIONS = ("none", "cbor")
+Frame = str | bytes  # a text frame (JSON) or a binary one (CBOR)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        return base64.b64encode(value).decode("ascii")
+    raise TypeError(f"{type(value).__name__} is not a ROS message field")
+
+
+def _cbor_values(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _cbor_values(v) for k, v in value.items()}
+    if isinstance(value, list):
+        if value and all(type(v) is float for v in value):
+            return cbor2.CBORTag(86, np.asarray(value, dtype="<f8").tobytes())
+        return [_cbor_values(v) for v in value]
+    return value
+
+
+def encode(doc: dict[str, Any], compression: str) -> Frame:
+    """A protocol message as a frame of ``compression`` (:data:`COMPRESSIONS`)."""
+    if compression == "cbor":
+        return cbor2.dumps(_cbor_values(doc))
+    return json.dumps(doc, default=_json_default)
+
+
 @dataclass(eq=False)
 class _Subscription:
     throttle_ns: int = 0
+    compression: str = "none"
     last_ns: int = -(1 << 62)
 
 
@@ -95,8 +130,8 @@ class _Subscription:
 class _Connection:
     ws: ServerConnection
     subscriptions: dict[str, _Subscription] = field(default_factory=dict)
-    control: deque[str] = field(default_factory=deque)  # replies and FIFO topics, in order
-    latest: dict[str, str] = field(default_factory=dict)  # latest_only topics: the newest message
+    control: deque[Frame] = field(default_factory=deque)  # replies and FIFO topics, in order
+    latest: dict[str, Frame] = field(default_factory=dict)  # latest_only topics: the newest message
     ready: asyncio.Event = field(default_factory=asyncio.Event)
     goals: dict[str, ActionGoal] = field(default_factory=dict)
 
@@ -112,10 +147,17 @@ class RosbridgeServer:
         self._server: Server | None = None
         self._stopped: asyncio.Event | None = None
         self._connections: set[_Connection] = set()
-        self._latched: dict[str, str] = {}
+        self._latched: dict[str, dict[str, Any]] = {}
+        self._wants: dict[str, frozenset[str]] = {}  # topic → compressions its subscribers ask for
         self._publish_handlers: dict[str, Callable[[dict[str, Any]], None]] = {}
         self._action_handlers: dict[str, Callable[[ActionGoal], None]] = {}
+        self.refuse_connections = False  # a fault for tests: new connections are closed at once
+        # Whether a goal whose client's connection closed is cancelled (rosbridge versions differ:
+        # off, the client alone must stop the arm).
+        self.cancel_goals_of_lost_clients = True
         self.received: dict[str, int] = {}  # ops received, by op (for tests and logs)
+        # (monotonic time [s], the message) of each publish, goal and cancel received, newest last.
+        self.log: deque[tuple[float, dict[str, Any]]] = deque(maxlen=10_000)
 
     # -- life ----------------------------------------------------------------------------------
 
@@ -167,21 +209,35 @@ class RosbridgeServer:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    def drop_connections(self) -> None:
-        """Close every client's connection (as a network fault would); the server goes on listening."""
-        if self._loop is not None:
-            for c in list(self._connections):
-                asyncio.run_coroutine_threadsafe(c.ws.close(1011, "dropped"), self._loop)
+    def drop_connections(self, subscribed_to: str | None = None) -> int:
+        """Close every client's connection, or those subscribed to ``subscribed_to`` (as a network
+        fault would); the server goes on listening. How many were closed."""
+        if self._loop is None:
+            return 0
+        chosen = [
+            c for c in list(self._connections) if subscribed_to is None or subscribed_to in c.subscriptions
+        ]
+        for c in chosen:
+            asyncio.run_coroutine_threadsafe(c.ws.close(1011, "dropped"), self._loop)
+        return len(chosen)
+
+    @property
+    def connections(self) -> int:
+        return len(self._connections)
 
     # -- what the robot side offers --------------------------------------------------------
 
     def publish(
         self, topic: str, msg: dict[str, Any], *, latch: bool = False, latest_only: bool = False
     ) -> None:
-        """Send ``msg`` on ``topic`` to its subscribers (``latch``: and to later ones)."""
-        text = '{"op":"publish","topic":' + json.dumps(topic) + ',"msg":' + json.dumps(msg) + "}"
+        """Send ``msg`` on ``topic`` to its subscribers (``latch``: and to later ones); ``latest_only``:
+        a slow subscriber gets the newest message, not a backlog. ``bytes`` values are ``uint8[]``.
+
+        Encoded here, in the caller's thread, once for each wire format a subscriber asks for."""
+        doc = {"op": "publish", "topic": topic, "msg": msg}
+        frames = {c: encode(doc, c) for c in self._wants.get(topic, ())}
         if self._loop is not None:
-            self._loop.call_soon_threadsafe(self._fan_out, topic, text, latch, latest_only)
+            self._loop.call_soon_threadsafe(self._fan_out, topic, doc, frames, latch, latest_only)
 
     def on_publish(self, topic: str, callback: Callable[[dict[str, Any]], None]) -> None:
         """Call ``callback(msg)`` (on the server's thread: return quickly) for each client publish on ``topic``."""
@@ -193,9 +249,15 @@ class RosbridgeServer:
 
     # -- the loop's side -----------------------------------------------------------------------
 
-    def _fan_out(self, topic: str, text: str, latch: bool, latest_only: bool) -> None:
+    def _update_wants(self, topic: str) -> None:
+        wanted = {s.compression for c in self._connections if (s := c.subscriptions.get(topic)) is not None}
+        self._wants[topic] = frozenset(wanted)
+
+    def _fan_out(
+        self, topic: str, doc: dict[str, Any], frames: dict[str, Frame], latch: bool, latest_only: bool
+    ) -> None:
         if latch:
-            self._latched[topic] = text
+            self._latched[topic] = doc
         now = self._loop.time() if self._loop is not None else 0.0
         now_ns = int(now * 1e9)
         for c in self._connections:
@@ -205,14 +267,17 @@ class RosbridgeServer:
             if sub.throttle_ns and now_ns - sub.last_ns < sub.throttle_ns:
                 continue  # rosbridge drops what arrives inside the throttle window
             sub.last_ns = now_ns
+            frame = frames.get(sub.compression)
+            if frame is None:  # subscribed since the publish was encoded
+                frame = frames[sub.compression] = encode(doc, sub.compression)
             if latest_only:
-                c.latest[topic] = text
+                c.latest[topic] = frame
             else:
-                c.control.append(text)
+                c.control.append(frame)
             c.ready.set()
 
     def _send(self, c: _Connection, doc: dict[str, Any]) -> None:
-        text = json.dumps(doc)
+        text = encode(doc, "none")
         if self._loop is not None:
             self._loop.call_soon_threadsafe(self._queue, c, text)
 
@@ -221,6 +286,9 @@ class RosbridgeServer:
         c.ready.set()
 
     async def _handle(self, ws: ServerConnection) -> None:
+        if self.refuse_connections:  # a fault: the robot's computer is unreachable for a while
+            await ws.close(1013, "refused")
+            return
         c = _Connection(ws)
         self._connections.add(c)
         writer = asyncio.create_task(self._write(c))
@@ -234,9 +302,12 @@ class RosbridgeServer:
             pass
         finally:
             self._connections.discard(c)
+            for topic in c.subscriptions:
+                self._update_wants(topic)
             writer.cancel()
-            for goal in c.goals.values():
-                goal.cancelled.set()  # its client is gone: the robot side stops it
+            if self.cancel_goals_of_lost_clients:
+                for goal in c.goals.values():
+                    goal.cancelled.set()  # its client is gone: the robot side stops it
 
     async def _write(self, c: _Connection) -> None:
         try:
@@ -244,8 +315,8 @@ class RosbridgeServer:
                 await c.ready.wait()
                 c.ready.clear()
                 while c.control or c.latest:
-                    text = c.control.popleft() if c.control else c.latest.pop(next(iter(c.latest)))
-                    await c.ws.send(text)
+                    frame = c.control.popleft() if c.control else c.latest.pop(next(iter(c.latest)))
+                    await c.ws.send(frame)
         except ConnectionClosed:
             pass
 
@@ -257,6 +328,8 @@ class RosbridgeServer:
             return
         op = msg.get("op") if isinstance(msg, dict) else None
         self.received[str(op)] = self.received.get(str(op), 0) + 1
+        if op in ("publish", "send_action_goal", "cancel_action_goal"):
+            self.log.append((time.monotonic(), msg))
         handler = {
             "subscribe": self._subscribe,
             "unsubscribe": self._unsubscribe,
@@ -277,14 +350,20 @@ class RosbridgeServer:
     def _subscribe(self, c: _Connection, msg: dict[str, Any]) -> None:
         topic = str(msg["topic"])
         throttle_ms = float(msg.get("throttle_rate", 0) or 0)
-        c.subscriptions[topic] = _Subscription(int(throttle_ms * 1e6))
+        compression = str(msg.get("compression") or "none")
+        if compression not in COMPRESSIONS:  # rosbridge also knows png and cbor-raw; this server does not
+            log.warning("rosbridge server: compression %r is not served, JSON instead", compression)
+            compression = "none"
+        c.subscriptions[topic] = _Subscription(int(throttle_ms * 1e6), compression)
+        self._update_wants(topic)
         if topic in self._latched:
-            c.control.append(self._latched[topic])
+            c.control.append(encode(self._latched[topic], compression))
             c.ready.set()
 
     def _unsubscribe(self, c: _Connection, msg: dict[str, Any]) -> None:
         c.subscriptions.pop(str(msg["topic"]), None)
         c.latest.pop(str(msg["topic"]), None)
+        self._update_wants(str(msg["topic"]))
 
     def _client_publish(self, c: _Connection, msg: dict[str, Any]) -> None:
         callback = self._publish_handlers.get(str(msg["topic"]))

@@ -16,6 +16,7 @@ from occlugrasp_cli.live.link import LinkError
 from occlugrasp_cli.live.links import load_robot_config
 from occlugrasp_cli.live.roslink import RobotConfig, RosbridgeLink
 from occlugrasp_cli.live.simserve import SimServer
+from occlugrasp_cli.rosbridge.server import RosbridgeServer
 
 from ..waiting import until
 from .test_run import options, tiny_pantry
@@ -65,20 +66,109 @@ def test_a_trajectory_runs_and_a_stale_or_far_one_is_not_sent(served) -> None:
     np.testing.assert_allclose(sim.link.position, q0 + 0.05, atol=1e-9)
 
 
-def test_a_dropped_connection_stops_the_arm_and_nothing_is_sent_after(served) -> None:
-    sim, link = served
+def _goals_after(sim: SimServer, t: float) -> list[dict]:
+    """The trajectory goals the server received after monotonic time ``t``."""
+    return [m for when, m in list(sim.server.log) if when > t and m.get("op") == "send_action_goal"]
+
+
+def _ops_after(sim: SimServer, t: float) -> list[str]:
+    return [m["op"] for when, m in list(sim.server.log) if when > t]
+
+
+def _long(sim: SimServer) -> Trajectory:
     q0 = sim.link.position
-    link.execute(Trajectory(np.array([0.0, 30.0]), np.stack([q0, q0 + 0.3]), "explore"))
+    return Trajectory(np.array([0.0, 30.0]), np.stack([q0, q0 + 0.3]), "explore")
+
+
+def _events(link: RosbridgeLink, since: float) -> list[str]:
+    return [what for when, what in link.events if when >= since]
+
+
+def test_a_dropped_control_connection_stops_the_arm_through_the_stop_connection(served) -> None:
+    sim, link = served
+    sim.server.cancel_goals_of_lost_clients = False  # as some rosbridge versions: the client must stop it
+    link.execute(_long(sim))
     assert link.wait(0.5).state == "running"
-    sent = sim.server.received.get("send_action_goal", 0)
-    sim.server.drop_connections()
+    t_drop = time.monotonic()
+    assert sim.server.drop_connections(subscribed_to=CONFIG.joint_states) == 1  # the control connection
     status = link.wait(5.0)
-    assert status.state == "fault" and "connection closed" in status.reason
-    assert until(lambda: _still(sim))  # the server's goal ended with its client
-    moved = sim.link.position
-    with pytest.raises(LinkError, match="nothing is sent on a link that was lost"):
-        link.execute(Trajectory(np.array([0.0, 1.0]), np.stack([moved, moved]), "explore"))
-    assert sim.server.received.get("send_action_goal", 0) == sent
+    assert status.state == "fault" and "the control connection closed" in status.reason, status
+    # The goal's connection is gone (no cancel possible): the hold goes on the stop connection.
+    assert _events(link, t_drop)[:2] == ["lost control", "hold sent"]
+    assert until(lambda: sim.stops and sim.stops[-1][0] > t_drop)  # the served arm was stopped ...
+    assert sim.stops[-1][1] == "preempted"  # ... by the hold, a one-point trajectory at the arm
+    (hold,) = [g for g in _goals_after(sim, t_drop)]
+    (point,) = hold["args"]["trajectory"]["points"]
+    np.testing.assert_allclose(point["positions"], sim.link.position, atol=0.02)
+    assert until(lambda: _still(sim))
+
+
+def test_a_dropped_camera_connection_cancels_the_goal_then_holds(served) -> None:
+    sim, link = served
+    link.execute(_long(sim))
+    assert link.wait(0.5).state == "running"
+    t_drop = time.monotonic()
+    assert sim.server.drop_connections(subscribed_to=CONFIG.depth) == 1
+    status = link.wait(5.0)
+    assert status.state == "fault" and "the camera connection closed" in status.reason, status
+    assert _events(link, t_drop)[:3] == ["lost camera", "cancel sent", "hold sent"]
+    # The server got them in that order: the cancel (control connection), then the hold goal (stop).
+    assert until(lambda: len(_ops_after(sim, t_drop)) >= 2)
+    assert _ops_after(sim, t_drop)[:2] == ["cancel_action_goal", "send_action_goal"]
+    assert until(lambda: _still(sim))
+
+
+def test_after_a_reconnect_nothing_is_sent_until_the_state_is_fresh_and_read(served) -> None:
+    sim, link = served
+    old = _long(sim)
+    link.execute(old)
+    assert link.wait(0.5).state == "running"
+    t_drop = time.monotonic()
+    sim.server.drop_connections()
+    assert link.wait(5.0).state == "fault"
+    assert until(lambda: "reconnected" in _events(link, t_drop), 10)
+    assert until(lambda: _still(sim))
+    here = sim.link.position
+    fresh = Trajectory(np.array([0.0, 0.5]), np.stack([here, here + 0.01]), "explore")
+    # Back, with fresh joint states coming, but the loop has not read them: nothing goes.
+    with pytest.raises(LinkError, match="since the link was connected again"):
+        link.execute(fresh)
+    assert link.gripper(close=True).reason.startswith("not sent: ")
+    link.joint_states()  # the loop syncs (and would plan from here) ...
+    assert until(lambda: link.usable() is None)
+    with pytest.raises(LinkError, match="was sent before"):  # ... the old trajectory is never resent
+        link.execute(old)
+    assert _goals_after(sim, t_drop) == []  # nothing reached the server since the drop
+    link.execute(fresh)  # ... a new one from where the arm is goes
+    assert link.wait(10.0).state == "succeeded"
+    (sent,) = _goals_after(sim, t_drop)
+    np.testing.assert_allclose(sent["args"]["trajectory"]["points"][0]["positions"], here, atol=1e-9)
+
+
+def test_commands_during_an_outage_are_never_replayed(served) -> None:
+    sim, link = served
+    link.execute(_long(sim))
+    assert link.wait(0.3).state == "running"
+    sim.server.refuse_connections = True
+    t_drop = time.monotonic()
+    sim.server.drop_connections()
+    assert link.wait(5.0).state == "fault"
+    assert until(lambda: sim.server.connections == 0)
+    q = sim.link.position
+    for k in range(5):  # the loop goes on asking while the robot is unreachable: every one refused
+        with pytest.raises(LinkError, match="not sent"):
+            link.execute(Trajectory(np.array([0.0, 1.0]), np.stack([q, q + 0.01 * k]), "explore"))
+        assert not link.gripper(close=k % 2 == 0).ok
+        link.stop()
+    time.sleep(1.5)  # the link tries to connect again meanwhile (refused)
+    sim.server.refuse_connections = False
+    assert until(lambda: "reconnected" in _events(link, t_drop), 10)
+    link.joint_states()
+    assert until(lambda: link.usable() is None)
+    time.sleep(0.5)  # whatever a client had queued would arrive on connecting
+    # Stale commands that reached the server after the drop: none (not a goal, publish or cancel).
+    assert _ops_after(sim, t_drop) == []
+    assert link.wait(0.0).state == "fault"
 
 
 def test_a_stalled_goal_is_stopped_when_its_time_is_up() -> None:
@@ -134,6 +224,23 @@ def test_the_loop_grasps_over_rosbridge(tmp_path: Path) -> None:
     assert result.doc["grasped"] == 1, result.doc["attempts"]
     assert [o["outcome"] for o in sim.outcomes] == ["grasped"]
     assert (tmp_path / "out" / "session" / "metadata.yaml").exists()
+
+
+def test_the_robot_model_comes_from_robot_description(served) -> None:
+    sim, link = served
+    assert CONFIG.robot is None  # the robot file names no robot: the URDF the robot publishes
+    robot = link.describe().robot
+    assert robot.name == "panda" and robot.joint_names == sim.link.robot.joint_names
+    assert robot.tip_link == sim.link.robot.tip_link  # a built-in robot's name brings its arm chain
+    q = sim.link.position
+    np.testing.assert_allclose(robot.T_world_camera(q), sim.link.robot.T_world_camera(q), atol=1e-9)
+
+
+def test_no_robot_description_is_a_one_line_error() -> None:
+    with RosbridgeServer() as server:  # a robot that publishes no /robot_description
+        uri = f"rosbridge://127.0.0.1:{server.port}"
+        with pytest.raises(LinkError, match=r"no robot description on /robot_description within 0\.5 s"):
+            RosbridgeLink(uri, RobotConfig(connect_timeout_s=0.5))
 
 
 def test_no_server_is_a_one_line_error() -> None:
