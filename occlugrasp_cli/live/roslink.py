@@ -210,6 +210,7 @@ class _Goal:
         self.state, self.reason = "running", ""
         self.done = threading.Event()
         self.id: str | None = None  # the action goal's, in action mode
+        self.halting = False  # a lost connection's stop is under way
 
     def end(self, state: str, reason: str = "") -> bool:
         """End it (the first end wins); whether this call ended it."""
@@ -294,8 +295,12 @@ class RosbridgeLink:
             if self._lost is None:
                 self._lost = f"the {name} connection {why}"
             goal = self._goal
-        if goal is not None and goal.end("fault", f"the {name} connection {why} during the trajectory"):
+            halt = goal is not None and not goal.done.is_set() and not goal.halting
+            if halt:
+                goal.halting = True
+        if halt:  # stop first, then say it ended: whoever waits on it finds the arm stopped
             self._halt()
+            goal.end("fault", f"the {name} connection {why} during the trajectory")
         if self.config.reconnect:
             self._start_reconnecting()
 
@@ -309,6 +314,7 @@ class RosbridgeLink:
             self._reconnector.start()
 
     def _reconnect(self) -> None:
+        time.sleep(_RECONNECT_S)  # the other connections of a link that went down notice it meanwhile
         while not self._closed:
             down = [n for n in CONNECTIONS if not self._conns[n].connected]
             if not down:

@@ -109,6 +109,7 @@ class RosbridgeClient:
         self.closed_at: float | None = None  # [monotonic s] when the end was noticed
         self.close_reason = ""
         self.unexpected = 0  # malformed or unexpected frames, skipped
+        self._kinds: dict[str, int] = {}
         self._reader = threading.Thread(target=self._read, name=f"rosbridge-{name}", daemon=True)
         self._reader.start()
 
@@ -216,20 +217,22 @@ class RosbridgeClient:
             lost = f"the {self.name} connection {reason} before the result came"
             self._call(callback, {"op": "action_result", "status": 0, "result": False, "values": lost})
 
-    def _skip(self, why: str, frame: str | bytes) -> None:
-        self._count(why + f": {frame[:80]!r}")
+    def _skip(self, kind: str, why: str, frame: str | bytes) -> None:
+        self._count(kind, f"{why}: {frame[:80]!r}")
 
-    def _count(self, what: str) -> None:
-        """Count a skipped message; log the first few and then every 1000th (a peer may send many)."""
+    def _count(self, kind: str, what: str) -> None:
+        """Count a skipped message; log the first few of each ``kind`` and then every 1000th (a peer
+        may send many)."""
         self.unexpected += 1
-        if self.unexpected <= 3 or self.unexpected % 1000 == 0:
-            log.warning("rosbridge %s connection: %s, skipped (%d so far)", self.name, what, self.unexpected)
+        n = self._kinds[kind] = self._kinds.get(kind, 0) + 1
+        if n <= 3 or n % 1000 == 0:
+            log.warning("rosbridge %s connection: %s, skipped (%d of this kind)", self.name, what, n)
 
     def _dispatch(self, frame: str | bytes) -> None:
         try:
             msg = cbor2.loads(frame, tag_hook=_typed_array) if isinstance(frame, bytes) else json.loads(frame)
         except (ValueError, cbor2.CBORDecodeError):
-            self._skip("a frame that is neither JSON nor CBOR", frame)
+            self._skip("frame", "a frame that is neither JSON nor CBOR", frame)
             return
         op = msg.get("op") if isinstance(msg, dict) else None
         if op == "publish" and isinstance(msg.get("msg"), dict):
@@ -243,12 +246,12 @@ class RosbridgeClient:
             callback, _ = self._goals.pop(msg["id"])
             self._call(callback, msg)
         elif op == "status":  # rosbridge ROS 1 reports errors so (ROS 2's sends none)
-            self._skip(f"the server says {msg.get('level')}: {msg.get('msg')}", frame)
+            self._skip("status", f"the server says {msg.get('level')}: {msg.get('msg')}", frame)
         else:
-            self._skip(f"an unexpected message (op {op!r})", frame)
+            self._skip("op", f"an unexpected message (op {op!r})", frame)
 
     def _call(self, callback: Callback, msg: dict[str, Any]) -> None:
         try:
             callback(msg)
         except Exception as err:  # a peer's message must not end the reader thread
-            self._count(f"a message its handler refused ({type(err).__name__}: {err})")
+            self._count("handler", f"a message its handler refused ({type(err).__name__}: {err})")

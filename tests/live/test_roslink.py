@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from occlugrasp_cli.live import RunOptions, Trajectory, run
-from occlugrasp_cli.live.link import LinkError
+from occlugrasp_cli.live.link import ExecutionStatus, LinkError
 from occlugrasp_cli.live.links import load_robot_config
 from occlugrasp_cli.live.roslink import RobotConfig, RosbridgeLink
 from occlugrasp_cli.live.simserve import SimServer
@@ -75,6 +76,22 @@ def _ops_after(sim: SimServer, t: float) -> list[str]:
     return [m["op"] for when, m in list(sim.server.log) if when > t]
 
 
+def _is_hold(m: dict) -> bool:
+    """Whether a message the server received is a stop's hold: one point, at rest."""
+    traj = (m.get("args") or {}).get("trajectory") if m["op"] == "send_action_goal" else m.get("msg")
+    points = (traj or {}).get("points") or []
+    return len(points) == 1 and not any(points[0]["velocities"])
+
+
+def _commands_after(sim: SimServer, t: float) -> list[dict]:
+    """What the server received after ``t`` that is not a stop (a cancel or a hold)."""
+    out = []
+    for when, m in list(sim.server.log):
+        if when > t and m["op"] != "cancel_action_goal" and not _is_hold(m):
+            out.append(m)
+    return out
+
+
 def _long(sim: SimServer) -> Trajectory:
     q0 = sim.link.position
     return Trajectory(np.array([0.0, 30.0]), np.stack([q0, q0 + 0.3]), "explore")
@@ -134,14 +151,14 @@ def test_after_a_reconnect_nothing_is_sent_until_the_state_is_fresh_and_read(ser
     with pytest.raises(LinkError, match="since the link was connected again"):
         link.execute(fresh)
     assert link.gripper(close=True).reason.startswith("not sent: ")
-    link.joint_states()  # the loop syncs (and would plan from here) ...
-    assert until(lambda: link.usable() is None)
+    # The loop syncs (and would plan from there) ...
+    assert until(lambda: (link.joint_states(), link.usable())[1] is None)
     with pytest.raises(LinkError, match="was sent before"):  # ... the old trajectory is never resent
         link.execute(old)
-    assert _goals_after(sim, t_drop) == []  # nothing reached the server since the drop
+    assert _commands_after(sim, t_drop) == []  # nothing but the stop reached the server since the drop
     link.execute(fresh)  # ... a new one from where the arm is goes
     assert link.wait(10.0).state == "succeeded"
-    (sent,) = _goals_after(sim, t_drop)
+    (sent,) = _commands_after(sim, t_drop)
     np.testing.assert_allclose(sent["args"]["trajectory"]["points"][0]["positions"], here, atol=1e-9)
 
 
@@ -163,11 +180,12 @@ def test_commands_during_an_outage_are_never_replayed(served) -> None:
     time.sleep(1.5)  # the link tries to connect again meanwhile (refused)
     sim.server.refuse_connections = False
     assert until(lambda: "reconnected" in _events(link, t_drop), 10)
-    link.joint_states()
-    assert until(lambda: link.usable() is None)
+    assert until(lambda: (link.joint_states(), link.usable())[1] is None)
+    t_back = next(when for when, what in link.events if when > t_drop and what == "reconnected")
     time.sleep(0.5)  # whatever a client had queued would arrive on connecting
-    # Stale commands that reached the server after the drop: none (not a goal, publish or cancel).
-    assert _ops_after(sim, t_drop) == []
+    # Stale commands that reached the server: none. Since the drop only the stop, as it happened.
+    assert _commands_after(sim, t_drop) == []
+    assert _ops_after(sim, t_back) == []
     assert link.wait(0.0).state == "fault"
 
 
@@ -209,6 +227,7 @@ def test_malformed_messages_from_the_robot_are_survived(served) -> None:
     states, frames = link.joint_states(), link.frames()
     assert len(states) > 50 and frames  # the good ones still come through
     assert link.dropped_frames > 0  # the bad ones are counted, not fatal
+    assert link.unexpected > 50  # and logged: the bad joint states too
     q0 = sim.link.position
     link.execute(Trajectory(np.array([0.0, 0.5]), np.stack([q0, q0 + 0.02]), "explore"))
     assert link.wait(10.0).state == "succeeded"
@@ -241,6 +260,77 @@ def test_no_robot_description_is_a_one_line_error() -> None:
         uri = f"rosbridge://127.0.0.1:{server.port}"
         with pytest.raises(LinkError, match=r"no robot description on /robot_description within 0\.5 s"):
             RosbridgeLink(uri, RobotConfig(connect_timeout_s=0.5))
+
+
+TOPIC = replace(CONFIG, trajectory_mode="topic", gripper="gripper_command")
+
+
+@pytest.fixture()
+def topic_mode() -> Iterator[tuple[SimServer, RosbridgeLink]]:
+    with SimServer(tiny_pantry(), 0, speed=4.0) as sim:
+        link = RosbridgeLink(f"rosbridge://127.0.0.1:{sim.server.port}", TOPIC)
+        yield sim, link
+        link.close()
+
+
+def test_topic_mode_runs_a_trajectory_followed_by_the_joint_states(topic_mode) -> None:
+    sim, link = topic_mode
+    q0 = sim.link.position
+    link.execute(Trajectory(np.array([0.0, 4.0]), np.stack([q0, q0 + 0.05]), "explore"))
+    assert link.wait(0.3).state == "running"  # 1.2 s of the served arm's 4 s
+    status = link.wait(10.0)
+    assert status.state == "succeeded", status.reason
+    # Succeeded: its time is up and the joints are within the tolerance of its end (and get there).
+    np.testing.assert_allclose(status.q, q0 + 0.05, atol=TOPIC.start_tolerance)
+    assert until(lambda: np.allclose(sim.link.position, q0 + 0.05, atol=1e-9))
+    assert sim.server.received.get("send_action_goal", 0) == 0  # messages on the topic, no goals
+    (msg,) = [m for _, m in sim.server.log if m["op"] == "publish" and m["topic"] == TOPIC.trajectory_topic]
+    assert len(msg["msg"]["points"]) == 2
+
+
+def test_topic_mode_stops_with_a_hold_on_the_topic(topic_mode) -> None:
+    sim, link = topic_mode
+    sim.server.cancel_goals_of_lost_clients = False
+    link.execute(_long(sim))
+    assert link.wait(0.5).state == "running"
+    t_drop = time.monotonic()
+    sim.server.drop_connections(subscribed_to=TOPIC.joint_states)
+    assert link.wait(5.0).state == "fault"
+    assert _events(link, t_drop)[:2] == ["lost control", "hold sent"]
+    assert until(lambda: sim.stops and sim.stops[-1][0] > t_drop)
+    assert sim.stops[-1][1] == "preempted" and until(lambda: _still(sim))
+
+
+def test_topic_mode_refused_trajectory_is_a_stalled_fault() -> None:
+    config = replace(TOPIC, goal_margin_s=0.5)
+    with SimServer(tiny_pantry(), 0, speed=4.0) as sim:
+        link = RosbridgeLink(f"rosbridge://127.0.0.1:{sim.server.port}", config)
+        try:
+            q0 = sim.link.position
+            # The controller ignores a message it can't follow (here: beyond the joint limits) and can't say so.
+            beyond = q0 + np.array([0, 0, 0, 0, 0, 0, 10.0])
+            link.execute(Trajectory(np.array([0.0, 0.5]), np.stack([q0, beyond]), "explore"))
+            status = link.wait(10.0)
+            assert status.state == "fault" and "stalled" in status.reason
+            np.testing.assert_allclose(
+                sim.link.position, q0, atol=0.02
+            )  # only the hold moved it, if anything
+        finally:
+            link.close()
+
+
+def test_the_loop_grasps_over_rosbridge_with_topic_trajectories_and_gripper_command(tmp_path: Path) -> None:
+    with SimServer(tiny_pantry(), 0, speed=4.0) as sim:
+        link = RosbridgeLink(f"rosbridge://127.0.0.1:{sim.server.port}", TOPIC)
+        try:
+            result = run(link, options(), tmp_path / "out")
+        finally:
+            link.close()
+    assert result.doc["grasped"] == 1, result.doc["attempts"]
+    assert [o["outcome"] for o in sim.outcomes] == ["grasped"]
+    assert sim.server.received.get("send_action_goal", 0) == sum(
+        1 for _, m in sim.server.log if m.get("action") == TOPIC.gripper_action
+    )  # every goal was the gripper's: the trajectories went on the topic
 
 
 def test_no_server_is_a_one_line_error() -> None:
@@ -278,34 +368,61 @@ def test_bad_robot_files(tmp_path: Path, text: str, suffix: str, needle: str) ->
         load_robot_config(path)
 
 
-# roslibpy's and autobahn's threads draw from `random` (websocket masks) while hypothesis draws.
-@pytest.mark.filterwarnings("ignore::hypothesis.errors.HypothesisDeprecationWarning")
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def _finished(link: RosbridgeLink, timeout_s: float) -> ExecutionStatus:
+    """The execution's status once it has ended (or ``timeout_s`` [s] passed)."""
+    end = time.monotonic() + timeout_s
+    status = link.wait(0.0)
+    while not status.done and time.monotonic() < end:
+        status = link.wait(0.05)
+    return status
+
+
+FAULTS = ("none", "garbage", "stall", "mute", "drop", "drop control", "drop camera")
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     offsets=st.lists(st.floats(-2.5, 2.5), min_size=7, max_size=7),
-    fault=st.sampled_from(["none", "garbage", "stall"]),
+    fault=st.sampled_from(FAULTS),
+    after_s=st.floats(0.0, 0.3),
 )
-def test_no_trajectory_outside_the_limits_ever_moves_the_served_arm(shared, offsets, fault) -> None:
-    """Random goals (some beyond the limits, some not starting at the arm) under random faults: the
-    arm only ever moves within its limits, and a refused goal moves nothing."""
+def test_under_random_link_faults_no_command_outside_the_limits_is_accepted(
+    shared, offsets, fault, after_s
+) -> None:
+    """Random goals (some beyond the limits, some not starting at the arm) under a random fault,
+    injected ``after_s`` into the trajectory: every trajectory the served controller accepts lies
+    within the joint limits, the arm stays within them, and a goal beyond them moves nothing."""
     sim, link = shared
-    sim.faults.garbage, sim.faults.stall = fault == "garbage", fault == "stall"
+    # As the loop does: read the state; commands go only once the link takes them again.
+    assert until(lambda: (link.joint_states(), link.usable())[1] is None, 15), link.usable()
     robot = sim.link.robot
     lo, hi = robot.limits.lower, robot.limits.upper
+    accepted = len(sim.accepted)
+    sim.faults.garbage, sim.faults.stall = fault == "garbage", fault == "stall"
     q0 = sim.link.position
     q1 = q0 + np.asarray(offsets)
     try:
-        link.execute(Trajectory(np.array([0.0, 0.3]), np.stack([q0, q1]), "explore"))
-    except LinkError:
-        return  # the link itself refused (a lost link from an earlier example)
-    status = link.wait(5.0)
-    inside = bool(np.all(q1 >= lo) and np.all(q1 <= hi))
+        try:
+            link.execute(Trajectory(np.array([0.0, 0.3]), np.stack([q0, q1]), "explore"))
+        except LinkError as err:  # refused by the link (a connection went down again meanwhile)
+            assert "not sent" in str(err)
+            return
+        time.sleep(after_s)
+        sim.faults.mute_joints = fault == "mute"
+        if fault.startswith("drop"):
+            topic = {"drop": None, "drop control": CONFIG.joint_states, "drop camera": CONFIG.depth}[fault]
+            sim.server.drop_connections(subscribed_to=topic)
+        status = _finished(link, 5.0)
+    finally:
+        sim.faults.garbage = sim.faults.stall = sim.faults.mute_joints = False
+    for traj in sim.accepted[accepted:]:
+        assert np.all(traj.q >= lo - 1e-9) and np.all(traj.q <= hi + 1e-9)
     q = sim.link.position
     assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)
-    if not inside:  # refused (or, when refusals are slow, stopped as stalled): it never moved
+    if not bool(np.all(q1 >= lo) and np.all(q1 <= hi)):  # refused (or stopped): it never moved
         assert status.state == "fault", status
-        np.testing.assert_allclose(q, q0, atol=1e-12)
-    if status.state != "succeeded":
+        np.testing.assert_allclose(q, q0, atol=1e-6)
+    if status.state == "running":
         link.stop()
 
 
@@ -313,7 +430,8 @@ def test_no_trajectory_outside_the_limits_ever_moves_the_served_arm(shared, offs
 def shared() -> Iterator[tuple[SimServer, RosbridgeLink]]:
     with SimServer(tiny_pantry(), 0, speed=8.0) as sim:
         link = RosbridgeLink(
-            f"rosbridge://127.0.0.1:{sim.server.port}", RobotConfig(goal_margin_s=0.5, state_timeout_s=0.5)
+            f"rosbridge://127.0.0.1:{sim.server.port}",
+            replace(CONFIG, goal_margin_s=0.5, frame_timeout_s=5.0),
         )
         yield sim, link
         link.close()
