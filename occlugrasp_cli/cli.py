@@ -621,22 +621,47 @@ def sim_record(scene_spec: str, seed: int, out: Path, motion: str, force: bool, 
 )
 @click.option("--speed", type=float, default=1.0, show_default=True, help="Simulated seconds per second.")
 @click.option("--rate-hz", type=float, help="Camera rate [Hz] (default: the scene's).")
+@click.option(
+    "--robot-config",
+    type=click.Path(path_type=Path),
+    help="Robot file (TOML or JSON) whose topic and action names to serve under (default: the client's defaults).",
+)
 @handle_errors
-def sim_serve(scene_spec: str, seed: int, host: str, port: int, speed: float, rate_hz: float | None) -> None:
+def sim_serve(
+    scene_spec: str,
+    seed: int,
+    host: str,
+    port: int,
+    speed: float,
+    rate_hz: float | None,
+    robot_config: Path | None,
+) -> None:
     """Serve a simulated trial over the rosbridge protocol, as a ROS 2 robot with a depth camera.
 
     Joint states, depth and camera info (realsense-ros names), /tf_static and /robot_description;
-    a FollowJointTrajectory action and franka_msgs' grasp and move actions; each grasp's outcome.
+    a FollowJointTrajectory action and the controller's JointTrajectory topic; franka_msgs' grasp
+    and move actions and control_msgs' GripperCommand; each grasp's outcome.
 
     \b
     Example:
       occlugrasp sim serve --scene pantry --seed 0 --port 9090
-      occlugrasp sim serve --scene kitchen --seed 3 --speed 2
+      occlugrasp sim serve --scene kitchen --seed 3 --speed 2 --robot-config franka-fr3.toml
     """
+    from .live.links import load_robot_config
     from .live.simserve import serve
     from .sim import load_scene
 
-    serve(load_scene(scene_spec), seed, host=host, port=port, speed=speed, rate_hz=rate_hz, say=click.echo)
+    names = load_robot_config(robot_config) if robot_config is not None else None
+    serve(
+        load_scene(scene_spec),
+        seed,
+        host=host,
+        port=port,
+        speed=speed,
+        rate_hz=rate_hz,
+        names=names,
+        say=click.echo,
+    )
 
 
 @cli.command("run")

@@ -25,9 +25,15 @@ from .test_cli_errors import assert_one_line_error, run
         (["--scene", "pantry", "--speed", "nan"], "--speed nan is invalid"),
         (["--scene", "pantry", "--rate-hz", "0"], "--rate-hz 0.0 is invalid"),
         (["--scene", "pantry", "--rate-hz", "1e9"], "(0, 100]"),
+        (["--scene", "pantry", "--robot-config", "nowhere.toml"], "can't read the robot file nowhere.toml"),
+        (
+            ["--scene", "pantry", "--robot-config", "bad.toml"],
+            "trajectory_mode = 'ros1' is unknown; valid: action, topic",
+        ),
     ],
 )
 def test_bad_serve_options(tmp_path: Path, args: list[str], needle: str) -> None:
+    (tmp_path / "bad.toml").write_text("trajectory_mode = 'ros1'\n")
     assert_one_line_error(run(["sim", "serve", *args], tmp_path), needle)
 
 

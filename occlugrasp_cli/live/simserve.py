@@ -383,16 +383,18 @@ def serve(
     port: int = 9090,
     speed: float = 1.0,
     rate_hz: float | None = None,
+    names: RobotConfig | None = None,
     say: Callable[[str], None] = print,
 ) -> None:
-    """Serve one simulated trial until Ctrl-C; ``rate_hz`` overrides the scene's camera rate [Hz]."""
+    """Serve one simulated trial until Ctrl-C; ``rate_hz`` overrides the scene's camera rate [Hz];
+    ``names``: a robot file's topic and action names (default: the client's defaults)."""
     if rate_hz is not None:
         if not (math.isfinite(rate_hz) and 0 < rate_hz <= MAX_RATE_HZ):
             raise SimError(
                 f"--rate-hz {rate_hz} is invalid; valid: a camera rate in (0, {MAX_RATE_HZ:g}] [Hz]"
             )
         scene = replace(scene, camera=replace(scene.camera, rate_hz=float(rate_hz)))
-    sim = SimServer(scene, seed, host=host, port=port, speed=speed)
+    sim = SimServer(scene, seed, host=host, port=port, speed=speed, names=names)
     bound = sim.start()
     n = sim.names
     say(f"serving {sim.link.uri} at ws://{host}:{bound} (rosbridge protocol; Ctrl-C stops)")

@@ -359,6 +359,15 @@ def test_the_shipped_robot_files_load(path: Path) -> None:
         ("{", ".json", "not valid JSON"),
         ("[1]", ".json", "must hold a table"),
         ("state_timeout_s = -1\n", ".toml", "state_timeout_s must be a number > 0"),
+        ("trajectory_mode = 'ros1'\n", ".toml", "trajectory_mode = 'ros1' is unknown; valid: action, topic"),
+        ('{"gripper": "robotiq"}', ".json", "gripper = 'robotiq' is unknown; valid: franka, gripper_command"),
+        (
+            '{"camera_compression": "png"}',
+            ".json",
+            "camera_compression = 'png' is unknown; valid: none, cbor",
+        ),
+        ("reconnect = 1\n", ".toml", "reconnect must be true or false"),
+        ("robot = ''\n", ".toml", "robot must be a non-empty name"),
     ],
 )
 def test_bad_robot_files(tmp_path: Path, text: str, suffix: str, needle: str) -> None:

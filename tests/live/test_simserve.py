@@ -5,11 +5,16 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 import roslibpy
 
+from occlugrasp_cli.live import Trajectory
+from occlugrasp_cli.live.links import load_robot_config
+from occlugrasp_cli.live.roslink import RosbridgeLink
 from occlugrasp_cli.live.simserve import OUTCOME_TOPIC, SimServer
 from occlugrasp_cli.rosbridge import depth_of, intrinsics_of, joints_of, transforms_of
 
@@ -95,6 +100,7 @@ def test_a_trajectory_goal_moves_the_arm_and_succeeds(served) -> None:
         (lambda names, t, q: (names, t[::-1], q), "do not increase"),
         (lambda names, t, q: (names, t, q + np.array([0, 0, 0, 0, 0, 0, 10.0])), "joint limits"),
         (lambda names, t, q: (names, t, q + 0.2), "first point is not the current state"),
+        (lambda names, t, q: (names, t[:0], q[:0]), "Empty trajectory received"),  # not a stop: refused
     ],
 )
 def test_the_controller_refuses_bad_goals(served, change, why) -> None:
@@ -145,3 +151,19 @@ def test_closing_on_nothing_is_a_judged_miss(served) -> None:
     assert until(lambda: results and outcomes, WAIT_S)
     assert results[0]["values"]["success"] is False
     assert json.loads(outcomes[0]["data"])["outcome"] == "missed"
+
+
+def test_it_serves_under_a_robot_files_names_for_the_link() -> None:
+    fr3 = Path(__file__).parents[2] / "examples" / "robots" / "franka-fr3.toml"
+    config = replace(load_robot_config(fr3), camera_rate_hz=25.0, state_timeout_s=0.5)
+    with SimServer(tiny_pantry(), 0, speed=4.0, names=config) as sim:
+        link = RosbridgeLink(f"rosbridge://127.0.0.1:{sim.server.port}", config)
+        try:
+            q0 = sim.link.position
+            link.execute(Trajectory(np.array([0.0, 1.0]), np.stack([q0, q0 + 0.02]), "explore"))
+            assert link.wait(10.0).state == "succeeded"
+            assert link.gripper(close=False).ok
+        finally:
+            link.close()
+    goals = [m["action"] for _, m in sim.server.log if m["op"] == "send_action_goal"]
+    assert goals == ["/fr3_arm_controller/follow_joint_trajectory", "/franka_gripper/move"]
