@@ -278,9 +278,13 @@ class RosbridgeLink:
             conn.subscribe("/tf_static", "tf2_msgs/msg/TFMessage", self._on_tf)
         elif name == "camera":
             throttle = int(1000 / cfg.camera_rate_hz)
-            kw = {"throttle_ms": throttle, "queue_length": 1, "compression": cfg.camera_compression}
+            # Camera info stays JSON: rosbridge_suite's ROS 2 CBOR conversion fails on fixed-size
+            # arrays (CameraInfo's k, r, p), and the message is small anyway.
+            kw = {"throttle_ms": throttle, "queue_length": 1}
             conn.subscribe(cfg.camera_info, "sensor_msgs/msg/CameraInfo", self._on_info, **kw)
-            conn.subscribe(cfg.depth, "sensor_msgs/msg/Image", self._on_depth, **kw)
+            conn.subscribe(
+                cfg.depth, "sensor_msgs/msg/Image", self._on_depth, **kw, compression=cfg.camera_compression
+            )
         old = self._conns.get(name)
         if old is not None:
             self._unexpected_before += old.unexpected
