@@ -557,6 +557,12 @@ class RosbridgeLink:
             )
         goal = _Goal(trajectory.duration, self.now_ns(), np.asarray(trajectory.q[-1], dtype=float))
         msg = trajectory.to_message(self._arm, 0)  # stamp 0: start now
+        msg["points"], why = _strictly_timed(msg["points"])
+        _at_rest_at_both_ends(msg["points"])
+        if why:  # the controller would refuse it; say so without the round trip
+            self._goal = goal
+            goal.end("fault", f"not sent: {why}")
+            return
         self._sent = [*self._sent[-99:], trajectory]
         self._goal = goal
         control = self._conns["control"]
@@ -715,6 +721,41 @@ class RosbridgeLink:
             self._closed = True
         for conn in self._conns.values():
             conn.close()
+
+
+def _strictly_timed(points: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], str]:
+    """The points without repeats (a point at the time and place of the one before: no motion), and
+    why the rest is no trajectory a joint trajectory controller takes ("" when it is one)."""
+    out: list[dict[str, Any]] = []
+    for k, p in enumerate(points):
+        if out:
+            prev = out[-1]
+            t, t_prev = _seconds(p["time_from_start"]), _seconds(prev["time_from_start"])
+            if t <= t_prev:
+                if np.allclose(p["positions"], prev["positions"], rtol=0.0, atol=1e-9):
+                    continue
+                return (
+                    out,
+                    f"the trajectory's times do not increase at point {k} ({t_prev:g} s, then {t:g} s)",
+                )
+        out.append(p)
+    return out, ""
+
+
+def _at_rest_at_both_ends(points: list[dict[str, Any]]) -> None:
+    """Zero velocities at the first point (the arm is at rest there) and the last (ros2_control's
+    controller refuses a trajectory that ends moving unless allow_nonzero_velocity_at_trajectory_end);
+    a velocity that is not finite (points at one time) becomes 0 too."""
+    for k, p in enumerate(points):
+        v = p.get("velocities") or []
+        if k in (0, len(points) - 1):
+            p["velocities"] = [0.0] * len(v)
+        elif not all(math.isfinite(x) for x in v):
+            p["velocities"] = [x if math.isfinite(x) else 0.0 for x in v]
+
+
+def _seconds(t: dict[str, int]) -> float:
+    return t["sec"] + t["nanosec"] / 1e9
 
 
 def _trajectory_result(goal: _Goal, reply: dict[str, Any]) -> None:

@@ -9,7 +9,7 @@ thread of its own and serves it with a :class:`~occlugrasp_cli.rosbridge.server.
   outcome (``std_msgs/String``, JSON);
 - a ``control_msgs/action/FollowJointTrajectory`` action, validated as ros2_control's joint
   trajectory controller validates goals (joint names, at least one point, time order, finite
-  positions within the limits, a first point at the current state) and answered with feedback at
+  positions within the limits, at rest at the end, a first point at the current state) and answered with feedback at
   10 Hz and a result (``error_code`` 0; a collision aborts with PATH_TOLERANCE_VIOLATED); a cancel
   stops the arm where it is, a new goal preempts the running one;
 - the same controller's command topic (``trajectory_msgs/JointTrajectory``): a valid message
@@ -304,6 +304,10 @@ class SimServer:
         points = jt.get("points") or []
         if not points:
             return None, "Empty trajectory received."  # the controller's words
+        last_v = points[-1].get("velocities") or []
+        if any(not isinstance(v, (int, float)) or abs(v) > 1e-7 for v in last_v):
+            # ros2_control's controller unless allow_nonzero_velocity_at_trajectory_end (false in Jazzy)
+            return None, "Velocity of the last trajectory point is not zero"
         t, q = [], []
         for k, p in enumerate(points):
             pos = p.get("positions") or []

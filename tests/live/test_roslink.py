@@ -273,6 +273,27 @@ def topic_mode() -> Iterator[tuple[SimServer, RosbridgeLink]]:
         link.close()
 
 
+def test_what_the_controller_gets_starts_and_ends_at_rest_and_has_no_repeated_points(served) -> None:
+    sim, link = served
+    q0 = sim.link.position
+    t_s = np.array([0.0, 0.5, 0.5, 1.0, 1.5])  # a repeat (the same time and place) in the middle
+    q = np.stack([q0, q0 + 0.01, q0 + 0.01, q0 + 0.03, q0 + 0.04])
+    t_sent = time.monotonic()
+    link.execute(Trajectory(t_s, q, "explore"))
+    assert link.wait(10.0).state == "succeeded"
+    (goal,) = _goals_after(sim, t_sent)
+    points = goal["args"]["trajectory"]["points"]
+    assert len(points) == 4
+    assert not any(points[0]["velocities"]) and not any(points[-1]["velocities"])
+    assert any(points[2]["velocities"])  # between the ends it moves (a repeat's own is not finite: 0)
+    # A trajectory whose times go back is not sent: the controller would refuse it.
+    here = sim.link.position
+    link.execute(Trajectory(np.array([0.0, 1.0, 0.5]), np.stack([here, here + 0.01, here + 0.02]), "explore"))
+    status = link.wait(1.0)
+    assert status.state == "fault" and "times do not increase at point 2" in status.reason
+    assert _goals_after(sim, t_sent) == [goal]
+
+
 def test_topic_mode_runs_a_trajectory_followed_by_the_joint_states(topic_mode) -> None:
     sim, link = topic_mode
     q0 = sim.link.position

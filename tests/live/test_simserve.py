@@ -101,18 +101,22 @@ def test_a_trajectory_goal_moves_the_arm_and_succeeds(served) -> None:
         (lambda names, t, q: (names, t, q + np.array([0, 0, 0, 0, 0, 0, 10.0])), "joint limits"),
         (lambda names, t, q: (names, t, q + 0.2), "first point is not the current state"),
         (lambda names, t, q: (names, t[:0], q[:0]), "Empty trajectory received"),  # not a stop: refused
+        (lambda names, t, q: (names, t, q, [0.0] * 6 + [0.1]), "last trajectory point is not zero"),
     ],
 )
 def test_the_controller_refuses_bad_goals(served, change, why) -> None:
     sim, ros = served
     arm = sim.link.robot.joint_names
     q0 = np.asarray(sim.link.trial.start_joints, dtype=float)
-    names, t, q = change(list(arm), np.array([0.0, 1.0]), np.stack([q0, q0 + 0.05]))
+    names, t, q, *v_end = change(list(arm), np.array([0.0, 1.0]), np.stack([q0, q0 + 0.05]))
     client = roslibpy.ActionClient(
         ros, sim.names.trajectory_action, "control_msgs/action/FollowJointTrajectory"
     )
     errors: list = []
-    client.send_goal(_goal(names, t, q), errors.append, lambda f: None, errors.append)
+    goal = _goal(names, t, q)
+    if v_end:  # the last point moving
+        goal["trajectory"]["points"][-1]["velocities"] = v_end[0]
+    client.send_goal(goal, errors.append, lambda f: None, errors.append)
     assert until(lambda: errors, WAIT_S)
     assert errors[0]["status"] == roslibpy.GoalStatus.UNKNOWN and why in str(errors[0]["values"])
     np.testing.assert_allclose(sim.link.position, q0, atol=1e-12)  # nothing moved
