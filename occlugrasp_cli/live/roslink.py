@@ -640,7 +640,7 @@ class RosbridgeLink:
                 stop.send_goal(cfg.trajectory_action, _FJT, {"trajectory": hold}, lambda r: None)
             self.events.append((time.monotonic(), "hold sent"))
         except NotConnectedError:
-            self.events.append((time.monotonic(), "no stop possible: the stop connection is down"))
+            self.events.append((time.monotonic(), "hold not sent: the stop connection is down"))
 
     def stop(self) -> None:
         """Cancel the trajectory, then hold where the arm is (module docstring)."""
@@ -719,7 +719,10 @@ class RosbridgeLink:
             self.stop()
         with self._lock:
             self._closed = True
-        for conn in self._conns.values():
+            reconnector = self._reconnector
+        if reconnector is not None and reconnector is not threading.current_thread():
+            reconnector.join(timeout=5)  # it may be opening a connection: close that one too
+        for conn in list(self._conns.values()):
             conn.close()
 
 
