@@ -63,6 +63,8 @@ class Faults:
     """Faults to inject, for tests of the client (all off by default; may be switched at any time).
 
     ``stall``: trajectories (goals or messages) are accepted but the arm never moves and no result comes;
+    ``delay_s``: every message to a client leaves that much later [s] (a slow network; the
+    server's :attr:`~.RosbridgeServer.delay_s`);
     ``mute_joints``: joint states stop; ``garbage``: a malformed message beside each joint state
     and every other depth image, on the same topic.
     """
@@ -70,6 +72,7 @@ class Faults:
     stall: bool = False
     mute_joints: bool = False
     garbage: bool = False
+    delay_s: float = 0.0
 
 
 class SimServer:
@@ -353,6 +356,7 @@ class SimServer:
 
     def _publish_data(self) -> None:
         link, n, faults = self.link, self.names, self.faults
+        self.server.delay_s = faults.delay_s
         finger = 0.5 * link.opening
         for js in link.joint_states():
             if faults.mute_joints:

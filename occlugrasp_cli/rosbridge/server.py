@@ -152,6 +152,7 @@ class RosbridgeServer:
         self._publish_handlers: dict[str, Callable[[dict[str, Any]], None]] = {}
         self._action_handlers: dict[str, Callable[[ActionGoal], None]] = {}
         self.refuse_connections = False  # a fault for tests: new connections are closed at once
+        self.delay_s = 0.0  # a fault for tests: [s] every message to a client leaves this much later
         # Whether a goal whose client's connection closed is cancelled (rosbridge versions differ:
         # off, the client alone must stop the arm).
         self.cancel_goals_of_lost_clients = True
@@ -237,7 +238,9 @@ class RosbridgeServer:
         doc = {"op": "publish", "topic": topic, "msg": msg}
         frames = {c: encode(doc, c) for c in self._wants.get(topic, ())}
         if self._loop is not None:
-            self._loop.call_soon_threadsafe(self._fan_out, topic, doc, frames, latch, latest_only)
+            self._loop.call_soon_threadsafe(
+                self._later, self._fan_out, topic, doc, frames, latch, latest_only
+            )
 
     def on_publish(self, topic: str, callback: Callable[[dict[str, Any]], None]) -> None:
         """Call ``callback(msg)`` (on the server's thread: return quickly) for each client publish on ``topic``."""
@@ -252,6 +255,13 @@ class RosbridgeServer:
     def _update_wants(self, topic: str) -> None:
         wanted = {s.compression for c in self._connections if (s := c.subscriptions.get(topic)) is not None}
         self._wants[topic] = frozenset(wanted)
+
+    def _later(self, call: Callable[..., None], *args: Any) -> None:
+        """``call(*args)`` now, or :attr:`delay_s` later (the loop's thread)."""
+        if self.delay_s > 0 and self._loop is not None:
+            self._loop.call_later(self.delay_s, call, *args)
+        else:
+            call(*args)
 
     def _fan_out(
         self, topic: str, doc: dict[str, Any], frames: dict[str, Frame], latch: bool, latest_only: bool
@@ -279,7 +289,7 @@ class RosbridgeServer:
     def _send(self, c: _Connection, doc: dict[str, Any]) -> None:
         text = encode(doc, "none")
         if self._loop is not None:
-            self._loop.call_soon_threadsafe(self._queue, c, text)
+            self._loop.call_soon_threadsafe(self._later, self._queue, c, text)
 
     def _queue(self, c: _Connection, text: str) -> None:
         c.control.append(text)

@@ -233,6 +233,23 @@ def test_malformed_messages_from_the_robot_are_survived(served) -> None:
     assert link.wait(10.0).state == "succeeded"
 
 
+def test_a_slow_network_delays_everything_but_breaks_nothing(served) -> None:
+    sim, link = served
+    sim.faults.delay_s = 0.2  # [s] each way from the robot: states, frames and results come late
+    time.sleep(0.5)
+    link.joint_states(), link.frames()
+    time.sleep(1.0)
+    states = link.joint_states()
+    assert len(states) > 50 and link.frames()  # still at their rates ...
+    stamps = [s.stamp_ns for s in states]
+    assert stamps == sorted(stamps) and np.all(np.diff(stamps) == 10_000_000)  # ... in order, none lost
+    assert link.usable() is None  # late is not stale: they keep coming
+    q0 = sim.link.position
+    link.execute(Trajectory(np.array([0.0, 2.0]), np.stack([q0, q0 + 0.02]), "explore"))
+    assert link.wait(10.0).state == "succeeded"
+    np.testing.assert_allclose(sim.link.position, q0 + 0.02, atol=1e-9)
+
+
 def test_the_loop_grasps_over_rosbridge(tmp_path: Path) -> None:
     with SimServer(tiny_pantry(), 0, speed=4.0) as sim:
         link = RosbridgeLink(f"rosbridge://127.0.0.1:{sim.server.port}", CONFIG)
@@ -407,7 +424,7 @@ def _finished(link: RosbridgeLink, timeout_s: float) -> ExecutionStatus:
     return status
 
 
-FAULTS = ("none", "garbage", "stall", "mute", "drop", "drop control", "drop camera")
+FAULTS = ("none", "garbage", "stall", "mute", "delay", "drop", "drop control", "drop camera")
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -429,6 +446,7 @@ def test_under_random_link_faults_no_command_outside_the_limits_is_accepted(
     lo, hi = robot.limits.lower, robot.limits.upper
     accepted = len(sim.accepted)
     sim.faults.garbage, sim.faults.stall = fault == "garbage", fault == "stall"
+    sim.faults.delay_s = 0.1 if fault == "delay" else 0.0
     q0 = sim.link.position
     q1 = q0 + np.asarray(offsets)
     try:
@@ -445,6 +463,7 @@ def test_under_random_link_faults_no_command_outside_the_limits_is_accepted(
         status = _finished(link, 5.0)
     finally:
         sim.faults.garbage = sim.faults.stall = sim.faults.mute_joints = False
+        sim.faults.delay_s = 0.0
     for traj in sim.accepted[accepted:]:
         assert np.all(traj.q >= lo - 1e-9) and np.all(traj.q <= hi + 1e-9)
     q = sim.link.position
