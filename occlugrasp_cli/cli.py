@@ -639,6 +639,130 @@ def sim_serve(scene_spec: str, seed: int, host: str, port: int, speed: float, ra
     serve(load_scene(scene_spec), seed, host=host, port=port, speed=speed, rate_hz=rate_hz, say=click.echo)
 
 
+@sim.command("trials")
+@click.option(
+    "--scenes",
+    default="bathroom,kitchen,shelf",
+    show_default=True,
+    help="Comma-separated built-in scenes (see `sim scenes`) and scene JSON files: the table's scenes.",
+)
+@click.option(
+    "--methods",
+    default="sample:10,sample:50,sample:100,sample:200,optimize",
+    show_default=True,
+    help="Comma-separated exploration methods: optimize, sample:N (N sampled trajectories).",
+)
+@click.option(
+    "--trials", type=int, default=10, show_default=True, help="Trial seeds 0..N-1 per scene and method."
+)
+@click.option("--jobs", type=int, help="Trials at a time (default: the cores).")
+@click.option(
+    "--executor",
+    default="local",
+    show_default=True,
+    help="local (a process pool), dask (a Dask LocalCluster on 127.0.0.1) or dask://HOST:PORT (a running "
+    "Dask scheduler; needs pip install 'occlugrasp[dask]').",
+)
+@click.option("--budget", type=float, default=300.0, show_default=True, help="Most robot time per trial [s].")
+@click.option(
+    "--max-plans", type=int, default=40, show_default=True, help="Most exploration plans per trial."
+)
+@click.option("--keep-runs", is_flag=True, help="Keep each trial's run folder in OUT/runs/ (else deleted).")
+@click.option("--force", is_flag=True, help="Discard OUT's trials of other settings and start over.")
+@click.option(
+    "--out", type=click.Path(path_type=Path), required=True, help="Trial set folder (a rerun goes on in it)."
+)
+@handle_errors
+def sim_trials(
+    scenes: str,
+    methods: str,
+    trials: int,
+    jobs: int | None,
+    executor: str,
+    budget: float,
+    max_plans: int,
+    keep_runs: bool,
+    force: bool,
+    out: Path,
+) -> None:
+    """The paper's Table I in simulation: the run loop for every scene × method × trial seed.
+
+    Writes OUT/trials.jsonl (one line per trial, as it finishes), OUT/settings.json and Table I as
+    OUT/table.md, table.csv, table.json and table.png. A rerun with the same settings runs only the
+    trials still missing (Ctrl-C loses no finished trial); other settings are refused unless --force.
+    Progress (trials done, grasp rate per method) goes to stderr. Exit code 1 if a trial raised.
+
+    \b
+    Example:
+      occlugrasp sim trials --out trials/table1
+      occlugrasp sim trials --scenes pantry,my_scene.json --methods optimize,sample:10 --trials 3 --out t3
+      occlugrasp sim trials --executor dask://10.0.0.5:8786 --trials 10 --out trials/table1
+    """
+    from .sim.trials import TrialOptions, default_jobs, parse_executor, parse_methods, parse_scenes
+
+    options = TrialOptions(
+        scenes=parse_scenes(scenes),
+        methods=parse_methods(methods),
+        trials=trials,
+        budget=budget,
+        max_plans=max_plans,
+        jobs=default_jobs() if jobs is None else jobs,
+        executor=parse_executor(executor),
+        keep_runs=keep_runs,
+        force=force,
+    )
+    from .sim.trials import run_trials
+
+    result = run_trials(options, out, progress=_trials_progress)
+    cols = result.table["columns"]
+    for method in dict.fromkeys(c["method"] for c in cols):
+        mine = [c["cells"] for c in cols if c["method"] == method]
+        g, n = sum(c["grasped"]["value"] for c in mine), sum(c["objects"]["value"] for c in mine)
+        m = sum(c["missed"]["value"] for c in mine)
+        click.echo(f"  {method:<11} grasped {g} of {n} objects, missed {m}")
+    click.echo(
+        f"{result.done} of {result.total} trials done ({result.ran} run now, {result.skipped} before) in "
+        f"{result.seconds:.0f} s; Table I: {out / 'table.md'} (.csv .json .png), trials: {out / 'trials.jsonl'}"
+    )
+    if result.interrupted:
+        click.echo(
+            f"Interrupted: the {result.done} finished trials are kept; rerun the same command to go on.",
+            err=True,
+        )
+        sys.exit(130)
+    if result.errors:
+        click.echo(
+            f"Error: {result.errors} trial(s) raised (their 'error' in {out / 'trials.jsonl'}); a rerun retries them",
+            err=True,
+        )
+        sys.exit(1)
+
+
+def _trials_progress(p: Any) -> None:
+    """One stderr line per finished trial: done / total and the running grasp rate per method."""
+    rates = ", ".join(
+        f"{m} {g}/{n}" + (f" ({100 * g / n:.0f} %)" if n else "") for m, (g, n) in p.rates.items()
+    )
+    if p.record is None:
+        click.echo(
+            f"{p.total} trials: {p.total - p.to_run} done before, {p.to_run} to run, {p.jobs} at a time ({p.executor})",
+            err=True,
+        )
+        return
+    r = p.record
+    what = (
+        f"error: {r['error']}"
+        if r.get("error")
+        else f"{r['outcome']}, grasped {r['grasped']} of {r['objects']}, missed {r['missed']}"
+        + (f", collisions {r['collisions']}" if r.get("collisions") else "")
+    )
+    wall = f" ({r['wall_s']:.0f} s)" if r.get("wall_s") is not None else ""
+    click.echo(
+        f"[{p.done}/{p.total}] {r['scene']} {r['method']} seed {r['seed']}: {what}{wall}; grasped: {rates}",
+        err=True,
+    )
+
+
 @cli.command("run")
 @click.option(
     "--robot",
