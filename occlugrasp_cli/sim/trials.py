@@ -57,6 +57,7 @@ __all__ = [
     "parse_executor",
     "parse_methods",
     "parse_scenes",
+    "prepare_out",
     "run_trial",
     "run_trials",
     "settings_doc",
@@ -71,6 +72,7 @@ DASK_HINT = "pip install 'occlugrasp[dask]'"
 PAPER_METHODS = ("sample:10", "sample:50", "sample:100", "sample:200", "optimize")
 TRIALS_FILE, SETTINGS_FILE, RUNS_DIR = "trials.jsonl", "settings.json", "runs"
 TABLE_FILES = ("table.md", "table.csv", "table.json", "table.png")
+CONNECT_TIMEOUT_S = 10.0  # [s] for a Dask scheduler to answer
 
 
 class TrialsError(OcclugraspError):
@@ -339,21 +341,24 @@ class SweepResult:
 # -- parsing the command line ---------------------------------------------------------------------
 
 
-def _items(text: str, option: str) -> list[str]:
+def _items(text: str, option: str, valid: str) -> list[str]:
     items = [t.strip() for t in text.split(",")]
     if not text.strip() or any(not t for t in items):
-        raise TrialsError(f"{option} must be a comma-separated list without empty items, got {text!r}")
+        raise TrialsError(f"{option} must be a comma-separated list of {valid}; got {text!r}")
     return items
 
 
 def parse_methods(text: str) -> tuple[Method, ...]:
     """``sample:10,optimize`` → methods (one-line errors name the valid choices)."""
-    return tuple(Method.parse(t) for t in _items(text, "--methods"))
+    return tuple(Method.parse(t) for t in _items(text, "--methods", ", ".join(METHOD_CHOICES)))
 
 
 def parse_scenes(text: str) -> tuple[SceneSource, ...]:
     """``bathroom,kitchen,my_scene.json`` → scene sources (files are read and validated now)."""
-    return tuple(SceneSource.parse(t) for t in _items(text, "--scenes"))
+    return tuple(
+        SceneSource.parse(t)
+        for t in _items(text, "--scenes", f"{', '.join(BUILTIN_SCENES)} or scene JSON files")
+    )
 
 
 def parse_executor(text: str) -> Executor:
@@ -406,8 +411,16 @@ def _changes(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     return out
 
 
-def _prepare(out: Path, options: TrialOptions) -> None:
-    """Check (or start) the out folder's settings; with ``force``, discard other settings' trials."""
+def prepare_out(out: Path, options: TrialOptions, *, write: bool = True) -> bool:
+    """Check (or start) the out folder's ``settings.json``; with ``force``, discard its trials and tables.
+
+    With ``write`` False only check. True when the folder's trials count (same settings), False when
+    the trial set starts afresh.
+
+    Raises:
+        TrialsError: ``out`` holds trials of other settings (without ``force``; the message names
+            what changed), is a file, or is a non-empty folder without a trial set.
+    """
     if out.exists() and not out.is_dir():
         raise TrialsError(f"--out {out} is a file; give a folder")
     new = settings_doc(options)
@@ -421,7 +434,7 @@ def _prepare(out: Path, options: TrialOptions) -> None:
             raise TrialsError(f"{settings} can't be read ({err}); give --force to start over") from err
         changes = _changes(old, new)
         if not changes:
-            return
+            return True
         if not options.force:
             raise TrialsError(
                 f"{out} holds trials of other settings ({'; '.join(changes)}); rerun with the same "
@@ -431,6 +444,8 @@ def _prepare(out: Path, options: TrialOptions) -> None:
         raise TrialsError(
             f"{out} exists, is not empty and holds no trial set ({SETTINGS_FILE}); choose a new --out"
         )
+    if not write:
+        return False
     if options.force:
         for name in (TRIALS_FILE, *TABLE_FILES):
             with contextlib.suppress(FileNotFoundError):
@@ -438,6 +453,7 @@ def _prepare(out: Path, options: TrialOptions) -> None:
         shutil.rmtree(out / RUNS_DIR, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(settings, new)
+    return False
 
 
 # -- trials.jsonl ----------------------------------------------------------------------------------
@@ -657,28 +673,45 @@ def _dask() -> Any:
     return distributed
 
 
-def _run_dask(tasks: list[TrialTask], executor: Executor, jobs: int) -> Iterator[dict[str, Any]]:
-    """Trials as Dask tasks, one each; results as they finish."""
+@contextlib.contextmanager
+def _dask_client(executor: Executor, jobs: int) -> Iterator[Any]:
+    """A Dask client: of a new LocalCluster (``dask``: 127.0.0.1, no dashboard, ``jobs`` worker
+    processes of one thread) or of the scheduler at ``executor.address`` (``remote``)."""
     distributed = _dask()
-    cluster = None
-    client = None
+    if executor.kind == "dask":
+        cluster = distributed.LocalCluster(
+            n_workers=jobs,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            worker_dashboard_address=None,
+        )
+        try:
+            with distributed.Client(cluster) as client:
+                yield client
+        finally:
+            with contextlib.suppress(Exception):
+                cluster.close()
+        return
+    try:
+        client = distributed.Client(executor.address, timeout=CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError) as err:
+        raise TrialsError(
+            f"no Dask scheduler answers at {executor.label} ({' '.join(str(err).split())})"
+        ) from err
+    try:
+        yield client
+    finally:
+        with contextlib.suppress(Exception):
+            client.close()
+
+
+def _run_dask(tasks: list[TrialTask], client: Any) -> Iterator[dict[str, Any]]:
+    """Trials as Dask tasks, one each; results as they finish. Closing it cancels the unfinished."""
+    distributed = _dask()
     futures: list[Any] = []
     try:
-        if executor.kind == "dask":
-            cluster = distributed.LocalCluster(
-                n_workers=jobs,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address=None,
-                worker_dashboard_address=None,
-            )
-            client = distributed.Client(cluster)
-        else:
-            try:
-                client = distributed.Client(executor.address, timeout=10)
-            except (OSError, TimeoutError) as err:
-                raise TrialsError(f"no Dask scheduler answers at {executor.label} ({err})") from err
         by_key = {}
         for task in tasks:
             key = f"occlugrasp-trial-{task.name}-{os.getpid()}-{time.time_ns()}"
@@ -692,14 +725,8 @@ def _run_dask(tasks: list[TrialTask], executor: Executor, jobs: int) -> Iterator
             except Exception as err:  # a worker killed too often (KilledWorker), a lost scheduler
                 yield _error_record(task, f"{type(err).__name__}: {' '.join(str(err).split())}")
     finally:
-        if client is not None:
-            with contextlib.suppress(Exception):
-                client.cancel(futures)
-            with contextlib.suppress(Exception):
-                client.close()
-        if cluster is not None:
-            with contextlib.suppress(Exception):
-                cluster.close()
+        with contextlib.suppress(Exception):
+            client.cancel(futures)
 
 
 # -- the sweep ------------------------------------------------------------------------------------
@@ -730,21 +757,45 @@ def run_trials(
 
     Raises:
         TrialsError: the out folder holds trials of other settings (without ``force``), is a file,
-            or is a non-empty folder of something else; Dask is missing for a Dask executor.
+            or is a non-empty folder of something else; Dask is missing for a Dask executor, or
+            its scheduler does not answer.
     """
-    from .table import write_tables
-
     t0 = time.perf_counter()
     out = Path(out)
     if options.executor.kind != "local":
         _dask()  # a missing extra before anything is written
-    _prepare(out, options)
+    # Check first, write only when the executor is there: a bad input leaves nothing behind.
+    kept = prepare_out(out, options, write=False)
     log = out / TRIALS_FILE
     keys = options.keys()
     wanted = set(keys)
-    lines = [r for r in load_trials(log, repair=True) if trial_key(r) in wanted]
+    lines = [r for r in load_trials(log) if trial_key(r) in wanted] if kept else []
     done = finished(lines)
     todo_keys = [k for k in keys if k not in done or done[k].get("error")]
+    with contextlib.ExitStack() as stack:
+        client = None
+        if todo_keys and options.executor.kind != "local":
+            client = stack.enter_context(_dask_client(options.executor, options.jobs))
+        prepare_out(out, options)
+        if kept:
+            load_trials(log, repair=True)
+        return _sweep(options, out, lines, todo_keys, client, progress, t0)
+
+
+def _sweep(
+    options: TrialOptions,
+    out: Path,
+    lines: list[dict[str, Any]],
+    todo_keys: list[tuple[str, str, int]],
+    client: Any,
+    progress: Callable[[SweepProgress], None] | None,
+    t0: float,
+) -> SweepResult:
+    from .table import write_tables
+
+    log = out / TRIALS_FILE
+    keys = options.keys()
+    done = finished(lines)
     skipped = len(keys) - len(todo_keys)
     methods = [m.label for m in options.methods]
     scenes = {s.label: s for s in options.scenes}
@@ -778,11 +829,7 @@ def run_trials(
         if progress is not None:
             progress(SweepProgress(done=skipped, ran=0, record=None, rates=_rates(done, methods), **state))
         if tasks:
-            results = (
-                _run_local(tasks, options.jobs)
-                if options.executor.kind == "local"
-                else _run_dask(tasks, options.executor, options.jobs)
-            )
+            results = _run_local(tasks, options.jobs) if client is None else _run_dask(tasks, client)
             try:
                 with contextlib.closing(results):
                     for rec in results:

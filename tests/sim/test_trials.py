@@ -1,0 +1,385 @@
+"""`occlugrasp sim trials`: resumable trial sets, Dask and the local pool agreeing, Table I's rows.
+
+The real trials are tiny (pantry, sample:10, 5 s of robot time, one plan, seeds 0–1) and few: one
+sweep on the local pool (shared by the module), one on a Dask LocalCluster, one resumed trial.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+from click.testing import CliRunner
+
+from occlugrasp_cli.cli import cli
+from occlugrasp_cli.sim import trials as trials_mod
+from occlugrasp_cli.sim.table import ROWS, build_table, format_markdown, table_csv
+from occlugrasp_cli.sim.trials import (
+    SETTINGS_SCHEMA,
+    TRIAL_SCHEMA,
+    Executor,
+    Method,
+    SweepProgress,
+    TrialOptions,
+    TrialsError,
+    load_trials,
+    parse_executor,
+    parse_methods,
+    parse_scenes,
+    prepare_out,
+    run_trials,
+)
+
+TINY = {"budget": 5.0, "max_plans": 1, "trials": 2, "jobs": 2}
+TINY_ARGS = [
+    "--scenes",
+    "pantry",
+    "--methods",
+    "sample:10",
+    "--trials",
+    "2",
+    "--budget",
+    "5",
+    "--max-plans",
+    "1",
+]
+# Rows that depend on nothing but the seeds (the timing rows depend on the machine's speed).
+SEEDED = [r.key for r in ROWS if not r.timing]
+
+
+def tiny(**kw: Any) -> TrialOptions:
+    return TrialOptions(scenes=parse_scenes("pantry"), methods=parse_methods("sample:10"), **{**TINY, **kw})
+
+
+def seeded_cells(table: dict[str, Any]) -> list[tuple[str, str, dict[str, Any]]]:
+    return [(c["scene"], c["method"], {k: c["cells"][k] for k in SEEDED}) for c in table["columns"]]
+
+
+def timeless(rec: dict[str, Any]) -> dict[str, Any]:
+    """A trial line without what depends on compute time."""
+    drop = {"time_s", "per_object_s", "plan_s", "wall_s", "worker"}
+    return {k: v for k, v in rec.items() if k not in drop}
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any, list[SweepProgress]]:
+    out = tmp_path_factory.mktemp("trials") / "local"
+    seen: list[SweepProgress] = []
+    result = run_trials(tiny(), out, progress=seen.append)
+    return out, result, seen
+
+
+def test_local_sweep_writes_every_file_and_one_line_per_trial(local_sweep) -> None:
+    out, result, seen = local_sweep
+    assert (result.total, result.ran, result.skipped, result.errors, result.interrupted) == (
+        2,
+        2,
+        0,
+        0,
+        False,
+    )
+    for name in ("settings.json", "trials.jsonl", "table.md", "table.csv", "table.json", "table.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert not (out / "runs").exists()  # without --keep-runs the run folders are gone
+    lines = load_trials(out / "trials.jsonl")
+    assert sorted(r["seed"] for r in lines) == [0, 1]
+    for r in lines:
+        assert r["schema"] == TRIAL_SCHEMA and r["error"] is None, r.get("error")
+        assert (r["scene"], r["method"], r["objects"]) == ("pantry", "sample:10", 1)
+        assert r["plans"] == 1 and len(r["plan_s"]) == 1  # max_plans 1
+        assert r["outcome"] in ("budget", "done") and r["distance_m"] > 0
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["schema"] == SETTINGS_SCHEMA and settings["methods"] == ["sample:10"]
+    assert settings["scenes"][0]["label"] == "pantry" and len(settings["scenes"][0]["sha256"]) == 64
+    # Progress: a start, then one report per trial with the running grasp rate.
+    assert [p.record is None for p in seen] == [True, False, False]
+    assert [p.ran for p in seen] == [0, 1, 2] and seen[-1].rates == {"sample:10": (0, 2)}
+    assert (out / "table.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert result.table["columns"][0]["cells"]["trials"]["value"] == 2
+
+
+def test_dask_local_cluster_gives_the_local_pools_table(local_sweep, tmp_path: Path) -> None:
+    pytest.importorskip("distributed")
+    out, local, _ = local_sweep
+    result = run_trials(tiny(executor=Executor("dask")), tmp_path / "dask")
+    assert (result.ran, result.errors) == (2, 0)
+    assert seeded_cells(result.table) == seeded_cells(local.table)
+    mine = {r["seed"]: timeless(r) for r in load_trials(tmp_path / "dask" / "trials.jsonl")}
+    theirs = {r["seed"]: timeless(r) for r in load_trials(out / "trials.jsonl")}
+    assert mine == theirs
+
+
+def test_rerun_skips_done_trials_and_runs_the_missing_one(local_sweep, tmp_path: Path) -> None:
+    src, _, _ = local_sweep
+    out = tmp_path / "resume"
+    shutil.copytree(src, out)
+    log = out / "trials.jsonl"
+    before = log.read_bytes()
+    seen: list[SweepProgress] = []
+    again = run_trials(tiny(), out, progress=seen.append)
+    assert (again.ran, again.skipped, again.done) == (0, 2, 2)
+    assert log.read_bytes() == before and seen[0].to_run == 0
+    # Seed 1's line lost and a half-written line left behind (a crash mid-write): only seed 1 runs.
+    first, second = before.splitlines(keepends=True)
+    kept, lost = (first, second) if json.loads(first)["seed"] == 0 else (second, first)
+    log.write_bytes(kept + lost[:40])
+    resumed = run_trials(tiny(jobs=1), out)
+    assert (resumed.ran, resumed.skipped, resumed.done) == (1, 1, 2)
+    lines = log.read_bytes().splitlines(keepends=True)
+    assert len(lines) == 2 and lines[0] == kept  # the done trial untouched, the partial line gone
+    assert timeless(json.loads(lines[1])) == timeless(json.loads(lost))
+    assert seeded_cells(resumed.table) == seeded_cells(again.table)
+
+
+def test_changed_settings_are_refused_and_force_starts_over(local_sweep, tmp_path: Path) -> None:
+    src, _, _ = local_sweep
+    out = tmp_path / "changed"
+    shutil.copytree(src, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(TrialsError, match=r"trials 2 → 3.*--force"):
+        run_trials(tiny(trials=3), out)
+    with pytest.raises(TrialsError, match=r"budget 5.0 → 6.0"):
+        run_trials(tiny(budget=6.0), out)
+    res = CliRunner().invoke(
+        cli, ["sim", "trials", *TINY_ARGS[:2], "--methods", "optimize", "--out", str(out)]
+    )
+    assert res.exit_code == 2
+    assert res.stderr.strip().count("\n") == 0
+    assert res.stderr.startswith("Error: ") and "methods sample:10 → optimize" in res.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing touched
+    # The same settings through the command line: nothing left to run.
+    res = CliRunner().invoke(cli, ["sim", "trials", *TINY_ARGS, "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "2 of 2 trials done (0 run now, 2 before)" in res.stdout
+    assert "2 trials: 2 done before, 0 to run" in res.stderr
+    # --force: the old trials and tables go, the new settings are written.
+    prepare_out(out, tiny(trials=3, force=True))
+    assert sorted(p.name for p in out.iterdir()) == ["settings.json"]
+    assert json.loads((out / "settings.json").read_text())["trials"] == 3
+
+
+def test_a_changed_scene_file_is_refused(tmp_path: Path) -> None:
+    scene = tmp_path / "scene.json"
+    builtin = Path(trials_mod.__file__).parent / "scenes" / "pantry.json"
+    doc = json.loads(builtin.read_text())
+    doc["name"] = "mine"
+    scene.write_text(json.dumps(doc))
+    options = TrialOptions(scenes=parse_scenes(str(scene)), methods=parse_methods("optimize"), trials=1)
+    assert options.scenes[0].label == "mine" and options.scenes[0].builtin is None
+    prepare_out(tmp_path / "out", options)
+    doc["perturb"]["xyz"] = 0.01
+    scene.write_text(json.dumps(doc))
+    edited = TrialOptions(scenes=parse_scenes(str(scene)), methods=parse_methods("optimize"), trials=1)
+    with pytest.raises(TrialsError, match="scene mine's content changed"):
+        prepare_out(tmp_path / "out", edited)
+    # The scene travels as content: it opens where the file does not exist.
+    scene.unlink()
+    with edited.scenes[0].open() as opened:
+        assert opened.name == "mine" and opened.perturb.xyz == 0.01
+
+
+def rec(seed: int, method: str = "optimize", **kw: Any) -> dict[str, Any]:
+    return {"schema": TRIAL_SCHEMA, "scene": "kitchen", "method": method, "seed": seed, "error": None, **kw}
+
+
+def trial(seed: int, *, objects, grasped, missed, attempts, plans, plan_s, distance, total, split, coll=0):
+    frontiers, planning, exploring, grasping = split
+    return rec(
+        seed,
+        outcome="done",
+        objects=objects,
+        grasped=grasped,
+        missed=missed,
+        collisions=coll,
+        attempts=[{"outcome": "grasped"}] * attempts,
+        plans=plans,
+        plan_s=plan_s,
+        distance_m=distance,
+        time_s={
+            "total": total,
+            "frontiers": frontiers,
+            "planning": planning,
+            "exploring": exploring,
+            "grasping": grasping,
+        },
+    )
+
+
+def test_table_rows_from_a_hand_made_trials_file() -> None:
+    lines = [
+        trial(
+            0,
+            objects=2,
+            grasped=2,
+            missed=1,
+            attempts=3,
+            plans=6,
+            plan_s=[1.0, 2.0],
+            distance=3.0,
+            total=100.0,
+            split=(20, 5, 30, 25),
+        ),
+        trial(
+            1,
+            objects=2,
+            grasped=1,
+            missed=0,
+            attempts=1,
+            plans=5,
+            plan_s=[3.0],
+            distance=2.0,
+            total=60.0,
+            split=(10, 5, 10, 5),
+            coll=1,
+        ),
+        trial(
+            2,
+            objects=2,
+            grasped=0,
+            missed=0,
+            attempts=0,
+            plans=4,
+            plan_s=[],
+            distance=2.0,
+            total=80.0,
+            split=(8, 2, 40, 0),
+        ),
+        rec(3, error="RuntimeError: boom"),  # raised: counts only as an error
+        rec(0, error="RuntimeError: a retry that raised"),  # never replaces a trial that ran
+        trial(
+            5,
+            objects=9,
+            grasped=9,
+            missed=9,
+            attempts=9,
+            plans=9,
+            plan_s=[9.0],
+            distance=9.0,
+            total=9.0,
+            split=(1, 1, 1, 1),
+        ),  # seed >= trials
+        rec(0, method="sample:10", error="x"),  # a method not asked for
+    ]
+    doc = build_table(lines, ["kitchen"], ["optimize", "sample:50"], 4)
+    assert [(c["scene"], c["method"]) for c in doc["columns"]] == [
+        ("kitchen", "optimize"),
+        ("kitchen", "sample:50"),
+    ]
+    c = {k: v for k, v in doc["columns"][0]["cells"].items()}
+    value = {k: v["value"] for k, v in c.items()}
+    assert {k: value[k] for k in ("trials", "objects", "grasped", "missed", "collisions", "errors")} == {
+        "trials": 3, "objects": 6, "grasped": 3, "missed": 1, "collisions": 1, "errors": 1,
+    }  # fmt: skip
+    # Time per object: 100/2 and 60/1 (trial 2 grasped nothing).
+    assert (c["time_per_object_s"]["value"], c["time_per_object_s"]["std"], c["time_per_object_s"]["n"]) == (
+        55.0,
+        5.0,
+        2,
+    )
+    # Time to plan: every plan, 1, 2 and 3 s.
+    assert c["time_to_plan_s"]["value"] == 2.0 and c["time_to_plan_s"]["n"] == 3
+    assert math.isclose(c["time_to_plan_s"]["std"], math.sqrt(2 / 3))
+    # Plans per grasp attempt: 6/3 and 5/1; distance per attempt: 3/3 and 2/1 (trial 2 made none).
+    assert (c["plans_per_grasp"]["value"], c["plans_per_grasp"]["std"]) == (3.5, 1.5)
+    assert (c["distance_m"]["value"], c["distance_m"]["std"]) == (1.5, 0.5)
+    # The time split over the summed total time, 240 s.
+    assert math.isclose(value["frontiers_pct"], 100 * 38 / 240)
+    assert math.isclose(value["planning_pct"], 5.0)
+    assert math.isclose(value["exploring_pct"], 100 * 80 / 240)
+    assert math.isclose(value["grasping_pct"], 12.5)
+    assert math.isclose(value["other_pct"], 100 * 80 / 240)
+    empty = doc["columns"][1]["cells"]
+    assert empty["trials"]["value"] == 0 and empty["time_per_object_s"]["value"] is None
+    md = format_markdown(doc)
+    row = {
+        line.split(" | ")[0].strip("| "): line.split(" | ")[1:]
+        for line in md.splitlines()
+        if line.startswith("| ")
+    }
+    assert row["Trials"][0] == "3 of 4"
+    assert row["Objects grasped"][0] == "3" and row["Objects missed"][0] == "1"
+    assert row["Avg. time per object (s)"][0] == "55 ± 5"
+    assert row["Avg. time to plan (s)"][0] == "2.00 ± 0.82"
+    assert row["Plans per grasp"][0] == "3.5 ± 1.5"
+    assert row["Avg. distance travelled (m)"][0] == "1.50"  # no ± (the paper gives none)
+    assert row["Frontier detection (%)"][0] == "15.8" and row["Grasping (%)"][0] == "12.5"
+    assert row["Avg. time per object (s)"][1].rstrip(" |") == "–"
+    got = list(csv.DictReader(io.StringIO(table_csv(doc))))
+    assert got[0]["scene"] == "kitchen" and got[0]["method"] == "optimize"
+    assert float(got[0]["time_per_object_s"]) == 55.0 and float(got[0]["time_per_object_s_std"]) == 5.0
+    assert float(got[0]["distance_m_std"]) == 0.5 and got[0]["grasped"] == "3"
+    assert got[1]["time_per_object_s"] == ""
+
+
+def test_methods_and_executors_parse() -> None:
+    assert [m.label for m in parse_methods("sample:10, optimize")] == ["sample:10", "optimize"]
+    assert parse_methods("sample:200")[0] == Method("sample", 200)
+    assert parse_executor("dask://10.0.0.5:8786") == Executor("remote", "tcp://10.0.0.5:8786")
+    assert parse_executor("local") == Executor("local")
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (["--methods", "sample:0"], ["'sample:0'", "optimize, sample:N"]),
+        (["--methods", "optimise"], ["'optimise'", "optimize, sample:N"]),
+        (["--methods", "sample:10,"], ["--methods", "optimize, sample:N"]),
+        (["--methods", "optimize,optimize"], ["optimize twice"]),
+        (["--scenes", "attic"], ["'attic'", "bathroom", "kitchen", "pantry", "shelf"]),
+        (["--scenes", "pantry,pantry"], ["pantry twice"]),
+        (["--executor", "spark"], ["'spark'", "local, dask, dask://HOST:PORT"]),
+        (["--executor", "dask://nohost"], ["'dask://nohost'", "local, dask, dask://HOST:PORT"]),
+        (["--trials", "0"], ["--trials must be an integer >= 1"]),
+        (["--jobs", "0"], ["--jobs must be an integer >= 1"]),
+        (["--budget", "-1"], ["--budget must be a positive number"]),
+    ],
+)
+def test_bad_values_are_one_line_errors(tmp_path: Path, args: list[str], needles: list[str]) -> None:
+    res = CliRunner().invoke(
+        cli, ["sim", "trials", "--scenes", "pantry", *args, "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 2, res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: "), res.stderr
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_bad_scene_file_is_a_one_line_error(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    res = CliRunner().invoke(
+        cli, ["sim", "trials", "--scenes", f"pantry,{bad}", "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 2 and "not valid JSON" in res.stderr and res.stderr.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_missing_dask_names_the_extra(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # `import distributed` raises ImportError
+    res = CliRunner().invoke(
+        cli, ["sim", "trials", *TINY_ARGS, "--executor", "dask", "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1
+    assert "pip install 'occlugrasp[dask]'" in res.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_no_scheduler_at_the_address_is_a_one_line_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("distributed")
+    monkeypatch.setattr(trials_mod, "CONNECT_TIMEOUT_S", 1.0)
+    res = CliRunner().invoke(
+        cli, ["sim", "trials", *TINY_ARGS, "--executor", "dask://127.0.0.1:1", "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
+    assert "no Dask scheduler answers at dask://127.0.0.1:1" in res.stderr
