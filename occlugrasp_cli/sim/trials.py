@@ -136,7 +136,8 @@ class SceneSource:
         label: the scene's column in the tables: the built-in name or the file's ``name`` field.
         builtin: the built-in scene's name, or None for a file.
         filename: the file as given (for messages and the settings), or None.
-        text: the file's JSON text with mesh paths renamed to the keys of ``assets``, or None.
+        text: the scene's JSON text (a file's with its mesh paths renamed to the keys of ``assets``):
+            workers parse this, not their own copy.
         assets: (name, bytes) of every mesh file the scene names.
         sha256: the hex sha256 of the scene's content (the file and its meshes, or the built-in JSON).
     """
@@ -144,7 +145,7 @@ class SceneSource:
     label: str
     builtin: str | None
     filename: str | None
-    text: str | None
+    text: str
     assets: tuple[tuple[str, bytes], ...]
     sha256: str
 
@@ -155,7 +156,7 @@ class SceneSource:
         if spec in BUILTIN_SCENES:
             text = resources.files("occlugrasp_cli.sim").joinpath("scenes", f"{spec}.json").read_text()
             load_scene(spec)
-            return cls(spec, spec, None, None, (), hashlib.sha256(text.encode()).hexdigest())
+            return cls(spec, spec, None, text, (), hashlib.sha256(text.encode()).hexdigest())
         path = Path(spec)
         if not path.is_file():
             raise TrialsError(
@@ -178,9 +179,8 @@ class SceneSource:
     def open(self) -> Iterator[Scene]:
         """The scene, its meshes written to a temporary folder for as long as it is used."""
         if self.builtin is not None:
-            yield load_scene(self.builtin)
+            yield parse_scene(json.loads(self.text), source=f"built-in scene {self.builtin}", base=None)
             return
-        assert self.text is not None
         with tempfile.TemporaryDirectory(prefix="occlugrasp-scene-") as tmp:
             for name, data in self.assets:
                 Path(tmp, name).write_bytes(data)
