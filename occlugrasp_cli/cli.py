@@ -745,7 +745,12 @@ def _trials_progress(p: Any) -> None:
     )
     if p.record is None:
         click.echo(
-            f"{p.total} trials: {p.total - p.to_run} done before, {p.to_run} to run, {p.jobs} at a time ({p.executor})",
+            f"{p.total} trials: {p.total - p.to_run} done before, {p.to_run} to run, "
+            + (
+                f"on the workers of {p.executor}"
+                if "://" in p.executor
+                else f"{p.jobs} at a time ({p.executor})"
+            ),
             err=True,
         )
         return

@@ -284,7 +284,7 @@ def _figure(doc: dict[str, Any]) -> bytes:
         ax.bar(x, vals, bottom=bottom, color=colour, label=label)
         bottom = [b + v for b, v in zip(bottom, vals, strict=True)]
     ax.set_title("time split [%]")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     labels = [f"{c['scene']}\n{c['method']}" for c in cols]
     for ax in axes.flat:
         ax.set_xticks(x, labels, rotation=60, fontsize=7)

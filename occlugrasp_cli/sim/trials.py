@@ -265,7 +265,7 @@ class TrialOptions:
     """
 
     scenes: tuple[SceneSource, ...]
-    methods: tuple[Method, ...] = ()
+    methods: tuple[Method, ...] = field(default_factory=lambda: tuple(Method.parse(m) for m in PAPER_METHODS))
     trials: int = 10
     budget: float = 300.0
     max_plans: int = 40
@@ -276,8 +276,14 @@ class TrialOptions:
     force: bool = False
 
     def __post_init__(self) -> None:
-        if not self.methods:
-            object.__setattr__(self, "methods", tuple(Method.parse(m) for m in PAPER_METHODS))
+        if not self.methods or not all(isinstance(m, Method) for m in self.methods):
+            raise TrialsError(f"--methods must name at least one method; valid: {', '.join(METHOD_CHOICES)}")
+        if not all(isinstance(s, SceneSource) for s in self.scenes):
+            raise TrialsError("scenes must be SceneSource values (see parse_scenes)")
+        if not isinstance(self.executor, Executor):
+            raise TrialsError(
+                f"executor must be an Executor (see parse_executor); valid: {', '.join(EXECUTORS)}"
+            )
         if not self.scenes:
             raise TrialsError(
                 f"--scenes must name at least one scene; valid: {', '.join(BUILTIN_SCENES)} or a file"
