@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 import math
 import multiprocessing
 import os
@@ -692,6 +693,7 @@ def _dask_client(executor: Executor, jobs: int) -> Iterator[Any]:
             host="127.0.0.1",
             dashboard_address=None,
             worker_dashboard_address=None,
+            silence_logs=logging.ERROR,  # not the workers' warnings as a sweep is stopped
         )
         try:
             with distributed.Client(cluster) as client:
