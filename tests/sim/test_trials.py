@@ -185,6 +185,34 @@ def test_a_changed_scene_file_is_refused(tmp_path: Path) -> None:
         assert opened.name == "mine" and opened.perturb.xyz == 0.01
 
 
+def test_a_scene_files_meshes_travel_with_it(tmp_path: Path) -> None:
+    import numpy as np
+    import open3d as o3d
+
+    from occlugrasp_cli.sim import SimWorld
+
+    (tmp_path / "meshes").mkdir()
+    box = o3d.geometry.TriangleMesh.create_box(0.07, 0.22, 0.32).translate((-0.035, -0.11, -0.16))
+    o3d.io.write_triangle_mesh(str(tmp_path / "meshes" / "box.ply"), box)
+    doc = json.loads((Path(trials_mod.__file__).parent / "scenes" / "pantry.json").read_text())
+    occluder = doc["objects"][1]
+    doc["name"] = "meshy"
+    doc["objects"][1] = {
+        **{k: occluder[k] for k in ("name", "role", "xyz", "rpy")},
+        **{"shape": "mesh", "path": "meshes/box.ply"},
+    }
+    (tmp_path / "scene.json").write_text(json.dumps(doc))
+    (source,) = parse_scenes(str(tmp_path / "scene.json"))
+    assert [name for name, _ in source.assets] == ["mesh0.ply"]
+    assert json.loads(source.text)["objects"][1]["path"] == "mesh0.ply"
+    shutil.rmtree(tmp_path / "meshes")  # a worker elsewhere has neither the scene file nor its meshes
+    (tmp_path / "scene.json").unlink()
+    with source.open() as scene:
+        part = scene.object("cereal_box").parts[0]
+        assert part.shape == "mesh" and part.path is not None and part.path.name == "mesh0.ply"
+        SimWorld(scene.perturbed(np.random.default_rng(0)))  # loads the mesh
+
+
 def rec(seed: int, method: str = "optimize", **kw: Any) -> dict[str, Any]:
     return {"schema": TRIAL_SCHEMA, "scene": "kitchen", "method": method, "seed": seed, "error": None, **kw}
 
