@@ -1,7 +1,8 @@
 """`occlugrasp sim trials`: resumable trial sets, Dask and the local pool agreeing, Table I's rows.
 
-The real trials are tiny (pantry, sample:10, 5 s of robot time, one plan, seeds 0–1) and few: one
-sweep on the local pool (shared by the module), one on a Dask LocalCluster, one resumed trial.
+The real trials are tiny (the pantry scene with a 160×120 camera at 5 Hz, given as a file; sample:10,
+5 s of robot time, one plan, seeds 0–1) and few: one sweep on the local pool (shared by the module),
+one on a Dask LocalCluster, one resumed trial.
 """
 
 from __future__ import annotations
@@ -38,24 +39,39 @@ from occlugrasp_cli.sim.trials import (
 )
 
 TINY = {"budget": 5.0, "max_plans": 1, "trials": 2, "jobs": 2}
-TINY_ARGS = [
-    "--scenes",
-    "pantry",
-    "--methods",
-    "sample:10",
-    "--trials",
-    "2",
-    "--budget",
-    "5",
-    "--max-plans",
-    "1",
-]
+PANTRY = Path(trials_mod.__file__).parent / "scenes" / "pantry.json"
 # Rows that depend on nothing but the seeds (the timing rows depend on the machine's speed).
 SEEDED = [r.key for r in ROWS if not r.timing]
 
 
-def tiny(**kw: Any) -> TrialOptions:
-    return TrialOptions(scenes=parse_scenes("pantry"), methods=parse_methods("sample:10"), **{**TINY, **kw})
+@pytest.fixture(scope="module")
+def scene_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The pantry with a small, slow camera: a trial renders and fuses a sixteenth of the pixels."""
+    doc = json.loads(PANTRY.read_text())
+    doc["name"] = "tiny-pantry"
+    doc["camera"].update(width=160, height=120, fx=131.25, fy=131.25, cx=79.5, cy=59.5, rate_hz=5)
+    path = tmp_path_factory.mktemp("scene") / "tiny-pantry.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def tiny(scene: Path, **kw: Any) -> TrialOptions:
+    return TrialOptions(scenes=parse_scenes(str(scene)), methods=parse_methods("sample:10"), **{**TINY, **kw})
+
+
+def tiny_args(scene: Path) -> list[str]:
+    return [
+        "--scenes",
+        str(scene),
+        "--methods",
+        "sample:10",
+        "--trials",
+        "2",
+        "--budget",
+        "5",
+        "--max-plans",
+        "1",
+    ]
 
 
 def seeded_cells(table: dict[str, Any]) -> list[tuple[str, str, dict[str, Any]]]:
@@ -69,10 +85,12 @@ def timeless(rec: dict[str, Any]) -> dict[str, Any]:
 
 
 @pytest.fixture(scope="module")
-def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any, list[SweepProgress]]:
+def local_sweep(
+    tmp_path_factory: pytest.TempPathFactory, scene_file: Path
+) -> tuple[Path, Any, list[SweepProgress]]:
     out = tmp_path_factory.mktemp("trials") / "local"
     seen: list[SweepProgress] = []
-    result = run_trials(tiny(), out, progress=seen.append)
+    result = run_trials(tiny(scene_file), out, progress=seen.append)
     return out, result, seen
 
 
@@ -92,12 +110,12 @@ def test_local_sweep_writes_every_file_and_one_line_per_trial(local_sweep) -> No
     assert sorted(r["seed"] for r in lines) == [0, 1]
     for r in lines:
         assert r["schema"] == TRIAL_SCHEMA and r["error"] is None, r.get("error")
-        assert (r["scene"], r["method"], r["objects"]) == ("pantry", "sample:10", 1)
+        assert (r["scene"], r["method"], r["objects"]) == ("tiny-pantry", "sample:10", 1)
         assert r["plans"] == 1 and len(r["plan_s"]) == 1  # max_plans 1
         assert r["outcome"] in ("budget", "done") and r["distance_m"] > 0
     settings = json.loads((out / "settings.json").read_text())
     assert settings["schema"] == SETTINGS_SCHEMA and settings["methods"] == ["sample:10"]
-    assert settings["scenes"][0]["label"] == "pantry" and len(settings["scenes"][0]["sha256"]) == 64
+    assert settings["scenes"][0]["label"] == "tiny-pantry" and len(settings["scenes"][0]["sha256"]) == 64
     # Progress: a start, then one report per trial with the running grasp rate.
     assert [p.record is None for p in seen] == [True, False, False]
     assert [p.ran for p in seen] == [0, 1, 2] and seen[-1].rates == {"sample:10": (0, 2)}
@@ -105,10 +123,12 @@ def test_local_sweep_writes_every_file_and_one_line_per_trial(local_sweep) -> No
     assert result.table["columns"][0]["cells"]["trials"]["value"] == 2
 
 
-def test_dask_local_cluster_gives_the_local_pools_table(local_sweep, tmp_path: Path) -> None:
+def test_dask_local_cluster_gives_the_local_pools_table(
+    local_sweep, scene_file: Path, tmp_path: Path
+) -> None:
     pytest.importorskip("distributed")
     out, local, _ = local_sweep
-    result = run_trials(tiny(executor=Executor("dask")), tmp_path / "dask")
+    result = run_trials(tiny(scene_file, executor=Executor("dask")), tmp_path / "dask")
     assert (result.ran, result.errors) == (2, 0)
     assert seeded_cells(result.table) == seeded_cells(local.table)
     mine = {r["seed"]: timeless(r) for r in load_trials(tmp_path / "dask" / "trials.jsonl")}
@@ -116,21 +136,23 @@ def test_dask_local_cluster_gives_the_local_pools_table(local_sweep, tmp_path: P
     assert mine == theirs
 
 
-def test_rerun_skips_done_trials_and_runs_the_missing_one(local_sweep, tmp_path: Path) -> None:
+def test_rerun_skips_done_trials_and_runs_the_missing_one(
+    local_sweep, scene_file: Path, tmp_path: Path
+) -> None:
     src, _, _ = local_sweep
     out = tmp_path / "resume"
     shutil.copytree(src, out)
     log = out / "trials.jsonl"
     before = log.read_bytes()
     seen: list[SweepProgress] = []
-    again = run_trials(tiny(), out, progress=seen.append)
+    again = run_trials(tiny(scene_file), out, progress=seen.append)
     assert (again.ran, again.skipped, again.done) == (0, 2, 2)
     assert log.read_bytes() == before and seen[0].to_run == 0
     # Seed 1's line lost and a half-written line left behind (a crash mid-write): only seed 1 runs.
     first, second = before.splitlines(keepends=True)
     kept, lost = (first, second) if json.loads(first)["seed"] == 0 else (second, first)
     log.write_bytes(kept + lost[:40])
-    resumed = run_trials(tiny(jobs=1), out)
+    resumed = run_trials(tiny(scene_file, jobs=1), out)
     assert (resumed.ran, resumed.skipped, resumed.done) == (1, 1, 2)
     lines = log.read_bytes().splitlines(keepends=True)
     assert len(lines) == 2 and lines[0] == kept  # the done trial untouched, the partial line gone
@@ -138,37 +160,38 @@ def test_rerun_skips_done_trials_and_runs_the_missing_one(local_sweep, tmp_path:
     assert seeded_cells(resumed.table) == seeded_cells(again.table)
 
 
-def test_changed_settings_are_refused_and_force_starts_over(local_sweep, tmp_path: Path) -> None:
+def test_changed_settings_are_refused_and_force_starts_over(
+    local_sweep, scene_file: Path, tmp_path: Path
+) -> None:
     src, _, _ = local_sweep
     out = tmp_path / "changed"
     shutil.copytree(src, out)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     with pytest.raises(TrialsError, match=r"trials 2 → 3.*--force"):
-        run_trials(tiny(trials=3), out)
+        run_trials(tiny(scene_file, trials=3), out)
     with pytest.raises(TrialsError, match=r"budget 5.0 → 6.0"):
-        run_trials(tiny(budget=6.0), out)
+        run_trials(tiny(scene_file, budget=6.0), out)
     res = CliRunner().invoke(
-        cli, ["sim", "trials", *TINY_ARGS[:2], "--methods", "optimize", "--out", str(out)]
+        cli, ["sim", "trials", *tiny_args(scene_file)[:2], "--methods", "optimize", "--out", str(out)]
     )
     assert res.exit_code == 2
     assert res.stderr.strip().count("\n") == 0
     assert res.stderr.startswith("Error: ") and "methods sample:10 → optimize" in res.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing touched
     # The same settings through the command line: nothing left to run.
-    res = CliRunner().invoke(cli, ["sim", "trials", *TINY_ARGS, "--out", str(out)])
+    res = CliRunner().invoke(cli, ["sim", "trials", *tiny_args(scene_file), "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert "2 of 2 trials done (0 run now, 2 before)" in res.stdout
     assert "2 trials: 2 done before, 0 to run" in res.stderr
     # --force: the old trials and tables go, the new settings are written.
-    prepare_out(out, tiny(trials=3, force=True))
+    prepare_out(out, tiny(scene_file, trials=3, force=True))
     assert sorted(p.name for p in out.iterdir()) == ["settings.json"]
     assert json.loads((out / "settings.json").read_text())["trials"] == 3
 
 
 def test_a_changed_scene_file_is_refused(tmp_path: Path) -> None:
     scene = tmp_path / "scene.json"
-    builtin = Path(trials_mod.__file__).parent / "scenes" / "pantry.json"
-    doc = json.loads(builtin.read_text())
+    doc = json.loads(PANTRY.read_text())
     doc["name"] = "mine"
     scene.write_text(json.dumps(doc))
     options = TrialOptions(scenes=parse_scenes(str(scene)), methods=parse_methods("optimize"), trials=1)
@@ -194,7 +217,7 @@ def test_a_scene_files_meshes_travel_with_it(tmp_path: Path) -> None:
     (tmp_path / "meshes").mkdir()
     box = o3d.geometry.TriangleMesh.create_box(0.07, 0.22, 0.32).translate((-0.035, -0.11, -0.16))
     o3d.io.write_triangle_mesh(str(tmp_path / "meshes" / "box.ply"), box)
-    doc = json.loads((Path(trials_mod.__file__).parent / "scenes" / "pantry.json").read_text())
+    doc = json.loads(PANTRY.read_text())
     occluder = doc["objects"][1]
     doc["name"] = "meshy"
     doc["objects"][1] = {
@@ -394,7 +417,7 @@ def test_a_bad_scene_file_is_a_one_line_error(tmp_path: Path) -> None:
 def test_missing_dask_names_the_extra(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "distributed", None)  # `import distributed` raises ImportError
     res = CliRunner().invoke(
-        cli, ["sim", "trials", *TINY_ARGS, "--executor", "dask", "--out", str(tmp_path / "o")]
+        cli, ["sim", "trials", *tiny_args(PANTRY), "--executor", "dask", "--out", str(tmp_path / "o")]
     )
     assert res.exit_code == 2 and res.stderr.count("\n") == 1
     assert "pip install 'occlugrasp[dask]'" in res.stderr
@@ -407,7 +430,16 @@ def test_no_scheduler_at_the_address_is_a_one_line_error(
     pytest.importorskip("distributed")
     monkeypatch.setattr(trials_mod, "CONNECT_TIMEOUT_S", 1.0)
     res = CliRunner().invoke(
-        cli, ["sim", "trials", *TINY_ARGS, "--executor", "dask://127.0.0.1:1", "--out", str(tmp_path / "o")]
+        cli,
+        [
+            "sim",
+            "trials",
+            *tiny_args(PANTRY),
+            "--executor",
+            "dask://127.0.0.1:1",
+            "--out",
+            str(tmp_path / "o"),
+        ],
     )
     assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
     assert "no Dask scheduler answers at dask://127.0.0.1:1" in res.stderr
