@@ -21,7 +21,8 @@ these rules, in this order, naming the first broken one with its numbers:
    above the frame, the top of a box the camera rose beside). At camera poses along the path
    (every ``near_step``), at most ``near_blocked`` of the points of its near view
    (:data:`NEAR_FROM` to the minimum range, across the image) may lie on or behind a seen
-   surface. (Unknown space no camera saw into does not count: rays into the open return
+   surface, or no more than at the pose it starts from where that is more (a camera already too
+   close may move away, or along, but not closer). (Unknown space no camera saw into does not count: rays into the open return
    nothing either, so it is everywhere around a camera that looks past the scene.)
 
 Speeds and heights are judged on the continuous path, not only at the samples: between two
@@ -484,14 +485,16 @@ def _near_problem(
             keep.append(k)
             last = p
     local = near.points
-    for k in keep[1:]:  # the pose it starts from is where the camera already is
-        world = local @ T[k, :3, :3].T + T[k, :3, 3]
-        share = float(np.mean(near.blocked(world)))
-        if share > opts.near_blocked:
+    shares = [float(np.mean(near.blocked(local @ T[k, :3, :3].T + T[k, :3, 3]))) for k in keep]
+    # A camera already too close (the map grew around it, or a grasp left it there) may move, but
+    # not into more of it: the limit is what it has where it starts, if that is more.
+    most = max(opts.near_blocked, shares[0])
+    for k, share in zip(keep[1:], shares[1:], strict=True):
+        if share > most:
             return (
                 f"the camera would come within its {100 * near.min_range:.0f} cm minimum range of seen "
                 f"surfaces ({100 * share:.0f} % of its near view on or behind them at t={ts[k]:.2f} s, "
-                f"most {100 * opts.near_blocked:.0f} %)"
+                f"most {100 * most:.0f} %)"
             )
     return ""
 

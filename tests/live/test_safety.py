@@ -194,7 +194,7 @@ def test_camera_speed_while_exploring() -> None:
 
 
 def test_an_exploration_that_brings_the_camera_within_its_range_of_a_seen_surface_is_refused() -> None:
-    q1 = moved(j1=0.2)
+    q1 = moved(j2=0.2)  # the camera 11 cm forward
     slow = 0.2 * radius_about_base(CAMERA_FRAME) / 0.03
     T1 = ROBOT.T_world_camera(q1)
 
@@ -208,6 +208,17 @@ def test_an_exploration_that_brings_the_camera_within_its_range_of_a_seen_surfac
     assert check(line(Q_READY, q1, slow, "explore"), near=wall(0.6)).ok
     # Only exploring: a grasp comes close to its object on purpose.
     assert check(line(Q_READY, q1, slow, "transit"), near=wall(0.25)).ok
+
+
+def test_a_camera_already_too_close_may_back_away_but_not_come_closer() -> None:
+    T0 = ROBOT.T_world_camera(Q_READY)
+    # A seen surface 0.3 m ahead of the camera where it is: a third of its near view behind it already.
+    near = NearView(lambda p: (p - T0[:3, 3]) @ T0[:3, 2] > 0.3, SMALL, 0.35)
+    slow = 0.2 * radius_about_base(CAMERA_FRAME) / 0.03
+    assert check(line(Q_READY, moved(j2=-0.2), slow, "explore"), near=near).ok  # 10 cm back
+    closer = check(line(Q_READY, moved(j2=0.2), slow, "explore"), near=near)  # 11 cm closer
+    assert not closer.ok
+    assert closer.reason.endswith("most 33 %)")
 
 
 @pytest.mark.parametrize("kind", [k for k in KINDS if k != "explore"])
