@@ -9,6 +9,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from ..mapping import FuseResult
+    from .table import TableI
 
 __all__ = [
     "frontiers_figure",
@@ -443,22 +444,22 @@ def _hull2(points: np.ndarray) -> np.ndarray:
     return np.asarray(lower[:-1] + upper[:-1])
 
 
-def trials_figure(table) -> bytes:
+def trials_figure(table: TableI) -> bytes:
     """Table I as bars, one group per (scene, method): objects grasped and missed beside the paper's
     (hollow), time per object and plans per grasp with their std, and the time split stacked.
-    Returns the PNG bytes."""
+    Returns the PNG bytes (``table.png`` and the report page's plots)."""
     from .paper import paper_value
 
     plt = _pyplot()
-    cols = table.columns
+    cols = [(c.scene, c.method) for c in table.columns]
     labels = [f"{s}\n{m}" for s, m in cols]
     x = np.arange(len(cols))
     fig, axes = plt.subplots(2, 2, figsize=(max(9, 1.1 * len(cols) + 4), 7.5))
 
     def values(key: str) -> tuple[np.ndarray, np.ndarray]:
-        cells = table.rows[key]
-        v = np.array([np.nan if c.value is None else c.value for c in cells])
-        e = np.array([np.nan if c.std is None else c.std for c in cells])
+        cells = table.row(key)
+        v = np.array([np.nan if c.value is None else c.value for c in cells], dtype=float)
+        e = np.array([np.nan if c.std is None else c.std for c in cells], dtype=float)
         return v, e
 
     def paper(key: str) -> np.ndarray:
@@ -478,7 +479,7 @@ def trials_figure(table) -> bytes:
     ax.set(title="objects grasped / missed (dashed: the paper)", ylabel="objects")
     ax.legend(fontsize=8)
     for ax, key, title, unit in (
-        (axes[0, 1], "time_per_object", "time per object", "s"),
+        (axes[0, 1], "time_per_object_s", "time per object", "s"),
         (axes[1, 0], "plans_per_grasp", "plans per grasp attempt", "plans"),
     ):
         v, e = values(key)
@@ -489,9 +490,9 @@ def trials_figure(table) -> bytes:
     ax = axes[1, 1]
     bottom = np.zeros(len(cols))
     for key, colour, name in (
-        ("frontier_pct", "tab:blue", "frontier detection"),
+        ("frontiers_pct", "tab:blue", "frontier detection"),
         ("planning_pct", "tab:purple", "planning"),
-        ("exploration_pct", "tab:green", "exploration"),
+        ("exploring_pct", "tab:green", "exploration"),
         ("grasping_pct", "tab:red", "grasping"),
     ):
         v = np.nan_to_num(values(key)[0])

@@ -12,29 +12,29 @@ __all__ = ["PAPER_METHODS", "PAPER_ROWS", "PAPER_SCENES", "PAPER_TABLE_I", "pape
 PAPER_SCENES: tuple[str, ...] = ("bathroom", "kitchen", "shelf")
 PAPER_METHODS: tuple[str, ...] = ("sample:10", "sample:50", "sample:100", "sample:200", "optimize")
 
-# Row key → (label as in the paper, unit). The order is the paper's.
-PAPER_ROWS: dict[str, tuple[str, str]] = {
-    "objects": ("Total number of objects", ""),
-    "grasped": ("Objects grasped", ""),
-    "missed": ("Objects missed", ""),
-    "time_per_object": ("Avg. time per object", "s"),
-    "time_to_plan": ("Avg. time to plan", "s"),
-    "plans_per_grasp": ("Plans per grasp", ""),
-    "distance": ("Avg. distance travelled", "m"),
-    "frontier_pct": ("Frontier detection", "%"),
-    "planning_pct": ("Planning", "%"),
-    "exploration_pct": ("Exploration movement", "%"),
-    "grasping_pct": ("Grasping", "%"),
-}
+# The keys of the paper's rows (labels: :data:`~occlugrasp_cli.report.table.ROWS`), in its order.
+PAPER_ROWS: tuple[str, ...] = (
+    "objects",
+    "grasped",
+    "missed",
+    "time_per_object_s",
+    "time_to_plan_s",
+    "plans_per_grasp",
+    "distance_m",
+    "frontiers_pct",
+    "planning_pct",
+    "exploring_pct",
+    "grasping_pct",
+)
 
 _COLUMNS = [(scene, method) for scene in PAPER_SCENES for method in PAPER_METHODS]
 # Rows with a spread are (means, stds), column by column.
 _SPREAD: dict[str, tuple[list[float], list[float]]] = {
-    "time_per_object": (
+    "time_per_object_s": (
         [130, 133, 122, 141, 112, 159, 146, 139, 132, 115, 165, 129, 140, 131, 122],
         [72, 49, 30, 61, 25, 74, 56, 38, 37, 24, 83, 31, 42, 15, 33],
     ),
-    "time_to_plan": (
+    "time_to_plan_s": (
         [0.09, 0.51, 1.05, 2.41, 0.96, 0.13, 0.70, 0.73, 1.80, 0.82, 0.14, 0.68, 0.93, 1.92, 0.86],
         [0.1, 0.4, 0.7, 3.2, 0.4, 0.2, 1.4, 0.8, 1.7, 0.3, 0.1, 0.6, 0.8, 1.2, 0.4],
     ),
@@ -47,8 +47,8 @@ _PLAIN: dict[str, list[float]] = {
     "objects": [20] * 5 + [30] * 5 + [10] * 5,
     "grasped": [14, 19, 18, 20, 20, 15, 21, 23, 28, 27, 6, 8, 7, 8, 9],
     "missed": [7, 6, 6, 4, 0, 14, 21, 12, 9, 7, 5, 6, 5, 8, 1],
-    "distance": [3.38, 3.70, 3.48, 3.68, 3.16, 3.77, 3.70, 3.63, 3.40, 3.29, 3.71, 3.25, 3.23, 3.29, 3.15],
-    "frontier_pct": [
+    "distance_m": [3.38, 3.70, 3.48, 3.68, 3.16, 3.77, 3.70, 3.63, 3.40, 3.29, 3.71, 3.25, 3.23, 3.29, 3.15],
+    "frontiers_pct": [
         39.3,
         36.3,
         33.5,
@@ -66,7 +66,7 @@ _PLAIN: dict[str, list[float]] = {
         43.7,
     ],
     "planning_pct": [0.3, 1.7, 3.5, 7.9, 3.2, 0.5, 2.5, 2.5, 5.9, 2.8, 0.5, 2.5, 3.5, 6.8, 3.3],
-    "exploration_pct": [
+    "exploring_pct": [
         33.1,
         33.0,
         29.9,

@@ -101,9 +101,9 @@ def _plan_work(path: Path, kind: str, workdir: Path | None) -> tuple[WorkFolder,
     work = WorkFolder(path)
     names = ("run.json", "run.png", "iterations", "session") if kind == "run" else ("trials.jsonl",)
     if kind == "trials":
-        from .trials import TABLE_FILES
+        from .table import TABLE_FILES
 
-        names += TABLE_FILES
+        names += ("settings.json", *TABLE_FILES)
     return work, {n: path / n for n in names if (path / n).exists()}
 
 
@@ -144,9 +144,9 @@ class _Builder:
             }
         else:
             from .figures import trials_figure
-            from .table import read_trials, table_i
+            from .table import trial_set_table
 
-            self.table = table_i(read_trials(path / "trials.jsonl"))
+            self.table = trial_set_table(path)
             self.plot = trials_figure(self.table)
 
     def html(self, base: Path, note: str) -> str:

@@ -5,8 +5,9 @@ Every (scene, exploration method, trial seed 0..N-1) is one run of the closed lo
 the trial of ``sim:SCENE?seed=S``). A trial is one task, run in a local process pool or on a Dask
 cluster; each finished trial is appended to ``OUT/trials.jsonl`` (flushed and synced to disk) the
 moment it comes back, so an interrupted sweep loses no finished trial and a rerun with the same
-settings (``OUT/settings.json``) runs only the trials still missing. The tables (Table I layout:
-:mod:`.table`) are written at the end, and also when the sweep is interrupted.
+settings (``OUT/settings.json``) runs only the trials still missing. The tables (Table I, as the
+report page of the trial set shows it: :mod:`occlugrasp_cli.report.table`) are rewritten after every
+trial, and also when the sweep is interrupted.
 
 Scenes given as files travel to the workers as content (the JSON text and the mesh files it
 names), never as paths, so a worker on another machine needs only the same occlugrasp version.
@@ -37,6 +38,8 @@ from typing import Any
 from .. import __version__
 from ..cache import write_json_atomic
 from ..errors import OcclugraspError
+from ..report.errors import ReportError
+from ..report.table import TABLE_FILES, TableI, Trial, build_table, finished, parse_trial, write_tables
 from .scene import BUILTIN_SCENES, Scene, load_scene, parse_scene
 
 __all__ = [
@@ -62,7 +65,6 @@ __all__ = [
     "run_trial",
     "run_trials",
     "settings_doc",
-    "trial_key",
 ]
 
 TRIAL_SCHEMA = "occlugrasp/trial/1"
@@ -72,7 +74,6 @@ METHOD_CHOICES = ("optimize", "sample:N")
 DASK_HINT = "pip install 'occlugrasp[dask]'"
 PAPER_METHODS = ("sample:10", "sample:50", "sample:100", "sample:200", "optimize")
 TRIALS_FILE, SETTINGS_FILE, RUNS_DIR = "trials.jsonl", "settings.json", "runs"
-TABLE_FILES = ("table.md", "table.csv", "table.json", "table.png")
 CONNECT_TIMEOUT_S = 10.0  # [s] for a Dask scheduler to answer
 
 
@@ -466,12 +467,9 @@ def prepare_out(out: Path, options: TrialOptions, *, write: bool = True) -> bool
 # -- trials.jsonl ----------------------------------------------------------------------------------
 
 
-def trial_key(record: dict[str, Any]) -> tuple[str, str, int]:
-    return (str(record["scene"]), str(record["method"]), int(record["seed"]))
-
-
-def load_trials(path: Path, *, repair: bool = False) -> list[dict[str, Any]]:
-    """Every trial line of a ``trials.jsonl`` (in file order); an unreadable line is skipped.
+def load_trials(path: Path, *, repair: bool = False) -> list[Trial]:
+    """Every trial line of a ``trials.jsonl`` (in file order) to resume from; a line that is unreadable
+    or malformed (as ``report`` would name it) is skipped, and its trial runs again.
 
     With ``repair``, a last line cut short (a write interrupted by a crash) is cut off the file, so
     that the next line appended starts on a line of its own.
@@ -487,35 +485,26 @@ def load_trials(path: Path, *, repair: bool = False) -> list[dict[str, Any]]:
             os.fsync(f.fileno())
         data = keep
     out = []
-    for line in data.decode("utf-8", errors="replace").splitlines():
-        try:
-            rec = json.loads(line)
-            trial_key(rec)
-        except (ValueError, KeyError, TypeError):
-            continue
-        if isinstance(rec, dict):
-            out.append(rec)
+    for number, line in enumerate(data.decode("utf-8", errors="replace").splitlines(), 1):
+        with contextlib.suppress(ValueError, ReportError):
+            out.append(parse_trial(json.loads(line), f"{path} line {number}", number))
     return out
 
 
-def finished(records: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str, Any]]:
-    """The trials that ran to an end, by key: an error line (retried on a rerun) never replaces one
-    that ran; among lines of the same kind the last wins."""
-    done: dict[tuple[str, str, int], dict[str, Any]] = {}
-    for rec in records:
-        key = trial_key(rec)
-        if rec.get("error") and key in done and not done[key].get("error"):
-            continue
-        done[key] = rec
-    return done
+def _table(lines: list[Trial], options: TrialOptions) -> TableI:
+    """Table I of the trial set: the settings' columns and seeds."""
+    columns = [(s.label, m.label) for s in options.scenes for m in options.methods]
+    return build_table(lines, columns, options.trials, settings_doc(options))
 
 
-def _append(path: Path, record: dict[str, Any]) -> None:
-    line = json.dumps(record, ensure_ascii=False, allow_nan=False, default=_plain) + "\n"
+def _append(path: Path, record: dict[str, Any], number: int) -> Trial:
+    """Append a trial's line (line ``number`` of the file); the trial as read back from that line."""
+    line = json.dumps(record, ensure_ascii=False, allow_nan=False, default=_plain)
     with open(path, "a", encoding="utf-8") as f:
-        f.write(line)
+        f.write(line + "\n")
         f.flush()
         os.fsync(f.fileno())
+    return parse_trial(json.loads(line), f"{path} line {number}", number)
 
 
 def _plain(obj: Any) -> Any:
@@ -740,15 +729,13 @@ def _run_dask(tasks: list[TrialTask], client: Any) -> Iterator[dict[str, Any]]:
 # -- the sweep ------------------------------------------------------------------------------------
 
 
-def _rates(
-    done: dict[tuple[str, str, int], dict[str, Any]], methods: list[str]
-) -> dict[str, tuple[int, int]]:
+def _rates(done: dict[tuple[str, str, int], Trial], methods: list[str]) -> dict[str, tuple[int, int]]:
     rates = {m: (0, 0) for m in methods}
-    for (_, method, _), rec in done.items():
-        if rec.get("error") or method not in rates:
+    for (_, method, _), t in done.items():
+        if t.error or method not in rates:
             continue
         g, n = rates[method]
-        rates[method] = (g + int(rec.get("grasped") or 0), n + int(rec.get("objects") or 0))
+        rates[method] = (g + int(t.doc.get("grasped") or 0), n + int(t.doc.get("objects") or 0))
     return rates
 
 
@@ -777,9 +764,9 @@ def run_trials(
     log = out / TRIALS_FILE
     keys = options.keys()
     wanted = set(keys)
-    lines = [r for r in load_trials(log) if trial_key(r) in wanted] if kept else []
+    lines = [t for t in load_trials(log) if t.key in wanted] if kept else []
     done = finished(lines)
-    todo_keys = [k for k in keys if k not in done or done[k].get("error")]
+    todo_keys = [k for k in keys if k not in done or done[k].error]
     with contextlib.ExitStack() as stack:
         client = None
         if todo_keys and options.executor.kind != "local":
@@ -793,15 +780,14 @@ def run_trials(
 def _sweep(
     options: TrialOptions,
     out: Path,
-    lines: list[dict[str, Any]],
+    lines: list[Trial],
     todo_keys: list[tuple[str, str, int]],
     client: Any,
     progress: Callable[[SweepProgress], None] | None,
     t0: float,
 ) -> SweepResult:
-    from .table import write_tables
-
     log = out / TRIALS_FILE
+    number = log.read_bytes().count(b"\n") if log.exists() else 0  # lines so far (repaired: all whole)
     keys = options.keys()
     done = finished(lines)
     skipped = len(keys) - len(todo_keys)
@@ -841,13 +827,13 @@ def _sweep(
             try:
                 with contextlib.closing(results):
                     for rec in results:
-                        _append(log, rec)
-                        lines.append(rec)
+                        number += 1
+                        lines.append(_append(log, rec, number))
                         ran += 1
                         done = finished(lines)
-                        write_tables(out, lines, options, partial=True, figure=False)
+                        write_tables(out, _table(lines, options), figure=False)
                         if progress is not None:
-                            n_done = sum(1 for r in done.values() if not r.get("error"))
+                            n_done = sum(1 for t in done.values() if not t.error)
                             progress(
                                 SweepProgress(
                                     done=n_done, ran=ran, record=rec, rates=_rates(done, methods), **state
@@ -856,15 +842,14 @@ def _sweep(
             except KeyboardInterrupt:
                 interrupted = True
     final = finished(lines)
-    partial = any(k not in final or final[k].get("error") for k in keys)
-    table = write_tables(out, lines, options, partial=partial)
+    table = write_tables(out, _table(lines, options))
     return SweepResult(
         out=out,
         total=len(keys),
-        done=sum(1 for r in final.values() if not r.get("error")),
+        done=sum(1 for t in final.values() if not t.error),
         ran=ran,
         skipped=skipped,
-        errors=sum(1 for r in final.values() if r.get("error")),
+        errors=sum(1 for t in final.values() if t.error),
         interrupted=interrupted,
         seconds=time.perf_counter() - t0,
         table=table,

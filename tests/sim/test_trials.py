@@ -7,10 +7,7 @@ one on a Dask LocalCluster, one resumed trial.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
-import math
 import shutil
 import sys
 from pathlib import Path
@@ -20,8 +17,9 @@ import pytest
 from click.testing import CliRunner
 
 from occlugrasp_cli.cli import cli
+from occlugrasp_cli.report import make_report
+from occlugrasp_cli.report.table import ROWS, trial_set_table
 from occlugrasp_cli.sim import trials as trials_mod
-from occlugrasp_cli.sim.table import ROWS, build_table, format_markdown, table_csv
 from occlugrasp_cli.sim.trials import (
     SETTINGS_SCHEMA,
     TRIAL_SCHEMA,
@@ -37,6 +35,8 @@ from occlugrasp_cli.sim.trials import (
     prepare_out,
     run_trials,
 )
+
+from ..report.test_trials_report import known_trials, markdown_rows, page_rows, trial
 
 TINY = {"budget": 5.0, "max_plans": 1, "trials": 2, "jobs": 2}
 PANTRY = Path(trials_mod.__file__).parent / "scenes" / "pantry.json"
@@ -106,7 +106,7 @@ def test_local_sweep_writes_every_file_and_one_line_per_trial(local_sweep) -> No
     for name in ("settings.json", "trials.jsonl", "table.md", "table.csv", "table.json", "table.png"):
         assert (out / name).stat().st_size > 0, name
     assert not (out / "runs").exists()  # without --keep-runs the run folders are gone
-    lines = load_trials(out / "trials.jsonl")
+    lines = [t.doc for t in load_trials(out / "trials.jsonl")]
     assert sorted(r["seed"] for r in lines) == [0, 1]
     for r in lines:
         assert r["schema"] == TRIAL_SCHEMA and r["error"] is None, r.get("error")
@@ -131,8 +131,8 @@ def test_dask_local_cluster_gives_the_local_pools_table(
     result = run_trials(tiny(scene_file, executor=Executor("dask")), tmp_path / "dask")
     assert (result.ran, result.errors) == (2, 0)
     assert seeded_cells(result.table) == seeded_cells(local.table)
-    mine = {r["seed"]: timeless(r) for r in load_trials(tmp_path / "dask" / "trials.jsonl")}
-    theirs = {r["seed"]: timeless(r) for r in load_trials(out / "trials.jsonl")}
+    mine = {t.seed: timeless(t.doc) for t in load_trials(tmp_path / "dask" / "trials.jsonl")}
+    theirs = {t.seed: timeless(t.doc) for t in load_trials(out / "trials.jsonl")}
     assert mine == theirs
 
 
@@ -152,12 +152,19 @@ def test_rerun_skips_done_trials_and_runs_the_missing_one(
     first, second = before.splitlines(keepends=True)
     kept, lost = (first, second) if json.loads(first)["seed"] == 0 else (second, first)
     log.write_bytes(kept + lost[:40])
-    resumed = run_trials(tiny(scene_file, jobs=1), out)
+    resumed = run_trials(tiny(scene_file, jobs=1, keep_runs=True), out)
     assert (resumed.ran, resumed.skipped, resumed.done) == (1, 1, 2)
     lines = log.read_bytes().splitlines(keepends=True)
     assert len(lines) == 2 and lines[0] == kept  # the done trial untouched, the partial line gone
-    assert timeless(json.loads(lines[1])) == timeless(json.loads(lost))
+    new, old = json.loads(lines[1]), json.loads(lost)
+    assert (new.pop("run"), old.pop("run")) == ("runs/tiny-pantry-sample10-1", None)  # --keep-runs
+    assert timeless(new) == timeless(old)
     assert seeded_cells(resumed.table) == seeded_cells(again.table)
+    # The report of the set: table.json's numbers and table.md's cells, and a link to the kept run.
+    assert trial_set_table(out).to_dict() == json.loads((out / "table.json").read_text())
+    html = make_report(out).html.read_text()
+    assert page_rows(html) == markdown_rows((out / "table.md").read_text())
+    assert 'href="../runs/tiny-pantry-sample10-1"' in html
 
 
 def test_changed_settings_are_refused_and_force_starts_over(
@@ -236,137 +243,30 @@ def test_a_scene_files_meshes_travel_with_it(tmp_path: Path) -> None:
         SimWorld(scene.perturbed(np.random.default_rng(0)))  # loads the mesh
 
 
-def rec(seed: int, method: str = "optimize", **kw: Any) -> dict[str, Any]:
-    return {"schema": TRIAL_SCHEMA, "scene": "kitchen", "method": method, "seed": seed, "error": None, **kw}
-
-
-def trial(seed: int, *, objects, grasped, missed, attempts, plans, plan_s, distance, total, split, coll=0):
-    frontiers, planning, exploring, grasping = split
-    return rec(
-        seed,
-        outcome="done",
-        objects=objects,
-        grasped=grasped,
-        missed=missed,
-        collisions=coll,
-        attempts=[{"outcome": "grasped"}] * attempts,
-        plans=plans,
-        plan_s=plan_s,
-        distance_m=distance,
-        time_s={
-            "total": total,
-            "frontiers": frontiers,
-            "planning": planning,
-            "exploring": exploring,
-            "grasping": grasping,
-        },
+def test_table_md_json_and_the_report_page_agree_on_a_hand_made_set(tmp_path: Path) -> None:
+    """`sim trials` writes its tables from the trial lines it resumes from; `report` reads the same
+    file on its own: the same numbers, cell for cell."""
+    options = TrialOptions(
+        scenes=parse_scenes("kitchen"), methods=parse_methods("optimize,sample:50"), trials=3
     )
-
-
-def test_table_rows_from_a_hand_made_trials_file() -> None:
-    lines = [
-        trial(
-            0,
-            objects=2,
-            grasped=2,
-            missed=1,
-            attempts=3,
-            plans=6,
-            plan_s=[1.0, 2.0],
-            distance=3.0,
-            total=100.0,
-            split=(20, 5, 30, 25),
-        ),
-        trial(
-            1,
-            objects=2,
-            grasped=1,
-            missed=0,
-            attempts=1,
-            plans=5,
-            plan_s=[3.0],
-            distance=2.0,
-            total=60.0,
-            split=(10, 5, 10, 5),
-            coll=1,
-        ),
-        trial(
-            2,
-            objects=2,
-            grasped=0,
-            missed=0,
-            attempts=0,
-            plans=4,
-            plan_s=[],
-            distance=2.0,
-            total=80.0,
-            split=(8, 2, 40, 0),
-        ),
-        rec(3, error="RuntimeError: boom"),  # raised: counts only as an error
-        rec(0, error="RuntimeError: a retry that raised"),  # never replaces a trial that ran
-        trial(
-            5,
-            objects=9,
-            grasped=9,
-            missed=9,
-            attempts=9,
-            plans=9,
-            plan_s=[9.0],
-            distance=9.0,
-            total=9.0,
-            split=(1, 1, 1, 1),
-        ),  # seed >= trials
-        rec(0, method="sample:10", error="x"),  # a method not asked for
-    ]
-    doc = build_table(lines, ["kitchen"], ["optimize", "sample:50"], 4)
-    assert [(c["scene"], c["method"]) for c in doc["columns"]] == [
-        ("kitchen", "optimize"),
-        ("kitchen", "sample:50"),
-    ]
-    c = {k: v for k, v in doc["columns"][0]["cells"].items()}
-    value = {k: v["value"] for k, v in c.items()}
-    assert {k: value[k] for k in ("trials", "objects", "grasped", "missed", "collisions", "errors")} == {
-        "trials": 3, "objects": 6, "grasped": 3, "missed": 1, "collisions": 1, "errors": 1,
-    }  # fmt: skip
-    # Time per object: 100/2 and 60/1 (trial 2 grasped nothing).
-    assert (c["time_per_object_s"]["value"], c["time_per_object_s"]["std"], c["time_per_object_s"]["n"]) == (
-        55.0,
-        5.0,
-        2,
-    )
-    # Time to plan: every plan, 1, 2 and 3 s.
-    assert c["time_to_plan_s"]["value"] == 2.0 and c["time_to_plan_s"]["n"] == 3
-    assert math.isclose(c["time_to_plan_s"]["std"], math.sqrt(2 / 3))
-    # Plans per grasp attempt: 6/3 and 5/1; distance per attempt: 3/3 and 2/1 (trial 2 made none).
-    assert (c["plans_per_grasp"]["value"], c["plans_per_grasp"]["std"]) == (3.5, 1.5)
-    assert (c["distance_m"]["value"], c["distance_m"]["std"]) == (1.5, 0.5)
-    # The time split over the summed total time, 240 s.
-    assert math.isclose(value["frontiers_pct"], 100 * 38 / 240)
-    assert math.isclose(value["planning_pct"], 5.0)
-    assert math.isclose(value["exploring_pct"], 100 * 80 / 240)
-    assert math.isclose(value["grasping_pct"], 12.5)
-    assert math.isclose(value["other_pct"], 100 * 80 / 240)
-    empty = doc["columns"][1]["cells"]
-    assert empty["trials"]["value"] == 0 and empty["time_per_object_s"]["value"] is None
-    md = format_markdown(doc)
-    row = {
-        line.split(" | ")[0].strip("| "): line.split(" | ")[1:]
-        for line in md.splitlines()
-        if line.startswith("| ")
-    }
-    assert row["Trials"][0] == "3 of 4"
-    assert row["Objects grasped"][0] == "3" and row["Objects missed"][0] == "1"
-    assert row["Avg. time per object (s)"][0] == "55 ± 5"
-    assert row["Avg. time to plan (s)"][0] == "2.00 ± 0.82"
-    assert row["Plans per grasp"][0] == "3.5 ± 1.5"
-    assert row["Avg. distance travelled (m)"][0] == "1.50"  # no ± (the paper gives none)
-    assert row["Frontier detection (%)"][0] == "15.8" and row["Grasping (%)"][0] == "12.5"
-    assert row["Avg. time per object (s)"][1].rstrip(" |") == "–"
-    got = list(csv.DictReader(io.StringIO(table_csv(doc))))
-    assert got[0]["scene"] == "kitchen" and got[0]["method"] == "optimize"
-    assert float(got[0]["time_per_object_s"]) == 55.0 and float(got[0]["time_per_object_s_std"]) == 5.0
-    assert float(got[0]["distance_m_std"]) == 0.5 and got[0]["grasped"] == "3"
-    assert got[1]["time_per_object_s"] == ""
+    out = tmp_path / "set"
+    prepare_out(out, options)
+    more = [
+        trial(1, "sample:50", grasped=0, missed=2, plan_s=[0.7, 0.2], distance=1.0, total=70, split=(7, 1, 20, 9)),
+        trial(2, "sample:50", grasped=2, missed=0, plan_s=[], distance=2.5, total=50, split=(5, 0, 5, 20)),
+        {"scene": "kitchen", "method": "optimize", "seed": 0, "error": "a retry that raised"},
+    ]  # fmt: skip
+    text = "".join(json.dumps(x) + "\n" for x in [*known_trials(), *more])
+    (out / "trials.jsonl").write_text(text + json.dumps(more[0])[:30])  # and a line cut short
+    result = run_trials(options, out)
+    assert (result.ran, result.skipped, result.errors) == (0, 6, 0)  # every trial was there
+    doc = json.loads((out / "table.json").read_text())
+    assert doc == result.table and doc["columns"][0]["cells"]["time_to_plan_s"]["value"] == 2.0
+    assert trial_set_table(out).to_dict() == doc
+    page = page_rows(make_report(out).html.read_text())
+    md = markdown_rows((out / "table.md").read_text())
+    assert page == md and md["Avg. time to plan (s)"] == ["2.00 ± 1.79", "0.47 ± 0.25"]
+    assert len(md) == len(ROWS)
 
 
 def test_methods_and_executors_parse() -> None:
