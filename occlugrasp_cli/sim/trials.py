@@ -545,7 +545,9 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
             tmp = tempfile.mkdtemp(prefix=f"{task.name}-", dir=task.tmp_root)
             folder = Path(tmp) / "run"
         with task.scene.open() as scene:
-            link = SimLink(scene, task.seed, uri=f"sim:{task.scene.label}?seed={task.seed}")
+            # Key frames only: the loop fuses and decides the same, for a fifth of the rendering; only
+            # a kept run folder's recording shows the difference (docs/artifacts.md).
+            link = SimLink(scene, task.seed, uri=f"sim:{task.scene.label}?seed={task.seed}", keyframes=True)
             options = RunOptions(
                 method=task.method.name,
                 samples=task.method.samples or 10,

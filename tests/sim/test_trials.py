@@ -160,6 +160,9 @@ def test_rerun_skips_done_trials_and_runs_the_missing_one(
     assert (new.pop("run"), old.pop("run")) == ("runs/tiny-pantry-sample10-1", None)  # --keep-runs
     assert timeless(new) == timeless(old)
     assert seeded_cells(resumed.table) == seeded_cells(again.table)
+    # The kept run recorded only the frames its loop fused (the simulated camera renders no others).
+    run_doc = json.loads((out / "runs" / "tiny-pantry-sample10-1" / "run.json").read_text())
+    assert 0 < run_doc["frames"] == run_doc["fused_frames"]
     # The report of the set: table.json's numbers and table.md's cells, and a link to the kept run.
     assert trial_set_table(out).to_dict() == json.loads((out / "table.json").read_text())
     html = make_report(out).html.read_text()
