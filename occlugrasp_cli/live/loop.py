@@ -389,10 +389,11 @@ class _Run:
         joints: NDArray[np.float64] | None = None,
         cell: float | None = None,
         region: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+        padding: float = _PADDING,
     ) -> CollisionChecker:
         """The map as the safety check's obstacles (what the grasp planner treats as occupied):
         around the arm along ``joints`` (K, n) [rad] or inside ``region`` (lo, hi) [m] when given
-        (cheaper), else everywhere."""
+        (cheaper), else everywhere; ``padding`` [m] as the checker's."""
         assert self.map is not None
         if joints is not None:
             region = _swept_box(self.geometry, joints, _REGION_MARGIN)
@@ -406,7 +407,7 @@ class _Run:
                 views=self.shadows,
                 region=region,
             )
-        return CollisionChecker(self.robot, self.geometry, obstacles, padding=_PADDING)
+        return CollisionChecker(self.robot, self.geometry, obstacles, padding=padding)
 
     def covering(
         self,
@@ -417,11 +418,12 @@ class _Run:
     ) -> CollisionChecker:
         """A checker for a motion along ``joints`` (K, n) [rad]: ``checker`` (built on ``region``)
         when the motion's swept box lies inside the region (the same map, built the same way),
-        else the map around the motion."""
+        else the map around the motion, with ``checker``'s padding (a grasp planned at none must
+        not be refused for passing within the exploration's)."""
         lo, hi = _swept_box(self.geometry, joints, _REGION_MARGIN)
         if np.all(lo >= region[0]) and np.all(hi <= region[1]):
             return checker
-        return self.checker(joints, cell)
+        return self.checker(joints, cell, padding=checker.padding)
 
     # -- one iteration -----------------------------------------------------------------------
 
