@@ -131,7 +131,9 @@ class Trajectory:
     def to_message(self, joint_names: tuple[str, ...], stamp_ns: int) -> dict[str, Any]:
         """The trajectory as a ``trajectory_msgs/msg/JointTrajectory`` (fields as a dict)."""
         points = []
-        qd = np.gradient(self.q, self.t_s, axis=0) if len(self.t_s) > 1 else np.zeros_like(self.q)
+        # Points repeated at one time give velocities that are not finite: a link drops or zeroes them.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            qd = np.gradient(self.q, self.t_s, axis=0) if len(self.t_s) > 1 else np.zeros_like(self.q)
         for t, q, v in zip(self.t_s, self.q, qd, strict=True):
             ns = int(round(float(t) * 1e9))
             points.append(
