@@ -86,7 +86,9 @@ class Gripper:
         return local @ T_world_tcp[:3, :3].T + T_world_tcp[:3, 3]
 
 
-# PR2's gripper opens ~9 cm; its tool frame is 18 cm in front of the palm (r_gripper_tool_frame).
+# PR2's gripper opens ~9 cm; its tool point is 18 cm in front of the palm (r_gripper_tool_frame,
+# which approaches along x; r_gripper_grasp_frame is that point with this module's axes, see
+# robot/builtin.py).
 GRIPPERS: dict[str, Gripper] = {
     "panda": Gripper(
         "panda",
@@ -98,7 +100,7 @@ GRIPPERS: dict[str, Gripper] = {
             ((-0.008, -0.057, -0.04), (0.008, -0.043, 0.005)),
         ),
     ),
-    "pr2": Gripper("pr2", "r_gripper_tool_frame", 0.09),
+    "pr2": Gripper("pr2", "r_gripper_grasp_frame", 0.09),
 }
 
 

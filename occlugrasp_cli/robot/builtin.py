@@ -31,6 +31,7 @@ class _Builtin:
     tip_link: str
     joints: tuple[str, ...]  # what the arm must come out as
     locked: dict[str, float] = field(default_factory=dict)
+    extra: str = ""  # URDF elements added before </robot>
 
 
 _BUILTINS: dict[str, _Builtin] = {
@@ -53,6 +54,15 @@ _BUILTINS: dict[str, _Builtin] = {
         ),
         # torso raised to 0.2 m of its 0 … 0.31 m travel; head, left arm and grippers at 0.
         locked={"torso_lift_joint": 0.2},
+        # The grasp stage's tool frame (grasping/poses.py) has +z the approach and +y the closing
+        # direction, as the Panda's panda_hand_tcp; the PR2's r_gripper_tool_frame approaches along
+        # +x (closing along y). Ry(+90°) turns one into the other: z_grasp = x_tool, x_grasp = −z_tool.
+        extra=(
+            '<joint name="r_gripper_grasp_joint" type="fixed">'
+            '<origin rpy="0 1.5707963267948966 0" xyz="0 0 0"/>'
+            '<parent link="r_gripper_tool_frame"/><child link="r_gripper_grasp_frame"/></joint>'
+            '<link name="r_gripper_grasp_frame"/>'
+        ),
     ),
 }
 assert tuple(_BUILTINS) == BUILTIN_ROBOTS
@@ -118,6 +128,9 @@ def _cached_builtin(name: str) -> RobotModel:
         urdf = path.read_text(encoding="utf-8")
     except OSError as error:
         raise RobotError(f"can't read the built-in robot {name}'s URDF {path}: {error.strerror}") from error
+    if spec.extra:
+        end = urdf.rindex("</robot>")
+        urdf = f"{urdf[:end]}{spec.extra}\n{urdf[end:]}"
     robot = RobotModel.from_urdf(urdf, name=name, tip_link=spec.tip_link, locked=spec.locked)
     if robot.joint_names != spec.joints:
         raise InternalError(
@@ -139,7 +152,8 @@ def builtin_robot(name: str) -> RobotModel:
 
     ``"panda"``: Franka Panda, tip ``panda_link8``, joints panda_joint1…7, fingers locked at 0.
     ``"pr2"``: PR2's right arm (r_shoulder_pan … r_wrist_roll), tip ``r_gripper_palm_link``,
-    torso at 0.2 m, head, left arm and grippers at 0; world frame ``base_footprint``.
+    torso at 0.2 m, head, left arm and grippers at 0; world frame ``base_footprint``; an added
+    frame ``r_gripper_grasp_frame`` (``r_gripper_tool_frame`` turned +90° about y: z approaches).
 
     Raises:
         RobotError: unknown name, or example-robot-data missing.

@@ -141,3 +141,24 @@ def test_score_rewards_a_fully_observed_handle_in_free_space() -> None:
         surface_points=cylinder_points(0.015, 0.12, False, rng),
     )
     assert unreachable.total == pytest.approx(full.total - 0.3)
+
+
+def test_the_pr2_tool_frame_approaches_along_z_and_closes_along_y() -> None:
+    # The grasp stage puts +z of the gripper's tool frame along the approach and +y across the
+    # fingers (the Panda's panda_hand_tcp). The PR2's own r_gripper_tool_frame approaches along x:
+    # its gripper must name a frame turned to this convention, or every PR2 grasp comes in 90° off.
+    from occlugrasp_cli.robot import builtin_robot
+
+    robot = builtin_robot("pr2")
+    gripper = gripper_for("pr2", robot.has_frame)
+    q = np.array([0.3, 0.2, -0.4, -1.0, 0.5, -0.8, 0.7])
+    T = robot.T_world_frame(q, gripper.tcp_frame)
+    tool = robot.T_world_frame(q, "r_gripper_tool_frame")
+    np.testing.assert_allclose(T[:3, 3], tool[:3, 3], atol=1e-12)  # the same tool point
+    fingers = ("r_gripper_l_finger_tip_link", "r_gripper_r_finger_tip_link")
+    local = (np.array([robot.T_world_frame(q, f)[:3, 3] for f in fingers]) - T[:3, 3]) @ T[:3, :3]
+    # The fingertips (held closed in the arm model) lie behind the tool point (−z), one on each
+    # side along y, none off to the side along x.
+    assert np.all(local[:, 2] < -0.01), local
+    assert local[:, 1].min() < -0.005 < 0.005 < local[:, 1].max(), local
+    assert np.all(np.abs(local[:, 0]) < 1e-6), local
