@@ -66,3 +66,50 @@ def test_a_tsdf_map_with_the_same_frames_leaves_the_shadow_unknown() -> None:
     m.integrate_depth(_box_depth(T), INTR, T)
     i, j, k = m.world_to_index([(0.0, 0.0, 0.8)])[0]
     assert m.unknown[i, j, k]
+
+
+def test_a_camera_blind_stretch_along_dark_patches_is_hidden_until_seen() -> None:
+    T = make_transform([0.0, 0.0, 0.0])
+    blind = ShadowMap(BOUNDS, 0.02, blind=(0.15, 0.35))
+    plain, _ = _shadows(0.0)
+    blind.integrate_depth(_box_depth(T), INTR, T)
+    # Beside the box (its pixels dark) within the least range; in front of the box (rays with a
+    # return crossed it); beside but beyond the least range.
+    points = [(0.1, 0.0, 0.25), (0.0, 0.0, 0.25), (0.2, 0.0, 0.45)]
+    assert blind.hidden(points).tolist() == [True, False, False]
+    assert not plain.hidden(points).any()  # without ``blind``, rays without a return hide nothing
+    assert blind.hidden([(0.0, 0.0, 0.8)])[0]  # behind the box, as before
+    # A later frame whose returns cross it: seen.
+    wall = np.full((INTR.height, INTR.width), 0.9, dtype=np.float32)
+    seen = ShadowMap(BOUNDS, 0.02, blind=(0.15, 0.35))
+    seen.integrate_depth(_box_depth(T), INTR, T)
+    seen.integrate_depth(wall, INTR, T)
+    assert not seen.hidden([(0.1, 0.0, 0.25)])[0]
+    # Forgotten space holds no blind stretch either.
+    assert blind.forget((0.0, -0.1, 0.15), (0.2, 0.1, 0.35)) >= 0
+    assert not blind.hidden([(0.1, 0.0, 0.25)])[0]
+
+
+def test_scattered_dropouts_are_not_a_blind_stretch() -> None:
+    T = make_transform([0.0, 0.0, 0.0])
+    depth = np.full((INTR.height, INTR.width), 1.0, dtype=np.float32)
+    depth[:, ::2] = 0.0  # every other column without a return: half of each patch
+    shadows = ShadowMap(BOUNDS, 0.02, blind=(0.15, 0.35))
+    shadows.integrate_depth(np.where(depth > 0, depth, 0.0).astype(np.float32), INTR, T)
+    depth[:, :] = 0.0
+    dark = ShadowMap(BOUNDS, 0.02, blind=(0.15, 0.35))
+    dark.integrate_depth(depth, INTR, T)
+    # Cells 25 cm in front of the camera: blind behind a dark image, not behind a speckled one.
+    g = np.arange(-0.05, 0.06, 0.02)
+    pts = np.array([(x, y, 0.25) for x in g for y in g])
+    assert dark.hidden(pts).all()
+    assert not shadows.hidden(pts).any()
+
+
+def test_blind_needs_a_stretch() -> None:
+    import pytest
+
+    from occlugrasp_cli.errors import OcclugraspError
+
+    with pytest.raises(OcclugraspError, match="blind needs"):
+        ShadowMap(BOUNDS, 0.02, blind=(0.35, 0.15))
