@@ -52,6 +52,10 @@ def one(job: tuple[str, int, str, int, float, int, str]) -> dict:
         )
         doc = result.doc
         doc["sim_rendered"] = link.rendered
+        doc["plan_s"] = [
+            json.loads(p.read_text())["plan_time"]
+            for p in sorted((folder / "iterations").glob("*/plan.json"))
+        ]
         error = None
     except Exception as err:  # the benchmark counts these: there must be none
         doc, error = {}, f"{type(err).__name__}: {err}"
@@ -138,66 +142,43 @@ def report(rows: list[dict], args: argparse.Namespace) -> None:
             ["collisions", str(col), "PASS" if col == 0 else "FAIL"],
         ],
     )
-    # 2. scenes × methods
-    body = []
-    per: dict[tuple[str, str], dict] = {}
-    for scene in SCENES:
-        for method in ("optimize", "sample:10"):
-            rs = [r for r in ok if r["scene"] == scene and r["method"] == method and r["seed"] < args.seeds]
-            if not rs:
-                continue
-            docs = [r["doc"] for r in rs]
-            grasped = sum(d["grasped"] for d in docs)
-            objects = sum(d["objects"] or 0 for d in docs)
-            missed = sum(d["missed"] for d in docs)
-            plans = sum(d["plans"] for d in docs)
-            dist = sum(d["distance_m"] for d in docs)
-            total = sum(d["time_s"]["total"] for d in docs)
-            split = {
-                k: sum(d["time_s"][k] for d in docs)
-                for k in ("frontiers", "planning", "exploring", "grasping")
-            }
-            outcomes = ",".join(sorted({d["outcome"]["outcome"] for d in docs}))
-            per[(scene, method)] = {"plans": plans / max(grasped, 1), "dist": dist / max(grasped, 1)}
-            body.append(
-                [
-                    scene,
-                    method,
-                    f"{grasped}/{objects}",
-                    missed,
-                    sum(d["collisions"] for d in docs),
-                    f"{plans / grasped:.1f}" if grasped else f"– ({plans} plans)",
-                    f"{dist / grasped:.2f}" if grasped else f"– ({dist:.2f} m)",
-                    f"{total / grasped:.0f}" if grasped else "–",
-                    *(_pct(split[k], total) for k in ("frontiers", "planning", "exploring", "grasping")),
-                    outcomes,
-                ]
-            )
-    table(
-        f"2. every scene × seeds 0–{args.seeds - 1} × method (budget {args.budget:g} s robot time, ≤ {args.max_plans} plans)",
-        [
-            "scene",
-            "method",
-            "grasped",
-            "missed",
-            "collisions",
-            "plans/grasp",
-            "camera m/grasp",
-            "s/object",
-            "frontiers",
-            "planning",
-            "exploring",
-            "grasping",
-            "outcomes",
-        ],
-        body,
+    # 2. scenes × methods, as Table I (the one definition: occlugrasp_cli.report.table)
+    from occlugrasp_cli.report.table import build_table, format_markdown, parse_trial
+
+    lines = [
+        parse_trial({**r, "doc": {**r["doc"], "method": r["method"]}}, f"trial {n}", n)
+        for n, r in enumerate(rows, 1)
+        if r["scene"] in SCENES and r["seed"] < args.seeds
+    ]
+    t1 = build_table(lines)
+    print(
+        f"2. every scene × seeds 0–{args.seeds - 1} × method (budget {args.budget:g} s robot time, "
+        f"≤ {args.max_plans} plans)\n"
     )
+    print(format_markdown(t1))
+    for c in t1.columns:
+        outcomes = sorted(
+            {
+                t.doc["outcome"]["outcome"]
+                for t in t1.trials
+                if t.key[:2] == (c.scene, c.method) and not t.error
+            }
+        )
+        print(f"  {c.scene} {c.method}: outcomes {', '.join(outcomes)}")
+    cols = {(c.scene, c.method): c.cells for c in t1.columns}
     for scene in SCENES:
-        a, b = per.get((scene, "optimize")), per.get((scene, "sample:10"))
-        if a and b and b["plans"] and b["dist"]:
+        a, b = cols.get((scene, "optimize")), cols.get((scene, "sample:10"))
+        if (
+            a
+            and b
+            and b["plans_per_grasp"].value
+            and b["distance_m"].value
+            and a["plans_per_grasp"].value is not None
+        ):
             print(
-                f"  {scene}: optimize / sample:10 — plans per grasp {a['plans'] / b['plans']:.2f}, "
-                f"camera distance per grasp {a['dist'] / b['dist']:.2f}"
+                f"  {scene}: optimize / sample:10 — plans per grasp attempt "
+                f"{a['plans_per_grasp'].value / b['plans_per_grasp'].value:.2f}, camera distance per attempt "
+                f"{a['distance_m'].value / b['distance_m'].value:.2f}"
             )
     print(
         f"  trials ending in an exception: {len(errors)}"
