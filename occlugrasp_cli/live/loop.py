@@ -55,7 +55,7 @@ from ..robot import ArmGeometry, IKOptions, RobotModel, solve_ik
 from .detection import HandleTracker, isolated
 from .link import ExecutionStatus, RobotLink, Trajectory, new_view
 from .recording import RunRecorder
-from .safety import NEAR_FROM, Guard, NearView, SafetyOptions
+from .safety import Guard, NearView, SafetyOptions
 
 __all__ = ["OUTCOMES", "RUN_SCHEMA", "RunError", "RunOptions", "RunResult", "run", "workspace_bounds"]
 
@@ -73,7 +73,6 @@ _COARSE_CELL = 0.02  # [m] obstacle cells for exploration and the carry (the gra
 # the clearance carved around the arm's recorded configurations (map_obstacles: 1.5 cm).
 _PADDING = 0.01
 _FALLBACK_SAMPLES = 50  # sampled plans tried when a plan's first step can't be executed
-_BACK_AWAY = 0.10  # [m] the camera backs away along its optical axis when no plan can be executed
 _CORRIDOR = 0.25  # [m] around a handle: where a grasp's approach and hand go
 _REPLAN_GROWTH = (
     0.10  # a handle that could not be grasped is planned again when this share more is seen near it
@@ -327,9 +326,7 @@ class _Run:
             voxel, vwhy = choose_voxel_size(bounds)
         self.map = TsdfMap(bounds, voxel)
         # Hidden unknown space, told from space no camera looked into, at the obstacles' cells.
-        self.shadows = ShadowMap(
-            bounds, max(self.options.grasp.cell, voxel), blind=(NEAR_FROM, self.info.min_range)
-        )
+        self.shadows = ShadowMap(bounds, max(self.options.grasp.cell, voxel))
         self.map_why = {"bounds": bounds.to_list(), "bounds_why": why, "voxel_size": voxel, "voxel_why": vwhy}
 
     # -- execution ---------------------------------------------------------------------------
@@ -706,12 +703,6 @@ class _Run:
             traj, why2 = self.to_execute(other, fs)
             why = f"{why}; sampled instead: {why2}"
         if traj is None:
-            # Plans know neither the map nor the camera's least range: a camera that came too close
-            # to what it looks at (every plan refused) backs away first and looks again.
-            traj = self.back_away()
-            if traj is not None:
-                why = f"{why}; backed away instead"
-        if traj is None:
             self.refused.append(f"exploration: {why}")
             return f"plan {result.status}, nothing to execute: {why}", fields
         joints = traj.q
@@ -766,28 +757,6 @@ class _Run:
         if traj is None:
             return None, self.guard.check(self.explore_trajectory(joints[:2]), self.q_now).reason
         return traj, ""
-
-    def back_away(self) -> Trajectory | None:
-        """The camera back along its optical axis, looking the same way (roll free), by up to
-        :data:`_BACK_AWAY` (as far as the arm reaches; the longest start the safety check passes),
-        or None when it can't move back by even a quarter of that."""
-        frame = self.robot.camera_frame or self.robot.tip_link
-        T = self.robot.T_world_frame(self.q_now, frame)
-        target = T.copy()
-        target[:3, 3] -= _BACK_AWAY * T[:3, 2]
-        ik = solve_ik(
-            self.robot,
-            frame,
-            target,
-            self.q_now,
-            options=IKOptions(restarts=0, max_iterations=100, axis_only=True),
-        )
-        back = float((T[:3, 3] - self.robot.T_world_frame(ik.q, frame)[:3, 3]) @ T[:3, 2])
-        if back < 0.25 * _BACK_AWAY:
-            return None
-        joints = np.linspace(self.q_now, ik.q, 5)
-        self.guard.set_world(self.table, self.checker(joints, _COARSE_CELL), self.near)
-        return self.executable(joints)
 
     def explore_trajectory(self, joints: NDArray[np.float64]) -> Trajectory:
         frame = self.robot.camera_frame or self.robot.tip_link

@@ -21,8 +21,8 @@ these rules, in this order, naming the first broken one with its numbers:
    above the frame, the top of a box the camera rose beside). At camera poses along the path
    (every ``near_step``), at most ``near_blocked`` of the points of its near view
    (:data:`NEAR_FROM` to the minimum range, across the image) may lie on or behind a seen
-   surface, or little more (5 points) than at the pose it starts from where that is more (a
-   camera already too close may move away, or along, but not closer). (Unknown space no camera saw into does not count: rays into the open return
+   surface, or no more than at the pose it starts from where that is more (a camera already too
+   close may move away, or along, but not closer). (Unknown space no camera saw into does not count: rays into the open return
    nothing either, so it is everywhere around a camera that looks past the scene.)
 
 Speeds and heights are judged on the continuous path, not only at the samples: between two
@@ -63,7 +63,6 @@ _CARVED_KEEP = 8  # carved checkers kept per map checker
 NEAR_FROM = 0.15
 _NEAR_RAYS = (6, 5)  # rays across the image (u, v) for the near view
 _NEAR_DEPTH_STEP = 0.04  # [m] between the near view's points along a ray
-_NEAR_SLACK = 0.05  # share of the near view a camera already too close may add along a move
 
 
 # The only trajectories that may enter the target handle's neighbourhood despite the map.
@@ -488,13 +487,8 @@ def _near_problem(
     local = near.points
     shares = [float(np.mean(near.blocked(local @ T[k, :3, :3].T + T[k, :3, 3]))) for k in keep]
     # A camera already too close (the map grew around it, or a grasp left it there) may move, but
-    # not into more of it: the limit is what it has where it starts, if that is more (and a
-    # little more: the near view is sampled coarsely, and a step back can turn it a bit).
-    most = (
-        max(opts.near_blocked, shares[0] + _NEAR_SLACK)
-        if shares[0] > opts.near_blocked
-        else opts.near_blocked
-    )
+    # not into more of it: the limit is what it has where it starts, if that is more.
+    most = max(opts.near_blocked, shares[0])
     for k, share in zip(keep[1:], shares[1:], strict=True):
         if share > most:
             return (

@@ -524,21 +524,3 @@ def test_a_handle_that_could_not_be_grasped_is_planned_again_only_when_more_is_s
     r.map.integrate_depth(world.renderer.render(T, np.random.default_rng(0)), r.info.intrinsics, T)
     assert not r._failed_before(handle)
     r.recorder.close()
-
-
-def test_backing_away_moves_the_camera_back_along_its_view(tmp_path: Path) -> None:
-    from occlugrasp_cli.live.loop import _BACK_AWAY, _Run
-
-    r = _Run(SimLink(tiny_pantry(), 0), options(), tmp_path / "out", None)
-    r.hold(0.5)
-    r.make_map()
-    r.sync()
-    traj = r.back_away()
-    assert traj is not None and traj.kind == "explore"
-    assert r.guard.check(traj, r.q_now).ok
-    T0, T1 = r.robot.T_world_camera(traj.q[[0, -1]])
-    back = (T0[:3, 3] - T1[:3, 3]) @ T0[:3, 2]
-    assert 0.25 * _BACK_AWAY <= back <= _BACK_AWAY + 1e-3
-    assert T0[:3, 2] @ T1[:3, 2] > 0.999  # looking the same way
-    assert np.linalg.norm(np.cross(T0[:3, 3] - T1[:3, 3], T0[:3, 2])) < 0.01  # straight back
-    r.recorder.close()

@@ -218,7 +218,7 @@ def test_a_camera_already_too_close_may_back_away_but_not_come_closer() -> None:
     assert check(line(Q_READY, moved(j2=-0.2), slow, "explore"), near=near).ok  # 10 cm back
     closer = check(line(Q_READY, moved(j2=0.2), slow, "explore"), near=near)  # 11 cm closer
     assert not closer.ok
-    assert closer.reason.endswith("most 38 %)")  # what it starts with, and 5 points of slack
+    assert closer.reason.endswith("most 33 %)")
 
 
 @pytest.mark.parametrize("kind", [k for k in KINDS if k != "explore"])
