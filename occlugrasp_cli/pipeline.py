@@ -220,8 +220,14 @@ def run_plan(
     planner = make_planner(method, samples=samples)  # validates N before any work
     if isinstance(horizon, bool) or horizon < 1:
         raise PlanningError(f"the horizon T (steps) must be an integer >= 1, got {horizon!r}")
+    from .limits import HORIZON
+
+    # Refused before any stage runs: the planning problem checks again, but only after fusing.
+    HORIZON.check(horizon, f"--horizon {horizon}", option="--horizon")
     if isinstance(regions, bool) or regions < 1:
         raise PlanningError(f"the number of regions M must be an integer >= 1, got {regions!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise PlanningError(f"--seed must be an integer >= 0, got {seed!r}")
     session_options = session_options or SessionOptions()
     front = run_frontiers(
         session_path,

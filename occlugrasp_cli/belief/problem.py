@@ -192,6 +192,14 @@ class Evaluation:
     slope: float
 
 
+ROW_STEPS = 10_000  # sequences × steps evaluated at once: 2000 × 5, the sampler's measured chunk
+
+
+def rows_per_chunk(horizon: int) -> int:
+    """How many control sequences of ``horizon`` steps to evaluate in one batched call."""
+    return max(1, ROW_STEPS // max(int(horizon), 1))
+
+
 def central_difference(
     f: Callable[[NDArray[np.float64]], NDArray[np.float64]], x: ArrayLike, step: float = FD_STEP
 ) -> tuple[float, NDArray[np.float64]]:
@@ -273,6 +281,10 @@ class ExplorationProblem:
             raise BeliefError(f"robot {robot.name} has no camera frame; mount one with with_camera()")
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
             raise BeliefError(f"horizon must be an integer >= 1 (steps), got {horizon!r}")
+        from ..limits import HORIZON
+
+        # Memory is bounded by chunking (ROW_STEPS), but time grows with T² per gradient.
+        HORIZON.check(int(horizon), f"--horizon {int(horizon)}", option="--horizon")
         n = robot.n_joints
         x0 = np.array(start_joints, dtype=float)
         if x0.shape != (n,) or not np.all(np.isfinite(x0)):
@@ -504,11 +516,22 @@ class ExplorationProblem:
         return self._evaluate(self._controls(U), self.options.final_slope if slope is None else slope, detail)
 
     def cost(self, U: ArrayLike, slope: float | None = None) -> NDArray[np.float64]:
-        """Costs (N,) of controls U (N, T, n) [rad] at slope α (default ``options.final_slope``)."""
+        """Costs (N,) of controls U (N, T, n) [rad] at slope α (default ``options.final_slope``).
+
+        Evaluated in chunks of :func:`rows_per_chunk` sequences: the intermediates grow with
+        N·T·M·faces, and a gradient at a long horizon has 2·T·n + 1 rows (T = 50: > 8 GB at once).
+        """
         u = self._controls(U)
-        return self._evaluate(
-            u, self.options.final_slope if slope is None else slope, False, costs_only=True
-        ).cost
+        slope = self.options.final_slope if slope is None else slope
+        step = rows_per_chunk(self.horizon)
+        if len(u) <= step:
+            return self._evaluate(u, slope, False, costs_only=True).cost
+        return np.concatenate(
+            [
+                self._evaluate(u[s : s + step], slope, False, costs_only=True).cost
+                for s in range(0, len(u), step)
+            ]
+        )
 
     def cost_and_gradient(
         self, U: ArrayLike, slope: float | None = None, step: float = FD_STEP

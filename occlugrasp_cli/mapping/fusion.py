@@ -6,7 +6,7 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from ..errors import FusionError
 from ..session import DepthFrame, Session
-from .tsdf import MAX_MAP_BYTES, PEAK_BYTES_PER_VOXEL, Bounds, TsdfMap
+from .tsdf import MAX_MAP_BYTES, PEAK_BYTES_PER_VOXEL, Bounds, TsdfMap, map_bytes_limit
 
 __all__ = [
     "DEFAULT_RESOLUTION",
@@ -45,7 +45,8 @@ class FuseOptions:
     bounds: Bounds | None = None
     truncation: float | None = None
     max_frames: int | None = None
-    max_bytes: int = MAX_MAP_BYTES
+    # The limit in force when the options are made (OCCLUGRASP_MAX_MAP_GIB raises it).
+    max_bytes: int = field(default_factory=map_bytes_limit)
 
     def __post_init__(self) -> None:
         if self.voxel_size is not None and not (self.voxel_size > 0 and math.isfinite(self.voxel_size)):
@@ -62,6 +63,9 @@ class FuseOptions:
             "bounds": None if self.bounds is None else self.bounds.to_list(),
             "truncation": self.truncation,
             "max_frames": self.max_frames,
+            # Only a raised or lowered limit is a parameter (it changes the default voxel size), so
+            # that caches made under the default stay valid.
+            **({} if self.max_bytes == MAX_MAP_BYTES else {"max_bytes": self.max_bytes}),
         }
 
 
@@ -141,9 +145,10 @@ def session_bounds(session: Session, truncation_hint: float = 0.02) -> tuple[Bou
     return Bounds(tuple(lo.round(4)), tuple(hi.round(4))), why  # type: ignore[arg-type]
 
 
-def choose_voxel_size(bounds: Bounds, max_bytes: int = MAX_MAP_BYTES) -> tuple[float, str]:
+def choose_voxel_size(bounds: Bounds, max_bytes: int | None = None) -> tuple[float, str]:
     """A voxel size for ``bounds``: the longest side over ``DEFAULT_RESOLUTION``, no finer than 2 mm,
-    coarser if the map would not fit ``max_bytes``."""
+    coarser if the map would not fit ``max_bytes`` (default: the limit in force)."""
+    max_bytes = map_bytes_limit() if max_bytes is None else max_bytes
     side = float(np.max(bounds.extent))
     voxel = max(side / DEFAULT_RESOLUTION, MIN_VOXEL)
     why = f"the longest side ({side:.3f} m) over {DEFAULT_RESOLUTION} voxels, the resolution that keeps ≥ 30 frames/s"

@@ -57,6 +57,13 @@ _OWN_REFS = 2  # sys.getrefcount of a mirror array that no view refers to (its d
 MAX_MAP_BYTES = 1 << 30  # refuse maps whose peak memory exceeds 1 GiB unless asked
 
 
+def map_bytes_limit() -> int:
+    """The map memory limit in force [B]: ``OCCLUGRASP_MAX_MAP_GIB`` GiB, else :data:`MAX_MAP_BYTES`."""
+    from ..limits import MAP_GIB
+
+    return int(MAP_GIB.value * 2**30)
+
+
 @dataclass(frozen=True)
 class Bounds:
     """An axis-aligned box in the world: ``lo`` (3,) and ``hi`` (3,) corners [m]."""
@@ -114,8 +121,9 @@ class TsdfMap:
         voxel_size: float,
         truncation: float | None = None,
         *,
-        max_bytes: int = MAX_MAP_BYTES,
+        max_bytes: int | None = None,
     ) -> None:
+        max_bytes = map_bytes_limit() if max_bytes is None else max_bytes
         if not (voxel_size > 0 and math.isfinite(voxel_size)):
             raise FusionError(f"voxel size must be a positive length [m], got {voxel_size}")
         truncation = 4.0 * voxel_size if truncation is None else truncation
@@ -134,7 +142,8 @@ class TsdfMap:
             nx, ny, nz = self.shape
             raise FusionError(
                 f"the map would need {need / 2**30:.2f} GiB ({nx}×{ny}×{nz} voxels of {voxel_size * 1000:.1f} mm); "
-                f"the limit is {max_bytes / 2**30:.2f} GiB: use a larger --voxel-size or smaller --bounds"
+                f"the limit is {max_bytes / 2**30:.2f} GiB: use a larger --voxel-size or smaller --bounds, "
+                "or raise the limit with OCCLUGRASP_MAX_MAP_GIB=N"
             )
         self.origin = np.asarray(bounds.lo, dtype=float)
         self.frames = 0
@@ -445,7 +454,7 @@ class TsdfMap:
             )
 
     @classmethod
-    def load(cls, path: str | Path, *, max_bytes: int = MAX_MAP_BYTES) -> TsdfMap:
+    def load(cls, path: str | Path, *, max_bytes: int | None = None) -> TsdfMap:
         """A map saved by :meth:`save`; it can go on integrating."""
         try:
             with np.load(path) as z:

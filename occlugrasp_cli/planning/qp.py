@@ -22,7 +22,7 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["CLARABEL_SETTINGS", "QPResult", "TrustRegionQP"]
+__all__ = ["CLARABEL_SETTINGS", "QPResult", "TrustRegionQP", "qp_bytes"]
 
 # Clarabel's defaults are 1e-8; a trust-region step needs far less (the step is re-evaluated and
 # accepted on the true cost), and 1e-6 saves about a quarter of the solve time.
@@ -48,12 +48,26 @@ class QPResult:
     predicted: float
 
 
+def qp_bytes(k: int) -> float:
+    """Estimated peak memory [B] of compiling the QP for ``k`` controls (fitted to measurements)."""
+    return 1.4e9 * (k / 140) ** 4
+
+
 class TrustRegionQP:
     """The parametrized QP of one problem shape; use :meth:`get` to share compiled instances."""
 
     def __init__(self, horizon: int, n_joints: int, camera_step: bool) -> None:
         T, n = horizon, n_joints
         k = T * n
+        from occlugrasp_cli.limits import PLAN_GIB
+
+        # cvxpy's canonicalization of the k×k Parameter grows like k⁴ (measured: 0.15 GB at
+        # k = 84, 1.4 GB at k = 140; > 8 GB at T = 50 on 7 joints): refuse before compiling.
+        PLAN_GIB.check(
+            qp_bytes(k) / 2**30,
+            f"the optimizer for {T} steps of {n} joints",
+            hint="lower --horizon (or use --method sample)",
+        )
         self.horizon, self.n_joints, self.camera_step = T, n, camera_step
         self.cumulative = np.kron(np.tril(np.ones((T, T))), np.eye(n))  # x_{1..T} = x0 + C z
         d = cp.Variable(k)

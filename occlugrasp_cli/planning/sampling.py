@@ -16,12 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from occlugrasp_cli.belief import ExplorationProblem
+from occlugrasp_cli.belief.problem import rows_per_chunk
 from occlugrasp_cli.planning.errors import PlanningError
 from occlugrasp_cli.planning.result import PlanResult, hold_result, nothing_to_explore, result_from_controls
 
 __all__ = ["SamplingOptions", "SamplingPlanner", "sample_controls"]
-
-_CHUNK = 2000  # samples per evaluator call, bounding memory
 
 
 @dataclass(frozen=True)
@@ -44,6 +43,9 @@ class SamplingOptions:
             or self.samples < 1
         ):
             raise PlanningError(f"the number of samples must be an integer >= 1, got {self.samples!r}")
+        from occlugrasp_cli.limits import SAMPLES
+
+        SAMPLES.check(int(self.samples), f"--samples {int(self.samples)}", option="--samples")
         if not (
             isinstance(self.amplitude, (int, float)) and math.isfinite(self.amplitude) and self.amplitude > 0
         ):
@@ -79,9 +81,10 @@ class SamplingPlanner:
             )
         U = sample_controls(problem, N, rng, self.options.amplitude)
         costs = np.empty(N)
-        for s in range(0, N, _CHUNK):
-            ev = problem.evaluate(U[s : s + _CHUNK], detail=False)
-            costs[s : s + _CHUNK] = np.where(ev.violation <= 1e-9, ev.cost, np.inf)
+        chunk = rows_per_chunk(problem.horizon)  # samples per evaluator call, bounding memory
+        for s in range(0, N, chunk):
+            ev = problem.evaluate(U[s : s + chunk], detail=False)
+            costs[s : s + chunk] = np.where(ev.violation <= 1e-9, ev.cost, np.inf)
         best = int(np.argmin(costs))
         hold_cost = float(problem.cost(np.zeros((1, *problem.shape)))[0])
         if not np.isfinite(costs[best]):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,6 +83,7 @@ def _from_samples(q: NDArray[np.float64], dt: float) -> JointTrajectory:
 
 def hold(q0: NDArray[np.float64], duration: float = 1.0) -> JointTrajectory:
     """Stay at ``q0`` for ``duration`` [s]."""
+    check_duration(duration)
     n = int(round(duration * _RATE_HZ)) + 1
     return _from_samples(np.repeat(np.asarray(q0, float)[None], n, axis=0), 1.0 / _RATE_HZ)
 
@@ -126,10 +128,13 @@ def waypoints(
     """
     points = np.asarray(points, dtype=float)
     holds = np.zeros(len(points)) if holds_s is None else np.asarray(holds_s, dtype=float)
+    if not (math.isfinite(speed) and speed > 0):
+        raise SimError(f"the camera speed must be a positive finite speed [m/s], got {speed!r}")
+    if not (np.all(np.isfinite(holds)) and np.all(holds >= 0)):
+        raise SimError("hold times must be finite seconds >= 0")
     vmax = np.where(robot.limits.velocity > 0, robot.limits.velocity, np.inf)
-    samples = [points[0]]
-    samples.extend([points[0]] * int(round(holds[0] * _RATE_HZ)))
-    for i, (a, b) in enumerate(itertools.pairwise(points), start=1):
+    durations = []
+    for a, b in itertools.pairwise(points):
         s = np.linspace(0.0, 1.0, 41)[:, None]
         path = a + s * (b - a)
         if robot.camera_frame is not None:
@@ -137,12 +142,24 @@ def waypoints(
             length = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
         else:
             length = 0.0
-        duration = max(length / speed, float(np.max(np.abs(b - a) / vmax)), 1.0 / _RATE_HZ)
-        k = max(int(np.ceil(duration * _RATE_HZ)), 1)
+        durations.append(max(length / speed, float(np.max(np.abs(b - a) / vmax)), 1.0 / _RATE_HZ))
+    # The samples are allocated at 100 Hz: a slow motion over a long way is refused before that.
+    check_duration(float(sum(durations) + holds.sum()))
+    samples = [points[0]]
+    samples.extend([points[0]] * int(round(holds[0] * _RATE_HZ)))
+    for i, (a, b) in enumerate(itertools.pairwise(points), start=1):
+        k = max(int(np.ceil(durations[i - 1] * _RATE_HZ)), 1)
         u = np.arange(1, k + 1)[:, None] / k
         samples.extend(a + u * (b - a))
         samples.extend([b] * int(round(holds[i] * _RATE_HZ)))
     return _from_samples(np.asarray(samples), 1.0 / _RATE_HZ)
+
+
+def check_duration(seconds: float) -> None:
+    """Refuse a motion longer than the limit (``OCCLUGRASP_MAX_MOTION_S``) before it is sampled."""
+    from ..limits import MOTION_S
+
+    MOTION_S.check(seconds, "the motion", hint="shorten it or raise its camera 'speed'")
 
 
 @dataclass(frozen=True)
@@ -328,24 +345,24 @@ def load_motion(
     path = Path(spec)
     if not path.exists():
         raise SimError(f"motion {spec!r} is neither one of {', '.join(MOTIONS)} nor an existing file")
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise SimError(f"{path} is not valid JSON: {err.msg} at line {err.lineno}") from err
+    from ..files import read_json
+
+    doc = read_json(path, "motion file", SimError)
     pts = doc.get("waypoints") if isinstance(doc, dict) else None
     n = len(robot.joint_names)
     if not isinstance(pts, list) or not pts or not all(isinstance(p, list) and len(p) == n for p in pts):
         raise SimError(f"{path}: field 'waypoints' must be a non-empty list of {n}-angle lists [rad]")
-    try:
-        arr = np.asarray(pts, dtype=float)
-    except (TypeError, ValueError) as err:
-        raise SimError(f"{path}: field 'waypoints' must hold numbers") from err
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for p in pts for v in p):
+        raise SimError(f"{path}: field 'waypoints' must hold numbers (joint angles [rad])")
+    arr = np.asarray(pts, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise SimError(f"{path}: field 'waypoints' must hold finite joint angles [rad] (no NaN or inf)")
     for i, p in enumerate(arr):
         bad = robot.limits.violations(p)
         if bad:
             raise SimError(f"{path}: waypoint {i} is outside the joint limits: {bad[0]}")
     speed = doc.get("speed", CAMERA_SPEED)
-    if not isinstance(speed, (int, float)) or speed <= 0:
+    if isinstance(speed, bool) or not isinstance(speed, (int, float)) or not (0 < speed < math.inf):
         raise SimError(f"{path}: field 'speed' must be a positive camera speed [m/s], got {speed!r}")
     holds = doc.get("hold_s", 0.0)
     if isinstance(holds, (int, float)) and not isinstance(holds, bool):

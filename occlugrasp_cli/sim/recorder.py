@@ -9,6 +9,7 @@ session content.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +57,8 @@ def record_session(
     ``motion`` is ``sweep``, ``hold``, ``reveal`` or a JSON waypoint file (see :mod:`.motion`). ``progress``
     is called with (frames done, frames in all).
     """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise SimError(f"--seed must be an integer >= 0, got {seed!r}")
     rng = np.random.default_rng(seed)
     trial = scene.perturbed(rng)
     world = SimWorld(trial)
@@ -64,6 +67,14 @@ def record_session(
     traj = load_motion(motion, robot, trial.start_joints, world=world, rng=rng)
     cam = trial.camera
     # Frames until the first tick at or after the end of the motion: the last frame sees the final pose.
+    from ..limits import FRAMES
+
+    # Every frame is rendered and written: refuse a recording too long for the limit before it starts.
+    FRAMES.check(
+        math.ceil(traj.duration * cam.rate_hz - 1e-9) + 1,
+        f"{traj.duration:.4g} s of motion at {cam.rate_hz:g} Hz",
+        hint="shorten the motion or lower camera.rate_hz",
+    )
     n_frames = int(np.ceil(traj.duration * cam.rate_hz - 1e-9)) + 1
     frame_t = np.arange(n_frames) / cam.rate_hz
     traj = traj.held_until(float(frame_t[-1]))

@@ -9,6 +9,7 @@ the robot base frame; poses are xyz [m] + URDF roll-pitch-yaw [rad].
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -271,27 +272,49 @@ def _get(d: dict[str, Any], key: str, w: _Where, what: str = "") -> Any:
     return d[key]
 
 
+def _show(value: Any, width: int = 60) -> str:
+    """``value`` as JSON for a message, cut to ``width`` characters (a bad field may be huge)."""
+    try:
+        text = json.dumps(value)
+    except (ValueError, RecursionError):
+        text = repr(value)
+    return text if len(text) <= width else text[: width - 1] + "…"
+
+
+def _finite(value: Any) -> bool:
+    """A JSON number that is a finite float (not a bool; an integer too large for a float is not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer of more than ~308 digits
+        return False
+
+
 def _numbers(value: Any, n: int, field_name: str, w: _Where, positive: bool = False) -> tuple[float, ...]:
-    ok = (
-        isinstance(value, list)
-        and len(value) == n
-        and all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value)
-    )
+    ok = isinstance(value, list) and len(value) == n and all(_finite(v) for v in value)
     if not ok:
-        raise w.fail(f"field '{field_name}' must be {n} numbers, got {json.dumps(value)}")
+        raise w.fail(f"field '{field_name}' must be {n} numbers, got {_show(value)}")
     if positive and any(v <= 0 for v in value):
-        raise w.fail(f"field '{field_name}' must be positive, got {json.dumps(value)}")
+        raise w.fail(f"field '{field_name}' must be positive, got {_show(value)}")
     return tuple(float(v) for v in value)
 
 
 def _number(value: Any, field_name: str, w: _Where, positive: bool = False, nonneg: bool = False) -> float:
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not np.isfinite(value):
-        raise w.fail(f"field '{field_name}' must be a number, got {json.dumps(value)}")
+    if not _finite(value):
+        raise w.fail(f"field '{field_name}' must be a number, got {_show(value)}")
     if positive and value <= 0:
         raise w.fail(f"field '{field_name}' must be positive, got {value}")
     if nonneg and value < 0:
         raise w.fail(f"field '{field_name}' must be ≥ 0, got {value}")
     return float(value)
+
+
+def _pixels(value: Any, field_name: str, w: _Where) -> int:
+    """An image size: a whole number of pixels >= 1 (``640`` or ``640.0``, not ``640.5``)."""
+    if not _finite(value) or value < 1 or value != int(value):
+        raise w.fail(f"field '{field_name}' must be a whole number of pixels >= 1, got {_show(value)}")
+    return int(value)
 
 
 def _part(d: dict[str, Any], w: _Where, base: Path | None, relative: bool) -> Part:
@@ -356,9 +379,16 @@ def parse_scene(doc: Any, source: str = "", base: Path | None = None) -> Scene:
 
     cam = _get(doc, "camera", w)
     w.obj = None
+    width, height = (_pixels(_get(cam, k, w, "camera"), f"camera.{k}", w) for k in ("width", "height"))
+    from ..limits import CAMERA_HZ, CAMERA_PIXELS
+
+    # The renderer allocates rays for every pixel: refuse a giant image before it does.
+    CAMERA_PIXELS.check(
+        width * height, f"{source or 'the scene'}: a {width}×{height} camera", hint="use a smaller camera"
+    )
     intr = Intrinsics(
-        int(_number(_get(cam, "width", w, "camera"), "camera.width", w, positive=True)),
-        int(_number(_get(cam, "height", w, "camera"), "camera.height", w, positive=True)),
+        width,
+        height,
         _number(_get(cam, "fx", w, "camera"), "camera.fx", w, positive=True),
         _number(_get(cam, "fy", w, "camera"), "camera.fy", w, positive=True),
         _number(_get(cam, "cx", w, "camera"), "camera.cx", w),
@@ -375,6 +405,7 @@ def parse_scene(doc: Any, source: str = "", base: Path | None = None) -> Scene:
         _number(cam.get("rate_hz", 10), "camera.rate_hz", w, positive=True),
         _number(cam.get("dropout", 0.0), "camera.dropout", w, nonneg=True),
     )
+    CAMERA_HZ.check(camera.rate_hz, f"{source or 'the scene'}: the camera", hint="lower camera.rate_hz")
     if camera.min_range >= camera.max_range:
         raise w.fail(f"camera.min_range {camera.min_range} must be below camera.max_range {camera.max_range}")
 
@@ -393,6 +424,14 @@ def parse_scene(doc: Any, source: str = "", base: Path | None = None) -> Scene:
     objs = _get(doc, "objects", w)
     if not isinstance(objs, list) or not objs:
         raise w.fail("field 'objects' must be a non-empty list")
+    from ..limits import SCENE_OBJECTS, SCENE_PARTS
+
+    # Overlap and reach checks are quadratic in the parts: refuse a huge scene before them.
+    SCENE_OBJECTS.check(len(objs), source or "the scene", hint="use fewer objects")
+    n_parts = sum(
+        len(o["parts"]) if isinstance(o, dict) and isinstance(o.get("parts"), list) else 1 for o in objs
+    )
+    SCENE_PARTS.check(n_parts, source or "the scene", hint="use fewer parts")
     objects: list[SceneObject] = []
     seen: set[str] = set()
     for i, o in enumerate(objs):
@@ -452,12 +491,7 @@ def load_scene(spec: str | Path) -> Scene:
         raise SimError(
             f"scene {spec_s!r} is neither a built-in scene ({', '.join(BUILTIN_SCENES)}) nor an existing file"
         )
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise SimError(
-            f"{path} is not valid JSON: {err.msg} at line {err.lineno}, column {err.colno}"
-        ) from err
-    except (OSError, UnicodeDecodeError) as err:
-        raise SimError(f"{path} can't be read: {err}") from err
+    from ..files import read_json
+
+    doc = read_json(path, "scene file", SimError)
     return parse_scene(doc, source=str(path), base=path.parent)

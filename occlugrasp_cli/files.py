@@ -1,0 +1,82 @@
+"""Reading user-named files safely: regular files only, bounded size, JSON without deep recursion.
+
+A FIFO, a device (``/dev/zero``) or a socket would block or never end when read, so anything that
+is not a regular file (or, where a folder is allowed, a folder) is refused by its ``stat`` before
+it is opened. JSON nested deeper than Python's recursion limit would raise ``RecursionError``;
+it is refused as malformed instead.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+from pathlib import Path
+from typing import Any
+
+from .errors import OcclugraspError
+
+__all__ = ["MAX_JSON_BYTES", "file_kind", "parse_json", "read_json", "require_regular"]
+
+MAX_JSON_BYTES = 64 << 20  # a scene, motion, manifest or robot file is kilobytes; refuse a runaway one
+
+
+def file_kind(mode: int) -> str:
+    """A file type in words, for messages: "a FIFO", "a character device", ..."""
+    for test, name in (
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+        (stat.S_ISDIR, "a folder"),
+    ):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def require_regular(
+    path: str | Path, what: str, error: type[OcclugraspError] = OcclugraspError, *, folder_ok: bool = False
+) -> os.stat_result:
+    """``stat`` of ``path`` if it is a regular file (or a folder, with ``folder_ok``), else ``error``.
+
+    Follows symlinks: a link to a regular file is fine, a link to ``/dev/zero`` is not.
+    """
+    try:
+        st = os.stat(path)
+    except FileNotFoundError as err:
+        raise error(f"{what} {path} does not exist") from err
+    except OSError as err:
+        raise error(f"{what} {path} can't be read: {err.strerror or err}") from err
+    if stat.S_ISREG(st.st_mode) or (folder_ok and stat.S_ISDIR(st.st_mode)):
+        return st
+    wanted = "a regular file or a folder" if folder_ok else "a regular file"
+    raise error(f"{what} {path} is {file_kind(st.st_mode)}; give {wanted}")
+
+
+def read_json(path: str | Path, what: str, error: type[OcclugraspError] = OcclugraspError) -> Any:
+    """The JSON document in the regular file ``path``; every way it can be bad is ``error``, one line."""
+    st = require_regular(path, what, error)
+    if st.st_size > MAX_JSON_BYTES:
+        raise error(
+            f"{what} {path} is {st.st_size / 2**20:.0f} MiB; a JSON file here is at most {MAX_JSON_BYTES >> 20} MiB"
+        )
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise error(f"{what} {path} is not UTF-8 text (byte {err.start})") from err
+    except OSError as err:
+        raise error(f"{what} {path} can't be read: {err.strerror or err}") from err
+    return parse_json(text, f"{what} {path}", error)
+
+
+def parse_json(text: str, where: str, error: type[OcclugraspError] = OcclugraspError) -> Any:
+    """``json.loads`` with nesting bounded and every failure as ``error`` naming ``where``."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as err:
+        raise error(f"{where} is not valid JSON: {err.msg} at line {err.lineno}, column {err.colno}") from err
+    except RecursionError as err:  # the C scanner stops at the interpreter's recursion limit
+        raise error(f"{where} is not valid JSON here: nested too deeply") from err
+    except ValueError as err:  # e.g. an integer of more than 4300 digits
+        raise error(f"{where} is not valid JSON: {' '.join(str(err).split())}") from err

@@ -1,0 +1,113 @@
+"""Every size-like input's ceiling, in one place (documented in docs/limits.md).
+
+A request above a limit is refused before anything is allocated, with one line that names the
+limit and how to raise it (its environment variable, and its option where one exists). The
+defaults keep each stage well inside 4 GiB and a few minutes on a 2-core machine.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+from .errors import OcclugraspError
+
+__all__ = [
+    "CAMERA_HZ",
+    "CAMERA_PIXELS",
+    "FRAMES",
+    "HORIZON",
+    "LIMITS",
+    "MAP_GIB",
+    "MOTION_S",
+    "PLAN_GIB",
+    "SAMPLES",
+    "SCENE_OBJECTS",
+    "SCENE_PARTS",
+    "Limit",
+    "LimitError",
+]
+
+
+class LimitError(OcclugraspError):
+    """A request larger than a configured limit (memory or time); a user's choice, so exit code 2."""
+
+
+@dataclass(frozen=True)
+class Limit:
+    """A ceiling ``default`` on ``what`` (in ``unit``), raised by the environment variable ``env``."""
+
+    what: str
+    env: str
+    default: float
+    unit: str = ""
+
+    def __post_init__(self) -> None:
+        if not (self.default > 0 and math.isfinite(self.default)):
+            raise ValueError(f"limit {self.env} needs a positive default, got {self.default}")
+
+    @property
+    def value(self) -> float:
+        """The limit in force: ``env`` if set to a positive finite number, else the default.
+
+        A bad value in the variable is an error rather than silently the default, so that a user
+        who raised a limit knows when it did not take.
+        """
+        raw = os.environ.get(self.env)
+        if raw is None or raw.strip() == "":
+            return self.default
+        try:
+            v = float(raw)
+        except ValueError:
+            v = math.nan
+        if not (v > 0 and math.isfinite(v)):
+            raise LimitError(
+                f"environment variable {self.env}={raw!r} must be a positive number ({self.what})"
+            )
+        return v
+
+    def check(self, need: float, request: str, *, option: str | None = None, hint: str | None = None) -> None:
+        """Refuse ``need`` above the limit; ``request`` says what asked for it (``a horizon of 1000 steps``).
+
+        ``option`` is the option to lower (``--horizon``), or ``hint`` says what else to change.
+        """
+        limit = self.value
+        if not (need <= limit):  # NaN is refused too
+            unit = f" {self.unit}" if self.unit else ""
+            how = hint or (f"lower {option}" if option else "ask for less")
+            raise LimitError(
+                f"{request}: {_fmt(need)}{unit} {self.what}, over the limit of {_fmt(limit)}{unit}: "
+                f"{how}, or raise the limit with {self.env}=N"
+            )
+
+
+def _fmt(v: float) -> str:
+    if math.isfinite(v) and v == int(v) and abs(v) < 1e15:
+        return f"{int(v):,}"
+    return f"{v:.3g}"
+
+
+MAP_GIB = Limit("of map memory", "OCCLUGRASP_MAX_MAP_GIB", 1.0, "GiB")
+PLAN_GIB = Limit("of optimizer memory", "OCCLUGRASP_MAX_PLAN_GIB", 2.5, "GiB")
+HORIZON = Limit("planning steps", "OCCLUGRASP_MAX_HORIZON", 20)
+SAMPLES = Limit("sampled trajectories", "OCCLUGRASP_MAX_SAMPLES", 100_000)
+CAMERA_PIXELS = Limit("camera pixels per image", "OCCLUGRASP_MAX_CAMERA_PIXELS", 2048 * 2048)
+CAMERA_HZ = Limit("camera frame rate", "OCCLUGRASP_MAX_CAMERA_HZ", 1000, "Hz")
+FRAMES = Limit("frames in one recording", "OCCLUGRASP_MAX_FRAMES", 20_000)
+MOTION_S = Limit("of motion", "OCCLUGRASP_MAX_MOTION_S", 1800, "s")
+SCENE_OBJECTS = Limit("scene objects", "OCCLUGRASP_MAX_SCENE_OBJECTS", 200)
+SCENE_PARTS = Limit("scene parts (boxes, cylinders, meshes)", "OCCLUGRASP_MAX_SCENE_PARTS", 1000)
+
+LIMITS = (
+    MAP_GIB,
+    PLAN_GIB,
+    HORIZON,
+    SAMPLES,
+    CAMERA_PIXELS,
+    CAMERA_HZ,
+    FRAMES,
+    MOTION_S,
+    SCENE_OBJECTS,
+    SCENE_PARTS,
+)
