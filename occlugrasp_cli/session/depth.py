@@ -8,6 +8,7 @@ nothing.
 from __future__ import annotations
 
 import io
+import math
 import struct
 from dataclasses import dataclass
 from typing import Any
@@ -60,6 +61,13 @@ class Intrinsics:
     def __post_init__(self) -> None:
         if self.width <= 0 or self.height <= 0:
             raise SessionError(f"camera intrinsics have a non-positive image size {self.width}×{self.height}")
+        bad = [
+            f"{k}={v}"
+            for k, v in (("fx", self.fx), ("fy", self.fy), ("cx", self.cx), ("cy", self.cy))
+            if not math.isfinite(v)
+        ]
+        if bad:
+            raise SessionError(f"camera intrinsics are not finite numbers: {', '.join(bad)}")
         if not (self.fx > 0 and self.fy > 0):
             raise SessionError(
                 f"camera intrinsics have non-positive focal lengths fx={self.fx}, fy={self.fy}"

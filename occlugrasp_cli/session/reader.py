@@ -40,7 +40,9 @@ from .depth import (
 )
 from .tf import TransformBuffer, TransformLookupError
 
-__all__ = ["DepthFrame", "PoseTable", "Session", "SessionOptions", "open_session"]
+__all__ = ["MAX_POSE_TOLERANCE_MS", "DepthFrame", "PoseTable", "Session", "SessionOptions", "open_session"]
+
+MAX_POSE_TOLERANCE_MS = 60_000.0
 
 
 class DepthFrame(NamedTuple):
@@ -74,8 +76,16 @@ class SessionOptions:
     pose_tolerance_ms: float = 20.0
 
     def __post_init__(self) -> None:
-        if not self.pose_tolerance_ms > 0:
-            raise SessionError(f"pose tolerance must be > 0 ms, got {self.pose_tolerance_ms}")
+        tol = self.pose_tolerance_ms
+        if (
+            isinstance(tol, bool)
+            or not isinstance(tol, (int, float))
+            or not (0 < tol <= MAX_POSE_TOLERANCE_MS)
+        ):
+            raise SessionError(
+                f"--pose-tolerance must be a number of ms in (0, {MAX_POSE_TOLERANCE_MS:g}], got {tol!r} "
+                "(a pose interpolated over more than a minute is a guess)"
+            )
 
     @property
     def tolerance_ns(self) -> int:
@@ -257,7 +267,10 @@ class Session:
             except Exception as err:
                 raise SessionError(f"a {raw.type} message on {raw.topic} does not decode: {err}") from err
             if raw.topic == self.camera_info_topic:
-                intr = Intrinsics.from_camera_info(msg)
+                try:
+                    intr = Intrinsics.from_camera_info(msg)
+                except SessionError as err:
+                    raise SessionError(f"{raw.topic}: {err}") from err
                 if not self.intrinsics_series or self.intrinsics_series[-1][1] != intr:
                     self.intrinsics_series.append((_stamp(msg.header) or raw.log_time_ns, intr))
             elif raw.topic in joint_msgs:
@@ -271,6 +284,12 @@ class Session:
             elif self.urdf is None:
                 self.urdf = str(msg.data)
         self.frame_stamps = np.asarray(stamps, dtype=np.int64)
+        dup = len(self.frame_stamps) - len(np.unique(self.frame_stamps))
+        if dup:
+            self.warnings.append(
+                f"{dup} depth frame(s) on {self.depth_topic} share a stamp with another frame: "
+                "they get the same pose (a driver or recording fault?)"
+            )
         if not self.intrinsics_series:
             raise SessionError(f"{self.camera_info_topic} has no intact CameraInfo message")
         self.tf_topics = tf_topics
@@ -297,6 +316,14 @@ class Session:
             urdf_robot = RobotModel.from_urdf(self.urdf, name=_urdf_name(self.urdf))
             self.robot_source = self.robot_description_topic
         chain = self.tf.ancestors(self.camera_frame)
+        for loop in self.tf.cycles:
+            if set(loop) & set(chain):
+                raise SessionError(
+                    f"tf has a cycle through the camera's frames: {' → '.join(loop)}; a tf tree gives each "
+                    "frame one parent, so which way the camera is mounted is ambiguous: fix the recording's "
+                    "/tf_static (or /tf)"
+                )
+        joint_topics = ", ".join(t for t, m in self._joint_msgs.items() if m)
 
         if has_joints and urdf_robot is not None:
             link = next((f for f in chain if urdf_robot.has_link(f)), None)
@@ -315,6 +342,20 @@ class Session:
                         urdf_robot = RobotModel.from_urdf(self.urdf, name=urdf_robot.name, tip_link=link)
                 self._use_joints(urdf_robot, link, T_link_camera)
                 return
+            if len(chain) > 1 and not self.tf.moves(opt.world_frame or chain[-1], self.camera_frame):
+                # Joints were recorded but the robot has none of the camera's frames: posing by tf
+                # would put every frame at the static mount, a moving camera fused as if still.
+                raise RobotError(
+                    f"the camera frame '{self.camera_frame}' hangs from '{chain[-1]}' (tf: "
+                    f"{' → '.join(chain)}), which is not a link of robot {urdf_robot.name} (from "
+                    f"{self.robot_source}), so the joints on {joint_topics} can't move it: give the robot "
+                    "that was recorded (--robot panda|pr2|PATH.urdf)"
+                )
+            if len(chain) > 1:
+                self.warnings.append(
+                    f"the joints on {joint_topics} are not used: the camera's tf chain ({' → '.join(chain)}) "
+                    f"reaches no link of robot {urdf_robot.name}; the camera is posed by tf"
+                )
         if len(chain) > 1 or (opt.world_frame is not None and opt.world_frame != self.camera_frame):
             self.pose_source = "tf"
             self.world_frame = opt.world_frame or chain[-1]
@@ -323,6 +364,8 @@ class Session:
                     f"world frame '{self.world_frame}' is not in tf; frames: {', '.join(sorted(self.tf.frames))}"
                 )
             self.robot = urdf_robot
+            if not self.tf.moves(self.world_frame, self.camera_frame):
+                self._static_tf_pose(urdf_robot, has_joints)
             return
         known = ", ".join(sorted(self.tf.frames)) or "none"
         if has_joints and urdf_robot is None:
@@ -337,6 +380,35 @@ class Session:
             f"the camera frame '{self.camera_frame}' of {self.depth_topic} is {what}: "
             f"no /tf or /tf_static transform leads to it (tf frames: {known})"
         )
+
+    def _static_tf_pose(self, robot: RobotModel | None, has_joints: bool) -> None:
+        """Posed by tf through static transforms only: every frame gets the same pose.
+
+        Right for a camera on a tripod; silently wrong when the camera hangs from a robot link
+        whose joints were not recorded (every frame would sit at the mount): that is an error.
+        """
+        world = self.world_frame
+        named = self.options.world_frame is not None  # asked for: the link's own frame is meant
+        if (
+            robot is not None
+            and robot.has_link(world)
+            and world != robot.base_frame
+            and not (has_joints or named)
+        ):
+            from . import schemas
+
+            listed = ", ".join(self.bag.topics_of_type(schemas.JOINT_STATE)) or "none"
+            raise SessionError(
+                f"the camera is mounted on link '{world}' of robot {robot.name} (from {self.robot_source}) "
+                f"but the session has no joint states for it (JointState topics with messages: none; all: "
+                f"{listed}): without them every frame would sit at the mount. Record /joint_states, or give "
+                f"--world-frame {world} to fuse in the link's own frame"
+            )
+        if len(self.frame_stamps) > 1:
+            self.warnings.append(
+                f"every frame has the same pose: the tf chain {world} → {self.camera_frame} is static "
+                "(right for a fixed camera; if the camera moved, its joints or /tf were not recorded)"
+            )
 
     def _use_joints(self, robot: RobotModel, link: str, T_link_camera: NDArray[np.float64]) -> None:
         opt = self.options
@@ -380,6 +452,36 @@ class Session:
         order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
         self.joint_stamps = np.asarray(stamps, dtype=np.int64)[order]
         self.joint_positions = np.asarray(rows, dtype=float).reshape(-1, len(robot.joint_names))[order]
+        self._check_joint_samples(robot)
+
+    def _check_joint_samples(self, robot: RobotModel) -> None:
+        """Warn of joint samples that can't be the arm's: far outside its limits, or not finite.
+
+        Non-finite samples are dropped (a frame near them gets no pose rather than a NaN pose);
+        samples beyond the limits are kept (the limits may be the URDF's, stricter than the arm).
+        """
+        q = self.joint_positions
+        finite = np.all(np.isfinite(q), axis=1)
+        if not finite.all():
+            self.warnings.append(
+                f"{int((~finite).sum())} joint sample(s) on {self.joints_topic} hold NaN or inf; they are not used"
+            )
+            self.joint_stamps, self.joint_positions = self.joint_stamps[finite], q[finite]
+            q = self.joint_positions
+        if not len(q):
+            return
+        margin = 0.1  # [rad] encoders and URDF limits disagree by less than this on real arms
+        lo, hi = robot.limits.lower, robot.limits.upper
+        over = np.maximum(lo - margin - q, q - hi - margin)  # > 0: outside the limits by more than margin
+        bad = over > 0
+        if bad.any():
+            j = int(np.argmax(over.max(axis=0)))
+            k = int(np.argmax(over[:, j]))
+            self.warnings.append(
+                f"{int(bad.any(axis=1).sum())} joint sample(s) on {self.joints_topic} lie outside {robot.name}'s "
+                f"joint limits by more than {margin} rad (worst: {robot.joint_names[j]} = {q[k, j]:.3f} rad, "
+                f"limits [{lo[j]:.3f}, {hi[j]:.3f}]): is this the robot that was recorded?"
+            )
 
     # -- poses ---------------------------------------------------------------------------
 

@@ -7,6 +7,7 @@ translation, slerp in rotation) — never extrapolated beyond ``tolerance_ns`` f
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,6 +37,8 @@ class TransformBuffer:
     def __init__(self) -> None:
         self._edges: dict[str, _Edge] = {}
         self.conflicts: list[str] = []  # children seen with more than one parent (later ones ignored)
+        # Edges that would close a loop (ignored): each as the frames of the loop, child first.
+        self.cycles: list[tuple[str, ...]] = []
 
     def add(
         self, parent: str, child: str, stamp_ns: int, T_parent_child: NDArray[np.float64], static: bool
@@ -43,6 +46,14 @@ class TransformBuffer:
         parent, child = parent.lstrip("/"), child.lstrip("/")
         edge = self._edges.get(child)
         if edge is None:
+            up = self.ancestors(parent)
+            if child in up:
+                # parent → child would close a loop: a lookup through it would take the reverse
+                # edge for the forward one. Kept out of the tree and reported.
+                loop = (child, *up[: up.index(child) + 1])
+                if loop not in self.cycles:
+                    self.cycles.append(loop)
+                return
             edge = self._edges[child] = _Edge(parent, static)
         elif edge.parent != parent:
             msg = f"{child} has parents {edge.parent} and {parent}"
@@ -63,7 +74,18 @@ class TransformBuffer:
         for ts in msg.transforms:  # type: ignore[attr-defined]
             tr, q = ts.transform.translation, ts.transform.rotation
             stamp = int(ts.header.stamp.sec) * 1_000_000_000 + int(ts.header.stamp.nanosec)
-            T = make_transform([tr.x, tr.y, tr.z], [q.x, q.y, q.z, q.w])
+            t, quat = np.array([tr.x, tr.y, tr.z], float), np.array([q.x, q.y, q.z, q.w], float)
+            norm = float(np.linalg.norm(quat))
+            if not (np.all(np.isfinite(t)) and math.isfinite(norm) and norm > 1e-6):
+                # A transform that is no rigid motion: ignored (and said) rather than a NaN pose.
+                msg_ = (
+                    f"{ts.header.frame_id} → {ts.child_frame_id} ignored: translation {t.tolist()}, "
+                    f"quaternion {quat.tolist()} (not finite, or zero)"
+                )
+                if msg_ not in self.conflicts:
+                    self.conflicts.append(msg_)
+                continue
+            T = make_transform(t, quat)
             self.add(ts.header.frame_id, ts.child_frame_id, stamp, T, static)
 
     @property
@@ -87,6 +109,15 @@ class TransformBuffer:
         while (p := self.parent(out[-1])) is not None and p not in out:
             out.append(p)
         return out
+
+    def moves(self, target: str, source: str) -> bool:
+        """Whether ``T_target_source`` can change over time: a dynamic edge lies between them."""
+        up_s, up_t = self.ancestors(source), self.ancestors(target)
+        common = next((f for f in up_s if f in up_t), None)
+        if common is None:
+            return False
+        path = up_s[: up_s.index(common)] + up_t[: up_t.index(common)]
+        return any(not self.is_static(f) for f in path)
 
     def root(self, frame: str) -> str:
         return self.ancestors(frame)[-1]

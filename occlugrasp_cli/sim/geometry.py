@@ -162,6 +162,40 @@ def check_robot(scene: Scene) -> None:
         )
 
 
+def check_supported(scene: Scene) -> None:
+    """Every graspable and clutter object stands over a support (its centre inside a support part's
+    footprint, boxes and cylinders; meshes are not checked). A scene without supports passes."""
+    supports = [
+        (obj.name, part, obj.T_world_object @ part.T_object_part)
+        for obj in scene.objects
+        if obj.role == "support"
+        for part in obj.parts
+        if part.shape in ("box", "cylinder")
+    ]
+    if not supports:
+        return
+    for obj in scene.objects:
+        if obj.role not in ("graspable", "clutter"):
+            continue
+        c = np.asarray(obj.xyz, dtype=float)
+        over = False
+        for _, part, T in supports:
+            local = (c - T[:3, 3]) @ T[:3, :3]
+            if part.shape == "box":
+                assert part.size is not None
+                over = bool(np.all(np.abs(local[:2]) <= 0.5 * np.asarray(part.size[:2])))
+            else:
+                assert part.radius is not None
+                over = bool(np.hypot(local[0], local[1]) <= part.radius)
+            if over:
+                break
+        if not over:
+            raise SimError(
+                f"{scene.source or scene.name}: object '{obj.name}' at ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) m "
+                f"stands over no support ({', '.join(sorted({n for n, _, _ in supports}))})"
+            )
+
+
 def check_reach(scene: Scene) -> None:
     """Every handle can be reached: the hand's tool point gets to its centre, approaching from the base side."""
     from ..robot import IKOptions, solve_ik

@@ -184,9 +184,14 @@ class Scene:
 
         Draws are redrawn (up to 100 times) while they would put objects inside each other.
         """
-        from .geometry import check_overlaps
+        from .geometry import check_overlaps, check_reach, check_supported
 
         p = self.perturb
+        try:  # a hand-written scene may stand objects on occluders: then only reach is checked
+            check_supported(self)
+            supported = True
+        except SimError:
+            supported = False
         last: SimError | None = None
         for _ in range(100):
             objects = []
@@ -206,6 +211,12 @@ class Scene:
             trial = replace(self, objects=tuple(objects), start_joints=q)
             try:
                 check_overlaps(trial)
+                if trial.objects != self.objects:
+                    # Moved objects stay on what supports them and in reach: checked on the
+                    # nominal scene only, a large perturbation put graspables metres off the table.
+                    if supported:
+                        check_supported(trial)
+                    check_reach(trial)
             except SimError as err:
                 last = err
                 continue
@@ -270,6 +281,9 @@ def _get(d: dict[str, Any], key: str, w: _Where, what: str = "") -> Any:
     if key not in d:
         raise w.fail(f"missing field '{key}'" + (f" in {what}" if what else ""))
     return d[key]
+
+
+MAX_PERTURB_XYZ = 0.25  # [m] a trial's objects move around their place, not off the table
 
 
 def _show(value: Any, width: int = 60) -> str:
@@ -413,12 +427,10 @@ def parse_scene(doc: Any, source: str = "", base: Path | None = None) -> Scene:
     parent = _get(m, "parent", w, "mount")
     if not isinstance(parent, str):
         raise w.fail("field 'mount.parent' must be a link name")
-    T_pc = make_transform(
-        _numbers(_get(m, "xyz", w, "mount"), 3, "mount.xyz", w),
-        np.array(_numbers(_get(m, "quat_xyzw", w, "mount"), 4, "mount.quat_xyzw", w)),
-    )
-    if np.linalg.norm(_numbers(m["quat_xyzw"], 4, "mount.quat_xyzw", w)) < 1e-9:
+    quat = np.array(_numbers(_get(m, "quat_xyzw", w, "mount"), 4, "mount.quat_xyzw", w))
+    if not np.linalg.norm(quat) > 1e-9:  # checked before it is normalized
         raise w.fail("field 'mount.quat_xyzw' must not be zero")
+    T_pc = make_transform(_numbers(_get(m, "xyz", w, "mount"), 3, "mount.xyz", w), quat)
     mount = Mount(parent, T_pc, str(m.get("frame", "camera_depth_optical_frame")))
 
     objs = _get(doc, "objects", w)
@@ -471,6 +483,16 @@ def parse_scene(doc: Any, source: str = "", base: Path | None = None) -> Scene:
         _number(pd.get("yaw", 0.0), "perturb.yaw", w, nonneg=True),
         _number(pd.get("start_joints", 0.0), "perturb.start_joints", w, nonneg=True),
     )
+    for key, top, unit in (
+        ("xyz", MAX_PERTURB_XYZ, "m"),
+        ("yaw", math.pi, "rad"),
+        ("start_joints", 0.5, "rad"),
+    ):
+        if getattr(perturb, key) > top:
+            raise w.fail(
+                f"field 'perturb.{key}' is {getattr(perturb, key):g} {unit}; valid: 0 to {top:g} {unit} "
+                "(a trial moves objects around their place on the table, not elsewhere)"
+            )
     scene = Scene(name, robot, start_q, camera, mount, tuple(objects), perturb, source)
     from .geometry import check_overlaps, check_reach, check_robot
 

@@ -206,3 +206,25 @@ def test_sim_scenes_lists_the_builtins() -> None:
     assert [r["name"] for r in rows] == list(BUILTIN_SCENES)
     kitchen = next(r for r in rows if r["name"] == "kitchen")
     assert set(kitchen["objects"]["graspable"]) == {"spray_can", "soap_dispenser", "spatula"}
+
+
+@pytest.mark.parametrize(("key", "value"), [("xyz", 50.0), ("yaw", 7.0), ("start_joints", 3.0)])
+def test_a_perturbation_beyond_the_table_is_refused(tmp_path: Path, key: str, value: float) -> None:
+    # perturb.xyz = 50 m moved graspables 28-96 m off the table, with reach checked only unperturbed.
+    line = error_of(tmp_path, mutate(lambda d: d["perturb"].update({key: value})))
+    assert f"perturb.{key}" in line and "valid: 0 to" in line, line
+
+
+def test_perturbed_objects_stay_over_the_table_and_in_reach(tmp_path: Path) -> None:
+    # The table is 1.2 m wide around x = 0.5: a 0.25 m perturbation of a can at its edge would
+    # often leave it; every accepted trial keeps it over the table.
+    doc = mutate(lambda d: (d["perturb"].update(xyz=0.25), d["objects"][2].update(xyz=[0.45, 0.5, 0.0])))
+    scene = load_scene(write_scene(tmp_path, doc))
+    for seed in range(4):
+        can = scene.perturbed(np.random.default_rng(seed)).object("can")
+        assert abs(can.xyz[1]) <= 0.6 and -0.1 <= can.xyz[0] <= 1.1, can.xyz
+
+
+def test_a_zero_mount_quaternion_is_a_scene_error(tmp_path: Path) -> None:
+    line = error_of(tmp_path, mutate(lambda d: d["mount"].update(quat_xyzw=[0, 0, 0, 0])))
+    assert "mount.quat_xyzw" in line and "zero" in line, line
