@@ -32,6 +32,7 @@ import os
 import re
 import secrets
 import shutil
+import stat
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -98,7 +99,12 @@ def default_workdir(session_path: Path, cwd: Path | None = None) -> Path:
 
 
 def file_sha256(path: Path) -> str:
-    """Hex sha256 of a file's contents, read in 1 MiB blocks. Raises ``OSError`` if it can't be read."""
+    """Hex sha256 of a file's contents, read in 1 MiB blocks. Raises ``OSError`` if it can't be read.
+
+    Only a regular file is read: a FIFO would block and ``/dev/zero`` never end.
+    """
+    if not stat.S_ISREG(os.stat(path).st_mode):
+        raise OSError(f"{path} is not a regular file")
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         while block := f.read(_BLOCK):
@@ -116,9 +122,38 @@ def path_sha256(path: Path) -> str:
     path = Path(path)
     if not path.is_dir():
         return file_sha256(path)
+    session = _session_tree(path)
+    if session is not None:
+        return session
     digest = hashlib.sha256(b"occlugrasp-tree-1\n")
     for rel, full in _tree_files(path):
         digest.update(f"{rel}\0{file_sha256(full)}\n".encode())
+    return digest.hexdigest()
+
+
+def _session_tree(path: Path) -> str | None:
+    """The hash of a rosbag2 session folder by what is read of it, or None if it is not one.
+
+    ``metadata.yaml`` and the MCAP files it lists (wherever they are: a listed file outside the
+    folder is part of the session), or the folder's ``*.mcap`` without one. Anything else in the
+    folder (a work folder made inside it, notes) is not the session and does not change it.
+    """
+    if not ((path / "metadata.yaml").is_file() or any(path.glob("*.mcap"))):
+        return None
+    from .errors import OcclugraspError
+    from .session.bag import session_files
+
+    try:
+        files, _metadata, _warnings = session_files(path)
+    except OcclugraspError:
+        return None  # not a readable session: hashed as a plain tree (reading it will say why)
+    digest = hashlib.sha256(b"occlugrasp-session-1\n")
+    meta = path / "metadata.yaml"
+    if meta.is_file():
+        digest.update(f"metadata.yaml\0{file_sha256(meta)}\n".encode())
+    for full in files:
+        name = os.path.relpath(os.path.abspath(full), os.path.abspath(path))
+        digest.update(f"{Path(name).as_posix()}\0{file_sha256(full)}\n".encode())
     return digest.hexdigest()
 
 
@@ -367,6 +402,14 @@ class WorkFolder:
         """(manifest, "") or (None, why there is none)."""
         path = self.stage_dir(stage) / MANIFEST
         try:
+            mode = os.stat(path).st_mode
+        except (FileNotFoundError, NotADirectoryError):
+            return None, "never run"
+        except OSError as e:
+            return None, f"{MANIFEST} is unreadable ({e.strerror or e})"
+        if not stat.S_ISREG(mode):  # a FIFO would block the read
+            return None, f"{MANIFEST} is unreadable (not a regular file)"
+        try:
             text = path.read_text(encoding="utf-8")
         except FileNotFoundError:
             return None, "never run"
@@ -378,6 +421,8 @@ class WorkFolder:
             data = json.loads(text)
         except ValueError as e:
             return None, f"{MANIFEST} is unreadable ({e})"
+        except RecursionError:
+            return None, f"{MANIFEST} is unreadable (nested too deeply)"
         if not isinstance(data, dict):
             return None, f"{MANIFEST} is unreadable (not a JSON object)"
         return data, ""
@@ -453,6 +498,58 @@ class WorkFolder:
                 return stale(f"artifact {rel} was modified")
         return StageStatus(stage, UP_TO_DATE, "", manifest)
 
+    def recover(self, stage: str) -> list[str]:
+        """Repair what a killed run of ``stage`` left behind; returns what was done, one line each.
+
+        A run killed between the two renames of the swap leaves no stage folder, its previous
+        result in ``.<stage>.old-*`` and possibly the new, complete one (its manifest is written
+        before the swap) in ``.<stage>.tmp-*``. Then the swap is finished with the newest complete
+        new folder, else undone with the newest old one. Temporary folders whose run is over
+        (their owner's pid, in the name, is not alive) are removed; those of a live run are left.
+        """
+        _check_stage_name(stage)
+        try:
+            entries = list(os.scandir(self.root))
+        except OSError:
+            return []
+        dead: dict[str, list[Path]] = {"tmp": [], "old": []}
+        for entry in entries:
+            m = _TEMP_NAME.fullmatch(entry.name)
+            if m is None or m.group("stage") != stage:
+                continue
+            pid = m.group("pid")
+            if pid is not None and _alive(int(pid)):
+                continue
+            dead[m.group("kind")].append(Path(entry.path))
+        done: list[str] = []
+        target = self.stage_dir(stage)
+        if not os.path.lexists(target):
+            complete = [p for p in dead["tmp"] if (p / MANIFEST).is_file()]
+            for kind, pool in (
+                ("finished the interrupted swap", complete),
+                ("restored the previous result", dead["old"]),
+            ):
+                if not pool:
+                    continue
+                newest = max(pool, key=_mtime)
+                try:
+                    os.rename(newest, target)
+                except OSError:
+                    continue  # another process recovered it first
+                pool.remove(newest)
+                for lst in dead.values():
+                    if newest in lst:
+                        lst.remove(newest)
+                done.append(f"{stage}: {kind} ({newest.name})")
+                break
+        for p in dead["tmp"] + dead["old"]:
+            shutil.rmtree(p, ignore_errors=True)
+            if not os.path.lexists(p):
+                done.append(f"{stage}: removed stale {p.name}")
+        if done:
+            _fsync_dir(self.root)
+        return done
+
     def status(self) -> list[StageStatus]:
         """:meth:`check` of every stage in :data:`STAGES`, in pipeline order, against what each recorded.
 
@@ -461,9 +558,15 @@ class WorkFolder:
         """
         out: list[StageStatus] = []
         for stage in STAGES:
+            self.recover(stage)
             folder = self.root / stage
             variants = []
             if folder.is_dir() and not (folder / MANIFEST).exists():
+                sub = WorkFolder(folder)
+                for name in {
+                    m.group("stage") for p in folder.iterdir() if (m := _TEMP_NAME.fullmatch(p.name))
+                }:
+                    sub.recover(name)
                 variants = sorted(p.name for p in folder.iterdir() if (p / MANIFEST).is_file())
             if variants:
                 sub = WorkFolder(folder)
@@ -511,6 +614,7 @@ class WorkFolder:
         _check_stage_name(stage)
         norm = _normalize_params(params)
         hashes = _hash_inputs(inputs, strict=True)
+        self.recover(stage)
         if not force:
             status = self._check(stage, norm, hashes)
             if status.up_to_date and status.manifest is not None:
@@ -552,7 +656,7 @@ class WorkFolder:
     def _make_temp_dir(self, stage: str) -> Path:
         """A new empty folder ``root/.<stage>.tmp-<random>`` with the usual permissions (0777 minus umask)."""
         while True:
-            tmp = self.root / f".{stage}.tmp-{secrets.token_hex(6)}"
+            tmp = self.root / f".{stage}.tmp-{os.getpid()}-{secrets.token_hex(6)}"
             try:
                 os.mkdir(tmp, 0o777)
                 return tmp
@@ -566,7 +670,7 @@ class WorkFolder:
     def _swap_in(self, stage: str, tmp: Path) -> None:
         """Replace the stage folder with ``tmp``: move the old one away, ``tmp`` in, delete the old one."""
         target = self.stage_dir(stage)
-        old: Path | None = self.root / f".{stage}.old-{secrets.token_hex(6)}"
+        old: Path | None = self.root / f".{stage}.old-{os.getpid()}-{secrets.token_hex(6)}"
         try:
             os.rename(target, old)
         except FileNotFoundError:
@@ -592,6 +696,33 @@ class WorkFolder:
 
 
 # --------------------------------------------------------------------------------------------- helpers
+
+
+# A stage's temporary folders: .<stage>.tmp-<pid>-<hex> (new result) and .<stage>.old-<pid>-<hex>
+# (the previous one, during the swap); folders of older versions lack the pid.
+_TEMP_NAME = re.compile(
+    r"\.(?P<stage>[A-Za-z0-9_][A-Za-z0-9_.-]*?)\.(?P<kind>tmp|old)-(?:(?P<pid>\d+)-)?[0-9a-f]+"
+)
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (ours included); unknown counts as alive, the safe side."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:
+        return 0.0
 
 
 def _check_stage_name(stage: str) -> str:

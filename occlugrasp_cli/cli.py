@@ -508,6 +508,9 @@ def status(session: Path, workdir: Path | None, as_json: bool) -> None:
 
     if not session.exists():
         raise SessionError(f"{session} does not exist; give a rosbag2 folder or a .mcap file")
+    from .files import require_regular
+
+    require_regular(session, "session", SessionError, folder_ok=True)
     work = WorkFolder(workdir or default_workdir(session))
     rows = work.status()
     if as_json:

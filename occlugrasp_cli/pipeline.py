@@ -66,10 +66,10 @@ def run_fuse(
     session_path = Path(session_path)
     session_options = session_options or SessionOptions()
     options = options or FuseOptions()
-    if not session_path.exists():
-        from .errors import SessionError
+    from .session.bag import session_files
 
-        raise SessionError(f"{session_path} does not exist; give a rosbag2 folder or a .mcap file")
+    # Checked before it is hashed: a FIFO or /dev/zero would block or never end.
+    session_files(session_path)
     if (
         options.bounds is not None
         and options.voxel_size is not None

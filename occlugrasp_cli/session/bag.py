@@ -14,15 +14,20 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import yaml
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, SeekingReader
+from mcap.records import Chunk, ChunkIndex, Message
+from mcap.stream_reader import CRCValidationError, breakup_chunk
 from mcap_ros2._dynamic import generate_dynamic
 
 from ..errors import SessionError
 
-__all__ = ["Bag", "RawMessage", "TopicInfo", "Truncation", "open_bag"]
+__all__ = ["Bag", "RawMessage", "TopicInfo", "Truncation", "open_bag", "session_files"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+MAX_CHUNK_BYTES = 256 << 20  # a chunk claiming more is damaged (rosbag2 writes ~1-4 MiB chunks)
+MAX_METADATA_BYTES = 16 << 20  # metadata.yaml is kilobytes
 
 
 @dataclass(frozen=True)
@@ -94,8 +99,11 @@ class _File:
                 summary = SeekingReader(f).get_summary()
             except (McapError, ValueError, OSError, EOFError):
                 summary = None
+            self.damaged: dict[int, str] = {}  # chunk offset -> why it was skipped
+            self.chunk_indexes: list[ChunkIndex] = []
             if summary is not None and summary.statistics is not None and summary.chunk_indexes:
                 self.indexed = True
+                self.chunk_indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
                 for sid, s in summary.schemas.items():
                     self.schemas[sid] = (s.name, s.data.decode(errors="replace"))
                 for cid, c in summary.channels.items():
@@ -114,7 +122,7 @@ class _File:
     def _scan(self, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         counts: dict[int, int] = {}
         with self.path.open("rb") as f:
-            reader = NonSeekingReader(f, record_size_limit=self.size + 1)
+            reader = NonSeekingReader(f, record_size_limit=self.size + 1, validate_crcs=True)
             it = reader.iter_messages(log_time_order=False)
             intact = len(MCAP_MAGIC)
             while True:
@@ -122,8 +130,14 @@ class _File:
                     schema, channel, message = next(it)
                 except StopIteration:
                     break
-                except (McapError, ValueError, EOFError):
-                    # The file ends inside a record: what was read before it is intact.
+                except CRCValidationError:
+                    # Damaged bytes (the CRC of a chunk or of the data section does not match):
+                    # what was read before them is intact; reading stops there.
+                    self.damaged.setdefault(intact, "a CRC does not match (damaged bytes); read up to there")
+                    break
+                except Exception:
+                    # The file ends inside a record (or a record is garbled, or a chunk does not
+                    # decompress): what was read before it is intact.
                     self.truncation = Truncation(self.path, intact, self.size, 0, None)
                     break
                 intact = f.tell()
@@ -141,15 +155,46 @@ class _File:
         if not self.indexed:
             yield from self._scan(channel_ids)
             return
-        topics = [self.channels[c][0] for c in channel_ids]
+        # Chunk by chunk (not the library's iter_messages) so that a damaged chunk — a CRC that
+        # does not match, a zstd frame that does not decompress — is skipped and reported while
+        # the intact chunks around it are read, as for a truncated file.
         with self.path.open("rb") as f:
-            reader = SeekingReader(f, record_size_limit=self.size + 1)
-            try:
-                for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
-                    if channel.id in channel_ids:
-                        yield channel.id, message.log_time, message.data
-            except (McapError, ValueError, EOFError) as err:
-                raise SessionError(f"{self.path} is corrupt: {err}") from err
+            for ci in self.chunk_indexes:
+                ids = set(ci.message_index_offsets)
+                if ids and not ids & channel_ids:
+                    continue
+                records = self._chunk_records(f, ci)
+                for record in records:
+                    if isinstance(record, Message) and record.channel_id in channel_ids:
+                        yield record.channel_id, record.log_time, record.data
+
+    def _chunk_records(self, f: Any, ci: ChunkIndex) -> list[Any]:
+        """The records of one chunk, or [] (and the chunk in :attr:`damaged`) when it is damaged."""
+        try:
+            if ci.uncompressed_size > MAX_CHUNK_BYTES:
+                raise ValueError(f"it claims {ci.uncompressed_size} bytes uncompressed")
+            f.seek(ci.chunk_start_offset + 1 + 8)
+            chunk = Chunk.read(ReadDataStream(f))
+            if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+                raise ValueError(f"it claims {chunk.uncompressed_size} bytes uncompressed")
+            return breakup_chunk(chunk, validate_crc=True)
+        except CRCValidationError:
+            why = "its CRC does not match (damaged bytes)"
+        except Exception as err:  # zstd/lz4 errors, short reads, bad lengths: all mean damage here
+            why = f"it does not decode ({type(err).__name__}: {' '.join(str(err).split())[:80]})"
+        if ci.chunk_start_offset not in self.damaged:
+            self.damaged[ci.chunk_start_offset] = why
+        return []
+
+    def describe_damage(self) -> str | None:
+        """One line on the damaged chunks met so far, or None."""
+        if not self.damaged:
+            return None
+        first = min(self.damaged)
+        return (
+            f"{self.path.name}: {len(self.damaged)} of {len(self.chunk_indexes)} chunks are damaged and "
+            f"skipped (first at byte {first}: {self.damaged[first]}); the intact chunks are read"
+        )
 
 
 class Bag:
@@ -166,6 +211,7 @@ class Bag:
         self._files = [_File(p, expected.get(p.name)) for p in files]
         self.files = files
         self.truncation = [f.truncation for f in self._files if f.truncation is not None]
+        self.warnings: list[str] = []  # about the folder itself (files listed twice, ...)
         topics: dict[str, TopicInfo] = {}
         for f in self._files:
             for cid, (topic, sid, meta) in f.channels.items():
@@ -175,7 +221,9 @@ class Bag:
                 topics[topic] = TopicInfo(topic, type_name, count, meta if old is None else old.metadata)
         # metadata.yaml may name QoS profiles the MCAP channels lack (older recorders).
         for entry in (metadata or {}).get("topics_with_message_count", []) or []:
-            tm = entry.get("topic_metadata", {})
+            tm = entry.get("topic_metadata", {}) if isinstance(entry, dict) else {}
+            if not isinstance(tm, dict):
+                continue
             name = tm.get("name")
             if name in topics and "offered_qos_profiles" not in topics[name].metadata:
                 qos = tm.get("offered_qos_profiles")
@@ -185,6 +233,10 @@ class Bag:
                     topics[name] = TopicInfo(t.name, t.type, t.count, meta)
         self.topics = dict(sorted(topics.items()))
         self._decoders: dict[tuple[int, int], Any] = {}
+
+    def damage(self) -> list[str]:
+        """One line per file with damaged chunks met so far (reading skips them)."""
+        return [d for f in self._files if (d := f.describe_damage()) is not None]
 
     @property
     def message_count(self) -> int:
@@ -240,46 +292,132 @@ def _yaml_text(value: Any) -> str:
 def _expected_counts(metadata: dict[str, Any] | None) -> dict[str, int]:
     out: dict[str, int] = {}
     for entry in (metadata or {}).get("files", []) or []:
-        if isinstance(entry, dict) and "path" in entry and "message_count" in entry:
+        if (
+            isinstance(entry, dict)
+            and isinstance(entry.get("path"), str)
+            and _is_count(entry.get("message_count"))
+        ):
             out[Path(entry["path"]).name] = int(entry["message_count"])
     if not out and metadata:
         files = metadata.get("relative_file_paths") or []
-        if len(files) == 1 and "message_count" in metadata:
+        if len(files) == 1 and _is_count(metadata.get("message_count")):
             out[Path(files[0]).name] = int(metadata["message_count"])
+    return out
+
+
+def _is_count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _check_metadata(info: dict[str, Any], meta_path: Path) -> dict[str, Any]:
+    """The fields of ``rosbag2_bagfile_information`` occlugrasp uses, checked for type.
+
+    A field of the wrong type is an error naming it when occlugrasp needs it (the file list,
+    the storage) and dropped when it is only reported (times, counts, QoS), so that a hand-edited
+    file can't turn into an internal error later.
+    """
+    storage = info.get("storage_identifier", "mcap")
+    if not isinstance(storage, str):
+        raise SessionError(
+            f"{meta_path}: storage_identifier must be a string such as 'mcap', got {storage!r}"
+        )
+    files = info.get("relative_file_paths")
+    if files is not None and (
+        not isinstance(files, list) or not all(isinstance(p, str) and p for p in files)
+    ):
+        raise SessionError(
+            f"{meta_path}: relative_file_paths must be a list of file names (e.g. [session_0.mcap]), "
+            f"got {str(files)[:60]!r}"
+        )
+    out = dict(info)
+    for key, sub in (("starting_time", "nanoseconds_since_epoch"), ("duration", "nanoseconds")):
+        v = info.get(key)
+        if v is not None and not (isinstance(v, dict) and _is_count(v.get(sub))):
+            out.pop(key)
+    if not _is_count(info.get("message_count")):
+        out.pop("message_count", None)
+    for key in ("files", "topics_with_message_count"):
+        v = info.get(key)
+        out[key] = [e for e in v if isinstance(e, dict)] if isinstance(v, list) else []
+    out["topics_with_message_count"] = [
+        e for e in out["topics_with_message_count"] if isinstance(e.get("topic_metadata"), dict)
+    ]
     return out
 
 
 def open_bag(path: str | Path) -> Bag:
     """Open a rosbag2 folder (``metadata.yaml`` + ``*.mcap``) or a bare ``.mcap`` file."""
     path = Path(path)
+    files, metadata, warnings = session_files(path)
+    bag = Bag(path, files, metadata)
+    bag.warnings.extend(warnings)
+    return bag
+
+
+def session_files(path: str | Path) -> tuple[list[Path], dict[str, Any] | None, list[str]]:
+    """What a recording is made of: (its MCAP files, its checked metadata or None, warnings).
+
+    The files are what is read, and what the work folder's cache hashes: a ``metadata.yaml``
+    may name files outside the folder, and a work folder inside the session folder is not part
+    of the session. Anything that is not a regular file or folder (a FIFO, ``/dev/zero``) is
+    refused before it is read.
+    """
+    from ..files import require_regular
+
+    path = Path(path)
     if not path.exists():
         raise SessionError(f"{path} does not exist; give a rosbag2 folder or a .mcap file")
+    require_regular(path, "session", SessionError, folder_ok=True)
     metadata: dict[str, Any] | None = None
+    warnings: list[str] = []
     if path.is_dir():
         meta_path = path / "metadata.yaml"
-        if meta_path.exists():
+        if meta_path.exists() or meta_path.is_symlink():
+            st = require_regular(meta_path, "session file", SessionError)
+            if st.st_size > MAX_METADATA_BYTES:
+                raise SessionError(
+                    f"{meta_path} is {st.st_size >> 20} MiB; a rosbag2 metadata.yaml is kilobytes"
+                )
             try:
-                doc = yaml.safe_load(meta_path.read_text())
+                doc = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
             except yaml.YAMLError as err:
                 raise SessionError(f"{meta_path} is not valid YAML: {str(err).splitlines()[0]}") from err
+            except (UnicodeDecodeError, RecursionError, ValueError) as err:
+                raise SessionError(f"{meta_path} is not valid YAML ({type(err).__name__})") from err
             info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
             if not isinstance(info, dict):
                 raise SessionError(f"{meta_path} lacks rosbag2_bagfile_information")
-            metadata = info
-            storage = info.get("storage_identifier", "mcap")
+            metadata = _check_metadata(info, meta_path)
+            storage = metadata.get("storage_identifier", "mcap")
             if storage != "mcap":
                 raise SessionError(
                     f"{path} uses storage '{storage}'; occlugrasp reads MCAP storage "
                     "(record with 'ros2 bag record -s mcap' or convert with 'ros2 bag convert')"
                 )
-            files = [path / p for p in info.get("relative_file_paths") or []]
+            listed: list[str] = metadata.get("relative_file_paths") or []
+            unique = list(dict.fromkeys(listed))
+            if len(unique) < len(listed):
+                twice = sorted({p for p in listed if listed.count(p) > 1})
+                warnings.append(
+                    f"metadata.yaml lists {', '.join(twice)} more than once; each file is read once"
+                )
+            files = [path / p for p in unique]
             missing = [p.name for p in files if not p.exists()]
             if missing:
                 raise SessionError(f"{path}: files listed in metadata.yaml are missing: {', '.join(missing)}")
+            # The same file by two names (./x.mcap and x.mcap) is still one file.
+            by_real: dict[Path, Path] = {}
+            for p in files:
+                by_real.setdefault(p.resolve(), p)
+            if len(by_real) < len(files):
+                warnings.append("metadata.yaml names one file by two paths; it is read once")
+                files = list(by_real.values())
         else:
-            files = sorted(path.glob("*.mcap"))
+            files = sorted(p for p in path.glob("*.mcap") if p.is_file())
         if not files:
             raise SessionError(f"{path} holds no .mcap file; give a rosbag2 folder in MCAP storage")
+        for p in files:
+            require_regular(p, "session file", SessionError)
     else:
         files = [path]
-    return Bag(path, files, metadata)
+    return files, metadata, warnings

@@ -136,10 +136,12 @@ class Session:
         self.name = path.stem if path.is_file() else path.name
         self.bag = bag
         self.options = options
-        self.warnings: list[str] = [t.describe() for t in bag.truncation]
+        self.warnings: list[str] = [*bag.warnings, *(t.describe() for t in bag.truncation)]
         self._find_depth()
         self._find_camera_info()
         self._read_aux()
+        # _read_aux has read every chunk that holds depth or aux messages: their damage is known.
+        self.warnings.extend(bag.damage())
         self._find_robot_and_mount()
         self.poses = self._compute_poses()
 
@@ -690,6 +692,12 @@ def open_session(path: str | Path, options: SessionOptions | None = None, **kwar
     bag = open_bag(path)
     try:
         return Session(path, bag, options)
+    except SessionError as err:
+        # What is missing may be missing because the file is cut short or damaged: say so.
+        damage = [t.describe() for t in bag.truncation] + bag.damage()
+        if damage:
+            raise SessionError(f"{err} (note: {'; '.join(damage)})") from err
+        raise
     except OcclugraspError:
         raise
     except (KeyError, IndexError, struct.error, UnicodeDecodeError) as err:
