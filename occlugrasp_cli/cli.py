@@ -12,6 +12,7 @@ import functools
 import json
 import os
 import sys
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
@@ -24,13 +25,57 @@ from .errors import OcclugraspError
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+def _quiet_broken_pipe() -> None:
+    """The reader of our output went away (``status | head -1``): stop without a word.
+
+    stdout is pointed at /dev/null so that Python's own flush at exit does not fail again.
+    """
+    with contextlib.suppress(OSError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    sys.exit(141)  # 128 + SIGPIPE, as a shell tool killed by the signal
+
+
+class OneLineErrors(click.Group):
+    """The command group, with click's usage errors as one ``Error:`` line (exit 2) like ours.
+
+    click prints a usage block, a blank line and the error over four lines; the message itself
+    already names the option and, for a choice, the valid values.
+    """
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:  # type: ignore[override]
+        if not standalone_mode:
+            return super().main(*args, standalone_mode=False, **kwargs)
+        try:
+            rv = super().main(*args, standalone_mode=False, **kwargs)
+        except click.UsageError as err:
+            where = err.ctx.command_path if err.ctx is not None else "occlugrasp"
+            click.echo(f"Error: {' '.join(err.format_message().split())} (see '{where} --help')", err=True)
+            sys.exit(err.exit_code)
+        except click.ClickException as err:
+            click.echo(f"Error: {' '.join(err.format_message().split())}", err=True)
+            sys.exit(err.exit_code)
+        except click.Abort:
+            click.echo("Interrupted; nothing half-written was kept.", err=True)
+            sys.exit(130)
+        except BrokenPipeError:
+            _quiet_broken_pipe()
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
 def handle_errors(fn: F) -> F:
     """Run a command body; an OcclugraspError becomes ``Error: <message>`` and its exit code."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
-            return fn(*args, **kwargs)
+            with warnings.catch_warnings():
+                # numpy's floating-point warnings (NaN in a mean, a division by zero) are about
+                # inputs the library checks and reports itself; printed, they precede the one line.
+                warnings.simplefilter("ignore", RuntimeWarning)
+                return fn(*args, **kwargs)
+        except BrokenPipeError:
+            _quiet_broken_pipe()
         except OcclugraspError as err:
             click.echo(f"Error: {' '.join(str(err).split())}", err=True)
             sys.exit(err.exit_code)
@@ -102,7 +147,9 @@ def _open(session: Path, kw: dict[str, Any]) -> Any:
     return open_session(session, _session_options(kw))
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(
+    cls=OneLineErrors, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100}
+)
 @click.version_option(__version__, prog_name="occlugrasp")
 def cli() -> None:
     """Find and grasp objects hidden behind other objects, with a wrist depth camera.
@@ -238,6 +285,8 @@ def fuse(session: Path, workdir: Path | None, force: bool, as_json: bool, **kw: 
         f"  voxels: {v['free']:,} free, {v['surface']:,} surface, {v['unknown']:,} unknown;"
         f" {s['surface_points']:,} surface points"
     )
+    for w in s.get("warnings", []):
+        click.echo(f"  warning: {w}")
 
 
 @cli.command()

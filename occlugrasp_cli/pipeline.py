@@ -11,12 +11,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import open3d as o3d
 
 from .cache import WorkFolder, default_workdir, write_json_atomic
-from .errors import FusionError, InternalError
+from .errors import FusionError
 from .frontiers import FrontierError, FrontierOptions, extract_regions, frontier_set_to_dict
 from .mapping import FuseOptions, TsdfMap, fuse_session
+from .plyio import read_cloud, read_mesh
 from .session import SessionOptions, open_session
 
 __all__ = [
@@ -86,10 +86,11 @@ def run_fuse(
             m = result.map
             m.save(run.path("tsdf.npz"))
             cloud = m.surface_cloud()
-            if not o3d.io.write_point_cloud(str(run.path("surface.ply")), cloud):
-                raise InternalError(f"could not write {run.path('surface.ply')}")
-            if not o3d.io.write_triangle_mesh(str(run.path("mesh.ply")), m.mesh()):
-                raise InternalError(f"could not write {run.path('mesh.ply')}")
+            from .plyio import write_cloud, write_mesh
+
+            # An empty cloud is written too: an empty map is a result (said below), not a failure.
+            write_cloud(run.path("surface.ply"), cloud)
+            write_mesh(run.path("mesh.ply"), m.mesh())
             with open(run.path("poses.npz"), "wb") as f:
                 np.savez(
                     f,
@@ -102,16 +103,46 @@ def run_fuse(
                 "session": str(session_path.resolve()),
                 **result.summary,
                 "surface_points": len(cloud.points),
+                "warnings": [
+                    *session.warnings,
+                    *session.tf.conflicts,
+                    *_empty_map_warnings(result.summary, len(cloud.points)),
+                ],
             }
             write_json_atomic(run.path("summary.json"), summary)
             from .report.figures import fuse_figure
 
             fuse_figure(result, run.path("fuse.png"))
-            run.summary = {k: summary[k] for k in ("frames", "fps", "voxel_size", "voxels", "surface_points")}
+            run.summary = {
+                k: summary[k] for k in ("frames", "fps", "voxel_size", "voxels", "surface_points", "warnings")
+            }
     summary = json.loads((run.dir / "summary.json").read_text())
     if summary.get("schema") != FUSE_SCHEMA:
         raise FusionError(f"{run.dir / 'summary.json'} is not a fuse summary")
     return StageOutcome("fuse", run.dir, run.cached, summary)
+
+
+def _empty_map_warnings(summary: dict[str, Any], surface_points: int) -> list[str]:
+    """Why a map holds no surface, as a warning (an empty map is a result, not a failure)."""
+    if surface_points:
+        return []
+    v = summary["voxels"]
+    size = summary["voxel_size"]["value"]
+    shape = summary["shape"]
+    if min(shape) < 8:  # a TSDF needs a few voxels across a surface's truncation band
+        return [
+            f"the map has no surface: {size * 1000:.0f} mm voxels make a map of only "
+            f"{'×'.join(map(str, shape))} voxels, too coarse to hold a surface; use a smaller --voxel-size"
+        ]
+    if not v["free"]:
+        return [
+            "the map is empty: no depth return of the fused frames falls inside the bounds (bounds away "
+            "from what the camera saw, depth values out of range, or intrinsics that aim the rays elsewhere)"
+        ]
+    return [
+        f"the map has no surface: the frames observed free space but no surface at {size * 1000:.1f} mm "
+        "voxels (a voxel size coarser than the objects, or depth that ends outside the bounds)"
+    ]
 
 
 FRONTIERS_SCHEMA = "occlugrasp/frontiers/1"
@@ -165,7 +196,7 @@ def run_frontiers(
     with work.run("frontiers", params, inputs, force=force) as run:
         if not run.cached:
             tsdf_map = TsdfMap.load(fused.path("tsdf.npz"))
-            surface = np.asarray(o3d.io.read_point_cloud(str(fused.path("surface.ply"))).points)
+            surface = np.asarray(read_cloud(fused.path("surface.ply")).points)
             fs = extract_regions(tsdf_map, T_wc[:3, 3], options, surface_points=surface)
             doc = frontier_set_to_dict(fs)
             doc = {
@@ -295,7 +326,7 @@ def run_plan(
             write_json_atomic(run.path(f"{method}.json"), doc)
             from .report.figures import plan_figure
 
-            surface = np.asarray(o3d.io.read_point_cloud(str(fuse_dir / "surface.ply")).points)
+            surface = np.asarray(read_cloud(fuse_dir / "surface.ply").points)
             plan_figure(result, fs, surface, run.path(f"{method}.png"))
             run.summary = {
                 "method": method,
@@ -372,7 +403,7 @@ def run_grasp(
                 )
             robot = open_session(session_path, session_options).robot
             assert robot is not None
-            cloud = o3d.io.read_point_cloud(str(fused.path("surface.ply")))
+            cloud = read_cloud(fused.path("surface.ply"))
             points = np.asarray(cloud.points)
             from .session import Intrinsics
 
@@ -384,7 +415,7 @@ def run_grasp(
                 T_all,
                 joints,
                 Intrinsics(**fused.summary["intrinsics"]),
-                surface_mesh=o3d.io.read_triangle_mesh(str(fused.path("mesh.ply"))),
+                surface_mesh=read_mesh(fused.path("mesh.ply")),
                 handle_options=handle_options,
                 options=grasp_options,
                 rng=np.random.default_rng(seed),

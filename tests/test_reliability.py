@@ -220,3 +220,94 @@ def test_a_file_cut_to_a_tenth_says_it_is_truncated(make_session, tmp_path: Path
     result = run(["info", str(truth.path)], tmp_path)
     assert_one_line_error(result)
     assert "truncated" in result.stderr, result.stderr
+
+
+# ------------------------------------------------------------------------------------------ exit codes and messages
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (["plan", "x", "--method", "nope"], ["'--method'", "'optimize', 'sample'", "plan --help'"]),
+        (["plan", "x", "--horizon", "five"], ["'--horizon'", "not a valid integer"]),
+        (["nosuch"], ["No such command 'nosuch'"]),
+        (["fuse"], ["Missing argument 'SESSION'"]),
+        (["fuse", "x", "--bogus"], ["No such option '--bogus'"]),
+        (["frontiers", "x", "--box", "round"], ["'upright', 'minimal', 'pca'"]),
+    ],
+)
+def test_click_usage_errors_are_one_line(tmp_path: Path, args, needles) -> None:
+    result = run(args, tmp_path)
+    assert_one_line_error(result, *needles)
+    assert "Usage:" not in result.stderr
+
+
+@pytest.mark.parametrize("voxel", ["100", "0.3"])
+def test_a_map_too_coarse_for_a_surface_is_a_result_with_a_warning(
+    make_session, tmp_path: Path, voxel
+) -> None:
+    # These ended in "could not write .../surface.ply" with exit 1.
+    truth = make_session()
+    result = fuse([str(truth.path), "--voxel-size", voxel], tmp_path)
+    if voxel == "100":
+        assert "warning: the map has no surface" in result.output and "--voxel-size" in result.output
+    assert (tmp_path / "occlugrasp-out" / truth.path.name / "fuse" / "surface.ply").is_file()
+
+
+def test_bounds_away_from_the_data_give_an_empty_map_that_says_why(make_session, tmp_path: Path) -> None:
+    truth = make_session()
+    result = fuse([str(truth.path), "--bounds", "10,10,10,11,11,11"], tmp_path)
+    assert "warning: the map is empty" in result.output, result.output
+    assert "RPly" not in result.output + result.stderr and "Open3D" not in result.output + result.stderr
+
+
+def test_the_ply_files_read_back(tmp_path: Path) -> None:
+    import numpy as np
+    import open3d as o3d
+
+    from occlugrasp_cli.plyio import read_cloud, read_mesh, write_cloud, write_mesh
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array([[0.1, 0.2, 0.3], [1.0, -2.0, 3.5]])))
+    cloud.normals = o3d.utility.Vector3dVector(np.array([[0.0, 0, 1], [1.0, 0, 0]]))
+    write_cloud(tmp_path / "c.ply", cloud)
+    back = o3d.io.read_point_cloud(str(tmp_path / "c.ply"))
+    np.testing.assert_array_equal(np.asarray(back.points), np.asarray(cloud.points))
+    np.testing.assert_array_equal(np.asarray(back.normals), np.asarray(cloud.normals))
+    mesh = o3d.geometry.TriangleMesh.create_box(1.0, 2.0, 3.0)
+    write_mesh(tmp_path / "m.ply", mesh)
+    m2 = o3d.io.read_triangle_mesh(str(tmp_path / "m.ply"))
+    np.testing.assert_array_equal(np.asarray(m2.triangles), np.asarray(mesh.triangles))
+    np.testing.assert_allclose(np.asarray(m2.vertices), np.asarray(mesh.vertices))
+    write_cloud(tmp_path / "e.ply", o3d.geometry.PointCloud())
+    write_mesh(tmp_path / "e2.ply", o3d.geometry.TriangleMesh())
+    assert (
+        len(read_cloud(tmp_path / "e.ply").points) == 0 and len(read_mesh(tmp_path / "e2.ply").vertices) == 0
+    )
+
+
+@pytest.mark.parametrize("out", ["plain/x", "/proc/occlugrasp-x"])
+def test_sim_record_out_where_nothing_can_be_written_is_one_line(tmp_path: Path, out: str) -> None:
+    (tmp_path / "plain").write_text("a file\n")
+    result = run(["sim", "record", "--scene", "kitchen", "--out", out], tmp_path)
+    assert_one_line_error(result, "can't write the session")
+
+
+def test_a_closed_pipe_is_not_an_internal_error(make_session, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    truth = make_session()
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    # status prints several lines; head -c 1 closes the pipe after one byte.
+    proc = subprocess.run(
+        f"{sys.executable} -m occlugrasp_cli status {truth.path} | head -c 1 >/dev/null; echo ${{PIPESTATUS[0]}}",
+        shell=True,
+        executable="/bin/bash",
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert "Internal error" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stdout.strip() in ("0", "141"), proc.stdout

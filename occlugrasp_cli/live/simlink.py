@@ -23,11 +23,9 @@ from pathlib import Path
 from urllib.parse import parse_qs
 
 import numpy as np
-import open3d as o3d
 from numpy.typing import NDArray
 
 from .. import __version__
-from ..errors import OcclugraspError
 from ..grasping.poses import gripper_for
 from ..session import DepthFrame
 from ..sim.geometry import truth_mesh
@@ -302,6 +300,7 @@ def _ply_bytes(trial: Scene) -> bytes:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "truth_mesh.ply"
-        if not o3d.io.write_triangle_mesh(str(path), truth_mesh(trial), write_ascii=False):
-            raise OcclugraspError(f"could not write {path}")
+        from ..plyio import write_mesh
+
+        write_mesh(path, truth_mesh(trial))
         return path.read_bytes()

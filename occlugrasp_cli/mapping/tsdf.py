@@ -424,7 +424,13 @@ class TsdfMap:
     def mesh(self) -> o3d.geometry.TriangleMesh:
         """The marching-cubes mesh of the tsdf zero level, inside the bounds."""
         self._sync()
-        mesh = self._volume.extract_triangle_mesh(weight_threshold=0.5).to_legacy()
+        try:
+            mesh = self._volume.extract_triangle_mesh(weight_threshold=0.5).to_legacy()
+        except RuntimeError:
+            # open3d raises on a volume with no triangle to extract (no active block; or a few
+            # zero crossings, as at 0.3 m voxels, that make no triangle) instead of returning an
+            # empty mesh. An empty map is a result: it gets an empty mesh.
+            return o3d.geometry.TriangleMesh()
         mesh.transform(self._T_world_grid)
         mesh = self._crop(mesh)
         mesh.compute_vertex_normals()

@@ -63,6 +63,12 @@ def _time(stamp_ns: int) -> dict[str, int]:
     return {"sec": int(stamp_ns // 1_000_000_000), "nanosec": int(stamp_ns % 1_000_000_000)}
 
 
+def _why(err: OSError) -> str:
+    """An OSError's reason in words, naming the path at fault when it is not the session's."""
+    where = f" ({err.filename})" if err.filename else ""
+    return f"{err.strerror or err}{where}"
+
+
 class SessionWriter:
     """Write a rosbag2 session folder ``out`` (``metadata.yaml`` + ``<name>_0.mcap``, zstd chunks).
 
@@ -86,14 +92,28 @@ class SessionWriter:
         self.topics = {**DEFAULT_TOPICS, **(topics or {})}
         if self.out.exists() and not overwrite:
             raise SessionError(f"{self.out} already exists; choose another folder or overwrite it")
-        self.out.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.tmp-", dir=self.out.parent))
-        umask = os.umask(0)
-        os.umask(umask)
-        self._tmp.chmod(0o777 & ~umask)  # mkdtemp makes it owner-only; a session is a normal folder
         self._overwrite = overwrite
         self._file_name = f"{self.out.name}_0.mcap"
-        self._fh = (self._tmp / self._file_name).open("wb")
+        up = self.out.parent
+        while not up.exists() and up != up.parent:
+            up = up.parent
+        if up.exists() and not up.is_dir():
+            raise SessionError(f"can't write the session {self.out}: {up} is a file, not a folder")
+        try:
+            self.out.parent.mkdir(parents=True, exist_ok=True)
+            self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.tmp-", dir=self.out.parent))
+        except OSError as err:
+            raise SessionError(
+                f"can't write the session {self.out}: {_why(err)}; choose a folder you can write"
+            ) from err
+        try:
+            umask = os.umask(0)
+            os.umask(umask)
+            self._tmp.chmod(0o777 & ~umask)  # mkdtemp makes it owner-only; a session is a normal folder
+            self._fh = (self._tmp / self._file_name).open("wb")
+        except OSError as err:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            raise SessionError(f"can't write the session {self.out}: {_why(err)}") from err
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library=f"occlugrasp {__version__}")
         self._schemas: dict[str, tuple[int, Any]] = {}
@@ -311,6 +331,16 @@ class SessionWriter:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         if exc_type is None:
-            self.close()
+            try:
+                self.close()
+            except OSError as err:  # a full disk, a folder removed under us
+                self.abort()
+                raise SessionError(
+                    f"can't write the session {self.out}: {_why(err)}; nothing was kept"
+                ) from err
         else:
             self.abort()
+            if isinstance(exc, OSError):
+                raise SessionError(
+                    f"can't write the session {self.out}: {_why(exc)}; nothing was kept"
+                ) from exc

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 
 from .. import __version__
 from ..errors import SimError
@@ -121,6 +120,7 @@ def record_session(
         }
         w.add_file("truth.json", json.dumps(truth, indent=2) + "\n")
         mesh_path = w.staging_dir / "truth_mesh.ply"
-        if not o3d.io.write_triangle_mesh(str(mesh_path), truth_mesh(trial), write_ascii=False):
-            raise SimError(f"could not write {mesh_path}")
+        from ..plyio import write_mesh
+
+        write_mesh(mesh_path, truth_mesh(trial))
     return Recording(out, len(frame_t), float(frame_t[-1]), trial, seed)
