@@ -8,6 +8,8 @@ recorder, a partial copy) is read record by record up to the cut, and the loss i
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +17,6 @@ from typing import Any, NamedTuple
 
 import yaml
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Chunk, ChunkIndex, Message
 from mcap.stream_reader import CRCValidationError, breakup_chunk
@@ -97,7 +98,7 @@ class _File:
             summary = None
             try:
                 summary = SeekingReader(f).get_summary()
-            except (McapError, ValueError, OSError, EOFError):
+            except Exception:  # any garbled footer or summary record: scan the file instead
                 summary = None
             self.damaged: dict[int, str] = {}  # chunk offset -> why it was skipped
             self.chunk_indexes: list[ChunkIndex] = []
@@ -267,7 +268,10 @@ class Bag:
                 raise SessionError(f"{self._files[key[0]].path} has a channel without a message definition")
             name, text = self._files[key[0]].schemas[key[1]]
             try:
-                dec = generate_dynamic(name, text)[name]
+                # The message parser prints its complaints to stderr before raising; the error
+                # below says it in one line instead.
+                with contextlib.redirect_stderr(io.StringIO()):
+                    dec = generate_dynamic(name, text)[name]
             except Exception as err:  # the recording's own schema text is malformed
                 raise SessionError(f"can't parse the message definition of {name}: {err}") from err
             self._decoders[key] = dec
@@ -332,8 +336,8 @@ def _check_metadata(info: dict[str, Any], meta_path: Path) -> dict[str, Any]:
     out = dict(info)
     for key, sub in (("starting_time", "nanoseconds_since_epoch"), ("duration", "nanoseconds")):
         v = info.get(key)
-        if v is not None and not (isinstance(v, dict) and _is_count(v.get(sub))):
-            out.pop(key)
+        if not (isinstance(v, dict) and _is_count(v.get(sub))):
+            out.pop(key, None)
     if not _is_count(info.get("message_count")):
         out.pop("message_count", None)
     for key in ("files", "topics_with_message_count"):
