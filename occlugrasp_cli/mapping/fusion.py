@@ -29,6 +29,7 @@ __all__ = [
 # Voxels along the longest side of the workspace by default: 224³ voxels integrate a 640×480
 # frame in ~18 ms on 2 cores (≥ 30 frames/s end to end) and take 540 MB (< 1 GiB).
 DEFAULT_RESOLUTION = 224
+MAX_TRUNCATION = 1.0  # [m] a TSDF band wider than this blurs every tabletop object into one
 MIN_VOXEL = 0.002  # [m] finer than a depth camera resolves at tabletop range
 _BOUNDS_SAMPLE_FRAMES = 60
 
@@ -51,8 +52,11 @@ class FuseOptions:
     def __post_init__(self) -> None:
         if self.voxel_size is not None and not (self.voxel_size > 0 and math.isfinite(self.voxel_size)):
             raise FusionError(f"voxel size must be a positive length [m], got {self.voxel_size}")
-        if self.truncation is not None and not (self.truncation > 0 and math.isfinite(self.truncation)):
-            raise FusionError(f"truncation must be a positive distance [m], got {self.truncation}")
+        if self.truncation is not None and not (0 < self.truncation <= MAX_TRUNCATION):
+            raise FusionError(
+                f"truncation must be a distance in (0, {MAX_TRUNCATION:g}] m (a few voxels; default 4), "
+                f"got {self.truncation}"
+            )
         if self.max_frames is not None and self.max_frames <= 0:
             raise FusionError(f"max frames must be ≥ 1, got {self.max_frames}")
 

@@ -55,6 +55,7 @@ CODE_UNSEEN = -128  # codes(): a voxel never observed
 CODE_SCALE = 100  # codes(): steps per unit of normalized tsdf
 _OWN_REFS = 2  # sys.getrefcount of a mirror array that no view refers to (its dict, the call)
 MAX_MAP_BYTES = 1 << 30  # refuse maps whose peak memory exceeds 1 GiB unless asked
+MAX_BOUNDS_SPAN = 1000.0  # [m] a side; more is a typo (or 1e308), never a workspace
 
 
 def map_bytes_limit() -> int:
@@ -75,6 +76,13 @@ class Bounds:
         lo, hi = np.asarray(self.lo, float), np.asarray(self.hi, float)
         if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise FusionError("bounds need 6 finite numbers: xmin,ymin,zmin,xmax,ymax,zmax [m]")
+        with np.errstate(over="ignore"):
+            span = hi - lo
+        if not np.all(span <= MAX_BOUNDS_SPAN):  # inf (an overflow) too
+            raise FusionError(
+                f"bounds span {np.array2string(span, precision=3)} m; a map is at most {MAX_BOUNDS_SPAN:g} m a side "
+                "(give xmin,ymin,zmin,xmax,ymax,zmax [m] around the workspace)"
+            )
         bad = [a for a, lo_a, hi_a in zip("xyz", lo, hi, strict=True) if hi_a <= lo_a]
         if bad:
             raise FusionError(
@@ -141,7 +149,7 @@ class TsdfMap:
         if need > max_bytes:
             nx, ny, nz = self.shape
             raise FusionError(
-                f"the map would need {need / 2**30:.2f} GiB ({nx}×{ny}×{nz} voxels of {voxel_size * 1000:.1f} mm); "
+                f"the map would need {need / 2**30:.2f} GiB ({nx}×{ny}×{nz} voxels of {voxel_size * 1000:.3g} mm); "
                 f"the limit is {max_bytes / 2**30:.2f} GiB: use a larger --voxel-size or smaller --bounds, "
                 "or raise the limit with OCCLUGRASP_MAX_MAP_GIB=N"
             )

@@ -378,9 +378,10 @@ class Session:
         what = (
             "connected to neither a robot link nor the world" if has_joints else "not connected to the world"
         )
+        notes = f"; {'; '.join(self.tf.conflicts)}" if self.tf.conflicts else ""
         raise SessionError(
             f"the camera frame '{self.camera_frame}' of {self.depth_topic} is {what}: "
-            f"no /tf or /tf_static transform leads to it (tf frames: {known})"
+            f"no /tf or /tf_static transform leads to it (tf frames: {known}){notes}"
         )
 
     def _static_tf_pose(self, robot: RobotModel | None, has_joints: bool) -> None:
