@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime as _dt
+import errno
 import hashlib
 import json
 import math
@@ -74,6 +75,7 @@ MISSING = "missing"
 
 OUT_DIR_NAME = "occlugrasp-out"
 _BLOCK = 1 << 20  # 1 MiB
+_NO_ROOM = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS}
 _STAGE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 _MAX_VALUE_TEXT = 60
 
@@ -649,6 +651,16 @@ class WorkFolder:
             _fsync_dir(tmp)
             self._swap_in(stage, tmp)
             run.dir = self.stage_dir(stage)
+        except OSError as e:
+            shutil.rmtree(tmp, ignore_errors=True)
+            if e.errno in _NO_ROOM:
+                # A full disk (or quota, or a file-size limit) while the stage wrote its artifacts:
+                # the environment's fault, said in one line; the previous result is untouched.
+                raise CacheError(
+                    f"can't write stage {stage} in {self.root}: {e.strerror or e}; nothing was kept "
+                    "(the previous result, if any, is unchanged)"
+                ) from e
+            raise
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise

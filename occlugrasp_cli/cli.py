@@ -973,6 +973,9 @@ def run_command(robot_uri: str, robot_config: Path | None, out: Path, as_json: b
     options = RunOptions(
         drop_joints=drop_joints, bounds=None if bounds is None else Bounds.parse(bounds), **kw
     )
+    from .files import check_output_folder
+
+    check_output_folder(out, "--out", LinkError)
     link = open_link(robot_uri, robot_config)
     say = (lambda line: None) if as_json else (lambda line: click.echo(line, err=True))
     try:

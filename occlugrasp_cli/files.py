@@ -16,7 +16,7 @@ from typing import Any
 
 from .errors import OcclugraspError
 
-__all__ = ["MAX_JSON_BYTES", "file_kind", "parse_json", "read_json", "require_regular"]
+__all__ = ["MAX_JSON_BYTES", "check_output_folder", "file_kind", "parse_json", "read_json", "require_regular"]
 
 MAX_JSON_BYTES = 64 << 20  # a scene, motion, manifest or robot file is kilobytes; refuse a runaway one
 
@@ -80,3 +80,26 @@ def parse_json(text: str, where: str, error: type[OcclugraspError] = OcclugraspE
         raise error(f"{where} is not valid JSON here: nested too deeply") from err
     except ValueError as err:  # e.g. an integer of more than 4300 digits
         raise error(f"{where} is not valid JSON: {' '.join(str(err).split())}") from err
+
+
+def check_output_folder(path: str | Path, what: str, error: type[OcclugraspError] = OcclugraspError) -> None:
+    """Refuse an output folder that can't be made: under a file, or where nothing may be written.
+
+    Checked on the nearest existing ancestor, before any work, so that a long run does not end
+    in an internal error when it first writes.
+    """
+    p = Path(os.path.abspath(path))
+    if p.exists() and not p.is_dir():
+        raise error(f"{what} {path} exists and is not a folder")
+    up = p
+    while not up.exists() and up != up.parent:
+        up = up.parent
+    if not up.is_dir():
+        raise error(f"{what} {path} can't be made: {up} is a file, not a folder")
+    # A probe, not os.access: root "may" write in /proc, a read-only mount, a full quota.
+    import tempfile
+
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".occlugrasp-probe-", dir=up))
+    except OSError as err:
+        raise error(f"{what} {path} can't be made in {up}: {err.strerror or err}") from err

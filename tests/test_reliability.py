@@ -311,3 +311,30 @@ def test_a_closed_pipe_is_not_an_internal_error(make_session, tmp_path: Path) ->
     )
     assert "Internal error" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stdout.strip() in ("0", "141"), proc.stdout
+
+
+def test_a_full_disk_is_one_line_and_keeps_nothing(make_session, tmp_path: Path) -> None:
+    # A file-size limit makes writes fail as a full disk does (EFBIG instead of ENOSPC); before,
+    # open3d printed a hundred "RPly" lines and occlugrasp an internal error.
+    import subprocess
+    import sys
+
+    truth = make_session()
+    script = (
+        "import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000)); "
+        "from occlugrasp_cli.cli import main; sys.argv = ['occlugrasp', *sys.argv[1:]]; main()"
+    )
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    proc = subprocess.run(
+        [sys.executable, "-c", script, "fuse", str(truth.path), "--workdir", str(tmp_path / "w")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("Error: can't write stage fuse") and "File too large" in lines[0]
+    assert not (tmp_path / "w" / "fuse").exists()
+    assert [p.name for p in (tmp_path / "w").iterdir()] == []

@@ -16,13 +16,21 @@ SCHEMES = ("sim:NAME|PATH[?seed=N]", "rosbridge://HOST:PORT")
 
 def load_robot_config(path: str | Path) -> Any:
     """A :class:`~.roslink.RobotConfig` from a robot file (TOML or JSON; docs/robot.md)."""
+    from ..files import MAX_JSON_BYTES, require_regular
     from .roslink import RobotConfig
 
     p = Path(path)
+    # Checked before it is read: a FIFO would block, /dev/zero fill the memory.
+    st = require_regular(p, "robot file", LinkError)
+    if st.st_size > MAX_JSON_BYTES:
+        raise LinkError(f"the robot file {p} is {st.st_size >> 20} MiB; a robot file is kilobytes")
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise LinkError(f"the robot file {p} is not UTF-8 text (byte {err.start})") from err
     except OSError as err:
         raise LinkError(f"can't read the robot file {p}: {err.strerror or err}") from err
+    kind = "JSON" if p.suffix.lower() == ".json" else "TOML"
     try:
         if p.suffix.lower() == ".json":
             doc = json.loads(text)
@@ -31,9 +39,9 @@ def load_robot_config(path: str | Path) -> Any:
 
             doc = tomllib.loads(text)
     except ValueError as err:  # json.JSONDecodeError and tomllib.TOMLDecodeError are ValueErrors
-        raise LinkError(
-            f"the robot file {p} is not valid {'JSON' if p.suffix.lower() == '.json' else 'TOML'}: {err}"
-        ) from err
+        raise LinkError(f"the robot file {p} is not valid {kind}: {' '.join(str(err).split())}") from err
+    except RecursionError as err:
+        raise LinkError(f"the robot file {p} is not valid {kind} here: nested too deeply") from err
     if not isinstance(doc, dict):
         raise LinkError(f"the robot file {p} must hold a table of settings")
     known = {f.name for f in fields(RobotConfig)}

@@ -160,11 +160,11 @@ class RobotConfig:
 
 def parse_rosbridge_uri(uri: str) -> tuple[str, int]:
     """(host, port) of ``rosbridge://HOST:PORT``."""
-    parts = urlsplit(uri)
     try:
+        parts = urlsplit(uri)
         port = parts.port
-    except ValueError:
-        port = None
+    except ValueError:  # an unclosed [IPv6 bracket, a port out of range
+        parts, port = urlsplit(""), None
     if parts.scheme != "rosbridge" or not parts.hostname or port is None or parts.path not in ("", "/"):
         raise LinkError(
             f"{uri!r} is not a rosbridge URI; valid: rosbridge://HOST:PORT (e.g. rosbridge://127.0.0.1:9090)"

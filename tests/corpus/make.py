@@ -287,3 +287,10 @@ def kitchen(out: Path) -> Path:
 
     src = Path(__file__).resolve().parents[2] / "sample_sessions" / "kitchen"
     return Path(shutil.copytree(src, out / "kitchen"))
+
+
+@builder
+def robot_file_nested(out: Path) -> Path:
+    path = out / "robot.json"
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    return path
