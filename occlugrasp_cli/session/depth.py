@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import SessionError
+from ..errors import OcclugraspError, SessionError
 
 __all__ = [
     "IMAGE_ENCODINGS",
@@ -194,7 +194,17 @@ def decode_compressed_depth(msg: Any, topic: str = "") -> NDArray[np.float32]:
     _, quant_a, quant_b = _CONFIG_HEADER.unpack_from(data)
     try:
         png = PILImage.open(io.BytesIO(data[_CONFIG_HEADER.size :]))
+        # The header is read lazily: refuse a giant image (a PNG bomb) before it is inflated.
+        from ..limits import CAMERA_PIXELS
+
+        CAMERA_PIXELS.check(
+            png.size[0] * png.size[1],
+            f"a compressedDepth image{where} of {png.size[0]}×{png.size[1]}",
+            hint="record a smaller image",
+        )
         arr = np.asarray(png, dtype=np.uint16)
+    except OcclugraspError:
+        raise
     except Exception as err:
         raise SessionError(f"a compressedDepth image{where} is not a valid PNG: {err}") from err
     if encoding == "16UC1":

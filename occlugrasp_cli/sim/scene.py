@@ -283,6 +283,7 @@ def _get(d: dict[str, Any], key: str, w: _Where, what: str = "") -> Any:
     return d[key]
 
 
+MAX_MESH_BYTES = 256 << 20  # a scene part's mesh file; a whole scanned room is less
 MAX_PERTURB_XYZ = 0.25  # [m] a trial's objects move around their place, not off the table
 
 
@@ -360,6 +361,17 @@ def _part(d: dict[str, Any], w: _Where, base: Path | None, relative: bool) -> Pa
             raise w.fail(f"field 'path': {rel} is not a PLY, OBJ or STL file")
         if not path.exists():
             raise w.fail(f"field 'path': {path} does not exist (paths are relative to the scene file)")
+        import os
+        import stat
+
+        # Read later by open3d, which would block on a FIFO or read /dev/zero forever.
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise w.fail(f"field 'path': {path} is not a regular file")
+        if st.st_size > MAX_MESH_BYTES:
+            raise w.fail(
+                f"field 'path': {path} is {st.st_size >> 20} MiB; a mesh part is at most {MAX_MESH_BYTES >> 20} MiB"
+            )
         scale = _number(d.get("scale", 1.0), "scale", w, positive=True)
         part = Part("mesh", T, path=path, scale=scale, handle=handle)
     if handle and shape != "cylinder":

@@ -294,3 +294,25 @@ def robot_file_nested(out: Path) -> Path:
     path = out / "robot.json"
     path.write_text("[" * 100_000 + "]" * 100_000)
     return path
+
+
+@builder
+def png_bomb(out: Path) -> Path:
+    """A compressedDepth PNG far larger than its CameraInfo says (the case sets a low pixel limit)."""
+    path = out / "s"
+    with SessionWriter(path) as w:
+        w.write_tf_static([("world", CAMERA_FRAME, MOUNT)], T0)
+        w.write_camera_info(SMALL, CAMERA_FRAME, T0)
+        w.write_depth(np.ones((2100, 2100), np.float32), CAMERA_FRAME, T0, encoding="compressedDepth-16UC1")
+    return path
+
+
+@builder
+def scene_mesh_fifo(out: Path) -> Path:
+    os.mkfifo(out / "part.ply")
+    return _scene(
+        out,
+        lambda d: d["objects"].append(
+            {"name": "blob", "role": "clutter", "shape": "mesh", "path": "part.ply", "xyz": [0.3, 0.4, 0.0]}
+        ),
+    )
