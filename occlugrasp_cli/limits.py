@@ -22,6 +22,7 @@ __all__ = [
     "MAP_GIB",
     "MOTION_S",
     "PLAN_GIB",
+    "RECORD_PIXELS",
     "SAMPLES",
     "SCENE_OBJECTS",
     "SCENE_PARTS",
@@ -95,6 +96,7 @@ SAMPLES = Limit("sampled trajectories", "OCCLUGRASP_MAX_SAMPLES", 100_000)
 CAMERA_PIXELS = Limit("camera pixels per image", "OCCLUGRASP_MAX_CAMERA_PIXELS", 2048 * 2048)
 CAMERA_HZ = Limit("camera frame rate", "OCCLUGRASP_MAX_CAMERA_HZ", 1000, "Hz")
 FRAMES = Limit("frames in one recording", "OCCLUGRASP_MAX_FRAMES", 20_000)
+RECORD_PIXELS = Limit("recorded pixels (frames × width × height)", "OCCLUGRASP_MAX_RECORD_PIXELS", 2e9)
 MOTION_S = Limit("of motion", "OCCLUGRASP_MAX_MOTION_S", 1800, "s")
 SCENE_OBJECTS = Limit("scene objects", "OCCLUGRASP_MAX_SCENE_OBJECTS", 200)
 SCENE_PARTS = Limit("scene parts (boxes, cylinders, meshes)", "OCCLUGRASP_MAX_SCENE_PARTS", 1000)

@@ -66,13 +66,18 @@ def record_session(
     traj = load_motion(motion, robot, trial.start_joints, world=world, rng=rng)
     cam = trial.camera
     # Frames until the first tick at or after the end of the motion: the last frame sees the final pose.
-    from ..limits import FRAMES
+    from ..limits import FRAMES, RECORD_PIXELS
 
     # Every frame is rendered and written: refuse a recording too long for the limit before it starts.
-    FRAMES.check(
-        math.ceil(traj.duration * cam.rate_hz - 1e-9) + 1,
-        f"{traj.duration:.4g} s of motion at {cam.rate_hz:g} Hz",
-        hint="shorten the motion or lower camera.rate_hz",
+    frames = math.ceil(traj.duration * cam.rate_hz - 1e-9) + 1
+    what = f"{traj.duration:.4g} s of motion at {cam.rate_hz:g} Hz"
+    FRAMES.check(frames, what, hint="shorten the motion or lower camera.rate_hz")
+    # Rendering time and the session's size grow with the pixels: a large camera needs fewer frames.
+    pixels = frames * cam.intrinsics.width * cam.intrinsics.height
+    RECORD_PIXELS.check(
+        pixels,
+        f"{what} of a {cam.intrinsics.width}×{cam.intrinsics.height} camera",
+        hint="shorten the motion, lower camera.rate_hz or use a smaller camera",
     )
     n_frames = int(np.ceil(traj.duration * cam.rate_hz - 1e-9)) + 1
     frame_t = np.arange(n_frames) / cam.rate_hz
