@@ -136,6 +136,8 @@ class _File:
                     # what was read before them is intact; reading stops there.
                     self.damaged.setdefault(intact, "a CRC does not match (damaged bytes); read up to there")
                     break
+                except MemoryError:
+                    raise
                 except Exception:
                     # The file ends inside a record (or a record is garbled, or a chunk does not
                     # decompress): what was read before it is intact.
@@ -181,6 +183,8 @@ class _File:
             return breakup_chunk(chunk, validate_crc=True)
         except CRCValidationError:
             why = "its CRC does not match (damaged bytes)"
+        except MemoryError:
+            raise
         except Exception as err:  # zstd/lz4 errors, short reads, bad lengths: all mean damage here
             why = f"it does not decode ({type(err).__name__}: {' '.join(str(err).split())[:80]})"
         if ci.chunk_start_offset not in self.damaged:

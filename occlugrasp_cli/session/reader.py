@@ -43,6 +43,9 @@ from .tf import TransformBuffer, TransformLookupError
 __all__ = ["MAX_POSE_TOLERANCE_MS", "DepthFrame", "PoseTable", "Session", "SessionOptions", "open_session"]
 
 MAX_POSE_TOLERANCE_MS = 60_000.0
+# What a message that decodes into the wrong shape raises when read: a damaged message definition
+# (the summary's schema records have no CRC that is checked) renames or retypes a field.
+_MALFORMED = (KeyError, IndexError, struct.error, UnicodeDecodeError, AttributeError, TypeError, ValueError)
 
 
 class DepthFrame(NamedTuple):
@@ -543,10 +546,17 @@ class Session:
     # -- frames ----------------------------------------------------------------------------
 
     def decode(self, raw: RawMessage) -> NDArray[np.float32]:
-        msg = self.bag.decode(raw)
-        if self.depth_type == schemas.IMAGE:
-            return decode_image(msg, self.depth_topic)
-        return decode_compressed_depth(msg, self.depth_topic)
+        try:
+            msg = self.bag.decode(raw)
+            if self.depth_type == schemas.IMAGE:
+                return decode_image(msg, self.depth_topic)
+            return decode_compressed_depth(msg, self.depth_topic)
+        except OcclugraspError:
+            raise
+        except _MALFORMED as err:
+            raise SessionError(
+                f"a depth message on {self.depth_topic} is malformed ({type(err).__name__}: {err})"
+            ) from err
 
     def frames(self, max_frames: int | None = None, *, include_unposed: bool = False) -> Iterator[DepthFrame]:
         """Posed depth frames in storage order (frames without a pose are skipped, see ``poses``)."""
@@ -701,5 +711,5 @@ def open_session(path: str | Path, options: SessionOptions | None = None, **kwar
         raise
     except OcclugraspError:
         raise
-    except (KeyError, IndexError, struct.error, UnicodeDecodeError) as err:
+    except _MALFORMED as err:
         raise SessionError(f"{path}: malformed message ({type(err).__name__}: {err})") from err
