@@ -206,3 +206,34 @@ def test_a_motion_file_of_any_content_is_loaded_or_refused(panda, tmp_path: Path
         assert np.all(np.isfinite(traj.q))
     except OcclugraspError as err:
         assert err.exit_code == 2
+
+
+@settings(SETTINGS, max_examples=_LONG or 15)
+@given(mutations)
+def test_fuse_on_mutated_bytes_is_a_result_or_one_line(clean_session: Path, tmp_path: Path, muts) -> None:
+    # The whole stage, through the CLI: decoding every frame, fusing, writing the artifacts.
+    from click.testing import CliRunner
+
+    from occlugrasp_cli.cli import cli
+
+    s = _copy(clean_session, tmp_path / "s")
+    mcap = next(s.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    for where, value, how in muts:
+        if not data:
+            break
+        i = min(int(where * len(data)), len(data) - 1)
+        if how == "cut":
+            del data[i:]
+        else:
+            data[i] = value if how == "set" else data[i] ^ (value or 1)
+    mcap.write_bytes(bytes(data))
+    work = tmp_path / "w"
+    if work.exists():
+        shutil.rmtree(work)
+    result = CliRunner().invoke(cli, ["fuse", str(s), "--workdir", str(work)])
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code in (0, 2), (result.exit_code, result.stderr)
+    if result.exit_code == 2:
+        assert len(lines) == 1 and lines[0].startswith("Error: "), result.stderr
+        assert not (work / "fuse").exists()

@@ -78,6 +78,34 @@ class RawMessage(NamedTuple):
     schema_key: tuple[int, int]
 
 
+class _Capped:
+    """A file whose reads never ask for more than what is left of it.
+
+    A damaged length field (a chunk's data length, a record's) would make the mcap library ask
+    ``read(2**60)``, which allocates the buffer before it reads: a MemoryError, or the machine's
+    memory. Capped, the read comes back short and the record is found truncated or damaged.
+    """
+
+    def __init__(self, f: Any, size: int) -> None:
+        self._f, self._size = f, size
+
+    def read(self, n: int = -1) -> bytes:
+        left = max(0, self._size - self._f.tell())
+        return self._f.read(left if n is None or n < 0 else min(n, left))
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._f.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def seekable(self) -> bool:
+        return True
+
+    def readable(self) -> bool:
+        return True
+
+
 class _File:
     """One MCAP file: its channels, schemas, counts, and whether its summary is usable."""
 
@@ -88,7 +116,8 @@ class _File:
         self.schemas: dict[int, tuple[str, str]] = {}  # schema id -> (type name, ros2msg text)
         self.channels: dict[int, tuple[str, int, dict[str, str]]] = {}  # id -> (topic, schema id, meta)
         self.counts: dict[int, int] = {}
-        with path.open("rb") as f:
+        with path.open("rb") as raw_f:
+            f = _Capped(raw_f, self.size)
             if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise SessionError(
                     f"{path} is not an MCAP file (it lacks the MCAP magic bytes); "
@@ -122,7 +151,8 @@ class _File:
 
     def _scan(self, channel_ids: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         counts: dict[int, int] = {}
-        with self.path.open("rb") as f:
+        with self.path.open("rb") as raw_f:
+            f = _Capped(raw_f, self.size)
             reader = NonSeekingReader(f, record_size_limit=self.size + 1, validate_crcs=True)
             it = reader.iter_messages(log_time_order=False)
             intact = len(MCAP_MAGIC)
@@ -134,7 +164,7 @@ class _File:
                 except CRCValidationError:
                     # Damaged bytes (the CRC of a chunk or of the data section does not match):
                     # what was read before them is intact; reading stops there.
-                    self.damaged.setdefault(intact, "a CRC does not match (damaged bytes); read up to there")
+                    self.damaged.setdefault(intact, "a CRC does not match (damaged bytes)")
                     break
                 except MemoryError:
                     raise
@@ -161,7 +191,8 @@ class _File:
         # Chunk by chunk (not the library's iter_messages) so that a damaged chunk — a CRC that
         # does not match, a zstd frame that does not decompress — is skipped and reported while
         # the intact chunks around it are read, as for a truncated file.
-        with self.path.open("rb") as f:
+        with self.path.open("rb") as raw_f:
+            f = _Capped(raw_f, self.size)
             for ci in self.chunk_indexes:
                 ids = set(ci.message_index_offsets)
                 if ids and not ids & channel_ids:
@@ -196,6 +227,8 @@ class _File:
         if not self.damaged:
             return None
         first = min(self.damaged)
+        if not self.indexed:  # read record by record: reading stopped at the damage
+            return f"{self.path.name} is damaged at byte {first}: {self.damaged[first]}; what follows is not read"
         return (
             f"{self.path.name}: {len(self.damaged)} of {len(self.chunk_indexes)} chunks are damaged and "
             f"skipped (first at byte {first}: {self.damaged[first]}); the intact chunks are read"
