@@ -20,6 +20,8 @@ def load_robot_config(path: str | Path) -> Any:
     from .roslink import RobotConfig
 
     p = Path(path)
+    if not p.exists():
+        raise LinkError(f"can't read the robot file {p}: it does not exist")
     # Checked before it is read: a FIFO would block, /dev/zero fill the memory.
     st = require_regular(p, "robot file", LinkError)
     if st.st_size > MAX_JSON_BYTES:
