@@ -117,6 +117,17 @@ def _interior_samples(part: Part, T_world_part: NDArray[np.float64], margin: flo
     return g @ T_world_part[:3, :3].T + T_world_part[:3, 3]
 
 
+def _bounding_radius(part: Part) -> float:
+    """Radius [m] of a sphere around the part's origin that holds it (inf for a mesh: not bounded here)."""
+    if part.shape == "box":
+        assert part.size is not None
+        return 0.5 * float(np.linalg.norm(part.size))
+    if part.shape == "cylinder":
+        assert part.radius is not None and part.height is not None
+        return float(np.hypot(part.radius, 0.5 * part.height))
+    return float("inf")
+
+
 def check_overlaps(scene: Scene, margin: float = 0.003) -> None:
     """Refuse objects inside each other (touching, as a can on a table, is fine: ``margin`` [m])."""
     placed = [
@@ -125,10 +136,16 @@ def check_overlaps(scene: Scene, margin: float = 0.003) -> None:
         for part in obj.parts
     ]
     samples = [_interior_samples(p, T, margin) for _, p, T in placed]
+    # Every pair is tested (quadratic: 1000 parts took 33 s); a bounding-sphere test first skips
+    # the pairs that can't touch, which is nearly all of them in a large scene.
+    centres = np.array([T[:3, 3] for _, _, T in placed]).reshape(-1, 3)
+    radii = np.array([_bounding_radius(p) for _, p, _ in placed])
     for i, (name_i, _, _) in enumerate(placed):
         if len(samples[i]) == 0:
             continue
-        for name_j, part_j, T_j in placed:
+        near = np.linalg.norm(centres - centres[i], axis=1) <= radii + radii[i]
+        for j in np.flatnonzero(near):
+            name_j, part_j, T_j = placed[j]
             if name_i == name_j:
                 continue
             if np.any(inside_part(part_j, T_j, samples[i])):

@@ -228,3 +228,23 @@ def test_perturbed_objects_stay_over_the_table_and_in_reach(tmp_path: Path) -> N
 def test_a_zero_mount_quaternion_is_a_scene_error(tmp_path: Path) -> None:
     line = error_of(tmp_path, mutate(lambda d: d["mount"].update(quat_xyzw=[0, 0, 0, 0])))
     assert "mount.quat_xyzw" in line and "zero" in line, line
+
+
+def test_a_large_scene_is_checked_pair_by_pair_only_where_parts_can_touch(tmp_path: Path) -> None:
+    # 990 small boxes in a row: every pair was tested (33 s); the sphere test skips the far ones,
+    # and a pair that does overlap among them is still found.
+    box = {"shape": "box", "size": [0.01, 0.01, 0.01], "xyz": [0, 0, 0]}
+    row = [
+        {
+            "name": f"c{i}",
+            "role": "occluder",
+            "xyz": [5.0 + i, 0, 0],
+            "parts": [dict(box, xyz=[0, 0, 0.02 * j]) for j in range(10)],
+        }
+        for i in range(99)
+    ]
+    doc = mutate(lambda d: d["objects"].extend(row))
+    assert len(load_scene(write_scene(tmp_path, doc)).objects) == 102
+    clash = mutate(lambda d: d["objects"].extend([*row[:-1], dict(row[5], name="twin")]))
+    line = error_of(tmp_path, clash)
+    assert "'c5'" in line and "'twin'" in line and "inside each other" in line, line
