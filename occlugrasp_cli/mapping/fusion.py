@@ -6,7 +6,7 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from ..errors import FusionError
 from ..session import DepthFrame, Session
-from .tsdf import MAX_MAP_BYTES, PEAK_BYTES_PER_VOXEL, Bounds, TsdfMap
+from .tsdf import MAX_MAP_BYTES, PEAK_BYTES_PER_VOXEL, Bounds, TsdfMap, map_bytes_limit
 
 __all__ = [
     "DEFAULT_RESOLUTION",
@@ -29,6 +29,7 @@ __all__ = [
 # Voxels along the longest side of the workspace by default: 224³ voxels integrate a 640×480
 # frame in ~18 ms on 2 cores (≥ 30 frames/s end to end) and take 540 MB (< 1 GiB).
 DEFAULT_RESOLUTION = 224
+MAX_TRUNCATION = 1.0  # [m] a TSDF band wider than this blurs every tabletop object into one
 MIN_VOXEL = 0.002  # [m] finer than a depth camera resolves at tabletop range
 _BOUNDS_SAMPLE_FRAMES = 60
 
@@ -45,13 +46,17 @@ class FuseOptions:
     bounds: Bounds | None = None
     truncation: float | None = None
     max_frames: int | None = None
-    max_bytes: int = MAX_MAP_BYTES
+    # The limit in force when the options are made (OCCLUGRASP_MAX_MAP_GIB raises it).
+    max_bytes: int = field(default_factory=map_bytes_limit)
 
     def __post_init__(self) -> None:
         if self.voxel_size is not None and not (self.voxel_size > 0 and math.isfinite(self.voxel_size)):
             raise FusionError(f"voxel size must be a positive length [m], got {self.voxel_size}")
-        if self.truncation is not None and not (self.truncation > 0 and math.isfinite(self.truncation)):
-            raise FusionError(f"truncation must be a positive distance [m], got {self.truncation}")
+        if self.truncation is not None and not (0 < self.truncation <= MAX_TRUNCATION):
+            raise FusionError(
+                f"truncation must be a distance in (0, {MAX_TRUNCATION:g}] m (a few voxels; default 4), "
+                f"got {self.truncation}"
+            )
         if self.max_frames is not None and self.max_frames <= 0:
             raise FusionError(f"max frames must be ≥ 1, got {self.max_frames}")
 
@@ -62,6 +67,9 @@ class FuseOptions:
             "bounds": None if self.bounds is None else self.bounds.to_list(),
             "truncation": self.truncation,
             "max_frames": self.max_frames,
+            # Only a raised or lowered limit is a parameter (it changes the default voxel size), so
+            # that caches made under the default stay valid.
+            **({} if self.max_bytes == MAX_MAP_BYTES else {"max_bytes": self.max_bytes}),
         }
 
 
@@ -141,9 +149,10 @@ def session_bounds(session: Session, truncation_hint: float = 0.02) -> tuple[Bou
     return Bounds(tuple(lo.round(4)), tuple(hi.round(4))), why  # type: ignore[arg-type]
 
 
-def choose_voxel_size(bounds: Bounds, max_bytes: int = MAX_MAP_BYTES) -> tuple[float, str]:
+def choose_voxel_size(bounds: Bounds, max_bytes: int | None = None) -> tuple[float, str]:
     """A voxel size for ``bounds``: the longest side over ``DEFAULT_RESOLUTION``, no finer than 2 mm,
-    coarser if the map would not fit ``max_bytes``."""
+    coarser if the map would not fit ``max_bytes`` (default: the limit in force)."""
+    max_bytes = map_bytes_limit() if max_bytes is None else max_bytes
     side = float(np.max(bounds.extent))
     voxel = max(side / DEFAULT_RESOLUTION, MIN_VOXEL)
     why = f"the longest side ({side:.3f} m) over {DEFAULT_RESOLUTION} voxels, the resolution that keeps ≥ 30 frames/s"

@@ -55,6 +55,14 @@ CODE_UNSEEN = -128  # codes(): a voxel never observed
 CODE_SCALE = 100  # codes(): steps per unit of normalized tsdf
 _OWN_REFS = 2  # sys.getrefcount of a mirror array that no view refers to (its dict, the call)
 MAX_MAP_BYTES = 1 << 30  # refuse maps whose peak memory exceeds 1 GiB unless asked
+MAX_BOUNDS_SPAN = 1000.0  # [m] a side; more is a typo (or 1e308), never a workspace
+
+
+def map_bytes_limit() -> int:
+    """The map memory limit in force [B]: ``OCCLUGRASP_MAX_MAP_GIB`` GiB, else :data:`MAX_MAP_BYTES`."""
+    from ..limits import MAP_GIB
+
+    return int(MAP_GIB.value * 2**30)
 
 
 @dataclass(frozen=True)
@@ -68,6 +76,13 @@ class Bounds:
         lo, hi = np.asarray(self.lo, float), np.asarray(self.hi, float)
         if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise FusionError("bounds need 6 finite numbers: xmin,ymin,zmin,xmax,ymax,zmax [m]")
+        with np.errstate(over="ignore"):
+            span = hi - lo
+        if not np.all(span <= MAX_BOUNDS_SPAN):  # inf (an overflow) too
+            raise FusionError(
+                f"bounds span {np.array2string(span, precision=3)} m; a map is at most {MAX_BOUNDS_SPAN:g} m a side "
+                "(give xmin,ymin,zmin,xmax,ymax,zmax [m] around the workspace)"
+            )
         bad = [a for a, lo_a, hi_a in zip("xyz", lo, hi, strict=True) if hi_a <= lo_a]
         if bad:
             raise FusionError(
@@ -114,8 +129,9 @@ class TsdfMap:
         voxel_size: float,
         truncation: float | None = None,
         *,
-        max_bytes: int = MAX_MAP_BYTES,
+        max_bytes: int | None = None,
     ) -> None:
+        max_bytes = map_bytes_limit() if max_bytes is None else max_bytes
         if not (voxel_size > 0 and math.isfinite(voxel_size)):
             raise FusionError(f"voxel size must be a positive length [m], got {voxel_size}")
         truncation = 4.0 * voxel_size if truncation is None else truncation
@@ -133,8 +149,9 @@ class TsdfMap:
         if need > max_bytes:
             nx, ny, nz = self.shape
             raise FusionError(
-                f"the map would need {need / 2**30:.2f} GiB ({nx}×{ny}×{nz} voxels of {voxel_size * 1000:.1f} mm); "
-                f"the limit is {max_bytes / 2**30:.2f} GiB: use a larger --voxel-size or smaller --bounds"
+                f"the map would need {need / 2**30:.2f} GiB ({nx}×{ny}×{nz} voxels of {voxel_size * 1000:.3g} mm); "
+                f"the limit is {max_bytes / 2**30:.2f} GiB: use a larger --voxel-size or smaller --bounds, "
+                "or raise the limit with OCCLUGRASP_MAX_MAP_GIB=N"
             )
         self.origin = np.asarray(bounds.lo, dtype=float)
         self.frames = 0
@@ -415,7 +432,13 @@ class TsdfMap:
     def mesh(self) -> o3d.geometry.TriangleMesh:
         """The marching-cubes mesh of the tsdf zero level, inside the bounds."""
         self._sync()
-        mesh = self._volume.extract_triangle_mesh(weight_threshold=0.5).to_legacy()
+        try:
+            mesh = self._volume.extract_triangle_mesh(weight_threshold=0.5).to_legacy()
+        except RuntimeError:
+            # open3d raises on a volume with no triangle to extract (no active block; or a few
+            # zero crossings, as at 0.3 m voxels, that make no triangle) instead of returning an
+            # empty mesh. An empty map is a result: it gets an empty mesh.
+            return o3d.geometry.TriangleMesh()
         mesh.transform(self._T_world_grid)
         mesh = self._crop(mesh)
         mesh.compute_vertex_normals()
@@ -445,7 +468,7 @@ class TsdfMap:
             )
 
     @classmethod
-    def load(cls, path: str | Path, *, max_bytes: int = MAX_MAP_BYTES) -> TsdfMap:
+    def load(cls, path: str | Path, *, max_bytes: int | None = None) -> TsdfMap:
         """A map saved by :meth:`save`; it can go on integrating."""
         try:
             with np.load(path) as z:

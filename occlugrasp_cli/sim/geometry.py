@@ -117,6 +117,17 @@ def _interior_samples(part: Part, T_world_part: NDArray[np.float64], margin: flo
     return g @ T_world_part[:3, :3].T + T_world_part[:3, 3]
 
 
+def _bounding_radius(part: Part) -> float:
+    """Radius [m] of a sphere around the part's origin that holds it (inf for a mesh: not bounded here)."""
+    if part.shape == "box":
+        assert part.size is not None
+        return 0.5 * float(np.linalg.norm(part.size))
+    if part.shape == "cylinder":
+        assert part.radius is not None and part.height is not None
+        return float(np.hypot(part.radius, 0.5 * part.height))
+    return float("inf")
+
+
 def check_overlaps(scene: Scene, margin: float = 0.003) -> None:
     """Refuse objects inside each other (touching, as a can on a table, is fine: ``margin`` [m])."""
     placed = [
@@ -125,10 +136,16 @@ def check_overlaps(scene: Scene, margin: float = 0.003) -> None:
         for part in obj.parts
     ]
     samples = [_interior_samples(p, T, margin) for _, p, T in placed]
+    # Every pair is tested (quadratic: 1000 parts took 33 s); a bounding-sphere test first skips
+    # the pairs that can't touch, which is nearly all of them in a large scene.
+    centres = np.array([T[:3, 3] for _, _, T in placed]).reshape(-1, 3)
+    radii = np.array([_bounding_radius(p) for _, p, _ in placed])
     for i, (name_i, _, _) in enumerate(placed):
         if len(samples[i]) == 0:
             continue
-        for name_j, part_j, T_j in placed:
+        near = np.linalg.norm(centres - centres[i], axis=1) <= radii + radii[i]
+        for j in np.flatnonzero(near):
+            name_j, part_j, T_j = placed[j]
             if name_i == name_j:
                 continue
             if np.any(inside_part(part_j, T_j, samples[i])):
@@ -160,6 +177,40 @@ def check_robot(scene: Scene) -> None:
             f"{where}: field 'mount.parent': {scene.mount.parent!r} is not a link of {scene.robot} "
             f"(e.g. {', '.join(robot.link_names[-6:])})"
         )
+
+
+def check_supported(scene: Scene) -> None:
+    """Every graspable and clutter object stands over a support (its centre inside a support part's
+    footprint, boxes and cylinders; meshes are not checked). A scene without supports passes."""
+    supports = [
+        (obj.name, part, obj.T_world_object @ part.T_object_part)
+        for obj in scene.objects
+        if obj.role == "support"
+        for part in obj.parts
+        if part.shape in ("box", "cylinder")
+    ]
+    if not supports:
+        return
+    for obj in scene.objects:
+        if obj.role not in ("graspable", "clutter"):
+            continue
+        c = np.asarray(obj.xyz, dtype=float)
+        over = False
+        for _, part, T in supports:
+            local = (c - T[:3, 3]) @ T[:3, :3]
+            if part.shape == "box":
+                assert part.size is not None
+                over = bool(np.all(np.abs(local[:2]) <= 0.5 * np.asarray(part.size[:2])))
+            else:
+                assert part.radius is not None
+                over = bool(np.hypot(local[0], local[1]) <= part.radius)
+            if over:
+                break
+        if not over:
+            raise SimError(
+                f"{scene.source or scene.name}: object '{obj.name}' at ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) m "
+                f"stands over no support ({', '.join(sorted({n for n, _, _ in supports}))})"
+            )
 
 
 def check_reach(scene: Scene) -> None:

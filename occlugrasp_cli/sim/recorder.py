@@ -9,12 +9,12 @@ session content.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 
 from .. import __version__
 from ..errors import SimError
@@ -56,6 +56,8 @@ def record_session(
     ``motion`` is ``sweep``, ``hold``, ``reveal`` or a JSON waypoint file (see :mod:`.motion`). ``progress``
     is called with (frames done, frames in all).
     """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise SimError(f"--seed must be an integer >= 0, got {seed!r}")
     rng = np.random.default_rng(seed)
     trial = scene.perturbed(rng)
     world = SimWorld(trial)
@@ -64,6 +66,19 @@ def record_session(
     traj = load_motion(motion, robot, trial.start_joints, world=world, rng=rng)
     cam = trial.camera
     # Frames until the first tick at or after the end of the motion: the last frame sees the final pose.
+    from ..limits import FRAMES, RECORD_PIXELS
+
+    # Every frame is rendered and written: refuse a recording too long for the limit before it starts.
+    frames = math.ceil(traj.duration * cam.rate_hz - 1e-9) + 1
+    what = f"{traj.duration:.4g} s of motion at {cam.rate_hz:g} Hz"
+    FRAMES.check(frames, what, hint="shorten the motion or lower camera.rate_hz")
+    # Rendering time and the session's size grow with the pixels: a large camera needs fewer frames.
+    pixels = frames * cam.intrinsics.width * cam.intrinsics.height
+    RECORD_PIXELS.check(
+        pixels,
+        f"{what} of a {cam.intrinsics.width}×{cam.intrinsics.height} camera",
+        hint="shorten the motion, lower camera.rate_hz or use a smaller camera",
+    )
     n_frames = int(np.ceil(traj.duration * cam.rate_hz - 1e-9)) + 1
     frame_t = np.arange(n_frames) / cam.rate_hz
     traj = traj.held_until(float(frame_t[-1]))
@@ -110,6 +125,7 @@ def record_session(
         }
         w.add_file("truth.json", json.dumps(truth, indent=2) + "\n")
         mesh_path = w.staging_dir / "truth_mesh.ply"
-        if not o3d.io.write_triangle_mesh(str(mesh_path), truth_mesh(trial), write_ascii=False):
-            raise SimError(f"could not write {mesh_path}")
+        from ..plyio import write_mesh
+
+        write_mesh(mesh_path, truth_mesh(trial))
     return Recording(out, len(frame_t), float(frame_t[-1]), trial, seed)
