@@ -440,6 +440,9 @@ def test_under_random_link_faults_no_command_outside_the_limits_is_accepted(
     injected ``after_s`` into the trajectory: every trajectory the served controller accepts lies
     within the joint limits, the arm stays within them, and a goal beyond them moves nothing."""
     sim, link = shared
+    # From rest: the last example's stop may still be settling (after muted joint states, its
+    # hold is the newest state the link has, which the arm had moved on from).
+    assert until(lambda: _still(sim), 15)
     # As the loop does: read the state; commands go only once the link takes them again.
     assert until(lambda: (link.joint_states(), link.usable())[1] is None, 15), link.usable()
     robot = sim.link.robot
