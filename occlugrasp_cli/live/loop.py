@@ -48,6 +48,7 @@ from ..grasping import GraspOptions, HandleOptions, plan_grasp
 from ..grasping.collision import CollisionChecker, map_obstacles
 from ..grasping.grasp import _handle_neighbourhood, table_plane
 from ..grasping.paths import PathOptions, plan_path, time_path
+from ..limits import HORIZON, SAMPLES
 from ..mapping import Bounds, ShadowMap, TsdfMap
 from ..mapping.fusion import choose_voxel_size, frame_points
 from ..planning import METHODS, controls_to_execute, make_planner, plan_exploration
@@ -142,6 +143,15 @@ class RunOptions:
             raise RunError(f"--voxel-size must be a positive length [m], got {self.voxel_size!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise RunError(f"--seed must be an integer >= 0, got {self.seed!r}")
+        if self.drop_joints is not None and not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in self.drop_joints
+        ):
+            raise RunError(f"--drop-joints must be finite joint angles [rad], got {list(self.drop_joints)!r}")
+        # Size limits before anything is written (the planners check them again, later).
+        HORIZON.check(self.horizon, f"--horizon {self.horizon}", option="--horizon")
+        if self.method == "sample":
+            SAMPLES.check(self.samples, f"--samples {self.samples}", option="--samples")
 
 
 @dataclass

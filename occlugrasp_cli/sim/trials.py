@@ -108,6 +108,9 @@ class Method:
             n = self.samples
             if isinstance(n, bool) or not isinstance(n, int) or n < 1:
                 raise TrialsError(f"method sample needs a sample count >= 1, got {n!r}")
+            from ..limits import SAMPLES
+
+            SAMPLES.check(n, f"--methods sample:{n}", hint="sample fewer")  # once, not in every trial
         else:
             raise TrialsError(f"unknown method {self.name!r}; valid: {', '.join(METHOD_CHOICES)}")
 

@@ -13,6 +13,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
+from occlugrasp_cli.errors import OcclugraspError
 from occlugrasp_cli.grasping.handles import Handle, HandleDetection
 from occlugrasp_cli.grasping.poses import between_fingers
 from occlugrasp_cli.live import OUTCOMES, RUN_SCHEMA, RunError, RunOptions, SimLink, Trajectory, run
@@ -444,10 +445,13 @@ def test_run_refuses_a_folder_in_use(tmp_path: Path) -> None:
         ({"budget": 0.0}, "--budget"),
         ({"voxel_size": 0.0}, "--voxel-size"),
         ({"seed": -2}, "--seed"),
+        ({"drop_joints": (0.0, float("nan"))}, "--drop-joints"),
+        ({"horizon": 1000}, "--horizon 1000: 1,000 planning steps, over the limit"),
+        ({"method": "sample", "samples": 10**8}, "--samples 100000000"),
     ],
 )
 def test_bad_run_options(kw: dict[str, Any], needle: str) -> None:
-    with pytest.raises(RunError, match=needle):
+    with pytest.raises(OcclugraspError, match=needle):  # RunError, or LimitError for sizes
         RunOptions(**kw)
 
 

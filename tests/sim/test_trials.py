@@ -286,6 +286,7 @@ def test_methods_and_executors_parse() -> None:
         (["--methods", "optimise"], ["'optimise'", "optimize, sample:N"]),
         (["--methods", "sample:10,"], ["--methods", "optimize, sample:N"]),
         (["--methods", "optimize,optimize"], ["optimize twice"]),
+        (["--methods", "sample:100000000"], ["--methods sample:100000000", "OCCLUGRASP_MAX_SAMPLES"]),
         (["--scenes", "attic"], ["'attic'", "bathroom", "kitchen", "pantry", "shelf"]),
         (["--scenes", "pantry,pantry"], ["pantry twice"]),
         (["--executor", "spark"], ["'spark'", "local, dask, dask://HOST:PORT"]),
