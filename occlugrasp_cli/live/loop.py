@@ -16,8 +16,9 @@ observed anew; the rest of the map stays (the paper reset the whole map because 
 static scene). Handles that continue sideways into a surface or past both ends (box rims and
 board edges) are not tried (:func:`.detection.isolated`). After a miss nothing is forgotten, and handles within :data:`TRIED_RADIUS` of the
 missed one are not tried again (the object may still be there, but the same grasp would miss). A
-handle whose grasp could not be planned is planned again only when the tracker searched it anew
-(its surface changed) or :data:`_REPLAN_GROWTH` more of the space around it was observed.
+handle whose grasp could not be planned, or whose planned grasp the safety checks refused, is
+planned again only when the tracker searched it anew (its surface changed) or
+:data:`_REPLAN_GROWTH` more of the space around it was observed.
 
 The run ends ``done`` when every object is grasped (in simulation, where their number is known),
 or when no occluded region of at least ``min_region_volume`` is left and no handle is (a region an earlier extraction found counts as left while half of it is still unknown:
@@ -551,9 +552,9 @@ class _Run:
             self.touching = traj.kind == "approach"
             status = self.send(traj, what)
             if status is None:
-                # Never sent, so not an attempt (the refusal is in ``refused``); the same grasp
-                # would be refused again.
-                self.tried.append(handle.centre.copy())
+                # Never sent, so not an attempt (the refusal is in ``refused``), nor a miss: planned
+                # again, as a handle no grasp was found for, once more is seen around it.
+                self.unplannable[_key(handle.centre)] = self._observed_near(handle.centre)
                 return "refused"
             if status.state != "succeeded":
                 outcome = "collision" if status.reason.startswith("collision") else "fault"

@@ -528,3 +528,30 @@ def test_a_handle_that_could_not_be_grasped_is_planned_again_only_when_more_is_s
     r.map.integrate_depth(world.renderer.render(T, np.random.default_rng(0)), r.info.intrinsics, T)
     assert not r._failed_before(handle)
     r.recorder.close()
+
+
+def test_a_grasp_the_safety_checks_refuse_is_not_a_miss_and_is_planned_again_when_more_is_seen(
+    tmp_path: Path,
+) -> None:
+    from types import SimpleNamespace
+
+    from occlugrasp_cli.live.loop import _Run
+    from occlugrasp_cli.robot import look_at
+
+    r = _Run(SimLink(tiny_pantry(), 0), options(), tmp_path / "out", None)
+    r.hold(0.5)
+    r.make_map()
+    r.sync()
+    assert r.map is not None
+    handle = _handle(np.array([0.62, -0.05, 0.06]), 0.025)
+    q = np.stack([r.q_now, r.q_now + 0.01])
+    plan = SimpleNamespace(path=q, approach=q[::-1], t_s=np.array([0.0, 1.0, 2.0]))
+    r.send = lambda traj, what: None  # the guard refused it: nothing was sent
+    assert r._attempt(plan, handle) == "refused"
+    assert r.attempts == [] and r.tried == []  # neither an attempt nor a miss
+    assert r._failed_before(handle)  # not planned again at once ...
+    T = look_at(np.array([0.95, 0.25, 0.45]), handle.centre)
+    world = r.link._world
+    r.map.integrate_depth(world.renderer.render(T, np.random.default_rng(0)), r.info.intrinsics, T)
+    assert not r._failed_before(handle)  # ... but once more is seen around it
+    r.recorder.close()
