@@ -113,6 +113,9 @@ def _check_out(out: Path | None) -> Path | None:
     out = Path(os.path.abspath(out))
     if out.is_dir():
         raise ReportError(f"--out {out} is a folder; give a file name such as {out / 'report.html'}")
+    # The page is written beside and renamed over it: a device or a FIFO would be replaced.
+    if (out.exists() or out.is_symlink()) and not out.is_file():
+        raise ReportError(f"--out {out} is not a regular file (a device, FIFO or socket); give a file name")
     if not out.parent.is_dir():
         raise ReportError(f"--out {out}: the folder {out.parent} does not exist")
     if not os.access(out.parent, os.W_OK):

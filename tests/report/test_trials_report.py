@@ -7,6 +7,8 @@ import csv
 import io
 import json
 import math
+import os
+import stat
 from html.parser import HTMLParser
 from pathlib import Path
 from typing import Any
@@ -255,7 +257,10 @@ def test_a_malformed_settings_file_is_one_line(tmp_path: Path) -> None:
 
 def test_bad_paths_and_options_are_one_line_errors_naming_the_choices(trials: Path, tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
+    os.mkfifo(tmp_path / "fifo.html")
     cases = [
+        (["report", str(trials), "--out", str(tmp_path / "fifo.html")], "is not a regular file"),
+        (["report", str(trials), "--out", "/dev/null"], "is not a regular file"),
         (
             ["report", str(tmp_path / "nope")],
             "does not exist; give a session (a rosbag2 folder or a .mcap file), a run folder",
@@ -269,3 +274,4 @@ def test_bad_paths_and_options_are_one_line_errors_naming_the_choices(trials: Pa
         assert_one_line_error(run(args, tmp_path), needle)
     assert sorted(p.name for p in trials.iterdir()) == ["trials.jsonl"]  # no report/, no temporary folder
     assert not (tmp_path / "no").exists() and not (tmp_path / "w").exists()
+    assert stat.S_ISFIFO((tmp_path / "fifo.html").stat().st_mode)  # not replaced by a page
