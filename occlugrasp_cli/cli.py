@@ -50,7 +50,12 @@ class OneLineErrors(click.Group):
             rv = super().main(*args, standalone_mode=False, **kwargs)
         except click.UsageError as err:
             where = err.ctx.command_path if err.ctx is not None else "occlugrasp"
-            click.echo(f"Error: {' '.join(err.format_message().split())} (see '{where} --help')", err=True)
+            choices = ""
+            group = err.ctx.command if err.ctx is not None else None
+            if isinstance(group, click.Group) and "No such command" in err.format_message():
+                choices = f"; valid: {', '.join(group.list_commands(err.ctx))}"  # type: ignore[arg-type]
+            message = " ".join(err.format_message().split()).rstrip(".")
+            click.echo(f"Error: {message}{choices} (see '{where} --help')", err=True)
             sys.exit(err.exit_code)
         except click.ClickException as err:
             click.echo(f"Error: {' '.join(err.format_message().split())}", err=True)

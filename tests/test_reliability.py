@@ -230,7 +230,8 @@ def test_a_file_cut_to_a_tenth_says_it_is_truncated(make_session, tmp_path: Path
     [
         (["plan", "x", "--method", "nope"], ["'--method'", "'optimize', 'sample'", "plan --help'"]),
         (["plan", "x", "--horizon", "five"], ["'--horizon'", "not a valid integer"]),
-        (["nosuch"], ["No such command 'nosuch'"]),
+        (["nosuch"], ["No such command 'nosuch'", "valid: frontiers, fuse, grasp, info, plan, report, run"]),
+        (["sim", "nosuch"], ["No such command 'nosuch'", "valid: record, scenes, serve, trials"]),
         (["fuse"], ["Missing argument 'SESSION'"]),
         (["fuse", "x", "--bogus"], ["No such option '--bogus'"]),
         (["frontiers", "x", "--box", "round"], ["'upright', 'minimal', 'pca'"]),
