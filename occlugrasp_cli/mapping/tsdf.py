@@ -172,7 +172,10 @@ class TsdfMap:
     @staticmethod
     def grid_shape(bounds: Bounds, voxel_size: float) -> tuple[int, int, int]:
         """(nx, ny, nz) voxels of ``voxel_size`` [m] that cover ``bounds``."""
-        return tuple(max(1, math.ceil(e / voxel_size - 1e-9)) for e in bounds.extent)  # type: ignore[return-value]
+        counts = [e / voxel_size for e in bounds.extent]
+        if not all(math.isfinite(c) for c in counts):  # a voxel so small the count overflows
+            raise FusionError(f"a voxel size of {voxel_size:g} m is too small for these bounds")
+        return tuple(max(1, math.ceil(c - 1e-9)) for c in counts)  # type: ignore[return-value]
 
     @staticmethod
     def bytes_needed(bounds: Bounds, voxel_size: float) -> int:

@@ -237,3 +237,13 @@ def test_codes_follow_the_grids_through_changes(tmp_path) -> None:
     np.testing.assert_array_equal(m.codes(), expected(m))
     m.save(tmp_path / "m.npz")
     np.testing.assert_array_equal(TsdfMap.load(tmp_path / "m.npz").codes(), expected(m))
+
+
+def test_a_voxel_too_small_to_count_is_a_fusion_error() -> None:
+    import pytest
+
+    from occlugrasp_cli.errors import FusionError
+    from occlugrasp_cli.mapping import Bounds, TsdfMap
+
+    with pytest.raises(FusionError, match="too small for these bounds"):
+        TsdfMap.bytes_needed(Bounds((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), 5e-324)
