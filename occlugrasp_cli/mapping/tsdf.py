@@ -172,7 +172,7 @@ class TsdfMap:
     @staticmethod
     def grid_shape(bounds: Bounds, voxel_size: float) -> tuple[int, int, int]:
         """(nx, ny, nz) voxels of ``voxel_size`` [m] that cover ``bounds``."""
-        counts = [e / voxel_size for e in bounds.extent]
+        counts = [float(e) / voxel_size for e in bounds.extent]
         if not all(math.isfinite(c) for c in counts):  # a voxel so small the count overflows
             raise FusionError(f"a voxel size of {voxel_size:g} m is too small for these bounds")
         return tuple(max(1, math.ceil(c - 1e-9)) for c in counts)  # type: ignore[return-value]
