@@ -54,8 +54,10 @@ class OneLineErrors(click.Group):
             group = err.ctx.command if err.ctx is not None else None
             if isinstance(group, click.Group) and "No such command" in err.format_message():
                 choices = f"; valid: {', '.join(group.list_commands(err.ctx))}"  # type: ignore[arg-type]
-            message = " ".join(err.format_message().split()).rstrip(".")
-            click.echo(f"Error: {message}{choices} (see '{where} --help')", err=True)
+            message = " ".join(err.format_message().split())
+            if choices:
+                message = message.rstrip(".") + choices
+            click.echo(f"Error: {message} (see '{where} --help')", err=True)
             sys.exit(err.exit_code)
         except click.ClickException as err:
             click.echo(f"Error: {' '.join(err.format_message().split())}", err=True)
