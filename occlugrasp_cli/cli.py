@@ -11,6 +11,7 @@ import contextlib
 import functools
 import json
 import os
+import signal
 import sys
 import warnings
 from collections.abc import Callable, Iterator
@@ -770,6 +771,10 @@ def sim_serve(
     from .sim import load_scene
 
     names = load_robot_config(robot_config) if robot_config is not None else None
+    # A server started in the background (`... &` in a script) inherits SIGINT ignored: Ctrl-C,
+    # `kill -INT` and `kill` (SIGTERM) all stop it the same clean way.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     serve(
         load_scene(scene_spec),
         seed,

@@ -61,9 +61,7 @@ def test_it_serves_until_ctrl_c(tmp_path: Path) -> None:
         ros.close()
         assert got and got[0]["name"][0] == "panda_joint1"
         proc.send_signal(signal.SIGINT)
-        # Stopping joins the simulation and server threads (up to 10 s each): once, under load in
-        # make test, it took over 20 s.
-        out, err = proc.communicate(timeout=45)
+        out, err = proc.communicate(timeout=20)
     finally:
         proc.kill()
     assert proc.returncode == 0, err
