@@ -507,15 +507,31 @@ def test_the_rim_of_a_thin_wall_is_not_a_handle() -> None:
     assert not out.found and "past both ends" in out.reason
 
 
-def test_a_handle_that_could_not_be_grasped_is_planned_again_only_when_more_is_seen(tmp_path: Path) -> None:
-    from occlugrasp_cli.live.loop import _key, _Run
-    from occlugrasp_cli.robot import look_at
+def _mapped_run(tmp_path: Path) -> Any:
+    """A run of the tiny pantry after its first look: map made and fused."""
+    from occlugrasp_cli.live.loop import _Run
 
     r = _Run(SimLink(tiny_pantry(), 0), options(), tmp_path / "out", None)
     r.hold(0.5)
     r.make_map()
     r.sync()
     assert r.map is not None
+    return r
+
+
+def _look_from_the_other_side(r: Any, centre: np.ndarray) -> None:
+    """Fuse what a camera on the far side of ``centre`` sees (the simulator renders it)."""
+    from occlugrasp_cli.robot import look_at
+
+    T = look_at(np.array([0.95, 0.25, 0.45]), centre)
+    depth = r.link._world.renderer.render(T, np.random.default_rng(0))
+    r.map.integrate_depth(depth, r.info.intrinsics, T)
+
+
+def test_a_handle_that_could_not_be_grasped_is_planned_again_only_when_more_is_seen(tmp_path: Path) -> None:
+    from occlugrasp_cli.live.loop import _key
+
+    r = _mapped_run(tmp_path)
     handle = _handle(np.array([0.62, -0.05, 0.06]), 0.025)
     assert not r._failed_before(handle)
     r.unplannable[_key(handle.centre)] = r._observed_near(handle.centre)
@@ -523,9 +539,7 @@ def test_a_handle_that_could_not_be_grasped_is_planned_again_only_when_more_is_s
     moved = _handle(handle.centre + 0.01, 0.025)  # searched anew by the tracker: a new handle
     assert not r._failed_before(moved)
     # A view from the other side shows the space around it: worth planning again.
-    T = look_at(np.array([0.95, 0.25, 0.45]), handle.centre)
-    world = r.link._world  # the simulator renders what that camera would see
-    r.map.integrate_depth(world.renderer.render(T, np.random.default_rng(0)), r.info.intrinsics, T)
+    _look_from_the_other_side(r, handle.centre)
     assert not r._failed_before(handle)
     r.recorder.close()
 
@@ -535,14 +549,7 @@ def test_a_grasp_the_safety_checks_refuse_is_not_a_miss_and_is_planned_again_whe
 ) -> None:
     from types import SimpleNamespace
 
-    from occlugrasp_cli.live.loop import _Run
-    from occlugrasp_cli.robot import look_at
-
-    r = _Run(SimLink(tiny_pantry(), 0), options(), tmp_path / "out", None)
-    r.hold(0.5)
-    r.make_map()
-    r.sync()
-    assert r.map is not None
+    r = _mapped_run(tmp_path)
     handle = _handle(np.array([0.62, -0.05, 0.06]), 0.025)
     q = np.stack([r.q_now, r.q_now + 0.01])
     plan = SimpleNamespace(path=q, approach=q[::-1], t_s=np.array([0.0, 1.0, 2.0]))
@@ -550,8 +557,6 @@ def test_a_grasp_the_safety_checks_refuse_is_not_a_miss_and_is_planned_again_whe
     assert r._attempt(plan, handle) == "refused"
     assert r.attempts == [] and r.tried == []  # neither an attempt nor a miss
     assert r._failed_before(handle)  # not planned again at once ...
-    T = look_at(np.array([0.95, 0.25, 0.45]), handle.centre)
-    world = r.link._world
-    r.map.integrate_depth(world.renderer.render(T, np.random.default_rng(0)), r.info.intrinsics, T)
+    _look_from_the_other_side(r, handle.centre)
     assert not r._failed_before(handle)  # ... but once more is seen around it
     r.recorder.close()
