@@ -660,20 +660,8 @@ class _Run:
         self.frontier_table = fs.table  # the table stays: found once, on the first map that shows it
         if self.table is None and fs.table is not None:
             self.table = fs.table
-        big = [r for r in fs.regions if r.voxels * self.map.voxel_size**3 >= o.min_region_volume]
-        fs = replace(
-            fs,
-            regions=tuple(big),
-            reason=fs.reason or ("" if big else "every occluded region is below the least volume"),
-        )
-        if big:
-            self.last_regions = fs
-        elif self.last_regions is not None:
-            still = tuple(r for r in self.last_regions.regions if self._hidden_share(r) >= _STILL_HIDDEN)
-            if still:
-                fields["remembered"] = len(still)
-                fs = replace(self.last_regions, camera_position=cam[:3, 3], regions=still, reason="")
-                big = list(still)
+        fs = self._to_explore(fs, cam, fields)
+        big = fs.regions
         fields["regions"] = len(big)
         _write(
             it_dir / "regions.json",
@@ -725,6 +713,25 @@ class _Run:
         if status.state == "fault":
             return f"fault: {status.reason}", fields
         return f"explored {len(joints) - 1} of {o.horizon} steps", fields
+
+    def _to_explore(self, fs: Any, cam: NDArray[np.float64], fields: dict[str, Any]) -> Any:
+        """The frontier set with its regions of the least volume, or, when none is left, the last
+        such set's regions still mostly unknown (their count in ``fields["remembered"]``)."""
+        assert self.map is not None
+        big = [r for r in fs.regions if r.voxels * self.map.voxel_size**3 >= self.options.min_region_volume]
+        fs = replace(
+            fs,
+            regions=tuple(big),
+            reason=fs.reason or ("" if big else "every occluded region is below the least volume"),
+        )
+        if big:
+            self.last_regions = fs
+        elif self.last_regions is not None:
+            still = tuple(r for r in self.last_regions.regions if self._hidden_share(r) >= _STILL_HIDDEN)
+            if still:
+                fields["remembered"] = len(still)
+                fs = replace(self.last_regions, camera_position=cam[:3, 3], regions=still, reason="")
+        return fs
 
     @functools.cached_property
     def near(self) -> NearView:
