@@ -24,7 +24,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from ..robot import RobotModel
-from .collision import CollisionChecker, _steps
+from .checker import CollisionChecker, joint_steps
 from .poses import GRASP_SPEED, GraspError
 
 __all__ = ["GRASP_SPEED", "PLANNERS", "PathOptions", "PathResult", "plan_path", "straight_path", "time_path"]
@@ -130,7 +130,7 @@ def _first_segment_contact(
     for k in range(len(path) - 1):
         if not checker.segment_is_free(path[k], path[k + 1], resolution):
             a, b = path[k], path[k + 1]
-            steps = _steps(a, b, resolution)
+            steps = joint_steps(a, b, resolution)
             for i in range(steps + 1):
                 what = checker.first_contact(a + (i / steps) * (b - a))
                 if what is not None:
@@ -334,7 +334,7 @@ def time_path(
     times = np.zeros(len(q))
     for k in range(len(q) - 1):
         a, b = q[k], q[k + 1]
-        m = max(2, _steps(a, b, step))
+        m = max(2, joint_steps(a, b, step))
         s = np.linspace(0.0, 1.0, m + 1)[:, None]
         p = robot.T_world_frame(a + s * (b - a), frame)[:, :3, 3]
         longest = float(np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)))

@@ -1,0 +1,295 @@
+"""What the arm must not touch: the fused map as cells, the table, boxes, a mesh (:class:`Obstacles`).
+
+**The map as obstacles** (:func:`map_obstacles`). Solid voxels (observed, on or behind a measured
+surface) and unknown voxels count as occupied (unknown space may hide anything; with ``views``
+only where it is hidden behind a surface a camera saw); they are coarsened conservatively to
+cubic cells of ``cell`` [m] aligned with the world grid (k·cell): a cell is occupied if any solid
+voxel overlapping it is, or if most of it is hidden unknown space (:mod:`.cells`).
+Then cells are carved free where the fingers must go (``free_spheres``: a cell whose centre lies
+in a sphere) and where the arm itself was during the recording (``free_configurations``: the
+arm's unobserved shadow would otherwise put the start in collision), and a table slab is added.
+Space **outside the map bounds counts as free**: nothing was observed there, but the map bounds
+are chosen around the workspace, and the table slab and arm joint limits bound the rest.
+
+The occupied cells become one coal ``OcTree`` whose leaves are exactly the cells. Measured on
+the kitchen sample map (2 cm cells, 78 k occupied): octree vs. the Panda's 16 convex shapes
+≈ 45 µs per configuration (pinocchio ``computeCollisions``, stop at the first hit); the same
+cells as 3.1 k boxes (z-runs merged) need a pair per box and shape: ≈ 2 ms, and 13 s to set up.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import coal
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .. import checks
+from ..robot import RobotModel
+from ..robot.collision import ArmGeometry
+from .cells import EPS, carve_configurations, carve_spheres, crop, occupied_cells, region_mask
+from .poses import GraspError
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+    from ..frontiers.geometry import Plane
+    from ..mapping import TsdfMap
+    from .views import HiddenSpace
+
+__all__ = ["Obstacle", "Obstacles", "box_obstacles", "map_obstacles", "mesh_obstacles"]
+
+_TABLE_MARGIN = 0.1  # [m] the table slab reaches past the map's footprint diagonal
+
+
+@dataclass(frozen=True, eq=False)
+class Obstacle:
+    """One obstacle for coal.
+
+    Attributes:
+        name: what it is called in messages: ``"the map"``, ``"the table"``, ``"box 0"``, ``"the mesh"``.
+        geometry: a coal geometry (OcTree, Box, BVHModel …) in its own frame.
+        T_world_obstacle: (4, 4) pose of that frame in the world [m].
+    """
+
+    name: str
+    geometry: coal.CollisionGeometry
+    T_world_obstacle: NDArray[np.float64] = field(default_factory=lambda: np.eye(4))
+
+
+@dataclass(frozen=True, eq=False)
+class Obstacles:
+    """Everything the arm must not touch.
+
+    Attributes:
+        parts: the obstacles; empty means nothing to hit.
+        cell: size of the map cells [m]; 0 when no map is involved.
+        grid: (X, Y, Z) bool occupancy of the map cells (after carving), or None without a map.
+        grid_origin: (3,) integer index of cell ``grid[0, 0, 0]`` on the world grid: that cell spans
+            ``[k·cell, (k+1)·cell)`` per axis.
+        counts: numbers of the build: ``fine_occupied`` voxels, ``cells`` occupied after
+            coarsening, ``carved_spheres``, ``carved_robot``, ``occupied`` at the end.
+        seconds: time to build [s].
+    """
+
+    parts: tuple[Obstacle, ...]
+    cell: float = 0.0
+    grid: NDArray[np.bool_] | None = None
+    grid_origin: NDArray[np.int64] = field(default_factory=lambda: np.zeros(3, dtype=np.int64))
+    counts: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    def __add__(self, other: Obstacles) -> Obstacles:
+        """Both sets of parts (the map grid of ``self``, else of ``other``)."""
+        keep = self if self.grid is not None else other
+        return replace(
+            keep,
+            parts=self.parts + other.parts,
+            counts=dict(keep.counts),
+            seconds=self.seconds + other.seconds,
+        )
+
+    def occupied(self, points: ArrayLike) -> NDArray[np.bool_]:
+        """Whether world points (N, 3) [m] lie in an occupied map cell (False outside the grid or without one)."""
+        p = np.atleast_2d(np.asarray(points, dtype=float))
+        out = np.zeros(len(p), dtype=bool)
+        if self.grid is None:
+            return out
+        ijk = np.floor(p / self.cell + EPS).astype(np.int64) - self.grid_origin
+        inside = np.all((ijk >= 0) & (ijk < np.asarray(self.grid.shape)), axis=1)
+        i = ijk[inside]
+        out[inside] = self.grid[i[:, 0], i[:, 1], i[:, 2]]
+        return out
+
+    def carved(self, free_spheres: Iterable[tuple[ArrayLike, float]]) -> Obstacles:
+        """The same obstacles with the map cells in ``free_spheres`` ((centre (3,), radius) [m]) cleared."""
+        if self.grid is None:
+            return self
+        grid = self.grid.copy()
+        n = carve_spheres(grid, self.grid_origin, self.cell, free_spheres)
+        grid.setflags(write=False)
+        tree = _octree(grid, self.grid_origin, self.cell)
+        parts = tuple(p for p in self.parts if p.name != "the map")
+        counts = {**self.counts, "carved_spheres": self.counts.get("carved_spheres", 0) + n}
+        counts["occupied"] = int(np.count_nonzero(grid))
+        return replace(self, parts=((tree,) if tree else ()) + parts, grid=grid, counts=counts)
+
+    def cell_centres(self) -> NDArray[np.float64]:
+        """(M, 3) centres of the occupied map cells [m] (empty without a map)."""
+        if self.grid is None:
+            return np.zeros((0, 3))
+        return (np.argwhere(self.grid) + self.grid_origin + 0.5) * self.cell
+
+
+def _octree(grid: NDArray[np.bool_], k_lo: NDArray[np.int64], cell: float) -> Obstacle | None:
+    if not grid.any():
+        return None
+    centres = (np.argwhere(grid) + k_lo + 0.5) * cell
+    tree = coal.makeOctree(centres, cell)
+    tree.computeLocalAABB()
+    return Obstacle("the map", tree, np.eye(4))
+
+
+def map_obstacles(
+    tsdf_map: TsdfMap,
+    *,
+    free_spheres: Iterable[tuple[ArrayLike, float]] = (),
+    free_configurations: ArrayLike | None = None,
+    robot: RobotModel | ArmGeometry | None = None,
+    table: Plane | None = None,
+    cell: float = 0.02,
+    clearance: float = 0.015,
+    table_thickness: float = 0.05,
+    views: HiddenSpace | None = None,
+    region: tuple[ArrayLike, ArrayLike] | None = None,
+) -> Obstacles:
+    """The fused map as obstacles: solid (on or behind a measured surface) ∪ unknown, coarsened,
+    carved, plus the table.
+
+    Args:
+        tsdf_map: the fused map.
+        free_spheres: (centre (3,) [m], radius [m]) pairs carved free, e.g. the handle's
+            neighbourhood the fingers enter; a cell is carved when its centre is inside.
+        free_configurations: (K, n) joint angles [rad] where the arm was (the session's joints);
+            every cell within ``clearance`` of the arm's shapes there is carved free.
+        robot: the arm for ``free_configurations`` (a RobotModel gets its default ArmGeometry).
+        table: the table plane (n up); a slab ``table_thickness`` [m] below it is added.
+        cell: cell size [m], at least the map's voxel size.
+        clearance: distance [m] around the arm carved at ``free_configurations``; keep it above
+            the checker's ``padding`` or the recorded configurations come out in collision.
+        table_thickness: slab thickness [m].
+        views: what saw the map being built (:class:`HiddenSpace`: the cameras and the surface
+            they saw, or a shadow map fused beside it). With them, unknown space
+            counts as occupied only where it is hidden: behind a surface some camera saw
+            (occlusion shadows, the insides of objects). Unknown space no camera looked into
+            (around and behind the arm, rays that returned nothing) is taken as free, as space
+            outside the map is; without ``views`` every unknown voxel is occupied.
+        region: (lo (3,), hi (3,)) [m]: only map cells overlapping this box count (the rest is
+            left free), for checks of motions known to stay inside it; the hidden-space test,
+            the costly part, then runs on those cells only.
+    Raises:
+        GraspError: a bad cell size, clearance, sphere or configuration array.
+    """
+    t0 = time.perf_counter()
+    voxel = float(tsdf_map.voxel_size)
+    if checks.number(cell, "obstacle cell", GraspError, unit="m") < voxel - 1e-12:
+        raise GraspError(f"obstacle cell {cell} m must be at least the map's voxel size {voxel} m")
+    checks.number(clearance, "carving clearance", GraspError, ge=0, unit="m")
+    checks.number(table_thickness, "table thickness", GraspError, gt=0, unit="m")
+    origin = np.asarray(tsdf_map.origin, dtype=float)
+    solid, unknown = tsdf_map.solid, tsdf_map.unknown  # kept by the map as it changes
+    if region is not None:  # cut first: the cells of the whole map cost more than the rest
+        cropped = crop((solid, unknown), origin, voxel, region)
+        if cropped is None:  # the region misses the map: only the table is left
+            table_only = tuple(_table_parts(tsdf_map, table, table_thickness))
+            return Obstacles(table_only, cell=cell, seconds=time.perf_counter() - t0)
+        (solid, unknown), origin = cropped
+    grid, k_lo, fine_count = occupied_cells(solid, unknown, origin, voxel, cell, views)
+    if region is not None:
+        grid &= region_mask(grid.shape, k_lo, cell, region)  # the cells the crop cut through
+    counts = {"fine_occupied": fine_count, "cells": int(np.count_nonzero(grid))}
+    counts["carved_spheres"] = carve_spheres(grid, k_lo, cell, free_spheres)
+    counts["carved_robot"] = (
+        0
+        if free_configurations is None
+        else carve_configurations(grid, k_lo, cell, robot, free_configurations, clearance)
+    )
+    counts["occupied"] = int(np.count_nonzero(grid))
+    tree = _octree(grid, k_lo, cell)
+    parts = ([] if tree is None else [tree]) + _table_parts(tsdf_map, table, table_thickness)
+    grid.setflags(write=False)
+    return Obstacles(
+        tuple(parts), cell=cell, grid=grid, grid_origin=k_lo, counts=counts, seconds=time.perf_counter() - t0
+    )
+
+
+def _table_parts(tsdf_map: TsdfMap, table: Plane | None, thickness: float) -> list[Obstacle]:
+    """The table slab under the map's footprint, or nothing without a table."""
+    if table is None:
+        return []
+    lo, hi = np.asarray(tsdf_map.bounds.lo, float), np.asarray(tsdf_map.bounds.hi, float)
+    return [_table_part(table, lo, hi, thickness)]
+
+
+def _table_part(table: Plane, lo: NDArray[np.float64], hi: NDArray[np.float64], thickness: float) -> Obstacle:
+    """A slab ``thickness`` [m] below the plane, wide enough to cover the box [lo, hi]'s footprint."""
+    n = np.asarray(table.normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    centre = 0.5 * (lo + hi)
+    on_plane = centre - (centre @ n + table.d) * n
+    side = float(np.linalg.norm(hi - lo)) + _TABLE_MARGIN
+    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, n)
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(n, x), n])
+    T[:3, 3] = on_plane - 0.5 * thickness * n
+    return Obstacle("the table", coal.Box(side, side, thickness), T)
+
+
+def box_obstacles(boxes: Iterable[tuple[ArrayLike, ArrayLike]]) -> Obstacles:
+    """Boxes as obstacles: (T_world_box (4, 4) or centre (3,) [m], full size (3,) [m]) pairs, named box 0, 1, …"""
+    parts = []
+    for i, (pose, size) in enumerate(boxes):
+        p = np.asarray(pose, dtype=float)
+        s = np.asarray(size, dtype=float)
+        if p.shape == (3,):
+            T = np.eye(4)
+            T[:3, 3] = p
+        elif p.shape == (4, 4):
+            T = p.copy()
+        else:
+            raise GraspError(
+                f"box {i}: pose must be a centre (3,) or a transform (4, 4), got shape {p.shape}"
+            )
+        if s.shape != (3,) or not np.all(s > 0):
+            raise GraspError(f"box {i}: size must be 3 positive lengths [m], got {s.tolist()}")
+        parts.append(Obstacle(f"box {i}", coal.Box(*s), T))
+    return Obstacles(tuple(parts))
+
+
+def mesh_obstacles(
+    mesh: o3d.geometry.TriangleMesh | str | Path | tuple[ArrayLike, ArrayLike], name: str = "the mesh"
+) -> Obstacles:
+    """A triangle mesh as an obstacle (a coal BVHModel): an open3d mesh, a .ply path or (vertices, triangles).
+
+    Only the surface counts: a shape entirely inside a closed mesh does not touch it. Checking a
+    path densely from a free start catches the crossing of the surface anyway.
+
+    Raises:
+        GraspError: the file can't be read or the mesh has no triangles.
+    """
+    if isinstance(mesh, (str, Path)):
+        import open3d as o3d
+
+        path = Path(mesh)
+        if not path.is_file():
+            raise GraspError(f"mesh file {path} does not exist")
+        loaded = o3d.io.read_triangle_mesh(path)
+        vertices, triangles = np.asarray(loaded.vertices), np.asarray(loaded.triangles)
+    elif isinstance(mesh, tuple):
+        vertices, triangles = np.asarray(mesh[0], dtype=float), np.asarray(mesh[1])
+    else:
+        vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    vertices = np.ascontiguousarray(vertices, dtype=float)
+    triangles = np.ascontiguousarray(triangles, dtype=np.int64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or triangles.ndim != 2 or triangles.shape[1] != 3:
+        raise GraspError(
+            f"a mesh needs vertices (V, 3) and triangles (F, 3), got {vertices.shape}, {triangles.shape}"
+        )
+    if len(triangles) == 0:
+        raise GraspError("the mesh has no triangles")
+    if triangles.min() < 0 or triangles.max() >= len(vertices):
+        raise GraspError(f"mesh triangles index vertices outside 0 … {len(vertices) - 1}")
+    model = coal.BVHModelOBBRSS()
+    model.beginModel(len(triangles), len(vertices))
+    model.addVertices(vertices)
+    model.addTriangles(triangles)
+    model.endModel()
+    model.computeLocalAABB()
+    return Obstacles((Obstacle(name, model, np.eye(4)),))
