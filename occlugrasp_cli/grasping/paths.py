@@ -13,7 +13,6 @@ within its time budget: a plan cut off by the clock depends on the machine's spe
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -23,6 +22,7 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
+from .. import checks
 from ..robot import RobotModel
 from .checker import CollisionChecker, joint_steps
 from .poses import GRASP_SPEED, GraspError
@@ -38,6 +38,8 @@ PLANNERS: dict[str, type] = {
     "bkpiece": og.BKPIECE1,
     "lbkpiece": og.LBKPIECE1,
 }
+
+_MAX_RESOLUTION = 0.5  # [rad] the coarsest motion-check step accepted
 
 ou.setLogLevel(ou.LOG_ERROR)  # OMPL's info/warning lines are noise on the terminal
 
@@ -64,16 +66,14 @@ class PathOptions:
     shortcut_steps: int = 100
 
     def __post_init__(self) -> None:
-        if self.planner not in PLANNERS:
-            raise GraspError(f"unknown path planner {self.planner!r}; valid planners: {', '.join(PLANNERS)}")
-        if not (math.isfinite(self.time_budget) and self.time_budget > 0):
-            raise GraspError(f"path time budget must be a positive time [s], got {self.time_budget}")
-        if not (math.isfinite(self.resolution) and 0 < self.resolution <= 0.5):
-            raise GraspError(f"path check resolution must be in (0, 0.5] rad, got {self.resolution}")
-        if not (math.isfinite(self.range) and self.range >= 0):
-            raise GraspError(f"planner range must be ≥ 0 rad (0 = OMPL's default), got {self.range}")
-        if not (isinstance(self.shortcut_steps, int) and self.shortcut_steps >= 0):
-            raise GraspError(f"shortcut_steps must be an integer ≥ 0, got {self.shortcut_steps!r}")
+        checks.choice(self.planner, "path option planner", PLANNERS, GraspError)
+        checks.number(self.time_budget, "path option time_budget", GraspError, gt=0, unit="s")
+        checks.number(
+            self.resolution, "path option resolution", GraspError, gt=0, le=_MAX_RESOLUTION, unit="rad"
+        )
+        checks.number(self.range, "path option range (0: OMPL's default)", GraspError, ge=0, unit="rad")
+        checks.flag(self.simplify, "path option simplify", GraspError)
+        checks.integer(self.shortcut_steps, "path option shortcut_steps", GraspError, ge=0)
 
 
 @dataclass(frozen=True)
@@ -139,12 +139,24 @@ def _first_segment_contact(
     return None
 
 
+def _outcome(
+    path: NDArray[np.float64], status: str, t0: float, checker: CollisionChecker, checks0: int, name: str
+) -> PathResult:
+    """The result of a plan started at ``t0`` with ``checks0`` checks done: found when ``path`` has waypoints."""
+    return PathResult(
+        found=len(path) > 0,
+        path=path,
+        status=status,
+        seconds=time.perf_counter() - t0,
+        checks=checker.checks - checks0,
+        planner=name,
+    )
+
+
 def _failed(
     q: NDArray[np.float64], status: str, t0: float, checker: CollisionChecker, start: int, name: str
 ) -> PathResult:
-    return PathResult(
-        False, np.zeros((0, len(q))), status, time.perf_counter() - t0, checker.checks - start, name
-    )
+    return _outcome(np.zeros((0, len(q))), status, t0, checker, start, name)
 
 
 def plan_path(
@@ -175,19 +187,39 @@ def plan_path(
             return _failed(start, problem, t0, checker, checks0, name)
     resolution = options.resolution
     if checker.segment_is_free(start, goal, resolution):
-        path = np.vstack([start, goal])
-        return PathResult(
-            True,
-            path,
-            f"solved in {time.perf_counter() - t0:.3f} s (the straight segment is free)",
-            time.perf_counter() - t0,
-            checker.checks - checks0,
-            name,
-        )
+        status = f"solved in {time.perf_counter() - t0:.3f} s (the straight segment is free)"
+        return _outcome(np.vstack([start, goal]), status, t0, checker, checks0, name)
+    _seed(int(rng.integers(1, 2**31 - 1)))  # before OMPL makes any sampler of this plan
+    found = _search(checker, start, goal, options, t0)
+    if isinstance(found, str):
+        return _failed(start, found, t0, checker, checks0, name)
+    raw, path, t_plan = found
+    path[0], path[-1] = start, goal  # exactly the asked ends
+    # The dense re-check is ours, independent of OMPL's motion validator.
+    contact = _first_segment_contact(checker, path, resolution)
+    if contact is not None and options.simplify:
+        raw[0], raw[-1] = start, goal
+        path, contact = raw, _first_segment_contact(checker, raw, resolution)
+    if contact is not None:
+        k, what = contact
+        return _failed(start, f"the planned path collides on segment {k}: {what}", t0, checker, checks0, name)
+    seconds = time.perf_counter() - t0
+    status = f"solved in {seconds:.3f} s ({name} {t_plan:.3f} s, {len(path)} waypoints)"
+    return _outcome(path, status, t0, checker, checks0, name)
 
+
+def _search(
+    checker: CollisionChecker,
+    start: NDArray[np.float64],
+    goal: NDArray[np.float64],
+    options: PathOptions,
+    t0: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float] | str:
+    """OMPL's path (K, n) [rad] from ``start`` to ``goal`` as found and as shortened (the same
+    array without ``options.simplify``) and the time [s] from ``t0`` to the solution, or why
+    there is none."""
     n = checker.robot.n_joints
     limits = checker.robot.limits
-    _seed(int(rng.integers(1, 2**31 - 1)))  # before OMPL makes any sampler of this plan
     # Continuous joints get one turn either side of the start (a box space, not SO(2)).
     lower = np.where(np.isfinite(limits.lower), limits.lower, start - np.pi)
     upper = np.where(np.isfinite(limits.upper), limits.upper, start + np.pi)
@@ -207,7 +239,7 @@ def plan_path(
 
     si.setStateValidityChecker(valid)
     # OMPL steps by Euclidean distance, a fraction of the space's extent: ≤ resolution per joint.
-    si.setStateValidityCheckingResolution(resolution / si.getMaximumExtent())
+    si.setStateValidityCheckingResolution(options.resolution / si.getMaximumExtent())
     si.setup()
     s, g = si.allocState(), si.allocState()
     for i in range(n):
@@ -215,46 +247,27 @@ def plan_path(
         g[i] = float(goal[i])
     problem = ob.ProblemDefinition(si)
     problem.setStartAndGoalStates(s, g)
-    planner = PLANNERS[name](si)
+    planner = PLANNERS[options.planner](si)
     if options.range > 0:
         planner.setRange(options.range)
     planner.setProblemDefinition(problem)
     planner.setup()
     status = planner.solve(options.time_budget)
-    solved = status.getStatus() == ob.PlannerStatus.EXACT_SOLUTION
-    if not solved:
+    if status.getStatus() != ob.PlannerStatus.EXACT_SOLUTION:
         why = "" if str(status) in ("Timeout", "Approximate solution") else f" ({str(status).lower()})"
-        return _failed(start, f"no path within {options.time_budget:g} s{why}", t0, checker, checks0, name)
+        return f"no path within {options.time_budget:g} s{why}"
     solution = problem.getSolutionPath()
     t_plan = time.perf_counter() - t0
     raw = _states(solution, n)
-    path = raw
-    if options.simplify:
-        simplifier = og.PathSimplifier(si)
-        simplifier.ropeShortcutPath(solution)
+    if not options.simplify:
+        return raw, raw, t_plan
+    simplifier = og.PathSimplifier(si)
+    simplifier.ropeShortcutPath(solution)
+    simplifier.reduceVertices(solution)
+    if options.shortcut_steps > 0:
+        simplifier.partialShortcutPath(solution, options.shortcut_steps)
         simplifier.reduceVertices(solution)
-        if options.shortcut_steps > 0:
-            simplifier.partialShortcutPath(solution, options.shortcut_steps)
-            simplifier.reduceVertices(solution)
-        path = _states(solution, n)
-    path[0], path[-1] = start, goal  # exactly the asked ends
-    # The dense re-check is ours, independent of OMPL's motion validator.
-    contact = _first_segment_contact(checker, path, resolution)
-    if contact is not None and options.simplify:
-        raw[0], raw[-1] = start, goal
-        path, contact = raw, _first_segment_contact(checker, raw, resolution)
-    if contact is not None:
-        k, what = contact
-        return _failed(start, f"the planned path collides on segment {k}: {what}", t0, checker, checks0, name)
-    seconds = time.perf_counter() - t0
-    return PathResult(
-        True,
-        path,
-        f"solved in {seconds:.3f} s ({name} {t_plan:.3f} s, {len(path)} waypoints)",
-        seconds,
-        checker.checks - checks0,
-        name,
-    )
+    return raw, _states(solution, n), t_plan
 
 
 def _seed(seed: int) -> None:
@@ -289,8 +302,7 @@ def straight_path(
     checks0 = checker.checks
     a = _joints(checker, q_from, "the approach start")
     b = _joints(checker, q_to, "the approach end")
-    if not (math.isfinite(resolution) and resolution > 0):
-        raise GraspError(f"check resolution must be a positive angle [rad], got {resolution}")
+    checks.number(resolution, "check resolution", GraspError, gt=0, unit="rad")
     for q, what in ((a, "approach start"), (b, "approach end")):
         problem = _end_problem(checker, q, what)
         if problem is not None:
@@ -299,10 +311,7 @@ def straight_path(
     contact = _first_segment_contact(checker, path, resolution)
     if contact is not None:
         return _failed(a, f"the straight approach collides: {contact[1]}", t0, checker, checks0, "straight")
-    seconds = time.perf_counter() - t0
-    return PathResult(
-        True, path, "the straight approach is free", seconds, checker.checks - checks0, "straight"
-    )
+    return _outcome(path, "the straight approach is free", t0, checker, checks0, "straight")
 
 
 def time_path(
@@ -326,10 +335,8 @@ def time_path(
     n = robot.n_joints
     if q.ndim != 2 or q.shape[1] != n or len(q) == 0 or not np.all(np.isfinite(q)):
         raise GraspError(f"a path must be finite joint angles of shape (K, {n}), got {q.shape}")
-    if not (math.isfinite(speed) and speed > 0):
-        raise GraspError(f"speed must be a positive Cartesian speed [m/s], got {speed}")
-    if not (math.isfinite(step) and step > 0):
-        raise GraspError(f"timing step must be a positive angle [rad], got {step}")
+    checks.number(speed, "tool speed", GraspError, gt=0, unit="m/s")
+    checks.number(step, "timing step", GraspError, gt=0, unit="rad")
     vmax = np.where(robot.limits.velocity > 0, robot.limits.velocity, np.inf)
     times = np.zeros(len(q))
     for k in range(len(q) - 1):

@@ -132,10 +132,12 @@ def test_no_path_within_the_budget(panda: RobotModel) -> None:
 
 
 def test_options_are_checked() -> None:
-    with pytest.raises(GraspError, match="unknown path planner 'astar'; valid planners: rrtconnect"):
+    with pytest.raises(
+        GraspError, match=r"path option planner must be one of rrtconnect, rrt, .*, got 'astar'"
+    ):
         PathOptions(planner="astar")
     assert "rrtconnect" in PLANNERS
-    with pytest.raises(GraspError, match="time budget"):
+    with pytest.raises(GraspError, match="time_budget"):
         PathOptions(time_budget=0.0)
     with pytest.raises(GraspError, match="resolution"):
         PathOptions(resolution=1.0)
