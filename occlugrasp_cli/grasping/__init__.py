@@ -4,21 +4,12 @@ detection = detect_handles(points, normals, HandleOptions(), rng)
 plan = plan_grasp(robot, tsdf_map, detection, q_start, surface_points=points, recorded_joints=joints)
 """
 
-from .collision import (
-    CameraViews,
-    CollisionChecker,
-    HiddenSpace,
-    Obstacle,
-    Obstacles,
-    PathContact,
-    box_obstacles,
-    map_obstacles,
-    mesh_obstacles,
-    trajectory_contacts,
-)
-from .grasp import GraspOptions, GraspPlan, approach_ik, find_and_plan_grasp, plan_grasp, table_plane
+from .checker import CollisionChecker, PathContact, trajectory_contacts
+from .grasp import find_and_plan_grasp, plan_grasp
 from .handles import Handle, HandleDetection, HandleError, HandleOptions, Shell, detect_handles
+from .obstacles import Obstacle, Obstacles, box_obstacles, map_obstacles, mesh_obstacles
 from .paths import PLANNERS, PathOptions, PathResult, plan_path, straight_path, time_path
+from .plan import GraspOptions, GraspPlan
 from .poses import (
     GRASP_SPEED,
     GRIPPERS,
@@ -29,7 +20,10 @@ from .poses import (
     grasp_candidates,
     gripper_for,
 )
+from .reach import approach_ik
 from .score import HandleScore, free_space_lookup, handle_score
+from .table import table_plane
+from .views import CameraViews, HiddenSpace
 
 __all__ = [
     "GRASP_SPEED",

@@ -15,230 +15,82 @@ from __future__ import annotations
 
 import itertools
 import time
-from dataclasses import asdict, dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..frontiers.geometry import Plane
 from ..mapping import TsdfMap
-from ..robot import IKOptions, RobotModel, solve_ik
+from ..robot import RobotModel
 from ..robot.collision import ArmGeometry
 from ..session import Intrinsics
-from .collision import (
-    CameraViews,
-    CollisionChecker,
-    HiddenSpace,
-    Obstacles,
-    map_obstacles,
-    trajectory_contacts,
-)
+from .checker import CollisionChecker, trajectory_contacts
 from .handles import Handle, HandleDetection, HandleOptions, detect_handles
-from .paths import PathOptions, plan_path, time_path
+from .obstacles import Obstacles, map_obstacles
+from .paths import plan_path, time_path
+from .plan import GraspOptions, GraspPlan
 from .poses import GraspError, GraspPose, Gripper, between_fingers, grasp_candidates, gripper_for
+from .reach import Reach, approach_ik
 from .score import HandleScore, free_space_lookup, handle_score
+from .table import table_plane
+from .views import CameraViews, HiddenSpace
 
 if TYPE_CHECKING:
     import open3d as o3d
 
-__all__ = ["GraspOptions", "GraspPlan", "approach_ik", "find_and_plan_grasp", "plan_grasp", "table_plane"]
+__all__ = ["GraspOptions", "GraspPlan", "find_and_plan_grasp", "plan_grasp", "table_plane"]
 
-_GRASP_IK = IKOptions(position_tolerance=2e-3, rotation_tolerance=1e-2, restarts=4, max_iterations=150)
-_STEP_IK = IKOptions(position_tolerance=1e-3, rotation_tolerance=5e-3, restarts=0, max_iterations=60)
-
-
-@dataclass(frozen=True)
-class GraspOptions:
-    """Settings of :func:`plan_grasp`.
-
-    Attributes:
-        handle: id of the handle to grasp (``h0`` …); None takes the best-scored and falls back to
-            the next ones.
-        approaches: approach directions tried around a handle's axis (two hand orientations each).
-        min_free: least share of an approach corridor in observed free space.
-        ik_candidates: most candidate poses tried with IK per handle.
-        ik_retries: IK solutions from random joints tried for a pose whose first solution's
-            approach collides.
-        approach_steps: IK points along the straight 10 cm approach (the tool point stays on the
-            line within the IK tolerance).
-        handle_margin: free space carved around the handle for the fingers: everything within the
-            handle's radius plus this [m] of its axis segment (and of its ends).
-        cell: obstacle cell [m] (the map is coarsened conservatively to it).
-        padding: distance [m] under which the arm counts as touching an obstacle.
-        path: the OMPL path search (time budget per search, planner, resolution).
-        time_budget: total planning time [s] across candidates and handles before giving up.
-    """
-
-    handle: str | None = None
-    approaches: int = 16
-    min_free: float = 0.8
-    ik_candidates: int = 48
-    ik_retries: int = 3
-    approach_steps: int = 5
-    handle_margin: float = 0.045
-    cell: float = 0.01
-    padding: float = 0.005
-    path: PathOptions = field(default_factory=PathOptions)
-    time_budget: float = 6.0
-
-    def __post_init__(self) -> None:
-        for name, low in (("approaches", 4), ("ik_candidates", 1), ("ik_retries", 0), ("approach_steps", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise GraspError(f"grasp option {name} must be an integer >= {low}, got {value!r}")
-        if not 0.0 <= self.min_free <= 1.0:
-            raise GraspError(f"grasp option min_free must be in [0, 1], got {self.min_free!r}")
-        for name in ("handle_margin", "cell", "padding", "time_budget"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
-                raise GraspError(f"grasp option {name} must be a number >= 0, got {value!r}")
-        if self.cell <= 0 or self.time_budget <= 0:
-            raise GraspError("grasp options cell and time_budget must be > 0")
-
-    def params(self) -> dict[str, Any]:
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "path"}
-        d["path"] = asdict(self.path)
-        return d
+_SPHERE_SPACING = 0.5  # spheres along the handle's neighbourhood this many radii apart: they overlap
+_HAND_CHECKED_AT = (0.0, 0.5, 1.0)  # where on the approach (grasp 0 → pre-grasp 1) the open hand is checked
+_LEAST_PATH_BUDGET = 0.05  # [s] OMPL time a pre-grasp gets even when the grasp's budget is almost spent
 
 
-@dataclass(frozen=True, eq=False)
-class GraspPlan:
-    """The outcome of :func:`plan_grasp`.
+@dataclass
+class _Search:
+    """One run of :func:`plan_grasp`: what its steps share, and the attempts they report."""
 
-    Attributes:
-        found: whether a full trajectory was planned.
-        status: one line: "planned" or why not ("no handle: …", "no IK …", "no path …").
-        handle: id of the planned handle (or the one that was asked for); None without handles.
-        scores: every handle's score parts by id.
-        pose: the grasp pose (tool frame at the grasp and the pre-grasp); None when not found.
-        q_start: (n,) joints the plan starts from [rad].
-        path: (K, n) joints [rad] from ``q_start`` to the pre-grasp, collision-free in the map.
-        approach: (A, n) joints [rad] from the pre-grasp to the grasp along the straight approach.
-        t_s: (K + A - 1,) times [s] of the whole trajectory (path then approach), tool point at
-            most ``Gripper.speed`` fast and every joint within its velocity limit.
-        checks: what was verified on the result (map collision re-check, limits, handle between
-            the fingers, IK errors).
-        attempts: one line per handle tried, with what happened.
-        seconds: time per step [s].
-        obstacles: the map as the transit was planned against (its ``region`` only); None when
-            no path was searched. A caller checking the trajectory may reuse it where it holds.
-    """
-
-    found: bool
-    status: str
-    handle: str | None
-    scores: dict[str, HandleScore]
-    pose: GraspPose | None
+    robot: RobotModel
+    gripper: Gripper
     q_start: NDArray[np.float64]
+    options: GraspOptions
+    rng: np.random.Generator
+    t0: float  # when the run started [s, perf_counter]: the time budget counts from it
+    attempts: list[str] = field(default_factory=list)
+
+    def spent(self) -> bool:
+        """Whether the run is over its time budget."""
+        return time.perf_counter() - self.t0 > self.options.time_budget
+
+    def reach(self, pose: GraspPose, q_seed: NDArray[np.float64]) -> Reach | None:
+        """IK for ``pose``'s pre-grasp from ``q_seed`` and along its approach, or None."""
+        o = self.options
+        qs = approach_ik(
+            self.robot,
+            self.gripper,
+            pose,
+            q_seed,
+            o.approach_steps,
+            self.rng,
+            pregrasp_ik=o.pregrasp_ik,
+            step_ik=o.step_ik,
+        )
+        return None if qs is None else Reach.of(self.robot, self.gripper, pose, qs)
+
+
+class _Found(NamedTuple):
+    """A planned handle: the transit ``path`` (K, n) [rad], its ``reach`` and OMPL's ``status``,
+    with the checkers and map obstacles it was planned against."""
+
+    handle: Handle
     path: NDArray[np.float64]
-    approach: NDArray[np.float64]
-    t_s: NDArray[np.float64]
-    checks: dict[str, Any]
-    attempts: list[str]
-    seconds: dict[str, float]
-    obstacles: Obstacles | None = None
-
-    @property
-    def trajectory(self) -> NDArray[np.float64]:
-        """(K + A - 1, n) the whole joint trajectory [rad], start → pre-grasp → grasp."""
-        if len(self.path) == 0:
-            return self.path
-        return np.vstack([self.path, self.approach[1:]])
-
-    def to_dict(self) -> dict[str, Any]:
-        pose = None
-        if self.pose is not None:
-            pose = {
-                "T_world_tcp": self.pose.T_world_tcp.tolist(),
-                "T_world_pregrasp": self.pose.T_world_pregrasp.tolist(),
-                "approach": self.pose.approach.tolist(),
-                "free_fraction": self.pose.free_fraction,
-            }
-        return {
-            "found": self.found,
-            "status": self.status,
-            "handle": self.handle,
-            "grasp": pose,
-            "q_start": self.q_start.tolist(),
-            "q_pregrasp": self.path[-1].tolist() if self.found else None,
-            "q_grasp": self.approach[-1].tolist() if self.found else None,
-            "trajectory": {
-                "t_s": self.t_s.tolist(),
-                "q": self.trajectory.tolist(),
-                "pregrasp_index": len(self.path) - 1 if self.found else None,
-                "duration_s": float(self.t_s[-1]) if len(self.t_s) else 0.0,
-            },
-            "checks": self.checks,
-            "attempts": self.attempts,
-            "seconds": self.seconds,
-        }
-
-
-@dataclass(frozen=True)
-class _Reach:
-    pose: GraspPose
-    approach: NDArray[np.float64]  # (A, n) pre-grasp → grasp
-    position_error: float
-    rotation_error: float
-
-
-def approach_ik(
-    robot: RobotModel,
-    gripper: Gripper,
-    pose: GraspPose,
-    q_seed: NDArray[np.float64],
-    steps: int,
-    rng: np.random.Generator,
-) -> NDArray[np.float64] | None:
-    """Joints (steps + 1, n) [rad] from the pre-grasp to the grasp of ``pose`` along the straight
-    approach: IK for the pre-grasp from ``q_seed`` (with restarts), then for each of ``steps``
-    points of the line from the previous one. None if a point has no IK or IK jumps branches."""
-    res = solve_ik(robot, gripper.tcp_frame, pose.T_world_pregrasp, q_seed, options=_GRASP_IK, rng=rng)
-    if not res.found:
-        return None
-    qs = [res.q]
-    T = pose.T_world_pregrasp.copy()
-    for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
-        T[:3, 3] = (1 - s) * pose.T_world_pregrasp[:3, 3] + s * pose.T_world_tcp[:3, 3]
-        step = solve_ik(robot, gripper.tcp_frame, T, qs[-1], options=_STEP_IK, rng=rng)
-        # A jump in joint space means IK switched branches: the hand would not move straight.
-        if not step.found or np.max(np.abs(step.q - qs[-1])) > 0.5:
-            return None
-        qs.append(step.q)
-    return np.asarray(qs)
-
-
-def _reach(
-    robot: RobotModel,
-    gripper: Gripper,
-    pose: GraspPose,
-    q_seed: NDArray[np.float64],
-    steps: int,
-    rng: np.random.Generator,
-) -> _Reach | None:
-    qs = approach_ik(robot, gripper, pose, q_seed, steps, rng)
-    if qs is None:
-        return None
-    T = robot.T_world_frame(qs[-1], gripper.tcp_frame)
-    position_error = float(np.linalg.norm(T[:3, 3] - pose.T_world_tcp[:3, 3]))
-    cos = (np.trace(T[:3, :3].T @ pose.T_world_tcp[:3, :3]) - 1) / 2
-    return _Reach(pose, qs, position_error, float(np.arccos(np.clip(cos, -1.0, 1.0))))
-
-
-def _reachable(
-    robot: RobotModel,
-    gripper: Gripper,
-    candidates: list[GraspPose],
-    q_start: NDArray[np.float64],
-    options: GraspOptions,
-    rng: np.random.Generator,
-) -> bool:
-    """Whether IK reaches the pre-grasp and approach of one of the first candidates."""
-    return any(
-        _reach(robot, gripper, pose, q_start, options.approach_steps, rng) is not None
-        for pose in candidates[: options.ik_candidates]
-    )
+    reach: Reach
+    status: str
+    transit: CollisionChecker
+    approach: CollisionChecker
+    obstacles: Obstacles
 
 
 def _handle_neighbourhood(h: Handle, margin: float) -> list[tuple[NDArray[np.float64], float]]:
@@ -247,35 +99,8 @@ def _handle_neighbourhood(h: Handle, margin: float) -> list[tuple[NDArray[np.flo
     count as free there)."""
     radius = h.radius + margin
     half = 0.5 * h.length
-    n = max(2, int(np.ceil(2 * half / (0.5 * radius))) + 1)
+    n = max(2, int(np.ceil(2 * half / (_SPHERE_SPACING * radius))) + 1)
     return [(h.centre + s * h.axis, radius) for s in np.linspace(-half, half, n)]
-
-
-def _empty(
-    status: str,
-    q_start: NDArray[np.float64],
-    n: int,
-    *,
-    handle: str | None = None,
-    scores: dict[str, HandleScore] | None = None,
-    attempts: list[str] | None = None,
-    seconds: dict[str, float] | None = None,
-) -> GraspPlan:
-    none = np.zeros((0, n))
-    return GraspPlan(
-        False,
-        status,
-        handle,
-        scores or {},
-        None,
-        q_start,
-        none,
-        none,
-        np.zeros(0),
-        {},
-        attempts or [],
-        seconds or {},
-    )
 
 
 def plan_grasp(
@@ -306,35 +131,114 @@ def plan_grasp(
         viewpoint: (3,) camera position the handles were seen from [m].
         table: the table plane, an obstacle.
         views: the cameras the map was fused from: unknown space counts as occupied only where
-            one of them looked (see :func:`.collision.map_obstacles`); None: all unknown space.
+            one of them looked (see :func:`.obstacles.map_obstacles`); None: all unknown space.
         options: :class:`GraspOptions`.
         rng: randomness of IK restarts and OMPL; default ``np.random.default_rng(0)``.
         geometry: the arm's collision shapes (default: from its URDF).
         region: (lo (3,), hi (3,)) [m]: only the map inside this box is an obstacle (see
-            :func:`.collision.map_obstacles`); a caller that passes it checks the result against
+            :func:`.obstacles.map_obstacles`); a caller that passes it checks the result against
             the map where the trajectory actually goes.
 
     Raises:
         GraspError: ``options.handle`` is not one of the detected ids, or the robot has no known gripper.
     """
     options = options or GraspOptions()
-    rng = rng if rng is not None else np.random.default_rng(0)
     q_start = np.asarray(q_start, dtype=float)
-    n = robot.n_joints
-    seconds: dict[str, float] = {}
-    t0 = time.perf_counter()
-    ids = [h.id for h in detection.handles]
-    if options.handle is not None and options.handle not in ids:
-        valid = ", ".join(ids) if ids else "none: no handle was found"
-        raise GraspError(f"--handle {options.handle!r} is not a detected handle; valid ids: {valid}")
-    gripper = gripper_for(robot.name, robot.has_frame)
+    rng = rng if rng is not None else np.random.default_rng(0)
+    _check_handle(options.handle, detection)
+    search = _Search(
+        robot, gripper_for(robot.name, robot.has_frame), q_start, options, rng, time.perf_counter()
+    )
     if not detection.found:
-        return _empty(f"no handle: {detection.reason}", q_start, n, seconds=seconds)
+        return GraspPlan.empty(f"no handle: {detection.reason}", q_start, robot.n_joints)
+    candidates, reachable, scores = _score_handles(search, tsdf_map, detection, surface_points, viewpoint)
+    seconds = {"score": time.perf_counter() - search.t0}
+    by_id = {h.id: h for h in detection.handles}
+    order = [options.handle] if options.handle is not None else sorted(by_id, key=lambda i: -scores[i].total)
 
+    def whole_map() -> Obstacles:  # built once a handle gets that far
+        cell = max(options.cell, float(tsdf_map.voxel_size))
+        arm = geometry or robot
+        return map_obstacles(
+            tsdf_map,
+            cell=cell,
+            free_configurations=recorded_joints,
+            robot=arm,
+            table=table,
+            views=views,
+            region=region,
+        )
+
+    t1 = time.perf_counter()
+    found = _plan_first(search, [by_id[i] for i in order], candidates, reachable, whole_map, geometry)
+    seconds["plan"] = time.perf_counter() - t1
+    if found is None:
+        return _not_planned(search, order, scores, seconds)
+    return _planned(search, found, scores, seconds)
+
+
+def _not_planned(
+    search: _Search, order: list[str], scores: dict[str, HandleScore], seconds: dict[str, float]
+) -> GraspPlan:
+    """The plan when no handle in ``order`` could be grasped: why, handle by handle."""
+    seconds["total"] = time.perf_counter() - search.t0
+    why = "; ".join(search.attempts) if search.attempts else "nothing to try"
+    return GraspPlan.empty(
+        f"no grasp: {why}",
+        search.q_start,
+        search.robot.n_joints,
+        handle=order[0] if order else None,
+        scores=scores,
+        attempts=search.attempts,
+        seconds=seconds,
+    )
+
+
+def _planned(
+    search: _Search, found: _Found, scores: dict[str, HandleScore], seconds: dict[str, float]
+) -> GraspPlan:
+    """The plan of a handle grasped, checked (:func:`_verified`) and timed."""
+    t_s, checks = _verified(search, found)
+    search.attempts.append(f"{found.handle.id}: {found.status}")
+    seconds["total"] = time.perf_counter() - search.t0
+    return GraspPlan(
+        found=True,
+        status="planned",
+        handle=found.handle.id,
+        scores=scores,
+        pose=found.reach.pose,
+        q_start=search.q_start,
+        path=found.path,
+        approach=found.reach.approach,
+        t_s=t_s,
+        checks=checks,
+        attempts=search.attempts,
+        seconds=seconds,
+        obstacles=found.obstacles,
+    )
+
+
+def _check_handle(handle: str | None, detection: HandleDetection) -> None:
+    """Refuse a ``handle`` asked for that is not one of the detected ids."""
+    ids = [h.id for h in detection.handles]
+    if handle is not None and handle not in ids:
+        valid = ", ".join(ids) if ids else "none: no handle was found"
+        raise GraspError(f"--handle {handle!r} is not a detected handle; valid ids: {valid}")
+
+
+def _score_handles(
+    search: _Search,
+    tsdf_map: TsdfMap,
+    detection: HandleDetection,
+    surface_points: NDArray[np.float64],
+    viewpoint: NDArray[np.float64] | None,
+) -> tuple[dict[str, list[GraspPose]], dict[str, bool], dict[str, HandleScore]]:
+    """Per handle id: its grasp poses (best first), whether IK reaches one of them, its score."""
+    robot, gripper, options = search.robot, search.gripper, search.options
     is_free = free_space_lookup(tsdf_map)
     base = robot.pin_model.frames[robot.pin_model.getFrameId(robot.base_frame)].placement.translation
-    reachable: dict[str, bool] = {}
     candidates: dict[str, list[GraspPose]] = {}
+    reachable: dict[str, bool] = {}
     scores: dict[str, HandleScore] = {}
     for h in detection.handles:
         cands = grasp_candidates(
@@ -351,7 +255,9 @@ def plan_grasp(
         )
         candidates[h.id] = cands
         too_wide = h.radius > gripper.max_radius
-        reachable[h.id] = not too_wide and _reachable(robot, gripper, cands, q_start, options, rng)
+        reachable[h.id] = not too_wide and any(
+            search.reach(pose, search.q_start) is not None for pose in cands[: options.ik_candidates]
+        )
         scores[h.id] = handle_score(
             h.centre,
             h.axis,
@@ -363,114 +269,65 @@ def plan_grasp(
             surface_points=surface_points,
             reachable=reachable[h.id],
         )
-    seconds["score"] = time.perf_counter() - t0
+    return candidates, reachable, scores
 
-    by_id = {h.id: h for h in detection.handles}
-    order = [options.handle] if options.handle is not None else sorted(ids, key=lambda i: -scores[i].total)
 
-    t1 = time.perf_counter()
+def _skip(search: _Search, h: Handle, candidates: list[GraspPose], reachable: bool) -> str | None:
+    """Why handle ``h`` can't be grasped before any collision check, or None."""
+    options = search.options
+    if h.radius > search.gripper.max_radius:
+        return f"radius {h.radius * 100:.1f} cm is wider than the gripper opens"
+    if not candidates:
+        return f"no approach with {options.min_free:.0%} of its corridor in observed free space"
+    if not reachable:
+        tried = min(len(candidates), options.ik_candidates)
+        return f"no IK for the pre-grasp and approach of {tried} poses tried"
+    return None
+
+
+def _plan_first(
+    search: _Search,
+    handles: list[Handle],
+    candidates: dict[str, list[GraspPose]],
+    reachable: dict[str, bool],
+    whole_map: Callable[[], Obstacles],
+    geometry: ArmGeometry | None,
+) -> _Found | None:
+    """The first of ``handles`` with a collision-free grasp; the others' attempts are noted."""
+    robot, options = search.robot, search.options
     transit: CollisionChecker | None = None
-    attempts: list[str] = []
-    for hid in order:
-        h = by_id[hid]
-        if h.radius > gripper.max_radius:
-            attempts.append(f"{hid}: radius {h.radius * 100:.1f} cm is wider than the gripper opens")
+    for h in handles:
+        why = _skip(search, h, candidates[h.id], reachable[h.id])
+        if why is not None:
+            search.attempts.append(f"{h.id}: {why}")
             continue
-        if not candidates[hid]:
-            attempts.append(
-                f"{hid}: no approach with {options.min_free:.0%} of its corridor in observed free space"
-            )
-            continue
-        if not reachable[hid]:
-            attempts.append(
-                f"{hid}: no IK for the pre-grasp and approach of {min(len(candidates[hid]), options.ik_candidates)} poses tried"
-            )
-            continue
-        if time.perf_counter() - t0 > options.time_budget:
-            attempts.append(f"{hid}: not tried, the {options.time_budget:g} s budget is spent")
+        if search.spent():
+            search.attempts.append(f"{h.id}: not tried, the {options.time_budget:g} s budget is spent")
             break
         # The path to the pre-grasp avoids the whole map, the handle included; only the straight
         # approach may enter the handle's neighbourhood (its unseen back, where the fingers go).
         if transit is None:
-            obstacles = map_obstacles(
-                tsdf_map,
-                cell=max(options.cell, float(tsdf_map.voxel_size)),
-                free_configurations=recorded_joints,
-                robot=geometry or robot,
-                table=table,
-                views=views,
-                region=region,
-            )
+            obstacles = whole_map()
             transit = CollisionChecker(robot, geometry, obstacles, padding=options.padding)
             geometry = transit.geometry
-            if not transit.is_free(q_start):
-                attempts.append(f"the start configuration is in collision ({transit.first_contact(q_start)})")
+            if not transit.is_free(search.q_start):
+                contact = transit.first_contact(search.q_start)
+                search.attempts.append(f"the start configuration is in collision ({contact})")
                 break
         near = obstacles.carved(_handle_neighbourhood(h, options.handle_margin))
         approach = CollisionChecker(robot, geometry, near, padding=options.padding)
         # Poses where the hand itself would be in the map are dropped before any IK.
-        clear = [g for g in candidates[hid] if _hand_clear(obstacles, near, gripper, g)]
+        clear = [g for g in candidates[h.id] if _hand_clear(obstacles, near, search.gripper, g)]
         if not clear:
-            attempts.append(
-                f"{hid}: the hand meets the map at every one of {len(candidates[hid])} grasp poses"
+            search.attempts.append(
+                f"{h.id}: the hand meets the map at every one of {len(candidates[h.id])} grasp poses"
             )
             continue
-        plan = _plan_handle(robot, gripper, transit, approach, h, clear, q_start, options, rng, t0, attempts)
-        if plan is not None:
-            path, reach, status = plan
-            seconds["plan"] = time.perf_counter() - t1
-            traj = np.vstack([path, reach.approach[1:]])
-            t_s = time_path(robot, traj, gripper.tcp_frame, gripper.speed)
-            contacts = trajectory_contacts(transit, path, options.path.resolution) + trajectory_contacts(
-                approach, reach.approach, options.path.resolution
-            )
-            checks = {
-                "map_collision_free": not contacts,
-                "within_joint_limits": bool(all(robot.limits.contains(q) for q in traj)),
-                "handle_between_fingers": bool(
-                    between_fingers(
-                        robot.T_world_frame(reach.approach[-1], gripper.tcp_frame),
-                        h.centre,
-                        h.axis,
-                        h.radius,
-                        h.length,
-                        gripper,
-                    )
-                ),
-                "ik_position_error_m": reach.position_error,
-                "ik_rotation_error_rad": reach.rotation_error,
-                "obstacle_cells": int(obstacles.cell_centres().shape[0]),
-                "collision_checks": transit.checks + approach.checks,
-            }
-            attempts.append(f"{hid}: {status}")
-            seconds["total"] = time.perf_counter() - t0
-            return GraspPlan(
-                found=True,
-                status="planned",
-                handle=hid,
-                scores=scores,
-                pose=reach.pose,
-                q_start=q_start,
-                path=path,
-                approach=reach.approach,
-                t_s=t_s,
-                checks=checks,
-                attempts=attempts,
-                seconds=seconds,
-                obstacles=obstacles,
-            )
-    seconds["plan"] = time.perf_counter() - t1
-    seconds["total"] = time.perf_counter() - t0
-    why = "; ".join(attempts) if attempts else "nothing to try"
-    return _empty(
-        f"no grasp: {why}",
-        q_start,
-        n,
-        handle=order[0] if order else None,
-        scores=scores,
-        attempts=attempts,
-        seconds=seconds,
-    )
+        planned = _plan_handle(search, transit, approach, h, clear)
+        if planned is not None:
+            path, reach, status = planned
+            return _Found(h, path, reach, status, transit, approach, obstacles)
+    return None
 
 
 def _hand_clear(obstacles: Obstacles, near: Obstacles, gripper: Gripper, pose: GraspPose) -> bool:
@@ -479,7 +336,7 @@ def _hand_clear(obstacles: Obstacles, near: Obstacles, gripper: Gripper, pose: G
     of ``obstacles`` (the whole map). The carve is for the fingers: what is unseen beyond the
     handle's ends (a spray can's cap above the part detected) is where a palm coming down lands."""
     T = pose.T_world_tcp.copy()
-    for s in (0.0, 0.5, 1.0):
+    for s in _HAND_CHECKED_AT:
         T[:3, 3] = (1 - s) * pose.T_world_tcp[:3, 3] + s * pose.T_world_pregrasp[:3, 3]
         if obstacles.occupied(gripper.body_points(T, parts=slice(0, 1))).any():
             return False
@@ -488,7 +345,7 @@ def _hand_clear(obstacles: Obstacles, near: Obstacles, gripper: Gripper, pose: G
     return True
 
 
-def _approach_is_free(checker: CollisionChecker, reach: _Reach, resolution: float) -> str | None:
+def _approach_is_free(checker: CollisionChecker, reach: Reach, resolution: float) -> str | None:
     """None when the straight approach is collision-free, else what it hits."""
     blocked = next((q for q in reach.approach if not checker.is_free(q)), None)
     if blocked is not None:
@@ -499,18 +356,12 @@ def _approach_is_free(checker: CollisionChecker, reach: _Reach, resolution: floa
 
 
 def _plan_handle(
-    robot: RobotModel,
-    gripper: Gripper,
+    search: _Search,
     transit: CollisionChecker,
     approach: CollisionChecker,
     h: Handle,
     candidates: list[GraspPose],
-    q_start: NDArray[np.float64],
-    options: GraspOptions,
-    rng: np.random.Generator,
-    t0: float,
-    attempts: list[str],
-) -> tuple[NDArray[np.float64], _Reach, str] | None:
+) -> tuple[NDArray[np.float64], Reach, str] | None:
     """The first candidate, best first, whose straight approach is free (``approach``: the map with
     the handle's neighbourhood carved) and whose pre-grasp OMPL reaches (``transit``: the whole map).
 
@@ -518,15 +369,18 @@ def _plan_handle(
     ``options.ik_retries`` more start from random joints: the arm's redundancy often has another
     elbow that clears the obstacle.
     """
+    robot, options, rng, q_start = search.robot, search.options, search.rng, search.q_start
     reasons: list[str] = []
     for pose in candidates[: options.ik_candidates]:
         seeds = [q_start] + [robot.limits.sample(rng) for _ in range(options.ik_retries)]
         for seed in seeds:
-            if time.perf_counter() - t0 > options.time_budget:
+            if search.spent():
                 reasons.append(f"the {options.time_budget:g} s budget is spent")
-                attempts.append(f"{h.id}: no collision-free grasp: " + "; ".join(dict.fromkeys(reasons)))
+                search.attempts.append(
+                    f"{h.id}: no collision-free grasp: " + "; ".join(dict.fromkeys(reasons))
+                )
                 return None
-            reach = _reach(robot, gripper, pose, seed, options.approach_steps, rng)
+            reach = search.reach(pose, seed)
             if reach is None:
                 if seed is q_start:
                     break  # IK already restarted from random joints inside solve_ik
@@ -535,30 +389,42 @@ def _plan_handle(
             if why is not None:
                 reasons.append(why)
                 continue
-            left = options.time_budget - (time.perf_counter() - t0)
-            path_options = replace(options.path, time_budget=max(0.05, min(options.path.time_budget, left)))
-            result = plan_path(transit, q_start, reach.approach[0], path_options, rng)
+            left = options.time_budget - (time.perf_counter() - search.t0)
+            budget = max(_LEAST_PATH_BUDGET, min(options.path.time_budget, left))
+            result = plan_path(
+                transit, q_start, reach.approach[0], replace(options.path, time_budget=budget), rng
+            )
             if result.found:
                 return result.path, reach, result.status
             reasons.append(result.status)
-    attempts.append(
+    search.attempts.append(
         f"{h.id}: no collision-free grasp: " + ("; ".join(dict.fromkeys(reasons)) or "no reachable pose")
     )
     return None
 
 
-def table_plane(points: NDArray[np.float64], rng: np.random.Generator) -> Plane | None:
-    """The table of a fused surface (N, 3) [m] as Alg. 1 finds it (on a 1 cm voxel filter), or None."""
-    import open3d as o3d
-
-    from ..frontiers import FrontierOptions
-    from ..frontiers.extract import find_table
-
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=float)))
-    pts = np.asarray(cloud.voxel_down_sample(0.01).points)
-    if len(pts) < 30:
-        return None
-    return find_table(pts, FrontierOptions(), rng, np.array([0.0, 0.0, 1.0]))
+def _verified(search: _Search, found: _Found) -> tuple[NDArray[np.float64], dict[str, Any]]:
+    """The whole trajectory's times (K + A - 1,) [s] and what was checked on it (:attr:`GraspPlan.checks`)."""
+    robot, gripper, h, reach = search.robot, search.gripper, found.handle, found.reach
+    resolution = search.options.path.resolution
+    traj = np.vstack([found.path, reach.approach[1:]])
+    t_s = time_path(robot, traj, gripper.tcp_frame, gripper.speed)
+    contacts = trajectory_contacts(found.transit, found.path, resolution) + trajectory_contacts(
+        found.approach, reach.approach, resolution
+    )
+    T_world_tcp = robot.T_world_frame(reach.approach[-1], gripper.tcp_frame)
+    checks = {
+        "map_collision_free": not contacts,
+        "within_joint_limits": bool(all(robot.limits.contains(q) for q in traj)),
+        "handle_between_fingers": bool(
+            between_fingers(T_world_tcp, h.centre, h.axis, h.radius, h.length, gripper)
+        ),
+        "ik_position_error_m": reach.position_error,
+        "ik_rotation_error_rad": reach.rotation_error,
+        "obstacle_cells": int(found.obstacles.cell_centres().shape[0]),
+        "collision_checks": found.transit.checks + found.approach.checks,
+    }
+    return t_s, checks
 
 
 def find_and_plan_grasp(

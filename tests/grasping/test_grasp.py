@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -19,7 +20,7 @@ from occlugrasp_cli.grasping import (
     plan_grasp,
 )
 from occlugrasp_cli.mapping import Bounds, TsdfMap
-from occlugrasp_cli.robot import builtin_robot, look_at
+from occlugrasp_cli.robot import IKOptions, builtin_robot, look_at
 from occlugrasp_cli.session import Intrinsics
 from occlugrasp_cli.sim import load_scene
 from occlugrasp_cli.sim.render import DepthRenderer, NoiseModel
@@ -143,6 +144,25 @@ def test_falls_back_to_the_next_handle_and_honours_a_chosen_one(scene) -> None:
 def test_grasp_options_refuse_impossible_values(bad) -> None:
     with pytest.raises(GraspError):
         GraspOptions(**bad)
+
+
+def test_the_ik_settings_are_in_the_cache_key() -> None:
+    # The grasp stage caches on GraspOptions.params(): IK settings change the grasp, so a change of
+    # either must change the key (they were module constants outside it).
+    base = GraspOptions()
+    assert base.pregrasp_ik == IKOptions(
+        position_tolerance=2e-3, rotation_tolerance=1e-2, restarts=4, max_iterations=150
+    )
+    assert base.step_ik == IKOptions(
+        position_tolerance=1e-3, rotation_tolerance=5e-3, restarts=0, max_iterations=60
+    )
+    key = json.dumps(base.params(), sort_keys=True)
+    for name in ("pregrasp_ik", "step_ik"):
+        changed = replace(base, **{name: replace(getattr(base, name), max_iterations=7)})
+        assert json.dumps(changed.params(), sort_keys=True) != key
+        assert changed.params()[name]["max_iterations"] == 7
+    with pytest.raises(GraspError, match="grasp option step_ik must be IKOptions"):
+        GraspOptions(step_ik={"restarts": 0})  # type: ignore[arg-type]
 
 
 def test_the_palm_is_checked_against_the_map_the_fingers_against_the_carved_one() -> None:
