@@ -67,9 +67,7 @@ class GraspOptions:
         checks.number(self.time_budget, "grasp option time_budget", GraspError, gt=0, unit="s")
         for name, kind in (("path", PathOptions), ("pregrasp_ik", IKOptions), ("step_ik", IKOptions)):
             if not isinstance(getattr(self, name), kind):
-                raise GraspError(
-                    f"grasp option {name} must be {kind.__name__}, got {getattr(self, name)!r}"
-                )
+                raise GraspError(f"grasp option {name} must be {kind.__name__}, got {getattr(self, name)!r}")
 
     def params(self) -> dict[str, Any]:
         """Every setting as JSON values (nested options as dicts): the grasp stage's cache key."""
