@@ -2,7 +2,7 @@
 
 from .fusion import FuseOptions, FuseResult, choose_voxel_size, fuse_session, session_bounds
 from .shadow import ShadowMap
-from .tsdf import FREE_TSDF, MAX_MAP_BYTES, Bounds, TsdfMap
+from .tsdf import FREE_TSDF, MAX_MAP_BYTES, Bounds, TsdfMap, check_map
 
 __all__ = [
     "FREE_TSDF",
@@ -12,6 +12,7 @@ __all__ = [
     "FuseResult",
     "ShadowMap",
     "TsdfMap",
+    "check_map",
     "choose_voxel_size",
     "fuse_session",
     "session_bounds",

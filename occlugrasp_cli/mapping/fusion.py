@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import FusionError
 from ..session import DepthFrame, Session
 from .tsdf import MAX_MAP_BYTES, PEAK_BYTES_PER_VOXEL, Bounds, TsdfMap, map_bytes_limit
@@ -32,6 +33,10 @@ DEFAULT_RESOLUTION = 224
 MAX_TRUNCATION = 1.0  # [m] a TSDF band wider than this blurs every tabletop object into one
 MIN_VOXEL = 0.002  # [m] finer than a depth camera resolves at tabletop range
 _BOUNDS_SAMPLE_FRAMES = 60
+_BOUNDS_OUTLIERS = 0.5  # [%] of the returns cut per axis and side when choosing the bounds
+_BOUNDS_TRUNCATION = 0.02  # [m] truncation the bounds are padded for when none is given (2 of them)
+_REACH_SAMPLES = 4000  # random joint states whose camera positions outline the reach
+_REACH_MARGIN = 0.1  # [m] added to the farthest sampled camera position
 
 
 @dataclass(frozen=True)
@@ -50,15 +55,15 @@ class FuseOptions:
     max_bytes: int = field(default_factory=map_bytes_limit)
 
     def __post_init__(self) -> None:
-        if self.voxel_size is not None and not (self.voxel_size > 0 and math.isfinite(self.voxel_size)):
-            raise FusionError(f"voxel size must be a positive length [m], got {self.voxel_size}")
-        if self.truncation is not None and not (0 < self.truncation <= MAX_TRUNCATION):
-            raise FusionError(
-                f"truncation must be a distance in (0, {MAX_TRUNCATION:g}] m (a few voxels; default 4), "
-                f"got {self.truncation}"
-            )
-        if self.max_frames is not None and self.max_frames <= 0:
-            raise FusionError(f"max frames must be ≥ 1, got {self.max_frames}")
+        if self.voxel_size is not None:
+            checks.number(self.voxel_size, "voxel size", FusionError, gt=0, unit="m")
+        if self.bounds is not None and not isinstance(self.bounds, Bounds):
+            raise FusionError(f"fuse bounds must be a Bounds, got {type(self.bounds).__name__}")
+        if self.truncation is not None:
+            checks.number(self.truncation, "truncation", FusionError, gt=0, le=MAX_TRUNCATION, unit="m")
+        if self.max_frames is not None:
+            checks.integer(self.max_frames, "max frames", FusionError, ge=1)
+        checks.integer(self.max_bytes, "map memory limit max_bytes", FusionError, ge=1)
 
     def params(self) -> dict[str, Any]:
         """The options as cache parameters."""
@@ -90,10 +95,10 @@ def _reach_box(session: Session) -> tuple[NDArray[np.float64], NDArray[np.float6
     robot = session.robot
     if session.pose_source != "joints" or robot is None:
         return None
-    q = robot.limits.sample(np.random.default_rng(0), 4000)
+    q = robot.limits.sample(np.random.default_rng(0), _REACH_SAMPLES)
     p = robot.T_world_camera(q)[:, :3, 3]
     centre = robot.T_world_frame(q[0], robot.joint_names[0])[:3, 3]  # the first joint doesn't move itself
-    radius = float(np.max(np.linalg.norm(p - centre, axis=1))) + 0.1
+    radius = float(np.max(np.linalg.norm(p - centre, axis=1))) + _REACH_MARGIN
     return centre - radius, centre + radius, radius
 
 
@@ -108,7 +113,7 @@ def frame_points(frame: DepthFrame, stride: int = 4) -> NDArray[np.float64]:
     return cam @ T[:3, :3].T + T[:3, 3]
 
 
-def session_bounds(session: Session, truncation_hint: float = 0.02) -> tuple[Bounds, str]:
+def session_bounds(session: Session, truncation_hint: float = _BOUNDS_TRUNCATION) -> tuple[Bounds, str]:
     """The workspace a session observes: camera centres and returns of (up to 60 spread) frames,
     without the 0.5 % outliers per axis, padded, clipped to the camera's reach on a robot."""
     poses = session.poses
@@ -131,8 +136,8 @@ def session_bounds(session: Session, truncation_hint: float = 0.02) -> tuple[Bou
     allp = np.concatenate(pts)
     if len(allp) <= len(centres):
         raise FusionError("no depth returns in the session's posed frames: nothing to fuse")
-    lo = np.minimum(np.percentile(allp, 0.5, axis=0), centres.min(axis=0))
-    hi = np.maximum(np.percentile(allp, 99.5, axis=0), centres.max(axis=0))
+    lo = np.minimum(np.percentile(allp, _BOUNDS_OUTLIERS, axis=0), centres.min(axis=0))
+    hi = np.maximum(np.percentile(allp, 100 - _BOUNDS_OUTLIERS, axis=0), centres.max(axis=0))
     pad = 2 * truncation_hint
     if len(chosen) < len(posed):
         # Frames between the samples saw a little more: pad by the largest camera step between samples.
@@ -146,7 +151,7 @@ def session_bounds(session: Session, truncation_hint: float = 0.02) -> tuple[Bou
         r_lo, r_hi, radius = reach
         lo, hi = np.maximum(lo, r_lo), np.minimum(hi, r_hi)
         why += f", clipped to the camera's reach ({radius:.2f} m around the robot's first joint)"
-    return Bounds(tuple(lo.round(4)), tuple(hi.round(4))), why  # type: ignore[arg-type]
+    return Bounds(tuple(lo.round(4)), tuple(hi.round(4))), why
 
 
 def choose_voxel_size(bounds: Bounds, max_bytes: int | None = None) -> tuple[float, str]:
@@ -166,6 +171,64 @@ def choose_voxel_size(bounds: Bounds, max_bytes: int | None = None) -> tuple[flo
     return math.ceil(voxel * 1e6) / 1e6, why
 
 
+@dataclass
+class _Integrated:
+    """What integrating the frames gathered: per used frame its stamp [ns], pose and joints, the
+    frames without a depth return, and the time spent [s]."""
+
+    stamps: list[int] = field(default_factory=list)
+    T_world_camera: list[NDArray[np.float64]] = field(default_factory=list)
+    joints: list[NDArray[np.float64]] = field(default_factory=list)
+    invalid: int = 0
+    integrate_seconds: float = 0.0
+    loop_seconds: float = 0.0
+
+    @property
+    def used(self) -> int:
+        return len(self.stamps)
+
+
+def _grid(session: Session, options: FuseOptions) -> tuple[Bounds, str, float, str]:
+    """Bounds and voxel size [m] of the map, each with why (given, or chosen from the session)."""
+    if options.bounds is not None:
+        bounds, bounds_why = options.bounds, "given with --bounds"
+    else:
+        bounds, bounds_why = session_bounds(session, options.truncation or _BOUNDS_TRUNCATION)
+    if options.voxel_size is not None:
+        voxel, voxel_why = options.voxel_size, "given with --voxel-size"
+    else:
+        voxel, voxel_why = choose_voxel_size(bounds, options.max_bytes)
+    return bounds, bounds_why, voxel, voxel_why
+
+
+def _integrate(
+    session: Session,
+    tsdf_map: TsdfMap,
+    total: int,
+    skipped: Counter[str],
+    progress: Callable[[int, int], None] | None,
+) -> _Integrated:
+    """Fuse the first ``total`` posed frames with a depth return; count the others in ``skipped``."""
+    out = _Integrated()
+    t0 = time.perf_counter()
+    for frame in session.frames(max_frames=total):
+        if not np.any(frame.depth > 0):
+            out.invalid += 1
+            skipped["no valid depth pixel"] += 1
+        else:
+            ti = time.perf_counter()
+            tsdf_map.integrate(frame)
+            out.integrate_seconds += time.perf_counter() - ti
+            out.stamps.append(frame.stamp_ns)
+            out.T_world_camera.append(frame.T_world_camera)
+            if frame.joints is not None:
+                out.joints.append(frame.joints)
+        if progress is not None:
+            progress(out.used + out.invalid, total)
+    out.loop_seconds = time.perf_counter() - t0
+    return out
+
+
 def fuse_session(
     session: Session,
     options: FuseOptions | None = None,
@@ -174,14 +237,7 @@ def fuse_session(
     """Integrate every posed frame of ``session`` into a new :class:`TsdfMap`."""
     options = options or FuseOptions()
     t_start = time.perf_counter()
-    if options.bounds is not None:
-        bounds, bounds_why = options.bounds, "given with --bounds"
-    else:
-        bounds, bounds_why = session_bounds(session, options.truncation or 0.02)
-    if options.voxel_size is not None:
-        voxel, voxel_why = options.voxel_size, "given with --voxel-size"
-    else:
-        voxel, voxel_why = choose_voxel_size(bounds, options.max_bytes)
+    bounds, bounds_why, voxel, voxel_why = _grid(session, options)
     tsdf_map = TsdfMap(bounds, voxel, options.truncation, max_bytes=options.max_bytes)
     t_bounds = time.perf_counter() - t_start
 
@@ -194,33 +250,15 @@ def fuse_session(
             + ("; ".join(f"{n} skipped: {r}" for r, n in poses.skipped.items()) or "no frames")
         )
     skipped = Counter(poses.skipped)
-    stamps, Ts, joints = [], [], []
-    used = invalid = 0
-    t_int = 0.0
-    t0 = time.perf_counter()
-    for frame in session.frames(max_frames=total):
-        if not np.any(frame.depth > 0):
-            invalid += 1
-            skipped["no valid depth pixel"] += 1
-        else:
-            ti = time.perf_counter()
-            tsdf_map.integrate(frame)
-            t_int += time.perf_counter() - ti
-            used += 1
-            stamps.append(frame.stamp_ns)
-            Ts.append(frame.T_world_camera)
-            if frame.joints is not None:
-                joints.append(frame.joints)
-        if progress is not None:
-            progress(used + invalid, total)
-    t_loop = time.perf_counter() - t0
-    if used == 0:
-        raise FusionError(f"no usable frame: all {invalid} posed frames have no valid depth pixel")
+    done = _integrate(session, tsdf_map, total, skipped, progress)
+    if done.used == 0:
+        raise FusionError(f"no usable frame: all {done.invalid} posed frames have no valid depth pixel")
     if n_posed > total:
         skipped["beyond --max-frames"] += n_posed - total
     te = time.perf_counter()
     counts = tsdf_map.class_counts()
     t_extract = time.perf_counter() - te
+    t_loop, t_int, used = done.loop_seconds, done.integrate_seconds, done.used
     summary: dict[str, Any] = {
         "frames": {
             "total": len(poses.valid),
@@ -249,9 +287,9 @@ def fuse_session(
         "world_frame": session.world_frame,
     }
     return FuseResult(
-        tsdf_map,
-        np.asarray(stamps, dtype=np.int64),
-        np.asarray(Ts, dtype=float).reshape(-1, 4, 4),
-        np.asarray(joints, dtype=float) if joints else None,
-        summary,
+        map=tsdf_map,
+        stamps_ns=np.asarray(done.stamps, dtype=np.int64),
+        T_world_camera=np.asarray(done.T_world_camera, dtype=float).reshape(-1, 4, 4),
+        joints=np.asarray(done.joints, dtype=float) if done.joints else None,
+        summary=summary,
     )

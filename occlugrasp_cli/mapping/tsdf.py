@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -26,8 +25,12 @@ import open3d as o3d
 import open3d.core as o3c
 from numpy.typing import ArrayLike, NDArray
 
+from .. import checks
 from ..errors import FusionError, InternalError
 from ..transforms import invert
+from .bounds import MAX_BOUNDS_SPAN, Bounds
+from .frustum import blocks_in_view
+from .surface import in_band, zero_crossings
 
 if TYPE_CHECKING:
     from ..session import DepthFrame, Intrinsics
@@ -36,10 +39,14 @@ __all__ = [
     "BLOCK",
     "BYTES_PER_VOXEL",
     "FREE_TSDF",
+    "MAX_BOUNDS_SPAN",
     "MAX_MAP_BYTES",
     "PEAK_BYTES_PER_VOXEL",
+    "TRUNCATION_VOXELS",
     "Bounds",
     "TsdfMap",
+    "check_map",
+    "map_bytes_limit",
 ]
 
 FREE_TSDF = 0.5
@@ -49,13 +56,12 @@ BYTES_PER_VOXEL = 16
 # Peak while reading the grids: the above, the copies handed out and the previous ones a reader
 # still holds; loading adds the file's arrays.
 PEAK_BYTES_PER_VOXEL = 36
-_TILE = 8  # [px] the tiles in which the farthest return is looked up, to pick the blocks a frame updates
 _DEPTH_MAX = 1e4  # [m] no return is dropped for its range here (the session's reader does that)
 CODE_UNSEEN = -128  # codes(): a voxel never observed
 CODE_SCALE = 100  # codes(): steps per unit of normalized tsdf
 _OWN_REFS = 2  # sys.getrefcount of a mirror array that no view refers to (its dict, the call)
 MAX_MAP_BYTES = 1 << 30  # refuse maps whose peak memory exceeds 1 GiB unless asked
-MAX_BOUNDS_SPAN = 1000.0  # [m] a side; more is a typo (or 1e308), never a workspace
+TRUNCATION_VOXELS = 4.0  # default truncation [voxels]: KinectFusion's band of a few voxels
 
 
 def map_bytes_limit() -> int:
@@ -65,50 +71,36 @@ def map_bytes_limit() -> int:
     return int(MAP_GIB.value * 2**30)
 
 
-@dataclass(frozen=True)
-class Bounds:
-    """An axis-aligned box in the world: ``lo`` (3,) and ``hi`` (3,) corners [m]."""
+def check_map(
+    bounds: Bounds, voxel_size: float, truncation: float | None = None, *, max_bytes: int | None = None
+) -> float:
+    """Refuse what :class:`TsdfMap` would refuse, allocating nothing; the truncation in force [m].
 
-    lo: tuple[float, float, float]
-    hi: tuple[float, float, float]
+    ``voxel_size`` and ``truncation`` [m] (default :data:`TRUNCATION_VOXELS` voxels); ``max_bytes``
+    the memory limit [B] (default: the one in force, :func:`map_bytes_limit`).
 
-    def __post_init__(self) -> None:
-        lo, hi = np.asarray(self.lo, float), np.asarray(self.hi, float)
-        if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            raise FusionError("bounds need 6 finite numbers: xmin,ymin,zmin,xmax,ymax,zmax [m]")
-        with np.errstate(over="ignore"):
-            span = hi - lo
-        if not np.all(span <= MAX_BOUNDS_SPAN):  # inf (an overflow) too
-            raise FusionError(
-                f"bounds span {np.array2string(span, precision=3)} m; a map is at most {MAX_BOUNDS_SPAN:g} m a side "
-                "(give xmin,ymin,zmin,xmax,ymax,zmax [m] around the workspace)"
-            )
-        bad = [a for a, lo_a, hi_a in zip("xyz", lo, hi, strict=True) if hi_a <= lo_a]
-        if bad:
-            raise FusionError(
-                f"bounds are empty or inverted along {', '.join(bad)}: "
-                f"min {tuple(lo.round(3).tolist())} must be below max {tuple(hi.round(3).tolist())}"
-            )
-
-    @classmethod
-    def parse(cls, text: str) -> Bounds:
-        """From ``"xmin,ymin,zmin,xmax,ymax,zmax"`` [m]."""
-        try:
-            values = [float(v) for v in text.split(",")]
-        except ValueError as err:
-            raise FusionError(
-                f"bounds {text!r} must be 6 numbers: xmin,ymin,zmin,xmax,ymax,zmax [m]"
-            ) from err
-        if len(values) != 6:
-            raise FusionError(f"bounds {text!r} must be 6 numbers: xmin,ymin,zmin,xmax,ymax,zmax [m]")
-        return cls(tuple(values[:3]), tuple(values[3:]))  # type: ignore[arg-type]
-
-    @property
-    def extent(self) -> NDArray[np.float64]:
-        return np.subtract(self.hi, self.lo)
-
-    def to_list(self) -> list[float]:
-        return [*map(float, self.lo), *map(float, self.hi)]
+    Raises:
+        FusionError: a voxel size or truncation that is not a positive length, a truncation
+            shorter than a voxel, or a map whose peak memory (:meth:`TsdfMap.bytes_needed`)
+            exceeds ``max_bytes``.
+    """
+    max_bytes = map_bytes_limit() if max_bytes is None else max_bytes
+    voxel = checks.number(voxel_size, "voxel size", FusionError, gt=0, unit="m")
+    truncation = TRUNCATION_VOXELS * voxel if truncation is None else truncation
+    truncation = checks.number(truncation, "truncation", FusionError, gt=0, unit="m")
+    if truncation < voxel:
+        raise FusionError(
+            f"truncation {truncation} m is shorter than a voxel ({voxel} m); use at least one voxel"
+        )
+    need = TsdfMap.bytes_needed(bounds, voxel)
+    if need > max_bytes:
+        nx, ny, nz = TsdfMap.grid_shape(bounds, voxel)
+        raise FusionError(
+            f"the map would need {need / 2**30:.2f} GiB ({nx}×{ny}×{nz} voxels of {voxel * 1000:.3g} mm); "
+            f"the limit is {max_bytes / 2**30:.2f} GiB: use a larger --voxel-size or smaller --bounds, "
+            "or raise the limit with OCCLUGRASP_MAX_MAP_GIB=N"
+        )
+    return truncation
 
 
 class TsdfMap:
@@ -131,28 +123,10 @@ class TsdfMap:
         *,
         max_bytes: int | None = None,
     ) -> None:
-        max_bytes = map_bytes_limit() if max_bytes is None else max_bytes
-        if not (voxel_size > 0 and math.isfinite(voxel_size)):
-            raise FusionError(f"voxel size must be a positive length [m], got {voxel_size}")
-        truncation = 4.0 * voxel_size if truncation is None else truncation
-        if not (truncation > 0 and math.isfinite(truncation)):
-            raise FusionError(f"truncation must be a positive distance [m], got {truncation}")
-        if truncation < voxel_size:
-            raise FusionError(
-                f"truncation {truncation} m is shorter than a voxel ({voxel_size} m); use at least one voxel"
-            )
+        self.truncation = check_map(bounds, voxel_size, truncation, max_bytes=max_bytes)
         self.bounds = bounds
         self.voxel_size = float(voxel_size)
-        self.truncation = float(truncation)
         self.shape = self.grid_shape(bounds, self.voxel_size)
-        need = self.bytes_needed(bounds, self.voxel_size)
-        if need > max_bytes:
-            nx, ny, nz = self.shape
-            raise FusionError(
-                f"the map would need {need / 2**30:.2f} GiB ({nx}×{ny}×{nz} voxels of {voxel_size * 1000:.3g} mm); "
-                f"the limit is {max_bytes / 2**30:.2f} GiB: use a larger --voxel-size or smaller --bounds, "
-                "or raise the limit with OCCLUGRASP_MAX_MAP_GIB=N"
-            )
         self.origin = np.asarray(bounds.lo, dtype=float)
         self.frames = 0
         self.blocks: tuple[int, int, int] = tuple(-(-n // BLOCK) for n in self.shape)  # type: ignore[assignment]
@@ -190,7 +164,7 @@ class TsdfMap:
         self._volume = o3d.t.geometry.VoxelBlockGrid(
             ("tsdf", "weight"),
             (o3c.float32, o3c.float32),
-            ((1), (1)),
+            (o3c.SizeVector([1]), o3c.SizeVector([1])),  # one channel each
             self.voxel_size,
             BLOCK,
             n_blocks,
@@ -221,10 +195,10 @@ class TsdfMap:
         i = intrinsics
         K = np.array([[i.fx, 0.0, i.cx], [0.0, i.fy, i.cy], [0.0, 0.0, 1.0]])
         self._volume.integrate(
-            o3c.Tensor(self._keys[view]),
-            o3d.t.geometry.Image(o3c.Tensor(depth)),
-            o3c.Tensor(K),
-            o3c.Tensor(T_camera_grid),
+            _tensor(self._keys[view]),
+            o3d.t.geometry.Image(_tensor(depth)),
+            _tensor(K),
+            _tensor(T_camera_grid),
             1.0,
             _DEPTH_MAX,
             self.truncation / self.voxel_size,
@@ -234,33 +208,16 @@ class TsdfMap:
     def _in_view(
         self, depth: NDArray[np.float32], intrinsics: Intrinsics, T_camera_grid: NDArray[np.float64]
     ) -> NDArray[np.bool_]:
-        """Which blocks a frame can update: a return in the image rectangle of the block's corners
-        farther than the block's nearest corner less the truncation (blocks across the camera's
-        plane: any return). Conservative: a voxel is updated only where these hold."""
-        out = np.zeros(len(self._keys), dtype=bool)
-        table = _RangeMax(depth)
-        if not table.top > 0:
-            return out
-        R, t = T_camera_grid[:3, :3], T_camera_grid[:3, 3]
-        i, r = intrinsics, self._radius
-        # First on bounding spheres (cheap, the most blocks), then on the corners of the rest.
-        c = self._key_centres @ R.T + t
-        cand = np.flatnonzero(_sphere_in_view(c, r, i) & (c[:, 2] - r < table.top + self.truncation))
-        p = c[cand, None, :] + (self._corner_offsets @ R.T)[None]  # (K, 8, 3)
-        z = p[..., 2]
-        near = z.min(axis=1)
-        ahead = near > 1e-3
-        zs = np.where(ahead[:, None], z, 1.0)
-        u, v = i.fx * p[..., 0] / zs + i.cx, i.fy * p[..., 1] / zs + i.cy
-        # A voxel reads the pixel nearest its projection: one pixel of slack on either side.
-        x0, x1 = np.floor(u.min(axis=1)) - 1, np.ceil(u.max(axis=1)) + 1
-        y0, y1 = np.floor(v.min(axis=1)) - 1, np.ceil(v.max(axis=1)) + 1
-        # Across the camera's plane the corners' images mean nothing: the sphere test stands.
-        seen = ~ahead | ((x1 >= 0) & (x0 <= i.width - 1) & (y1 >= 0) & (y0 <= i.height - 1))
-        far = np.full(len(cand), table.top)
-        far[ahead] = table.query(x0[ahead], x1[ahead], y0[ahead], y1[ahead])
-        out[cand] = seen & (far > 0) & (near < far + self.truncation)
-        return out
+        """Which blocks a frame can update (:func:`.frustum.blocks_in_view`)."""
+        return blocks_in_view(
+            depth,
+            intrinsics,
+            T_camera_grid,
+            self._key_centres,
+            self._corner_offsets,
+            self._radius,
+            self.truncation,
+        )
 
     def reset(self) -> None:
         """Forget everything observed (the paper resets the map after each grasp)."""
@@ -310,7 +267,7 @@ class TsdfMap:
 
     def _allocated(self, flat: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """The volume's buffer indices (K,) and keys (K, 3) of those blocks ``flat`` that it holds."""
-        buf, found = self._volume.hashmap().find(o3c.Tensor(self._keys[flat]))
+        buf, found = self._volume.hashmap().find(_tensor(self._keys[flat]))
         found = found.numpy()
         return buf.numpy()[found].astype(np.int64), self._keys[flat[found]].astype(np.int64)
 
@@ -409,9 +366,8 @@ class TsdfMap:
         ijk = np.asarray(ijk)
         return np.all((ijk >= 0) & (ijk < np.asarray(self.shape)), axis=-1)
 
-    def _crop(self, geometry: o3d.geometry.Geometry3D) -> o3d.geometry.Geometry3D:
-        box = o3d.geometry.AxisAlignedBoundingBox(np.asarray(self.bounds.lo), np.asarray(self.bounds.hi))
-        return geometry.crop(box)
+    def _box(self) -> o3d.geometry.AxisAlignedBoundingBox:
+        return o3d.geometry.AxisAlignedBoundingBox(np.asarray(self.bounds.lo), np.asarray(self.bounds.hi))
 
     def surface_cloud(self) -> o3d.geometry.PointCloud:
         """Zero crossings of the tsdf, interpolated between voxels, with normals, inside the bounds.
@@ -422,11 +378,11 @@ class TsdfMap:
         """
         self._sync()
         # On the padded mirror: its extra voxels are unseen.
-        points, normals = _zero_crossings(self._mirror["tsdf"], self._mirror["band"])
+        points, normals = zero_crossings(self._mirror["tsdf"], self._mirror["band"])
         cloud = o3d.geometry.PointCloud()
         cloud.points = o3d.utility.Vector3dVector(self.origin + (points + 0.5) * self.voxel_size)
         cloud.normals = o3d.utility.Vector3dVector(normals)
-        return self._crop(cloud)
+        return cloud.crop(self._box())
 
     def surface_points(self) -> NDArray[np.float64]:
         """(N, 3) [m] sub-voxel surface points."""
@@ -443,7 +399,7 @@ class TsdfMap:
             # empty mesh. An empty map is a result: it gets an empty mesh.
             return o3d.geometry.TriangleMesh()
         mesh.transform(self._T_world_grid)
-        mesh = self._crop(mesh)
+        mesh = mesh.crop(self._box())
         mesh.compute_vertex_normals()
         return mesh
 
@@ -494,89 +450,29 @@ class TsdfMap:
         m._mirror = _derived(*full)
         seen = ~m._block_view(m._mirror["unknown"]).all(axis=(1, 3, 5)).reshape(-1)
         if seen.any():
-            buf, ok = m._volume.hashmap().activate(o3c.Tensor(m._keys[seen]))
+            buf, ok = m._volume.hashmap().activate(_tensor(m._keys[seen]))
             if not ok.numpy().all():
                 raise InternalError(f"{path}: the map's blocks could not be allocated")
             m._write_blocks(buf.numpy().astype(np.int64), m._keys[seen].astype(np.int64))
         return m
 
 
-def _sphere_in_view(centres: NDArray[np.float64], radius: float, i: Intrinsics) -> NDArray[np.bool_]:
-    """Which spheres (centres (N, 3) in the camera frame [m]) reach within ``radius`` of the
-    wedge the image's four sides bound (pixels −0.5 … size − 0.5)."""
-    x, y, z = centres.T
-    out = np.ones(len(centres), dtype=bool)
-    for a, b, f, c, n in ((x, z, i.fx, i.cx, i.width), (y, z, i.fy, i.cy, i.height)):
-        lo, hi = (-0.5 - c) / f, (n - 0.5 - c) / f  # the sides: a = lo·z and a = hi·z
-        out &= (a - lo * b) / math.hypot(1.0, lo) >= -radius
-        out &= (hi * b - a) / math.hypot(1.0, hi) >= -radius
-    return out
-
-
-class _RangeMax:
-    """The farthest return [m] in any rectangle of pixels, to the next :data:`_TILE`: a sparse
-    table over tiles (the max of 2^a × 2^b tiles at every tile), four look-ups per rectangle."""
-
-    def __init__(self, depth: NDArray[np.float32]) -> None:
-        h, w = depth.shape
-        ny, nx = -(-h // _TILE), -(-w // _TILE)
-        padded = np.zeros((ny * _TILE, nx * _TILE), dtype=np.float32)
-        padded[:h, :w] = depth
-        # Max over strided slices: numpy reduces small inner axes slowly (0.4 vs 1.8 ms at VGA).
-        cols = padded[:, 0::_TILE].copy()
-        for k in range(1, _TILE):
-            np.maximum(cols, padded[:, k::_TILE], out=cols)
-        tiles = cols[0::_TILE].copy()
-        for k in range(1, _TILE):
-            np.maximum(tiles, cols[k::_TILE], out=tiles)
-        self.top = float(tiles.max())
-        self.shape = (ny, nx)
-        # Windows past the last tile keep what they cover; a query never reads one.
-        rows = [tiles]
-        for a in range(1, max(1, (ny - 1).bit_length()) + 1):
-            step, row = 1 << (a - 1), rows[-1].copy()
-            row[:-step] = np.maximum(row[:-step], rows[-1][step:])
-            rows.append(row)
-        table = []
-        for row in rows:
-            cols = [row]
-            for b in range(1, max(1, (nx - 1).bit_length()) + 1):
-                step, col = 1 << (b - 1), cols[-1].copy()
-                col[:, :-step] = np.maximum(col[:, :-step], cols[-1][:, step:])
-                cols.append(col)
-            table.append(np.stack(cols))
-        self._table = np.stack(table)  # (A, B, ny, nx)
-
-    def query(
-        self,
-        x0: NDArray[np.float64],
-        x1: NDArray[np.float64],
-        y0: NDArray[np.float64],
-        y1: NDArray[np.float64],
-    ) -> NDArray[np.float32]:
-        """Max over pixel rectangles [x0, x1] × [y0, y1] (N,) each, clipped to the image."""
-        ny, nx = self.shape
-        tx0 = np.clip(x0 // _TILE, 0, nx - 1).astype(np.int64)
-        tx1 = np.clip(x1 // _TILE, 0, nx - 1).astype(np.int64)
-        ty0 = np.clip(y0 // _TILE, 0, ny - 1).astype(np.int64)
-        ty1 = np.clip(y1 // _TILE, 0, ny - 1).astype(np.int64)
-        a = np.floor(np.log2(ty1 - ty0 + 1)).astype(np.int64)
-        b = np.floor(np.log2(tx1 - tx0 + 1)).astype(np.int64)
-        ya, xb = ty1 - (1 << a) + 1, tx1 - (1 << b) + 1
-        t = self._table
-        return np.maximum.reduce([t[a, b, ty0, tx0], t[a, b, ya, tx0], t[a, b, ty0, xb], t[a, b, ya, xb]])
+def _tensor(array: NDArray[Any]) -> o3c.Tensor:
+    """A copy of ``array`` as an open3d tensor of its dtype, on the CPU."""
+    # open3d's stubs make dtype and device required; at run time they default to the array's.
+    return o3c.Tensor(array)  # type: ignore[call-overload]
 
 
 def _derived(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> dict[str, NDArray[Any]]:
     """The mirror's arrays for grids (or blocks) ``tsdf`` and ``weight``: themselves, ``unknown``,
-    ``solid``, ``band`` (:func:`_in_band`) and ``codes`` (:func:`_codes`)."""
+    ``solid``, ``band`` (:func:`.surface.in_band`) and ``codes`` (:func:`_codes`)."""
     unknown = weight <= 0
     return {
         "tsdf": tsdf,
         "weight": weight,
         "unknown": unknown,
         "solid": ~unknown & (tsdf <= 0),
-        "band": _in_band(tsdf, weight),
+        "band": in_band(tsdf, weight),
         "codes": _codes(tsdf, weight),
     }
 
@@ -584,49 +480,3 @@ def _derived(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> dict[str
 def _codes(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> NDArray[np.int8]:
     """One byte per voxel: tsdf·:data:`CODE_SCALE` rounded, or :data:`CODE_UNSEEN`."""
     return np.where(weight > 0, np.rint(tsdf * CODE_SCALE), CODE_UNSEEN).astype(np.int8)
-
-
-def _in_band(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> NDArray[np.bool_]:
-    """Voxels a zero crossing may start or end at: observed, the distance within ±0.98."""
-    return (weight > 0) & (tsdf < 0.98) & (tsdf >= -0.98)
-
-
-def _zero_crossings(
-    tsdf: NDArray[np.float32], band: NDArray[np.bool_]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Sub-voxel zero crossings (N, 3) [voxel index units] and unit normals (N, 3) between
-    neighbours in the ``band`` (:func:`_in_band`; see :meth:`TsdfMap.surface_cloud`)."""
-    t, ok = tsdf.reshape(-1), band.reshape(-1)
-    band = np.flatnonzero(ok)  # the few voxels near a surface: the rest is never touched
-    strides = np.cumprod((1, *tsdf.shape[:0:-1]))[::-1]  # C order: (ny·nz, nz, 1)
-    points, normals = [], []
-    for axis in range(3):
-        i0 = band[(band // strides[axis]) % tsdf.shape[axis] < tsdf.shape[axis] - 1]
-        i1 = i0 + strides[axis]
-        f0, f1 = t[i0], t[i1]
-        cross = ok[i1] & (f0 * f1 < 0)
-        i0, i1 = i0[cross], i1[cross]
-        r0, r1 = np.abs(f0[cross]).astype(np.float64), np.abs(f1[cross]).astype(np.float64)
-        s = r0 / (r0 + r1)
-        p = np.stack(np.unravel_index(i0, tsdf.shape), axis=1).astype(np.float64)
-        p[:, axis] += s
-        points.append(p)
-        normals.append(
-            (1 - s)[:, None] * _gradient(t, i0, tsdf.shape) + s[:, None] * _gradient(t, i1, tsdf.shape)
-        )
-    p, n = np.concatenate(points), np.concatenate(normals)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return p, np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-
-
-def _gradient(t: NDArray[np.float32], flat: NDArray[np.int64], shape: tuple[int, ...]) -> NDArray[np.float64]:
-    """Central differences of the flat tsdf ``t`` at flat voxel indices (N,) (one-sided at the grid's faces)."""
-    ijk = np.unravel_index(flat, shape)
-    strides = np.cumprod((1, *shape[:0:-1]))[::-1]
-    g = np.empty((len(flat), 3))
-    for axis in range(3):
-        c = ijk[axis]
-        lo = flat - strides[axis] * (c > 0)
-        hi = flat + strides[axis] * (c < shape[axis] - 1)
-        g[:, axis] = t[hi].astype(np.float64) - t[lo]
-    return g

@@ -85,6 +85,13 @@ def test_no_usable_frame_is_an_error(make_session) -> None:
         ({"voxel_size": 0.0}, "voxel size"),
         ({"max_frames": 0}, "max frames"),
         ({"truncation": -1.0}, "truncation"),
+        # bools are not numbers (True once passed as a voxel size of 1 m)
+        ({"voxel_size": True}, r"voxel size must be a finite number > 0 \[m\], got True"),
+        ({"truncation": True}, "truncation must be a finite number"),
+        ({"max_frames": True}, "max frames must be an integer >= 1, got True"),
+        ({"max_frames": 2.5}, "max frames must be an integer"),
+        ({"truncation": 1e300}, r"truncation must be a finite number in \(0, 1\] \[m\]"),
+        ({"max_bytes": 0}, "max_bytes"),
     ],
 )
 def test_bad_options(kw: dict, needle: str) -> None:

@@ -146,13 +146,34 @@ def test_bad_bounds(text: str, needle: str) -> None:
 
 
 def test_bad_voxel_and_memory() -> None:
-    for bad in (0.0, -0.01, float("nan")):
+    for bad in (0.0, -0.01, float("nan"), True):
         with pytest.raises(FusionError, match="voxel size"):
             TsdfMap(BOUNDS, bad)
     with pytest.raises(
         FusionError, match=r"would need 33\.53 GiB \(1000×1000×1000 voxels.*limit is 1\.00 GiB"
     ):
         TsdfMap(Bounds((0, 0, 0), (2, 2, 2)), 0.002)
+
+
+def test_check_map_refuses_what_the_map_refuses_without_allocating(monkeypatch) -> None:
+    from occlugrasp_cli.mapping import check_map
+
+    def no_volume(self: TsdfMap) -> None:
+        raise AssertionError("check_map allocated a volume")
+
+    monkeypatch.setattr(TsdfMap, "_new_volume", no_volume)
+    assert check_map(BOUNDS, 0.02) == pytest.approx(0.08)  # 4 voxels by default
+    assert check_map(BOUNDS, 0.02, 0.05) == 0.05
+    for args, needle in (
+        ((Bounds((0, 0, 0), (2, 2, 2)), 0.002), r"would need 33\.53 GiB"),
+        ((BOUNDS, 0.0), "voxel size"),
+        ((BOUNDS, 0.02, 0.01), "shorter than a voxel"),
+        ((BOUNDS, 0.02, float("inf")), "truncation must be a finite number > 0"),
+    ):
+        with pytest.raises(FusionError, match=needle):
+            check_map(*args)
+    with pytest.raises(FusionError, match="limit is 0.00 GiB"):
+        check_map(BOUNDS, 0.02, max_bytes=1000)
 
 
 def test_forget_makes_a_box_unknown_and_leaves_the_rest() -> None:

@@ -1,0 +1,57 @@
+"""The surface in a TSDF grid: sub-voxel zero crossings between observed neighbours, with normals
+from the tsdf's central-difference gradient."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["BAND", "in_band", "zero_crossings"]
+
+BAND = 0.98  # |tsdf| a crossing's ends stay within: at ±1 the distance is truncated, not measured
+
+
+def in_band(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> NDArray[np.bool_]:
+    """Voxels a zero crossing may start or end at: observed, the distance within ±:data:`BAND`."""
+    return (weight > 0) & (tsdf < BAND) & (tsdf >= -BAND)
+
+
+def zero_crossings(
+    tsdf: NDArray[np.float32], band: NDArray[np.bool_]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Sub-voxel zero crossings (N, 3) [voxel index units] and unit normals (N, 3) between
+    neighbours in the ``band`` (:func:`in_band`; see :meth:`TsdfMap.surface_cloud`)."""
+    t, ok = tsdf.reshape(-1), band.reshape(-1)
+    near = np.flatnonzero(ok)  # the few voxels near a surface: the rest is never touched
+    strides = np.cumprod((1, *tsdf.shape[:0:-1]))[::-1]  # C order: (ny·nz, nz, 1)
+    points, normals = [], []
+    for axis in range(3):
+        i0 = near[(near // strides[axis]) % tsdf.shape[axis] < tsdf.shape[axis] - 1]
+        i1 = i0 + strides[axis]
+        f0, f1 = t[i0], t[i1]
+        cross = ok[i1] & (f0 * f1 < 0)
+        i0, i1 = i0[cross], i1[cross]
+        r0, r1 = np.abs(f0[cross]).astype(np.float64), np.abs(f1[cross]).astype(np.float64)
+        s = r0 / (r0 + r1)
+        p = np.stack(np.unravel_index(i0, tsdf.shape), axis=1).astype(np.float64)
+        p[:, axis] += s
+        points.append(p)
+        normals.append(
+            (1 - s)[:, None] * _gradient(t, i0, tsdf.shape) + s[:, None] * _gradient(t, i1, tsdf.shape)
+        )
+    p, n = np.concatenate(points), np.concatenate(normals)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return p, np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def _gradient(t: NDArray[np.float32], flat: NDArray[np.int64], shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """Central differences of the flat tsdf ``t`` at flat voxel indices (N,) (one-sided at the grid's faces)."""
+    ijk = np.unravel_index(flat, shape)
+    strides = np.cumprod((1, *shape[:0:-1]))[::-1]
+    g = np.empty((len(flat), 3))
+    for axis in range(3):
+        c = ijk[axis]
+        lo = flat - strides[axis] * (c > 0)
+        hi = flat + strides[axis] * (c < shape[axis] - 1)
+        g[:, axis] = t[hi].astype(np.float64) - t[lo]
+    return g
