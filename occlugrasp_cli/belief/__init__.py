@@ -10,15 +10,12 @@ Example::
 from __future__ import annotations
 
 from occlugrasp_cli.belief.camera import CARMINE, CameraModel, DepthNoise, camera_poses
+from occlugrasp_cli.belief.differences import FD_STEP, central_difference
 from occlugrasp_cli.belief.ekf import ekf_update, information_increment, trace_of_inverse
 from occlugrasp_cli.belief.errors import BeliefError
-from occlugrasp_cli.belief.problem import (
-    FD_STEP,
-    BeliefOptions,
-    Evaluation,
-    ExplorationProblem,
-    central_difference,
-)
+from occlugrasp_cli.belief.evaluation import Evaluation
+from occlugrasp_cli.belief.options import BeliefOptions
+from occlugrasp_cli.belief.problem import ExplorationProblem
 from occlugrasp_cli.belief.visibility import (
     OCCLUDER_MODES,
     CentringTerm,

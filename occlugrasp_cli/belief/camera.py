@@ -15,12 +15,12 @@ region's mean) in the camera frame, R_obj = diag(σ_x², σ_y², σ_z²).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from occlugrasp_cli import checks
 from occlugrasp_cli.belief.errors import BeliefError
 from occlugrasp_cli.robot import RobotModel
 from occlugrasp_cli.session.depth import Intrinsics
@@ -29,17 +29,6 @@ __all__ = ["CARMINE", "CameraModel", "DepthNoise", "camera_poses"]
 
 # The PR2's head Carmine in the original planner (REFERENCE.md): 640×480, f = 525 px.
 CARMINE = Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
-
-
-def _positive(value: object, what: str) -> float:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or value <= 0
-    ):
-        raise BeliefError(f"{what} must be a positive finite number, got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -58,9 +47,9 @@ class DepthNoise:
     min_depth: float = 0.05
 
     def __post_init__(self) -> None:
-        _positive(self.axial, "axial depth-noise coefficient")
-        _positive(self.lateral_pixels, "lateral depth noise [px]")
-        _positive(self.min_depth, "depth-noise minimum depth [m]")
+        checks.number(self.axial, "axial depth-noise coefficient", BeliefError, gt=0, unit="1/m")
+        checks.number(self.lateral_pixels, "lateral depth noise", BeliefError, gt=0, unit="px")
+        checks.number(self.min_depth, "depth-noise minimum depth", BeliefError, gt=0, unit="m")
 
     def variances(self, z: ArrayLike, fx: float, fy: float) -> NDArray[np.float64]:
         """Noise variances (..., 3) [m²] along the camera's x, y, z axes for depths ``z`` (...) [m]."""
@@ -94,8 +83,8 @@ class CameraModel:
             raise BeliefError(
                 f"camera intrinsics must be an Intrinsics, got {type(self.intrinsics).__name__}"
             )
-        low = _positive(self.min_range, "camera min range [m]")
-        high = _positive(self.max_range, "camera max range [m]")
+        low = checks.number(self.min_range, "camera min range", BeliefError, gt=0, unit="m")
+        high = checks.number(self.max_range, "camera max range", BeliefError, gt=0, unit="m")
         if not low < high:
             raise BeliefError(f"camera min range {low} m must be below its max range {high} m")
         if not isinstance(self.noise, DepthNoise):

@@ -11,24 +11,6 @@ takes a whole batch U (N, T, n) and returns (N,) costs; the sampling planner cal
 all its samples and the SQP calls it once per finite-difference gradient (2·T·n perturbed copies,
 :meth:`ExplorationProblem.cost_and_gradient`).
 
-Time step and limits (the paper's exploration speed is 5 cm/s):
-
-- one step lasts ``step_duration`` = 2 s, so the camera may travel ``camera_speed ·
-  step_duration`` = 10 cm per step (50 cm over T = 5). This is a hard constraint on the camera
-  centre's displacement ‖p(x_{t+1}) − p(x_t)‖, enforced by :meth:`ExplorationProblem.project`.
-- per-step control box |u_j| ≤ f·v_j·Δt: a share f (``velocity_fraction``, 10 %) of the arm's
-  URDF velocity limit v_j over one step (Panda: 0.435 rad per step for joints 1–4). Exploring at
-  5 cm/s is slow; the box keeps joints from whirling while the camera centre stays put (the
-  camera-step constraint does not see rotations about the camera centre). A box from the lever
-  arm of each joint alone (10 cm / ‖∂p/∂q_j‖) was tried and dropped: coordinated motions, such
-  as raising the camera while keeping it pointed at a region, need single joints to turn more
-  than that while the camera still moves less than its step.
-- joint limits ``joint_margin`` inside the URDF limits (the original clamped 1e-4 inside).
-- the camera centre stays ``table_clearance`` above the table plane and ``box_clearance``
-  outside every occluder box (hard constraints, checked by :meth:`ExplorationProblem.violation`);
-  the cost carries a smooth penalty w·max(0, clearance + buffer − distance)² that starts
-  ``clearance_buffer`` before the constraint, so an optimizer is pushed back before it gets there.
-
 Σᴿ = 0, A = I and Q = 0 (static regions, known joints): see :mod:`.ekf`.
 
 What the cost rewards: with the physical depth noise (σ ≈ 1–2 mm at 1 m) one clear view collapses
@@ -38,30 +20,27 @@ near the image centre and close. At a gentle slope α every pose "sees" a little
 information δ²/σ² ≫ 1/tr Σ₀), so costs at small α are all small; costs are compared at the final
 slope (``final_slope`` = 81 /m: a region counts as seen when sd + ρ ≲ 5 cm).
 
-Occluders: by default (``occluders="boxes"``) every face of every occluder box hides what is
-behind it, except that a box containing a region's mean hides it by its frontier face only (see
-:meth:`Occluders.from_frontiers`). With the frontier faces alone (the paper's Π, option
-``"frontiers"``) the optimizer learnt to look *under* a box's top face from the side — a view the
-box's front blocks in reality: executed in the simulator, those kitchen plans saw 0 handle pixels
-where the box model's plans saw 20 000–30 000.
+The time step, the limits and the occluder modes: :mod:`.options`.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from occlugrasp_cli import checks
 from occlugrasp_cli.belief.camera import CameraModel, camera_poses
+from occlugrasp_cli.belief.differences import FD_STEP, central_difference
 from occlugrasp_cli.belief.ekf import information_increment, trace_of_inverse
 from occlugrasp_cli.belief.errors import BeliefError
+from occlugrasp_cli.belief.evaluation import ROW_STEPS, Evaluation, rows_per_chunk
+from occlugrasp_cli.belief.options import BeliefOptions
+from occlugrasp_cli.belief.projection import project_controls, rollout
 from occlugrasp_cli.belief.visibility import (
-    OCCLUDER_MODES,
-    CentringTerm,
     Occluders,
+    box_arrays,
     centring_term,
     shadow_signed_distance,
     smooth_max,
@@ -70,157 +49,15 @@ from occlugrasp_cli.belief.visibility import (
 from occlugrasp_cli.frontiers import FrontierSet, OrientedBox, Plane
 from occlugrasp_cli.robot import RobotModel
 
-__all__ = ["FD_STEP", "BeliefOptions", "Evaluation", "ExplorationProblem", "central_difference"]
-
-FD_STEP = 2.0**-14  # central-difference step [rad] (the original's)
-_PROJECT_ITERATIONS = 6
-
-
-def _number(value: object, what: str, *, positive: bool = False, allow_zero: bool = True) -> float:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok and positive:
-        ok = value > 0 or (allow_zero and value == 0)
-    if not ok:
-        bound = "> 0" if positive and not allow_zero else ">= 0" if positive else "finite"
-        raise BeliefError(f"{what} must be a number {bound}, got {value!r}")
-    return float(value)
-
-
-@dataclass(frozen=True)
-class BeliefOptions:
-    """Weights, limits and model choices of the exploration cost.
-
-    Attributes:
-        control_weight: α_u on Σ‖uₜ‖² [1/rad²] (original: 1e-4).
-        trace_weight: β on Σ tr(Σᵐₜ₊₁) [1/m²] (original: 100).
-        step_duration: Δt of one control step [s].
-        camera_speed: largest camera speed [m/s] (paper: 5 cm/s); the camera centre moves at
-            most camera_speed·step_duration per step.
-        velocity_fraction: share f of each joint's URDF velocity limit the plan may use; the
-            control box is f·v_j·step_duration.
-        joint_margin: distance kept inside each joint limit [rad].
-        table_clearance: least height of the camera centre above the table plane [m].
-        box_clearance: least distance of the camera centre outside each occluder box [m].
-        clearance_buffer: the penalty starts this much before each clearance constraint [m].
-        penalty_weight: w of the squared clearance penalties [1/m²].
-        occluders: ``"boxes"`` (all faces of each occluder box) or ``"frontiers"`` (frontier
-            faces only, the paper's Π); see :meth:`Occluders.from_frontiers`.
-        centring: the ρ term.
-        smoothing: width of the log-sum-exp that replaces every max in the signed distance [m]
-            (see :mod:`.visibility`); 0 for the exact max-of-planes value.
-        final_slope: α at which costs are reported and compared [1/m] (the last stage of the
-            SQP's continuation 1, 3, 9, 27, 81).
-    """
-
-    control_weight: float = 1e-4
-    trace_weight: float = 100.0
-    step_duration: float = 2.0
-    camera_speed: float = 0.05
-    velocity_fraction: float = 0.1
-    joint_margin: float = 1e-4
-    table_clearance: float = 0.05
-    box_clearance: float = 0.03
-    clearance_buffer: float = 0.02
-    penalty_weight: float = 1e4
-    occluders: str = "boxes"
-    centring: CentringTerm = field(default_factory=CentringTerm)
-    smoothing: float = 0.01
-    final_slope: float = 81.0
-
-    def __post_init__(self) -> None:
-        for name in (
-            "control_weight",
-            "trace_weight",
-            "joint_margin",
-            "clearance_buffer",
-            "penalty_weight",
-            "smoothing",
-        ):
-            _number(getattr(self, name), f"belief option {name}", positive=True)
-        for name in ("step_duration", "camera_speed", "final_slope"):
-            _number(getattr(self, name), f"belief option {name}", positive=True, allow_zero=False)
-        for name in ("table_clearance", "box_clearance"):
-            _number(getattr(self, name), f"belief option {name}")
-        fraction = _number(self.velocity_fraction, "belief option velocity_fraction", positive=True)
-        if not 0 < fraction <= 1:
-            raise BeliefError(f"belief option velocity_fraction must be in (0, 1], got {fraction}")
-        if self.occluders not in OCCLUDER_MODES:
-            raise BeliefError(
-                f"occluder mode {self.occluders!r} is unknown; valid: {', '.join(OCCLUDER_MODES)}"
-            )
-        if not isinstance(self.centring, CentringTerm):
-            raise BeliefError("belief option centring must be a CentringTerm")
-
-    @property
-    def step_length(self) -> float:
-        """Largest camera displacement per step [m]."""
-        return self.camera_speed * self.step_duration
-
-
-@dataclass(frozen=True, eq=False)
-class Evaluation:
-    """Everything the cost of a batch of N trajectories is made of (T steps, M regions, n joints).
-
-    Attributes:
-        cost: (N,) total cost.
-        control_cost: (N,) α_u Σ‖uₜ‖².
-        trace_cost: (N,) β Σₜ Σₘ tr(Σᵐₜ₊₁).
-        penalty: (N,) clearance penalties.
-        joints: (N, T + 1, n) x₀ … x_T [rad].
-        camera_poses: (N, T + 1, 4, 4) T_world_camera [m].
-        trace: (N, T + 1, M) tr(Σᵐₜ) [m²], t = 0 … T.
-        covariance: (N, T + 1, M, 3, 3) Σᵐₜ [m²].
-        signed_distance: (N, T, M) sd_visible of each region mean at x₁ … x_T [m].
-        rho: (N, T, M) centring term [m].
-        visibility: (N, T, M) δ at the evaluation slope.
-        violation: (N,) largest violation of any hard constraint (0 when feasible) [m or rad].
-        slope: the α used [1/m].
-    """
-
-    cost: NDArray[np.float64]
-    control_cost: NDArray[np.float64]
-    trace_cost: NDArray[np.float64]
-    penalty: NDArray[np.float64]
-    joints: NDArray[np.float64]
-    camera_poses: NDArray[np.float64]
-    trace: NDArray[np.float64]
-    covariance: NDArray[np.float64]
-    signed_distance: NDArray[np.float64]
-    rho: NDArray[np.float64]
-    visibility: NDArray[np.float64]
-    violation: NDArray[np.float64]
-    slope: float
-
-
-ROW_STEPS = 10_000  # sequences × steps evaluated at once: 2000 × 5, the sampler's measured chunk
-
-
-def rows_per_chunk(horizon: int) -> int:
-    """How many control sequences of ``horizon`` steps to evaluate in one batched call."""
-    return max(1, ROW_STEPS // max(int(horizon), 1))
-
-
-def central_difference(
-    f: Callable[[NDArray[np.float64]], NDArray[np.float64]], x: ArrayLike, step: float = FD_STEP
-) -> tuple[float, NDArray[np.float64]]:
-    """f(x) and its central-difference gradient, with every evaluation in one batched call.
-
-    Args:
-        f: maps a batch (B, k) of points to their values (B,).
-        x: (k,) the point.
-        step: h; ∂f/∂xᵢ ≈ (f(x + h·eᵢ) − f(x − h·eᵢ)) / 2h (error O(h²)).
-
-    Returns:
-        (f(x), gradient (k,)); f is called once with the 2k + 1 rows x, x + h·eᵢ, x − h·eᵢ.
-    """
-    x0 = np.asarray(x, dtype=float).ravel()
-    k = len(x0)
-    batch = np.repeat(x0[None], 2 * k + 1, axis=0)
-    idx = np.arange(k)
-    batch[1 + idx, idx] += step
-    batch[1 + k + idx, idx] -= step
-    values = np.asarray(f(batch), dtype=float)
-    return float(values[0]), (values[1 : 1 + k] - values[1 + k :]) / (2 * step)
+__all__ = [
+    "FD_STEP",
+    "ROW_STEPS",
+    "BeliefOptions",
+    "Evaluation",
+    "ExplorationProblem",
+    "central_difference",
+    "rows_per_chunk",
+]
 
 
 def _box_signed_distance(
@@ -233,6 +70,34 @@ def _box_signed_distance(
     outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
     inside = np.minimum(q.max(axis=-1), 0.0)
     return outside + inside
+
+
+def _start_joints(robot: RobotModel, start_joints: ArrayLike) -> NDArray[np.float64]:
+    """x₀ (n,) [rad], refused unless n finite angles within the joint limits (naming the joints)."""
+    n = robot.n_joints
+    x0 = np.array(start_joints, dtype=float)
+    if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+        raise BeliefError(f"start joints must be {n} finite angles [rad], got shape {x0.shape}")
+    bad = robot.limits.violations(x0)
+    if bad:
+        raise BeliefError("start joints outside the joint limits: " + "; ".join(bad))
+    return x0
+
+
+def _regions(means: ArrayLike, covariances: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Region means (M, 3) [m] and covariances (M, 3, 3) [m²], refused unless finite, as many, and
+    each covariance symmetric positive definite."""
+    mu = np.array(means, dtype=float).reshape(-1, 3)
+    cov = np.array(covariances, dtype=float).reshape(-1, 3, 3)
+    if len(mu) != len(cov):
+        raise BeliefError(f"{len(mu)} region means for {len(cov)} covariances")
+    if not (np.all(np.isfinite(mu)) and np.all(np.isfinite(cov))):
+        raise BeliefError("region means and covariances must be finite")
+    if len(cov) and (
+        not np.allclose(cov, np.swapaxes(cov, 1, 2), atol=1e-12) or np.min(np.linalg.eigvalsh(cov)) <= 0
+    ):
+        raise BeliefError("region covariances must be symmetric positive definite")
+    return mu, cov
 
 
 class ExplorationProblem:
@@ -279,29 +144,13 @@ class ExplorationProblem:
         """
         if robot.camera_frame is None:
             raise BeliefError(f"robot {robot.name} has no camera frame; mount one with with_camera()")
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-            raise BeliefError(f"horizon must be an integer >= 1 (steps), got {horizon!r}")
+        checks.integer(horizon, "horizon (steps)", BeliefError, ge=1)
         from ..limits import HORIZON
 
         # Memory is bounded by chunking (ROW_STEPS), but time grows with T² per gradient.
         HORIZON.check(int(horizon), f"--horizon {int(horizon)}", option="--horizon")
-        n = robot.n_joints
-        x0 = np.array(start_joints, dtype=float)
-        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-            raise BeliefError(f"start joints must be {n} finite angles [rad], got shape {x0.shape}")
-        bad = robot.limits.violations(x0)
-        if bad:
-            raise BeliefError("start joints outside the joint limits: " + "; ".join(bad))
-        mu = np.array(means, dtype=float).reshape(-1, 3)
-        cov = np.array(covariances, dtype=float).reshape(-1, 3, 3)
-        if len(mu) != len(cov):
-            raise BeliefError(f"{len(mu)} region means for {len(cov)} covariances")
-        if not (np.all(np.isfinite(mu)) and np.all(np.isfinite(cov))):
-            raise BeliefError("region means and covariances must be finite")
-        if len(cov) and (
-            not np.allclose(cov, np.swapaxes(cov, 1, 2), atol=1e-12) or np.min(np.linalg.eigvalsh(cov)) <= 0
-        ):
-            raise BeliefError("region covariances must be symmetric positive definite")
+        x0 = _start_joints(robot, start_joints)
+        mu, cov = _regions(means, covariances)
         self.robot = robot
         self.horizon = int(horizon)
         self.options = options or BeliefOptions()
@@ -325,23 +174,9 @@ class ExplorationProblem:
         velocity = np.where(np.isfinite(limits.velocity), limits.velocity, 1.0)
         self.control_bound = opts.velocity_fraction * velocity * opts.step_duration
         self._normals, self._offsets = self.camera.frustum_planes
-        if self.boxes:
-            self._boxes = (
-                np.array([b.centre for b in self.boxes], dtype=float),
-                np.array([b.axes for b in self.boxes], dtype=float),
-                0.5 * np.array([b.extent for b in self.boxes], dtype=float),
-            )
-        else:
-            self._boxes = None
-        for a in (
-            self.start,
-            self.means,
-            self.covariances,
-            self.joint_lower,
-            self.joint_upper,
-            self.control_bound,
-            self.start_pose,
-        ):
+        self._boxes = box_arrays(self.boxes) if self.boxes else None
+        frozen = (self.start, self.means, self.covariances, self.joint_lower, self.joint_upper)
+        for a in (*frozen, self.control_bound, self.start_pose):
             a.setflags(write=False)
 
     @classmethod
@@ -368,8 +203,7 @@ class ExplorationProblem:
             camera: camera model; default Carmine intrinsics, 0.35–1.4 m.
             options: cost weights and limits.
         """
-        if isinstance(regions, bool) or not isinstance(regions, (int, np.integer)) or regions < 1:
-            raise BeliefError(f"regions must be an integer >= 1, got {regions!r}")
+        checks.integer(regions, "regions", BeliefError, ge=1)
         options = options or BeliefOptions()
         kept = frontiers.regions[: int(regions)]
         return cls(
@@ -416,12 +250,7 @@ class ExplorationProblem:
 
     def rollout(self, U: ArrayLike) -> NDArray[np.float64]:
         """Joints (N, T + 1, n) [rad] reached by controls U (N, T, n) or (T, n) [rad] from x₀."""
-        u = self._controls(U)
-        X = np.empty((len(u), self.horizon + 1, self.n_joints))
-        X[:, 0] = self.start
-        np.cumsum(u, axis=1, out=X[:, 1:])
-        X[:, 1:] += self.start
-        return X
+        return rollout(self.start, self._controls(U))
 
     def controls_from_joints(self, joints: ArrayLike) -> NDArray[np.float64]:
         """Controls (T, n) [rad] that visit ``joints`` (T, n) (x₁ … x_T) or (T + 1, n) (x₀ … x_T) from x₀."""
@@ -433,74 +262,14 @@ class ExplorationProblem:
         return np.diff(np.vstack([self.start, q]), axis=0)
 
     def project(self, U: ArrayLike) -> NDArray[np.float64]:
-        """The nearest-by-scaling feasible controls (N, T, n): box, joint limits and camera step.
-
-        Step by step, for all N at once: u_t is clipped to the control box, x_{t+1} to the joint
-        limits, and if the camera would then move more than the step length, u_t is scaled down
-        until the camera moves 99.9–100 % of it (regula falsi on the scale, a few FK calls; a
-        scale that is not found keeps the best feasible one, at worst u_t = 0). Scaling keeps the
-        box and the joint limits, which are convex.
+        """The nearest-by-scaling feasible controls (N, T, n): clipped to the control box, then
+        kept within the joint limits and the camera step (:func:`.projection.project_controls`).
         Clearance constraints (table, boxes) are not projected; :meth:`violation` reports them.
         """
         u = np.clip(self._controls(U), -self.control_bound, self.control_bound)
-        N = len(u)
-        # Fast path: already feasible (typical for SQP steps), checked with one FK call.
-        X = self.rollout(u)
-        inside = np.all(X[:, 1:] >= self.joint_lower - 1e-12) and np.all(X[:, 1:] <= self.joint_upper + 1e-12)
-        if inside:
-            p = self.robot.T_world_camera(X.reshape(-1, self.n_joints))[:, :3, 3].reshape(N, -1, 3)
-            if np.all(np.linalg.norm(np.diff(p, axis=1), axis=-1) <= self.step_length):
-                return u
-        out = np.empty_like(u)
-        x = np.repeat(self.start[None], N, axis=0)
-        p_prev = np.repeat(self.start_pose[None, :3, 3], N, axis=0)
-        limit = self.step_length
-        for t in range(self.horizon):
-            x_new = np.clip(x + u[:, t], self.joint_lower, self.joint_upper)
-            step = x_new - x
-            p = self.robot.T_world_camera(x_new)[:, :3, 3]
-            length = np.linalg.norm(p - p_prev, axis=1)
-            over = np.flatnonzero(length > limit)
-            if len(over):
-                scale = self._scale_to_step(x[over], step[over], p_prev[over], length[over])
-                step[over] *= scale[:, None]
-                x_new[over] = x[over] + step[over]
-                p[over] = self.robot.T_world_camera(x_new[over])[:, :3, 3]
-            out[:, t] = step
-            x = x_new
-            p_prev = p
-        return out
-
-    def _scale_to_step(
-        self,
-        x: NDArray[np.float64],
-        step: NDArray[np.float64],
-        p_prev: NDArray[np.float64],
-        length: NDArray[np.float64],
-    ) -> NDArray[np.float64]:
-        """Scales s (K,) in [0, 1) with camera displacement ‖p(x + s·step) − p_prev‖ in
-        [(1 − 1e-3)·ℓ, ℓ] (ℓ the step length), by regula falsi (Illinois) on s from the bracket
-        [0, 1]; always on the feasible side (0 when nothing better is found)."""
-        limit = self.step_length
-        lo_s, lo_f = np.zeros(len(x)), np.full(len(x), -limit)  # f(s) = displacement − ℓ
-        hi_s, hi_f = np.ones(len(x)), length - limit
-        side = np.zeros(len(x))  # which end moved last (Illinois: halve the other one's f)
-        for _ in range(_PROJECT_ITERATIONS):
-            todo = lo_f < -1e-3 * limit
-            if not np.any(todo):
-                break
-            s = lo_s - lo_f * (hi_s - lo_s) / (hi_f - lo_f)
-            s = np.where(todo, np.clip(s, lo_s + 1e-12, hi_s - 1e-12), lo_s)
-            p = self.robot.T_world_camera(x + s[:, None] * step)[:, :3, 3]
-            f = np.linalg.norm(p - p_prev, axis=1) - limit
-            below = todo & (f <= 0)
-            above = todo & (f > 0)
-            hi_f = np.where(below & (side < 0), 0.5 * hi_f, hi_f)
-            lo_f = np.where(above & (side > 0), 0.5 * lo_f, lo_f)
-            lo_s, lo_f = np.where(below, s, lo_s), np.where(below, f, lo_f)
-            hi_s, hi_f = np.where(above, s, hi_s), np.where(above, f, hi_f)
-            side = np.where(below, -1.0, np.where(above, 1.0, side))
-        return lo_s
+        return project_controls(
+            self.robot, u, self.start, (self.joint_lower, self.joint_upper), self.step_length
+        )
 
     # ---------------------------------------------------------------- cost
 
@@ -557,73 +326,35 @@ class ExplorationProblem:
         self, u: NDArray[np.float64], slope: float, detail: bool, costs_only: bool = False
     ) -> Evaluation:
         opts = self.options
-        N, T, M = len(u), self.horizon, self.n_regions
+        N, M = len(u), self.n_regions
         X = self.rollout(u)
         poses = camera_poses(self.robot, X[:, 1:])  # (N, T, 4, 4)
         R, o = poses[..., :3, :3], poses[..., :3, 3]
         control_cost = opts.control_weight * np.einsum("ntj,ntj->n", u, u)
-
-        if M:
-            rel = self.means[None, None] - o[:, :, None]  # (N, T, M, 3)
-            pc = np.einsum("ntji,ntmj->ntmi", R, rel)  # region means in the camera frames
-            width = opts.smoothing
-            sd = smooth_max(pc @ self._normals.T + self._offsets, width)  # (N, T, M)
-            if self.occluders.n_faces:
-                shadow = shadow_signed_distance(
-                    self.means, o.reshape(-1, 3), self.occluders, self._active, width
-                )
-                hidden = -shadow.reshape(N, T, M, -1)
-                sd = smooth_max(np.concatenate([sd[..., None], hidden], axis=-1), width)
-            rho = centring_term(self.camera, pc, opts.centring)
-            delta = visibility(sd, rho, slope)
-            i = self.camera.intrinsics
-            var = self.camera.noise.variances(pc[..., 2], i.fx, i.fy)
-            info = information_increment(R[:, :, None], var, delta)  # (N, T, M, 3, 3)
-            info = self._information0 + np.cumsum(info, axis=1)
-            trace = trace_of_inverse(info)  # (N, T, M)
-            trace_cost = opts.trace_weight * trace.sum(axis=(1, 2))
-        else:
-            sd = rho = delta = trace = np.zeros((N, T, 0))
-            info = np.zeros((N, T, 0, 3, 3))
-            trace_cost = np.zeros(N)
-
+        sd, rho, delta, info, trace = self._belief(R, o, slope)
+        trace_cost = opts.trace_weight * trace.sum(axis=(1, 2)) if M else np.zeros(N)
         height, box_distance = self._clearances(o)
-        penalty = np.zeros(N)
-        reach = opts.clearance_buffer
-        if height is not None:
-            penalty += np.sum(np.maximum(opts.table_clearance + reach - height, 0.0) ** 2, axis=1)
-        if box_distance is not None:
-            penalty += np.sum(np.maximum(opts.box_clearance + reach - box_distance, 0.0) ** 2, axis=(1, 2))
-        penalty *= opts.penalty_weight
+        penalty = self._penalty(N, height, box_distance)
         cost = control_cost + trace_cost + penalty
         if costs_only:
             empty = np.zeros((0,))
             return Evaluation(
-                cost,
-                control_cost,
-                trace_cost,
-                penalty,
-                X,
-                poses,
-                empty,
-                empty,
-                empty,
-                empty,
-                empty,
-                empty,
-                slope,
+                cost=cost,
+                control_cost=control_cost,
+                trace_cost=trace_cost,
+                penalty=penalty,
+                joints=X,
+                camera_poses=poses,
+                trace=empty,
+                covariance=empty,
+                signed_distance=empty,
+                rho=empty,
+                visibility=empty,
+                violation=empty,
+                slope=slope,
             )
-
         all_poses = np.concatenate([np.broadcast_to(self.start_pose, (N, 1, 4, 4)), poses], axis=1)
         trace0 = np.broadcast_to(np.trace(self.covariances, axis1=1, axis2=2), (N, 1, M))
-        full_trace = np.concatenate([trace0, trace], axis=1)
-        if detail and M:
-            cov = np.linalg.inv(info)
-            cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
-            cov = np.concatenate([np.broadcast_to(self.covariances, (N, 1, M, 3, 3)), cov], axis=1)
-        else:
-            cov = np.zeros((N, 0, M, 3, 3))
-        violation = self._violation(u, X, all_poses[..., :3, 3], height, box_distance)
         return Evaluation(
             cost=cost,
             control_cost=control_cost,
@@ -631,14 +362,61 @@ class ExplorationProblem:
             penalty=penalty,
             joints=X,
             camera_poses=all_poses,
-            trace=full_trace,
-            covariance=cov,
+            trace=np.concatenate([trace0, trace], axis=1),
+            covariance=self._covariances(info) if detail and M else np.zeros((N, 0, M, 3, 3)),
             signed_distance=sd,
             rho=rho,
             visibility=delta,
-            violation=violation,
+            violation=self._violation(u, X, all_poses[..., :3, 3], height, box_distance),
             slope=float(slope),
         )
+
+    def _belief(
+        self, R: NDArray[np.float64], o: NDArray[np.float64], slope: float
+    ) -> tuple[NDArray[np.float64], ...]:
+        """What the cameras at R (N, T, 3, 3), o (N, T, 3) [m] see of the regions at slope α:
+        sd, ρ, δ (N, T, M), the information Σᵐₜ₊₁⁻¹ (N, T, M, 3, 3) and its traces tr(Σᵐₜ₊₁) (N, T, M)."""
+        N, T, M = len(R), self.horizon, self.n_regions
+        if not M:
+            nothing = np.zeros((N, T, 0))
+            return nothing, nothing, nothing, np.zeros((N, T, 0, 3, 3)), nothing
+        opts = self.options
+        rel = self.means[None, None] - o[:, :, None]  # (N, T, M, 3)
+        pc = np.einsum("ntji,ntmj->ntmi", R, rel)  # region means in the camera frames
+        width = opts.smoothing
+        sd = smooth_max(pc @ self._normals.T + self._offsets, width)  # (N, T, M)
+        if self.occluders.n_faces:
+            shadow = shadow_signed_distance(self.means, o.reshape(-1, 3), self.occluders, self._active, width)
+            hidden = -shadow.reshape(N, T, M, -1)
+            sd = smooth_max(np.concatenate([sd[..., None], hidden], axis=-1), width)
+        rho = centring_term(self.camera, pc, opts.centring)
+        delta = visibility(sd, rho, slope)
+        i = self.camera.intrinsics
+        var = self.camera.noise.variances(pc[..., 2], i.fx, i.fy)
+        info = information_increment(R[:, :, None], var, delta)  # (N, T, M, 3, 3)
+        info = self._information0 + np.cumsum(info, axis=1)
+        return sd, rho, delta, info, trace_of_inverse(info)
+
+    def _penalty(
+        self, N: int, height: NDArray[np.float64] | None, box_distance: NDArray[np.float64] | None
+    ) -> NDArray[np.float64]:
+        """(N,) the clearance penalties of camera heights (N, T) and box distances (N, T, K) [m]."""
+        opts = self.options
+        reach = opts.clearance_buffer
+        penalty = np.zeros(N)
+        if height is not None:
+            penalty += np.sum(np.maximum(opts.table_clearance + reach - height, 0.0) ** 2, axis=1)
+        if box_distance is not None:
+            penalty += np.sum(np.maximum(opts.box_clearance + reach - box_distance, 0.0) ** 2, axis=(1, 2))
+        penalty *= opts.penalty_weight
+        return penalty
+
+    def _covariances(self, info: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Σᵐₜ (N, T + 1, M, 3, 3) [m²] from Σ₀ and the information (N, T, M, 3, 3) after each step."""
+        cov = np.linalg.inv(info)
+        cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+        N, M = len(info), self.n_regions
+        return np.concatenate([np.broadcast_to(self.covariances, (N, 1, M, 3, 3)), cov], axis=1)
 
     # ---------------------------------------------------------------- constraints
 

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import expit
 
+from occlugrasp_cli import checks
 from occlugrasp_cli.belief.camera import CameraModel
 from occlugrasp_cli.belief.errors import BeliefError
 from occlugrasp_cli.frontiers import FrontierSet, OrientedBox
@@ -49,6 +50,7 @@ __all__ = [
     "OCCLUDER_MODES",
     "CentringTerm",
     "Occluders",
+    "box_arrays",
     "centring_term",
     "frustum_signed_distance",
     "shadow_signed_distance",
@@ -59,6 +61,17 @@ __all__ = [
 
 OCCLUDER_MODES = ("boxes", "frontiers")
 _EPS = 1e-12
+
+
+def box_arrays(
+    boxes: Sequence[OrientedBox],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Centres (K, 3) [m], axes (K, 3, 3) (as columns) and half extents (K, 3) [m] of K boxes."""
+    return (
+        np.array([b.centre for b in boxes], dtype=float).reshape(-1, 3),
+        np.array([b.axes for b in boxes], dtype=float).reshape(-1, 3, 3),
+        0.5 * np.array([b.extent for b in boxes], dtype=float).reshape(-1, 3),
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,9 +132,7 @@ class Occluders:
             normals[keep] / length[keep, None],
             own[keep],
             front[keep],
-            np.array([b.centre for b in boxes], dtype=float).reshape(-1, 3),
-            np.array([b.axes for b in boxes], dtype=float).reshape(-1, 3, 3),
-            0.5 * np.array([b.extent for b in boxes], dtype=float).reshape(-1, 3),
+            *box_arrays(boxes),
         )
         for a in out.__dict__.values():
             a.setflags(write=False)
@@ -141,8 +152,7 @@ class Occluders:
                 partial view can reach into the unknown space behind the object) that box counts
                 with its frontier face only, see :meth:`active`.
         """
-        if mode not in OCCLUDER_MODES:
-            raise BeliefError(f"occluder mode {mode!r} is unknown; valid: {', '.join(OCCLUDER_MODES)}")
+        checks.choice(mode, "occluder mode", OCCLUDER_MODES, BeliefError)
         if mode == "frontiers" or len(frontiers.boxes) != len(frontiers.frontiers):
             faces = [f.corners for f in frontiers.frontiers]
             return cls.from_corners(np.asarray(faces, dtype=float).reshape(-1, 4, 3))
@@ -298,9 +308,7 @@ class CentringTerm:
 
     def __post_init__(self) -> None:
         for name in ("scale", "weight_u", "weight_v"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
-                raise BeliefError(f"centring term {name} must be a finite number >= 0, got {value!r}")
+            checks.number(getattr(self, name), f"centring term {name}", BeliefError, ge=0)
 
 
 def centring_term(

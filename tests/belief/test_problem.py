@@ -206,8 +206,9 @@ def test_a_robot_without_camera_and_bad_covariances_are_refused() -> None:
         ({"trace_weight": -1.0}, "trace_weight"),
         ({"step_duration": 0.0}, "step_duration"),
         ({"velocity_fraction": 1.5}, "velocity_fraction"),
-        ({"occluders": "walls"}, "occluder mode"),
+        ({"occluders": "walls"}, "occluders must be one of boxes, frontiers"),
         ({"final_slope": float("nan")}, "final_slope"),
+        ({"control_weight": True}, "control_weight must be a finite number >= 0, got True"),
     ],
 )
 def test_bad_belief_options_are_refused(kwargs: dict, match: str) -> None:

@@ -8,6 +8,7 @@ import pytest
 from occlugrasp_cli.belief import (
     BeliefError,
     CameraModel,
+    CentringTerm,
     DepthNoise,
     Occluders,
     camera_poses,
@@ -230,5 +231,19 @@ def test_camera_model_takes_a_session_s_intrinsics() -> None:
     cam = CameraModel(Intrinsics(80, 60, 70.0, 70.0, 39.5, 29.5))
     normals, _ = cam.frustum_planes
     assert normals.shape == (6, 3)
-    with pytest.raises(BeliefError, match="unknown"):
+    with pytest.raises(BeliefError, match="occluder mode must be one of boxes, frontiers"):
         Occluders.from_frontiers(occluded_scene(), "walls")
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: CentringTerm(scale=True), "centring term scale must be a finite number >= 0, got True"),
+        (lambda: CentringTerm(weight_v=-0.1), "centring term weight_v"),
+        (lambda: DepthNoise(axial=0.0), r"axial depth-noise coefficient must be a finite number > 0 \[1/m\]"),
+        (lambda: DepthNoise(lateral_pixels=False), "lateral depth noise"),
+    ],
+)
+def test_centring_and_noise_settings_are_checked(make, match: str) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(BeliefError, match=match):
+        make()
