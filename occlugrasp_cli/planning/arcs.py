@@ -35,6 +35,8 @@ ARC_DIRECTIONS: tuple[tuple[float, float, float], ...] = (
 _UP = np.array([0.0, 0.0, 1.0])
 _AXIS_WEIGHT = 0.2  # [m/rad]: viewing-axis error weighed against position error
 _MAX_ELEVATION = np.radians(80.0)  # keep the arcs short of looking straight down
+_APPROACH_MARGIN = 0.1  # [m] approaching arcs stop this far outside the camera's min range
+_JACOBIAN_STEP = 1e-6  # [rad] central-difference step of the IK's Jacobian
 
 
 def _rotate(
@@ -70,7 +72,7 @@ def _camera_waypoints(
             side = np.array([1.0, 0.0, 0.0])
         side /= np.linalg.norm(side)
         step = step_fraction * problem.step_length  # [m] of camera travel per step
-        closest = problem.camera.min_range + 0.1  # approach no closer than this [m]
+        closest = problem.camera.min_range + _APPROACH_MARGIN  # approach no closer than this [m]
         for w_el, w_az, w_in in ARC_DIRECTIONS:
             r = r0.copy()
             path, view = [], []
@@ -121,7 +123,7 @@ def look_at_arcs(
     q = np.repeat(problem.start[None], K, axis=0)
     joints = np.empty((K, T, n))
     idx = np.arange(n)
-    h = 1e-6
+    h = _JACOBIAN_STEP
     for t in range(T):
         target = np.concatenate([positions[:, t], _AXIS_WEIGHT * axes[:, t]], axis=1)  # (K, 6)
         # Projected Gauss–Newton: each step stays inside the joint limits and the control box

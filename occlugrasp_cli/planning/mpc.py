@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from occlugrasp_cli import checks
 from occlugrasp_cli.belief import BeliefError, BeliefOptions, CameraModel, ExplorationProblem
 from occlugrasp_cli.frontiers import FrontierSet, Plane
 from occlugrasp_cli.planning.errors import PlanningError
@@ -28,12 +29,6 @@ __all__ = ["METHODS", "Execution", "controls_to_execute", "make_planner", "make_
 METHODS = ("optimize", "sample")
 
 
-def _positive_int(value: object, what: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise PlanningError(f"{what} must be an integer >= 1, got {value!r}")
-    return int(value)
-
-
 def make_planner(method: str, *, samples: int = 200, sqp: SQPOptions | None = None) -> Planner:
     """The planner for ``--method``: ``"optimize"`` (SQP) or ``"sample"`` (``samples`` N sequences).
 
@@ -43,7 +38,9 @@ def make_planner(method: str, *, samples: int = 200, sqp: SQPOptions | None = No
     if method == "optimize":
         return OptimizingPlanner(sqp)
     if method == "sample":
-        return SamplingPlanner(SamplingOptions(_positive_int(samples, "the number of samples")))
+        return SamplingPlanner(
+            SamplingOptions(checks.integer(samples, "the number of samples", PlanningError, ge=1))
+        )
     raise PlanningError(f"unknown planning method {method!r}; valid: {', '.join(METHODS)}")
 
 
@@ -79,8 +76,8 @@ def make_problem(
         PlanningError: T < 1 or M < 1, a start state of the wrong shape, not finite or outside the
             joint limits (naming the joints), a robot without a camera frame, or bad belief inputs.
     """
-    horizon = _positive_int(horizon, "the horizon T (steps)")
-    regions = _positive_int(regions, "the number of regions M")
+    horizon = checks.integer(horizon, "the horizon T (steps)", PlanningError, ge=1)
+    regions = checks.integer(regions, "the number of regions M", PlanningError, ge=1)
     if robot.camera_frame is None:
         raise PlanningError(f"robot {robot.name} has no camera frame; planning needs the camera mount")
     q = _start(robot, joints)
@@ -171,7 +168,9 @@ def controls_to_execute(
         frames: frames that must stay above the table; default the camera and the arm's tip link.
     """
     T = result.horizon
-    limit = max(T - 1, 1) if max_steps is None else _positive_int(max_steps, "max_steps")
+    limit = (
+        max(T - 1, 1) if max_steps is None else checks.integer(max_steps, "max_steps", PlanningError, ge=1)
+    )
     limit = min(limit, T)
     q = result.joints
     if not result.found:

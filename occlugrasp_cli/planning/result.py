@@ -10,7 +10,9 @@ from numpy.typing import NDArray
 
 from occlugrasp_cli.belief import ExplorationProblem
 
-__all__ = ["STATUSES", "PlanResult", "Planner", "hold_result", "result_from_controls"]
+__all__ = ["FEASIBLE", "STATUSES", "PlanResult", "Planner", "hold_result", "result_from_controls"]
+
+FEASIBLE = 1e-9  # [m or rad] the largest violation of a hard constraint a plan may have
 
 # converged:          the SQP's last stage met its stopping test
 # iteration_limit:    the SQP ran out of iterations in some stage (the best trajectory is kept)

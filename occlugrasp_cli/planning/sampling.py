@@ -15,10 +15,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from occlugrasp_cli import checks
 from occlugrasp_cli.belief import ExplorationProblem
-from occlugrasp_cli.belief.problem import rows_per_chunk
+from occlugrasp_cli.belief.evaluation import rows_per_chunk
 from occlugrasp_cli.planning.errors import PlanningError
-from occlugrasp_cli.planning.result import PlanResult, hold_result, nothing_to_explore, result_from_controls
+from occlugrasp_cli.planning.result import (
+    FEASIBLE,
+    PlanResult,
+    hold_result,
+    nothing_to_explore,
+    result_from_controls,
+)
 
 __all__ = ["SamplingOptions", "SamplingPlanner", "sample_controls"]
 
@@ -37,21 +44,11 @@ class SamplingOptions:
     amplitude: float = math.pi / 4
 
     def __post_init__(self) -> None:
-        if (
-            isinstance(self.samples, bool)
-            or not isinstance(self.samples, (int, np.integer))
-            or self.samples < 1
-        ):
-            raise PlanningError(f"the number of samples must be an integer >= 1, got {self.samples!r}")
+        checks.integer(self.samples, "the number of samples", PlanningError, ge=1)
         from occlugrasp_cli.limits import SAMPLES
 
         SAMPLES.check(int(self.samples), f"--samples {int(self.samples)}", option="--samples")
-        if not (
-            isinstance(self.amplitude, (int, float)) and math.isfinite(self.amplitude) and self.amplitude > 0
-        ):
-            raise PlanningError(
-                f"the sampling amplitude must be a positive angle [rad], got {self.amplitude!r}"
-            )
+        checks.number(self.amplitude, "the sampling amplitude", PlanningError, gt=0, unit="rad")
 
 
 def sample_controls(
@@ -84,7 +81,7 @@ class SamplingPlanner:
         chunk = rows_per_chunk(problem.horizon)  # samples per evaluator call, bounding memory
         for s in range(0, N, chunk):
             ev = problem.evaluate(U[s : s + chunk], detail=False)
-            costs[s : s + chunk] = np.where(ev.violation <= 1e-9, ev.cost, np.inf)
+            costs[s : s + chunk] = np.where(ev.violation <= FEASIBLE, ev.cost, np.inf)
         best = int(np.argmin(costs))
         hold_cost = float(problem.cost(np.zeros((1, *problem.shape)))[0])
         if not np.isfinite(costs[best]):

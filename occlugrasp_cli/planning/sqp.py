@@ -48,16 +48,22 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from occlugrasp_cli import checks
 from occlugrasp_cli.belief import FD_STEP, ExplorationProblem
 from occlugrasp_cli.planning.arcs import look_at_arcs
 from occlugrasp_cli.planning.errors import PlanningError
 from occlugrasp_cli.planning.qp import TrustRegionQP
-from occlugrasp_cli.planning.result import PlanResult, hold_result, nothing_to_explore, result_from_controls
+from occlugrasp_cli.planning.result import (
+    FEASIBLE,
+    PlanResult,
+    hold_result,
+    nothing_to_explore,
+    result_from_controls,
+)
 from occlugrasp_cli.planning.sampling import sample_controls
 
 __all__ = ["HESSIANS", "OptimizingPlanner", "SQPOptions", "damped_bfgs"]
 
-_FEASIBLE = 1e-9
 HESSIANS = ("bfgs", "bfgs-scaled", "bfgs-carry")
 
 
@@ -114,16 +120,6 @@ class SQPOptions:
     fd_step: float = FD_STEP
 
     def __post_init__(self) -> None:
-        def positive(name: str) -> None:
-            value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not math.isfinite(value)
-                or value <= 0
-            ):
-                raise PlanningError(f"SQP option {name} must be a positive number, got {value!r}")
-
         for name in (
             "initial_slope",
             "trust_box",
@@ -132,27 +128,19 @@ class SQPOptions:
             "initial_hessian",
             "fd_step",
         ):
-            positive(name)
+            checks.number(getattr(self, name), f"SQP option {name}", PlanningError, gt=0)
+        # inf passes where it means something: a tolerance that stops at once, a jump to the largest box
         for name in ("stage_tolerance", "min_improvement", "relative_improvement"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
-                raise PlanningError(f"SQP option {name} must be a number >= 0, got {value!r}")
+            checks.number(getattr(self, name), f"SQP option {name}", PlanningError, ge=0, finite=False)
+        for name in ("slope_factor", "expand"):
+            checks.number(getattr(self, name), f"SQP option {name}", PlanningError, ge=1, finite=False)
+        for name in ("shrink", "accept_ratio"):
+            checks.number(getattr(self, name), f"SQP option {name}", PlanningError, gt=0, lt=1)
         for name, low in (("stages", 1), ("max_iterations", 1), ("candidates", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-                raise PlanningError(f"SQP option {name} must be an integer >= {low}, got {value!r}")
-        if self.hessian not in HESSIANS:
-            raise PlanningError(
-                f"SQP option hessian {self.hessian!r} is unknown; valid: {', '.join(HESSIANS)}"
-            )
-        if not self.slope_factor >= 1:
-            raise PlanningError(f"SQP option slope_factor must be >= 1, got {self.slope_factor!r}")
-        if not 0 < self.shrink < 1:
-            raise PlanningError(f"SQP option shrink must be in (0, 1), got {self.shrink!r}")
-        if not self.expand >= 1:
-            raise PlanningError(f"SQP option expand must be >= 1, got {self.expand!r}")
-        if not 0 < self.accept_ratio < 1:
-            raise PlanningError(f"SQP option accept_ratio must be in (0, 1), got {self.accept_ratio!r}")
+            checks.integer(getattr(self, name), f"SQP option {name}", PlanningError, ge=low)
+        checks.choice(self.hessian, "SQP option hessian", HESSIANS, PlanningError)
+        checks.flag(self.arcs, "SQP option arcs", PlanningError)
+        checks.flag(self.camera_step_constraint, "SQP option camera_step_constraint", PlanningError)
         if not self.min_trust_box <= self.trust_box <= self.max_trust_box:
             raise PlanningError("SQP options need min_trust_box <= trust_box <= max_trust_box")
 
@@ -198,6 +186,21 @@ def _decrease_bound(
         d = np.clip(-g / b, lb, ub)
         return float(-(g @ d) - 0.5 * b * (d @ d))
     return float(np.abs(g) @ np.maximum(-lb, ub))
+
+
+def _camera_step_model(
+    problem: ExplorationProblem, C: NDArray[np.floating[Any]], X: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """The camera-step constraint linearized at joints X (T + 1, n) for the QP (:mod:`.qp`):
+    ∂(p_{t+1} − p_t)/∂u (T, 3, T·n) [m/rad] through the cumulative map C (T·n, T·n) (x = x₀ + C·u),
+    the displacements p_{t+1} − p_t (T, 3) [m] and the step length [m]."""
+    T, n = problem.shape
+    J = problem.camera_position_jacobians(X)  # (T + 1, 3, n)
+    p = problem.robot.T_world_camera(X)[:, :3, 3]
+    JC = np.zeros((T + 1, 3, T * n))
+    for t in range(1, T + 1):
+        JC[t] = J[t] @ C[(t - 1) * n : t * n]
+    return JC[1:] - JC[:-1], p[1:] - p[:-1], problem.step_length
 
 
 @dataclass
@@ -248,7 +251,6 @@ class OptimizingPlanner:
         opts = self.options
         T, n = problem.shape
         k = T * n
-        C = qp.cumulative
         z = z0.copy()
         f, g = problem.cost_and_gradient(z, slope, opts.fd_step)
         evaluations = 2 * k + 1
@@ -273,19 +275,8 @@ class OptimizingPlanner:
             if _decrease_bound(g.ravel(), bounds, B, diagonal) < threshold:
                 ended = "converged"
                 break
-            step_model = None
-            if qp.camera_step:
-                J = problem.camera_position_jacobians(X)  # (T + 1, 3, n)
-                p = problem.robot.T_world_camera(X)[:, :3, 3]
-                JC = np.zeros((T + 1, 3, k))
-                for t in range(1, T + 1):
-                    JC[t] = J[t] @ C[(t - 1) * n : t * n]
-                step_model = (JC[1:] - JC[:-1], p[1:] - p[:-1], problem.step_length)
-            try:
-                L = np.linalg.cholesky(B)
-            except np.linalg.LinAlgError:
-                B = opts.initial_hessian * np.eye(k)
-                L = np.eye(k) * math.sqrt(opts.initial_hessian)
+            step_model = _camera_step_model(problem, qp.cumulative, X) if qp.camera_step else None
+            B, L = self._factor(B)
             res = qp.solve(g.ravel(), L.T, bounds, joint_bounds, step_model)
             iterations += 1
             if not res.ok:
@@ -296,16 +287,13 @@ class OptimizingPlanner:
             z_new = problem.project((z + res.step.reshape(T, n))[None])[0]
             s = (z_new - z).ravel()
             predicted = -(g.ravel() @ s + 0.5 * s @ B @ s)
-            if predicted <= 0:
-                trust *= opts.shrink
-                if trust < opts.min_trust_box:
-                    ended = "trust box collapsed"
-                    break
-                continue
-            f_new, g_new = problem.cost_and_gradient(z_new, slope, opts.fd_step)
-            evaluations += 2 * k + 1
-            ok = bool(problem.feasible(z_new[None], _FEASIBLE)[0])
-            if ok and (f - f_new) >= opts.accept_ratio * predicted:
+            accepted = False
+            if predicted > 0:
+                f_new, g_new = problem.cost_and_gradient(z_new, slope, opts.fd_step)
+                evaluations += 2 * k + 1
+                ok = bool(problem.feasible(z_new[None], FEASIBLE)[0])
+                accepted = ok and (f - f_new) >= opts.accept_ratio * predicted
+            if accepted:
                 diagonal = False
                 y = (g_new - g).ravel()
                 if scale_pending and float(s @ y) > 0:
@@ -321,6 +309,14 @@ class OptimizingPlanner:
                     break
         return _Stage(z, iterations, evaluations, f, trust, ended, False, B)
 
+    def _factor(self, B: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.floating[Any]]]:
+        """B and its Cholesky factor L (B = LLᵀ); B₀ = b₀·I again if B is no longer positive definite."""
+        try:
+            return B, np.linalg.cholesky(B)
+        except np.linalg.LinAlgError:
+            b0 = self.options.initial_hessian
+            return b0 * np.eye(len(B)), np.eye(len(B)) * math.sqrt(b0)
+
     # ---------------------------------------------------------------- the plan
 
     def plan(self, problem: ExplorationProblem, rng: np.random.Generator) -> PlanResult:
@@ -333,7 +329,7 @@ class OptimizingPlanner:
             )
         candidates = self.initial_candidates(problem, rng)
         ev = problem.evaluate(candidates, detail=False)
-        costs = np.where(ev.violation <= _FEASIBLE, ev.cost, np.inf)
+        costs = np.where(ev.violation <= FEASIBLE, ev.cost, np.inf)
         evaluations = len(candidates)
         first = int(np.argmin(costs))
         if not np.isfinite(costs[first]):
@@ -362,7 +358,7 @@ class OptimizingPlanner:
             evaluations += stage.evaluations + 1
             z = stage.controls
             final = float(problem.cost(z[None], final_slope)[0])
-            if final < best_cost and bool(problem.feasible(z[None], _FEASIBLE)[0]):
+            if final < best_cost and bool(problem.feasible(z[None], FEASIBLE)[0]):
                 best, best_cost = z, final
             stages.append(
                 {

@@ -154,6 +154,38 @@ def test_unknown_methods_and_bad_options_are_refused() -> None:
     assert make_planner("sample", samples=17).options.samples == 17  # type: ignore[attr-defined]
 
 
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: SQPOptions(stages=True), "SQP option stages must be an integer >= 1, got True"),
+        (lambda: SQPOptions(trust_box=True), "SQP option trust_box must be a finite number > 0"),
+        (
+            lambda: SQPOptions(accept_ratio=1.0),
+            r"SQP option accept_ratio must be a finite number in \(0, 1\)",
+        ),
+        (lambda: SQPOptions(arcs=1), "SQP option arcs must be true or false"),
+        (
+            lambda: SQPOptions(hessian="newton"),
+            "SQP option hessian must be one of bfgs, bfgs-scaled, bfgs-carry",
+        ),
+        (lambda: SamplingOptions(True), "the number of samples must be an integer >= 1, got True"),
+        (
+            lambda: SamplingOptions(amplitude=float("inf")),
+            r"the sampling amplitude must be a finite number > 0 \[rad\]",
+        ),
+    ],
+)
+def test_options_refuse_bools_and_out_of_range_values(make, match: str) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(PlanningError, match=match):
+        make()
+
+
+def test_infinite_tolerances_and_factors_keep_their_meaning() -> None:
+    # An infinite stage tolerance stops after the first stage; an infinite expansion jumps to the largest box.
+    options = SQPOptions(stage_tolerance=float("inf"), expand=float("inf"), slope_factor=float("inf"))
+    assert options.slopes[0] == options.initial_slope
+
+
 def test_when_nothing_is_feasible_the_plan_says_so(planner: Planner) -> None:
     # A table above the camera: no pose is 5 cm above it.
     T0 = camera_pose()
