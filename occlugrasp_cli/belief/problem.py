@@ -336,38 +336,28 @@ class ExplorationProblem:
         height, box_distance = self._clearances(o)
         penalty = self._penalty(N, height, box_distance)
         cost = control_cost + trace_cost + penalty
-        if costs_only:
+        if costs_only:  # what a cost needs, nothing more
             empty = np.zeros((0,))
-            return Evaluation(
-                cost=cost,
-                control_cost=control_cost,
-                trace_cost=trace_cost,
-                penalty=penalty,
-                joints=X,
-                camera_poses=poses,
-                trace=empty,
-                covariance=empty,
-                signed_distance=empty,
-                rho=empty,
-                visibility=empty,
-                violation=empty,
-                slope=slope,
-            )
-        all_poses = np.concatenate([np.broadcast_to(self.start_pose, (N, 1, 4, 4)), poses], axis=1)
-        trace0 = np.broadcast_to(np.trace(self.covariances, axis1=1, axis2=2), (N, 1, M))
+            trace = covariance = sd = rho = delta = violation = empty
+        else:
+            poses = np.concatenate([np.broadcast_to(self.start_pose, (N, 1, 4, 4)), poses], axis=1)
+            trace0 = np.broadcast_to(np.trace(self.covariances, axis1=1, axis2=2), (N, 1, M))
+            trace = np.concatenate([trace0, trace], axis=1)
+            covariance = self._covariances(info) if detail and M else np.zeros((N, 0, M, 3, 3))
+            violation = self._violation(u, X, poses[..., :3, 3], height, box_distance)
         return Evaluation(
             cost=cost,
             control_cost=control_cost,
             trace_cost=trace_cost,
             penalty=penalty,
             joints=X,
-            camera_poses=all_poses,
-            trace=np.concatenate([trace0, trace], axis=1),
-            covariance=self._covariances(info) if detail and M else np.zeros((N, 0, M, 3, 3)),
+            camera_poses=poses,
+            trace=trace,
+            covariance=covariance,
             signed_distance=sd,
             rho=rho,
             visibility=delta,
-            violation=self._violation(u, X, all_poses[..., :3, 3], height, box_distance),
+            violation=violation,
             slope=float(slope),
         )
 

@@ -172,7 +172,7 @@ def test_check_map_refuses_what_the_map_refuses_without_allocating(monkeypatch) 
     ):
         with pytest.raises(FusionError, match=needle):
             check_map(*args)
-    with pytest.raises(FusionError, match="limit is 0.00 GiB"):
+    with pytest.raises(FusionError, match=r"limit is 0\.00 GiB"):
         check_map(BOUNDS, 0.02, max_bytes=1000)
 
 
