@@ -59,6 +59,8 @@ __all__ = [
     "rows_per_chunk",
 ]
 
+_UNLIMITED_VELOCITY = 1.0  # [rad/s] taken for a joint whose URDF gives no velocity limit
+
 
 def _box_signed_distance(
     points: NDArray[np.float64], boxes: tuple[NDArray[np.float64], ...]
@@ -171,7 +173,7 @@ class ExplorationProblem:
         self.joint_upper = np.maximum(limits.upper - margin, x0)
         self.step_length = opts.step_length
         self.start_pose = robot.T_world_camera(x0)
-        velocity = np.where(np.isfinite(limits.velocity), limits.velocity, 1.0)
+        velocity = np.where(np.isfinite(limits.velocity), limits.velocity, _UNLIMITED_VELOCITY)
         self.control_bound = opts.velocity_fraction * velocity * opts.step_duration
         self._normals, self._offsets = self.camera.frustum_planes
         self._boxes = box_arrays(self.boxes) if self.boxes else None

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import FusionError
 
 __all__ = ["MAX_BOUNDS_SPAN", "Bounds"]
@@ -22,9 +23,12 @@ class Bounds:
     hi: tuple[float, float, float]
 
     def __post_init__(self) -> None:
-        lo, hi = np.asarray(self.lo, float), np.asarray(self.hi, float)
-        if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        corners = (self.lo, self.hi)
+        if any(np.shape(c) != (3,) for c in corners) or not all(
+            checks.is_number(v) for c in corners for v in c
+        ):
             raise FusionError("bounds need 6 finite numbers: xmin,ymin,zmin,xmax,ymax,zmax [m]")
+        lo, hi = np.asarray(self.lo, float), np.asarray(self.hi, float)
         with np.errstate(over="ignore"):
             span = hi - lo
         if not np.all(span <= MAX_BOUNDS_SPAN):  # inf (an overflow) too

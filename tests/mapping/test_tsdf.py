@@ -145,6 +145,13 @@ def test_bad_bounds(text: str, needle: str) -> None:
         Bounds.parse(text)
 
 
+def test_bounds_are_six_numbers_not_bools_or_text() -> None:
+    for lo in ((True, 0.0, 0.0), ("0", 0.0, 0.0), (0.0, 0.0), ((0.0,), (0.0,), (0.0,))):
+        with pytest.raises(FusionError, match="bounds need 6 finite numbers"):
+            Bounds(lo, (1.0, 1.0, 1.0))  # type: ignore[arg-type]
+    assert Bounds(np.zeros(3), [1, 1, 1]).to_list() == [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]  # type: ignore[arg-type]
+
+
 def test_bad_voxel_and_memory() -> None:
     for bad in (0.0, -0.01, float("nan"), True):
         with pytest.raises(FusionError, match="voxel size"):
