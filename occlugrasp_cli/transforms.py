@@ -42,11 +42,18 @@ def quat_xyzw_to_matrix(q: ArrayLike) -> NDArray[np.float64]:
 
 
 def matrix_to_quat_xyzw(R: ArrayLike) -> NDArray[np.float64]:
-    """Quaternions (..., 4) [x, y, z, w] with w ≥ 0 from rotation matrices (..., 3, 3)."""
+    """Quaternions (..., 4) [x, y, z, w] with w ≥ 0 from rotation matrices (..., 3, 3).
+
+    A matrix with a non-finite entry gives NaN (it is no rotation; readers refuse it as such).
+    """
     R = np.asarray(R, dtype=float)
-    # scipy is vectorised (a Python loop was 14× slower) and agrees with Shepperd's method to 1 ulp;
-    # flattened to (N, 3, 3) because scipy < 1.16 takes no wider batches.
-    q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()
+    flat = R.reshape(-1, 3, 3)
+    q = np.full((len(flat), 4), np.nan)
+    finite = np.isfinite(flat).all(axis=(1, 2))
+    if finite.any():
+        # scipy is vectorised (a Python loop was 14× slower) and agrees with Shepperd's method to
+        # 1 ulp; given (N, 3, 3) because scipy < 1.16 takes no wider batches.
+        q[finite] = Rotation.from_matrix(flat[finite]).as_quat()
     q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)  # q and -q are one rotation: keep the one with w ≥ 0
     return q.reshape(*R.shape[:-2], 4)
 

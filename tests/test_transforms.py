@@ -75,6 +75,14 @@ def test_matrix_to_quat_keeps_shapes() -> None:
     assert matrix_to_quat_xyzw(np.eye(3)).tolist() == [0.0, 0.0, 0.0, 1.0]
 
 
+def test_a_matrix_that_is_not_finite_gives_nan_as_before() -> None:
+    R = np.stack([np.eye(3), np.full((3, 3), np.nan), np.where(np.eye(3) > 0, np.inf, 0.0)])
+    q = matrix_to_quat_xyzw(R)
+    assert q[0].tolist() == [0.0, 0.0, 0.0, 1.0]
+    assert np.isnan(q[1]).all() and np.isnan(_old_matrix_to_quat_xyzw(R[1:2])).all()
+    assert np.isnan(q[2]).all()
+
+
 def test_zero_quaternion_is_refused() -> None:
     with pytest.raises(ValueError, match="zero quaternion"):
         quat_xyzw_to_matrix([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
