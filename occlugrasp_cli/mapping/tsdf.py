@@ -61,7 +61,7 @@ CODE_UNSEEN = -128  # codes(): a voxel never observed
 CODE_SCALE = 100  # codes(): steps per unit of normalized tsdf
 _OWN_REFS = 2  # sys.getrefcount of a mirror array that no view refers to (its dict, the call)
 MAX_MAP_BYTES = 1 << 30  # refuse maps whose peak memory exceeds 1 GiB unless asked
-TRUNCATION_VOXELS = 4.0  # default truncation [voxels]: KinectFusion's band of a few voxels
+TRUNCATION_VOXELS = 4.0  # default truncation [voxels]: a band a few voxels wide around each surface
 
 
 def map_bytes_limit() -> int:
@@ -108,7 +108,7 @@ class TsdfMap:
 
     Build it incrementally with :meth:`integrate`; read the voxel grids (x, y, z) with
     :attr:`tsdf`, :attr:`weight` and the class masks. ``max_bytes`` guards memory: a map that
-    would need more is refused before anything is allocated.
+    would need more is refused before anything is allocated (:func:`check_map` says so without a map).
 
     Voxels live in blocks of :data:`BLOCK`³ over the bounds (open3d's ``VoxelBlockGrid``, all
     blocks reserved up front): a frame updates only the blocks in its view frustum, and reading
