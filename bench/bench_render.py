@@ -25,6 +25,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from occlugrasp_cli.robot import look_at
 from occlugrasp_cli.session.depth import Intrinsics
 from occlugrasp_cli.sim.render import DepthRenderer, NoiseModel
 from occlugrasp_cli.transforms import invert
@@ -53,21 +54,6 @@ def tabletop(rng: np.random.Generator, n_objects: int = 14) -> list[o3d.geometry
             mesh.translate([x, y, 0.75 + h / 2])
         meshes.append(mesh)
     return meshes
-
-
-def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """T_world_camera (4, 4) of an optical-frame camera (+z forward, +x right, +y down) at ``eye``
-    looking at ``target``, level with the world's z-up horizon."""
-    up = np.array([0.0, 0.0, 1.0])
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([x, y, z])
-    T[:3, 3] = eye
-    return T
 
 
 def camera_path(n: int) -> list[np.ndarray]:

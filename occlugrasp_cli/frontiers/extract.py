@@ -21,6 +21,7 @@ import open3d as o3d
 from numpy.typing import NDArray
 
 from ..errors import OcclugraspError
+from ..geometry import voxel_filter
 from ..mapping import TsdfMap
 from .geometry import BOX_METHODS, OrientedBox, Plane, fit_box, fit_plane, front_face
 from .segmentation import Occluder, SplitOptions, split_cluster
@@ -165,20 +166,6 @@ class FrontierSet:
     @property
     def empty(self) -> bool:
         return not self.regions
-
-
-def _voxel_filter(points: NDArray[np.float64], cell: float) -> NDArray[np.float64]:
-    """One point (the mean) per occupied cell of ``cell`` [m], cells in (x, y, z) lexicographic order."""
-    if len(points) == 0:
-        return points
-    keys = np.floor(points / cell).astype(np.int64)
-    # One integer per cell, ordered as the rows (x, y, z): np.unique(axis=0) sorts rows far slower.
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
-    sums = [np.bincount(inv, weights=points[:, a], minlength=len(counts)) for a in range(3)]
-    return np.stack(sums, axis=1) / counts[:, None]
 
 
 def _front_face(box: OrientedBox, camera: NDArray[np.float64]) -> Frontier:
@@ -384,7 +371,7 @@ def extract_regions(
         return now
 
     surface = m.surface_points() if surface_points is None else np.asarray(surface_points, dtype=float)
-    pts = _voxel_filter(surface, options.cell)
+    pts = voxel_filter(surface, options.cell)
     t = lap("surface", t0)
     empty = FrontierSet(camera, None, (), (), (), reason="")
     if len(pts) < 3:

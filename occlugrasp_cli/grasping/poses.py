@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import OcclugraspError
+from ..geometry import horizontal_basis, unit
 
 ArrayLike3 = NDArray[np.float64] | tuple[float, float, float] | list[float]
 
@@ -134,17 +135,6 @@ class GraspPose:
     score: float
 
 
-def _unit(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    return v / np.linalg.norm(v)
-
-
-def _perpendicular_basis(axis: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Two unit vectors spanning the plane normal to ``axis``; the first as horizontal as possible."""
-    helper = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    u = _unit(np.cross(axis, helper))
-    return u, np.cross(axis, u)
-
-
 def corridor_points(
     centre: NDArray[np.float64],
     approach: NDArray[np.float64],
@@ -154,7 +144,7 @@ def corridor_points(
 ) -> NDArray[np.float64]:
     """(K, 3) probe points [m] where the fingers and palm pass on the way in, from just outside the
     handle back to beyond the pre-grasp, across the finger opening (the fingers travel at ±y)."""
-    closing = _unit(np.cross(approach, axis))
+    closing = unit(np.cross(approach, axis))
     start = radius + 0.015
     along = np.linspace(start, gripper.pregrasp_distance + 0.04, 8)
     across = np.linspace(-0.5 * gripper.max_opening, 0.5 * gripper.max_opening, 5)
@@ -194,16 +184,16 @@ def grasp_candidates(
     neighbours (in a box, behind a taller object) can still be taken from above.
     """
     c = np.asarray(centre, dtype=float)
-    a = _unit(np.asarray(axis, dtype=float))
-    u, v = _perpendicular_basis(a)
+    a = unit(np.asarray(axis, dtype=float))
+    u, v = horizontal_basis(a)
     toward = c - np.asarray(base, dtype=float)
     toward = toward - (toward @ a) * a
-    toward = _unit(toward) if np.linalg.norm(toward) > 1e-9 else u
+    toward = unit(toward) if np.linalg.norm(toward) > 1e-9 else u
     seen_from = None
     if viewpoint is not None:
         s = c - np.asarray(viewpoint, dtype=float)
         s = s - (s @ a) * a
-        seen_from = _unit(s) if np.linalg.norm(s) > 1e-9 else None
+        seen_from = unit(s) if np.linalg.norm(s) > 1e-9 else None
     up = a if a[2] >= 0 else -a
     # Upright handles are also approached tilted down (the palm then passes above what lies
     # low in front of the handle, often unseen); the fingers still close across the axis.
@@ -211,7 +201,7 @@ def grasp_candidates(
     out: list[GraspPose] = []
     for phi in np.arange(n_approaches) * (2 * np.pi / n_approaches):
         d = np.cos(phi) * u + np.sin(phi) * v
-        closing = _unit(np.cross(d, up))
+        closing = unit(np.cross(d, up))
         for tilt in tilts:
             z = np.cos(tilt) * d - np.sin(tilt) * up
             free = float(np.mean(is_free(corridor_points(c, z, a, radius, gripper))))
@@ -250,7 +240,7 @@ def _end_grasps(
         return []
     z = -up
     tip = c + (0.5 * length - gripper.pad_half_depth - 0.005) * up
-    u, v = _perpendicular_basis(up)
+    u, v = horizontal_basis(up)
     out = []
     for phi in np.arange(n_rotations) * (np.pi / n_rotations):  # y and -y close the same way
         x = np.cos(phi) * u + np.sin(phi) * v
@@ -287,7 +277,7 @@ def between_fingers(
     its radius on both sides of the closing direction (y)."""
     R, t = T_world_tcp[:3, :3], T_world_tcp[:3, 3]
     c = R.T @ (np.asarray(centre, dtype=float) - t)
-    a = R.T @ _unit(np.asarray(axis, dtype=float))
+    a = R.T @ unit(np.asarray(axis, dtype=float))
     cos_max = np.cos(np.radians(max_angle_deg))
     if abs(a[0]) >= cos_max:
         k, half = 0, gripper.pad_half_width

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..geometry import horizontal_basis
 from ..mapping import FREE_TSDF, TsdfMap
 from .poses import Gripper
 
@@ -78,13 +79,6 @@ def free_space_lookup(tsdf_map: TsdfMap) -> Callable[[NDArray[np.float64]], NDAr
     return is_free
 
 
-def _basis(axis: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    helper = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    u = np.cross(axis, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(axis, u)
-
-
 def handle_score(
     centre: NDArray[np.float64],
     axis: NDArray[np.float64],
@@ -100,7 +94,7 @@ def handle_score(
     """Score one handle (module docstring). ``surface_points`` (N, 3) [m] are the fused surface."""
     c = np.asarray(centre, dtype=float)
     a = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
-    u, v = _basis(a)
+    u, v = horizontal_basis(a)
     support = 0.5 * min(1.0, shells / 10.0) + 0.5 * min(1.0, length / 0.08)
     radius_fit = float(np.clip((gripper.max_radius - radius) / 0.01, 0.0, 1.0))
 

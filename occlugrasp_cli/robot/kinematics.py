@@ -22,6 +22,8 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from occlugrasp_cli.geometry import rotation_with_z
+
 __all__ = ["CONTINUOUS_TYPES", "REVOLUTE_TYPES", "FrameChain", "joint_axis"]
 
 # pinocchio's joint types for URDF revolute (bounded) and continuous (unbounded, nq = 2) joints.
@@ -45,17 +47,6 @@ def joint_axis(joint: pin.JointModel) -> NDArray[np.float64] | None:
     joint.calc(data, q)
     axis = np.array(data.S, dtype=float).reshape(6)[3:]
     return axis / np.linalg.norm(axis)
-
-
-def _frame_with_z(axis: NDArray[np.float64]) -> NDArray[np.float64]:
-    """A rotation (3, 3) whose third column is the unit vector ``axis`` (identity for +z)."""
-    a = axis / np.linalg.norm(axis)
-    if np.allclose(a, (0.0, 0.0, 1.0), rtol=0.0, atol=1e-15):
-        return np.eye(3)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, a)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(a, x), a])
 
 
 class FrameChain:
@@ -88,7 +79,7 @@ class FrameChain:
         rotations, translations = [], []
         Q_previous = np.eye(3)
         for P_k, a_k in zip(P, A, strict=True):
-            Q_k = _frame_with_z(a_k)
+            Q_k = rotation_with_z(a_k)
             rotations.append(Q_previous.T @ P_k[:3, :3] @ Q_k)
             translations.append(Q_previous.T @ P_k[:3, 3])
             Q_previous = Q_k

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from occlugrasp_cli.frontiers.extract import _voxel_filter
 from occlugrasp_cli.frontiers.geometry import OrientedBox, Plane, fit_box, project, table_basis, upright_box
+from occlugrasp_cli.geometry import voxel_filter
 
 
 def random_box(rng: np.random.Generator) -> OrientedBox:
@@ -34,10 +34,10 @@ def test_voxel_filter_is_the_per_cell_mean_in_row_order() -> None:
     cells, inv = np.unique(keys, axis=0, return_inverse=True)
     inv = inv.reshape(-1)
     ref = np.array([pts[inv == k].mean(axis=0) for k in range(len(cells))])
-    out = _voxel_filter(pts, 0.05)
+    out = voxel_filter(pts, 0.05)
     assert out.shape == ref.shape
     np.testing.assert_allclose(out, ref, rtol=0, atol=1e-12)
-    assert _voxel_filter(np.zeros((0, 3)), 0.05).shape == (0, 3)
+    assert voxel_filter(np.zeros((0, 3)), 0.05).shape == (0, 3)
 
 
 def test_contains_matches_the_box_frame_test() -> None:

@@ -324,7 +324,7 @@ def test_options_refuse_impossible_values(changes: dict, field: str) -> None:
         HandleOptions(**changes)
     assert isinstance(err.value, OcclugraspError)
     assert err.value.exit_code == 2
-    assert "valid" in str(err.value) or "not" in str(err.value)
+    assert "must be" in str(err.value)  # the one error style: "<option> must be <valid>, got <value>"
 
 
 def test_default_options_are_the_papers_where_not_justified() -> None:

@@ -1,0 +1,250 @@
+"""Shells fitted to neighbourhoods (steps 2 and 3 of :mod:`.handles`): Taubin quadrics, their
+principal curvatures and cylinder axes, then circles across the axes, each batched over the S
+neighbourhoods (numpy, no Python loop over them). Point sets are padded to a common size K; a
+weight 0 marks padding.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry import perpendicular_basis, unit
+from .handle_options import HandleOptions
+
+__all__ = [
+    "CircleFits",
+    "QuadricFits",
+    "circle_fits",
+    "curvature_axes",
+    "fit_circles",
+    "fit_quadrics",
+    "taubin_quadrics",
+]
+
+
+class QuadricFits(NamedTuple):
+    """Step 2's output, per sample: the neighbourhood ``X`` (S, K, 3) [m], its weights ``w`` (S, K)
+    (0 = padding), ``valid`` (S, K), ``centroid`` (S, 3), the cylinder ``axis`` (S, 3) and which
+    samples ``passed`` the curvature test (S,)."""
+
+    X: NDArray[np.float64]
+    w: NDArray[np.float64]
+    valid: NDArray[np.bool_]
+    centroid: NDArray[np.float64]
+    axis: NDArray[np.float64]
+    passed: NDArray[np.bool_]
+
+
+class CircleFits(NamedTuple):
+    """Step 3's output, per sample that passed step 2 (S'): the shell's ``centre`` (S', 3) on its
+    ``axis`` (S', 3), ``radius`` (S',) and ``extent`` (S',) [m], its outward ``normal`` (S', 3),
+    and which fits are ``good`` (S',)."""
+
+    centre: NDArray[np.float64]
+    axis: NDArray[np.float64]
+    radius: NDArray[np.float64]
+    extent: NDArray[np.float64]
+    normal: NDArray[np.float64]
+    good: NDArray[np.bool_]
+
+
+def fit_quadrics(P: NDArray[np.float64], nb: NDArray[np.intp], opt: HandleOptions) -> QuadricFits:
+    """Step 2 of :mod:`.handles`: Taubin quadrics → median curvature, normal, axis; the curvature radius test."""
+    valid = nb >= 0
+    X = P[np.where(valid, nb, 0)]  # (S, K, 3)
+    w = valid.astype(float)
+    n_pts = w.sum(axis=1)
+    centroid = np.einsum("sk,skd->sd", w, X) / n_pts[:, None]
+    h = opt.neighbourhood_radius
+    Y = (X - centroid[:, None, :]) / h
+    Y[~valid] = 0.0
+    coef = taubin_quadrics(Y, w)
+    Q = min(opt.curvature_points, nb.shape[1])
+    kap_scaled, _, axis, ok = curvature_axes(coef, Y[:, :Q], valid[:, :Q])
+    with np.errstate(divide="ignore"):
+        curv_radius = h / kap_scaled  # 1 / |κ| in world units (κ scales with 1 / h)
+    lo = opt.target_radius - 2 * opt.radius_error
+    hi = opt.target_radius + 2 * opt.radius_error
+    passed = ok & (curv_radius >= lo) & (curv_radius <= hi)
+    return QuadricFits(X=X, w=w, valid=valid, centroid=centroid, axis=axis, passed=passed)
+
+
+def fit_circles(
+    fit: QuadricFits, nb: NDArray[np.intp], Nrm: NDArray[np.float64] | None, opt: HandleOptions
+) -> CircleFits:
+    """Step 3 of :mod:`.handles`: circles in the plane normal to the axis; the radius, RMS, convexity and normal tests."""
+    sel = np.flatnonzero(fit.passed)
+    ax = fit.axis[sel]
+    u, v = perpendicular_basis(ax)
+    X = fit.X[sel]
+    rel = X - fit.centroid[sel, None, :]
+    ws = fit.w[sel]
+    P2 = np.stack([np.einsum("skd,sd->sk", rel, u), np.einsum("skd,sd->sk", rel, v)], -1)
+    c2, rad, rms, ok_c = circle_fits(P2, ws, opt.circle_iterations)
+    centre = fit.centroid[sel] + c2[:, :1] * u + c2[:, 1:] * v
+    radial = fit.centroid[sel] - centre
+    radial -= np.einsum("sd,sd->s", radial, ax)[:, None] * ax
+    outward = unit(radial)
+    extent = np.max(np.abs(np.einsum("skd,sd->sk", rel, ax)) * ws, axis=1)
+    good = ok_c & (rad >= opt.min_shell_radius) & (rad <= opt.target_radius + opt.radius_error)
+    good &= (rad <= opt.max_radius) & (extent > 0) & (rms <= opt.max_circle_rms)
+    if Nrm is not None:
+        Ns = Nrm[np.where(fit.valid[sel], nb[sel], 0)]  # (S', K, 3)
+        nbar = unit(np.einsum("sk,skd->sd", ws, Ns))
+        if opt.convex_only:
+            good &= np.einsum("sd,sd->s", nbar, outward) > 0.0
+        # On a cylinder the normals are radial: mean cosine between each point's normal and the
+        # direction from the axis to it.
+        radial_k = X - centre[:, None, :]
+        radial_k -= np.einsum("skd,sd->sk", radial_k, ax)[..., None] * ax[:, None, :]
+        cos_k = np.einsum("skd,skd->sk", Ns, unit(radial_k))
+        radial_fit = np.einsum("sk,sk->s", ws, cos_k) / ws.sum(axis=1)
+        good &= radial_fit >= opt.min_normal_fit
+        shell_normal = nbar
+    else:
+        # PCA normal of the neighbourhood (smallest eigenvector), turned away from the axis.
+        cov = np.einsum("sk,ski,skj->sij", ws, rel, rel)
+        _, vecs = np.linalg.eigh(cov)
+        shell_normal = vecs[:, :, 0]
+        shell_normal[np.einsum("sd,sd->s", shell_normal, outward) < 0] *= -1.0
+    return CircleFits(centre=centre, axis=ax, radius=rad, extent=extent, normal=shell_normal, good=good)
+
+
+def taubin_quadrics(Y: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Taubin fits of implicit quadrics to S point sets: Y (S, K, 3) (centred, scaled to ~1), weights
+    w (S, K) (0 = padding). Returns (S, 10) coefficients of
+    [x², y², z², xy, xz, yz, x, y, z, 1] minimizing Σ f² / Σ |∇f|²."""
+    x, y, z = Y[..., 0], Y[..., 1], Y[..., 2]
+    m = np.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z], axis=-1)  # (S, K, 9)
+    n = w.sum(axis=1)  # (S,)
+    mw = m * w[..., None]
+    M = np.matmul(np.swapaxes(mw, 1, 2), m)  # (S, 9, 9)
+    s1 = mw.sum(axis=1)  # (S, 9): weighted monomial sums
+    # Eliminate the constant coefficient c0 = -s1·c / n (it has no gradient).
+    M -= s1[:, :, None] * s1[:, None, :] / n[:, None, None]
+    # N = Σ J Jᵀ over points, J (9, 3) the monomials' gradients: its entries are first and second
+    # moments, assembled directly (much cheaper than products of (S, K, 9, 3) arrays).
+    Sxx, Syy, Szz, Sxy, Sxz, Syz, Sx, Sy, Sz = (s1[:, k] for k in range(9))
+    entries = {
+        (0, 0): 4 * Sxx, (0, 3): 2 * Sxy, (0, 4): 2 * Sxz, (0, 6): 2 * Sx,
+        (1, 1): 4 * Syy, (1, 3): 2 * Sxy, (1, 5): 2 * Syz, (1, 7): 2 * Sy,
+        (2, 2): 4 * Szz, (2, 4): 2 * Sxz, (2, 5): 2 * Syz, (2, 8): 2 * Sz,
+        (3, 3): Sxx + Syy, (3, 4): Syz, (3, 5): Sxz, (3, 6): Sy, (3, 7): Sx,
+        (4, 4): Sxx + Szz, (4, 5): Sxy, (4, 6): Sz, (4, 8): Sx,
+        (5, 5): Syy + Szz, (5, 7): Sz, (5, 8): Sy,
+        (6, 6): n, (7, 7): n, (8, 8): n,
+    }  # fmt: skip
+    N = np.zeros((len(n), 9, 9))
+    for (i, j), value in entries.items():
+        N[:, i, j] = value
+        N[:, j, i] = value
+    N += (1e-9 * np.trace(N, axis1=1, axis2=2))[:, None, None] * np.eye(9)
+    # Generalized symmetric eigenproblem M c = λ N c via N = L Lᵀ.
+    L = np.linalg.cholesky(N)
+    Linv = np.linalg.inv(L)
+    A = Linv @ M @ np.swapaxes(Linv, 1, 2)
+    A = 0.5 * (A + np.swapaxes(A, 1, 2))
+    _, V = np.linalg.eigh(A)
+    c = np.einsum("sji,sj->si", Linv, V[:, :, 0])  # Linvᵀ v
+    c0 = -np.einsum("si,si->s", s1, c) / n
+    return np.concatenate([c, c0[:, None]], axis=1)
+
+
+def curvature_axes(
+    coef: NDArray[np.float64], Y: NDArray[np.float64], valid: NDArray[np.bool_]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """At the points Y (S, Q, 3) (``valid`` (S, Q)) of quadrics ``coef`` (S, 10): the median of the
+    largest |principal curvature| per set, and at the point with that median the unit normal and the
+    cylinder axis (principal direction × normal), each (S, 3). Returns (|κ| (S,), normal, axis, ok (S,))."""
+    a, b, c, d, e, f, g, h, i = (coef[:, k, None] for k in range(9))
+    x, y, z = Y[..., 0], Y[..., 1], Y[..., 2]
+    grad = np.stack(
+        [2 * a * x + d * y + e * z + g, 2 * b * y + d * x + f * z + h, 2 * c * z + e * x + f * y + i], -1
+    )
+    H = np.stack(
+        [
+            np.stack([2 * coef[:, 0], coef[:, 3], coef[:, 4]], -1),
+            np.stack([coef[:, 3], 2 * coef[:, 1], coef[:, 5]], -1),
+            np.stack([coef[:, 4], coef[:, 5], 2 * coef[:, 2]], -1),
+        ],
+        axis=-2,
+    )  # (S, 3, 3)
+    gnorm = np.linalg.norm(grad, axis=-1)  # (S, Q)
+    ok_pt = valid & (gnorm > 1e-12)
+    nrm = grad / np.where(gnorm > 1e-12, gnorm, 1.0)[..., None]
+    t1, t2 = perpendicular_basis(nrm)
+    Ht1 = np.einsum("sij,sqj->sqi", H, t1)
+    Ht2 = np.einsum("sij,sqj->sqi", H, t2)
+    gs = np.where(gnorm > 1e-12, gnorm, 1.0)
+    p = np.einsum("sqi,sqi->sq", t1, Ht1) / gs
+    q = np.einsum("sqi,sqi->sq", t1, Ht2) / gs
+    r = np.einsum("sqi,sqi->sq", t2, Ht2) / gs
+    half_tr = 0.5 * (p + r)
+    disc = np.sqrt(np.maximum(0.25 * (p - r) ** 2 + q * q, 0.0))
+    k_a, k_b = half_tr + disc, half_tr - disc
+    kmax = np.where(np.abs(k_a) >= np.abs(k_b), k_a, k_b)  # the principal curvature of largest |κ|
+    kabs = np.where(ok_pt, np.abs(kmax), np.inf)
+    # The point with the median |κ| of each set (lower median).
+    n_ok = ok_pt.sum(axis=1)
+    order = np.argsort(kabs, axis=1)
+    pick = order[np.arange(len(coef)), np.maximum((n_ok - 1) // 2, 0)]
+    rows = np.arange(len(coef))
+    kap = kabs[rows, pick]
+    pp, qq, rr, kk = p[rows, pick], q[rows, pick], r[rows, pick], kmax[rows, pick]
+    # Eigenvector of [[p, q], [q, r]] for κ: (q, κ − p) or (κ − r, q), whichever is longer.
+    v1 = np.stack([qq, kk - pp], -1)
+    v2 = np.stack([kk - rr, qq], -1)
+    v = np.where((np.linalg.norm(v1, axis=-1) >= np.linalg.norm(v2, axis=-1))[:, None], v1, v2)
+    small = np.linalg.norm(v, axis=-1) < 1e-12  # umbilic: any direction is principal
+    v[small] = (1.0, 0.0)
+    v = unit(v)
+    n_pick = nrm[rows, pick]
+    direction = v[:, :1] * t1[rows, pick] + v[:, 1:] * t2[rows, pick]
+    axis = unit(np.cross(direction, n_pick))
+    ok = (n_ok > 0) & np.isfinite(kap)
+    return kap, n_pick, axis, ok
+
+
+def circle_fits(
+    P: NDArray[np.float64], w: NDArray[np.float64], iterations: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Circle fits to S planar point sets P (S, K, 2), weights w (S, K): the algebraic (Kåsa) fit,
+    then ``iterations`` Gauss-Newton steps of the geometric fit (Σ (‖p − c‖ − r)²) from it.
+    Returns centres (S, 2), radii (S,), RMS distances of the points to the circles (S,) and which
+    fits are defined (S,)."""
+    u, v = P[..., 0], P[..., 1]
+    A = np.stack([u, v, np.ones_like(u)], -1) * w[..., None]
+    rhs = -(u * u + v * v)
+    AtA = np.matmul(np.swapaxes(A, 1, 2), A)
+    Atb = np.einsum("ski,sk->si", A, rhs)
+    det = np.linalg.det(AtA)
+    scale = np.einsum("sii->s", AtA) ** 3
+    ok = np.abs(det) > 1e-12 * np.maximum(scale, 1e-300)
+    AtA[~ok] = np.eye(3)
+    sol = np.linalg.solve(AtA, Atb[..., None])[..., 0]
+    centre = -0.5 * sol[:, :2]
+    r2 = np.einsum("si,si->s", centre, centre) - sol[:, 2]
+    ok &= r2 > 0
+    radius = np.sqrt(np.maximum(r2, 0.0))
+    # Kåsa's fit shrinks the radius on short noisy arcs (a 2.5 cm patch of a 3 cm cylinder with
+    # 1 mm noise: 27 mm); the geometric fit started from it does not.
+    for _ in range(iterations):
+        d = P - centre[:, None, :]
+        dist = np.linalg.norm(d, axis=-1)
+        dist = np.where(dist > 1e-12, dist, 1e-12)
+        res = (dist - radius[:, None]) * w
+        J = np.concatenate([-d / dist[..., None], -np.ones_like(dist)[..., None]], axis=-1) * w[..., None]
+        JtJ = np.matmul(np.swapaxes(J, 1, 2), J)
+        Jtr = np.einsum("ski,sk->si", J, res)
+        JtJ += 1e-12 * np.eye(3)
+        JtJ[~ok] = np.eye(3)
+        step = np.linalg.solve(JtJ, -Jtr[..., None])[..., 0]
+        centre = centre + step[:, :2]
+        radius = radius + step[:, 2]
+    ok &= np.isfinite(radius) & (radius > 0)
+    dist = np.linalg.norm(P - centre[:, None, :], axis=-1)
+    rms = np.sqrt(np.einsum("sk,sk->s", w, (dist - radius[:, None]) ** 2) / np.maximum(w.sum(axis=1), 1.0))
+    return centre, radius, rms, ok
