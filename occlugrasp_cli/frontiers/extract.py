@@ -12,7 +12,6 @@ largest first.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,11 +19,14 @@ import numpy as np
 import open3d as o3d
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import OcclugraspError
 from ..geometry import voxel_filter
 from ..mapping import TsdfMap
-from .geometry import BOX_METHODS, OrientedBox, Plane, fit_box, fit_plane, front_face
+from ..timing import Stopwatch
+from .geometry import BOX_METHODS, Frontier, OrientedBox, Plane, fit_box, fit_plane, front_face
 from .segmentation import Occluder, SplitOptions, split_cluster
+from .shadows import facing_faces, occluded_voxels, union_outside
 
 __all__ = [
     "Frontier",
@@ -39,6 +41,16 @@ __all__ = [
 
 
 _UP = np.array([0.0, 0.0, 1.0])
+# Options that are lengths > 0 [m].
+_LENGTHS = ("cell", "table_threshold", "cluster_tolerance", "region_cell", "plane_threshold")
+_DBSCAN_MIN_POINTS = (
+    4  # neighbours within cluster_tolerance that make a core point (PCL-like, few: TSDF surfaces are thin)
+)
+_TABLE_PLANES = 4  # planes peeled off looking for the table (its top and the occluders' tops)
+_TABLE_MIN_SHARE = 0.05  # a plane is large with at least this share of the surface points ...
+_TABLE_MIN_POINTS = 30  # ... and at least this many (also: stop peeling with fewer left)
+_MIN_EIGENVALUE = 1e-8  # [m²] a region's covariance needs this variance in every direction (not flat or thin)
+_DIGITS = 5  # decimals of the recorded seconds
 
 
 class FrontierError(OcclugraspError):
@@ -83,37 +95,22 @@ class FrontierOptions:
     max_planes: int = 12
 
     def __post_init__(self) -> None:
+        checks.integer(self.regions, "frontier option regions", FrontierError, ge=1)
+        for name in _LENGTHS:
+            checks.number(getattr(self, name), f"frontier option {name}", FrontierError, gt=0, unit="m")
+        checks.number(
+            self.table_max_tilt_deg, "frontier option table_max_tilt_deg", FrontierError, unit="deg"
+        )
+        for name in ("min_cluster_height", "min_region_height"):
+            checks.number(getattr(self, name), f"frontier option {name}", FrontierError, unit="m")
         for name in ("max_free_fraction", "min_face_support"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise FrontierError(f"{name} must be in [0, 1], got {getattr(self, name)}")
-        if self.min_plane_points < 3 or self.max_planes < 0:
-            raise FrontierError(
-                f"min_plane_points must be ≥ 3 and max_planes ≥ 0, got {self.min_plane_points}, {self.max_planes}"
-            )
-        if self.regions < 1:
-            raise FrontierError(f"regions must be ≥ 1, got {self.regions}")
-        if self.box_method not in BOX_METHODS:
-            raise FrontierError(f"box method {self.box_method!r} is unknown; valid: {', '.join(BOX_METHODS)}")
-        for name in ("cell", "table_threshold", "cluster_tolerance", "region_cell", "plane_threshold"):
-            if not getattr(self, name) > 0:
-                raise FrontierError(f"{name} must be > 0, got {getattr(self, name)}")
-
-
-@dataclass(frozen=True)
-class Frontier:
-    """The face of an occluder's box toward the camera: ``corners`` (4, 3) around it, ``centre`` (3,),
-    ``normal`` (3,) pointing toward the camera [m]."""
-
-    corners: NDArray[np.float64]
-    centre: NDArray[np.float64]
-    normal: NDArray[np.float64]
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "corners": self.corners.tolist(),
-            "centre": self.centre.tolist(),
-            "normal": self.normal.tolist(),
-        }
+            checks.number(getattr(self, name), f"frontier option {name}", FrontierError, ge=0, le=1)
+        for name, low in (("min_cluster_points", 0), ("max_cluster_points", 0), ("min_region_voxels", 0)):
+            checks.integer(getattr(self, name), f"frontier option {name}", FrontierError, ge=low)
+        checks.integer(self.min_plane_points, "frontier option min_plane_points", FrontierError, ge=3)
+        checks.integer(self.max_planes, "frontier option max_planes", FrontierError, ge=0)
+        checks.choice(self.box_method, "frontier option box_method", BOX_METHODS, FrontierError)
+        checks.flag(self.split_clusters, "frontier option split_clusters", FrontierError)
 
 
 @dataclass(frozen=True)
@@ -174,129 +171,6 @@ def _front_face(box: OrientedBox, camera: NDArray[np.float64]) -> Frontier:
     return Frontier(corners, centre, normal)
 
 
-def _facing_faces(box: OrientedBox, camera: NDArray[np.float64]) -> list[Frontier]:
-    """The box faces the camera sees (outward normal toward the camera): the box's silhouette."""
-    return [Frontier(c, centre, n) for centre, n, c in box.faces() if n @ (camera - centre) > 1e-9]
-
-
-def _occluded_voxels(
-    m: TsdfMap,
-    unknown: NDArray[np.bool_],
-    step: int,
-    camera: NDArray[np.float64],
-    faces: list[Frontier],
-    table: Plane,
-    box: OrientedBox,
-    min_height: float,
-) -> NDArray[np.int64]:
-    """Indices (N, 3) of the unknown voxels (every ``step``-th) in the shadow of the faces, above the
-    table, outside the occluder's own box.
-
-    The shadow of a box is the union over its camera-facing faces of the pyramid from the camera
-    through the face's corners, behind the face. The box's inside is left out: for a solid
-    occluder it holds nothing, and counting it pulls the region's mean into the occluder, where
-    the planner would "see" it over the box's top. Every test is a half-space (or the box's
-    slabs), evaluated on the grid axes and broadcast instead of on a list of candidate points,
-    and each face's pyramid (and the box) only over the index ranges that can hold it.
-    """
-    sx, sy, sz = _pyramid_slice(m, camera, faces)
-    sub = unknown[sx, sy, sz][::step, ::step, ::step]
-    if not sub.any():
-        return np.zeros((0, 3), dtype=np.int64)
-    index = [np.arange(sl.start, sl.stop, step) for sl in (sx, sy, sz)]
-    axes = [m.origin[a] + (index[a] + 0.5) * m.voxel_size for a in range(3)]
-
-    def window(lo: NDArray[np.int64], hi: NDArray[np.int64]) -> tuple[slice, slice, slice]:
-        """The sampled positions with map indices in [lo, hi)."""
-        return tuple(slice(*np.searchsorted(index[a], [lo[a], hi[a]])) for a in range(3))  # type: ignore[return-value]
-
-    def plane(n: NDArray[np.float64], w: tuple[slice, slice, slice]) -> NDArray[np.float64]:
-        X, Y, Z = axes[0][w[0], None, None], axes[1][None, w[1], None], axes[2][None, None, w[2]]
-        return n[0] * X + n[1] * Y + n[2] * Z
-
-    # Half-spaces n·x + offset >= 0 are tested as n·x >= -offset: the same verdict (a rounded
-    # difference has the exact difference's sign), one pass fewer over the grid.
-    shadow = np.zeros_like(sub)
-    for face in faces:
-        w = window(*_pyramid_range(m, camera, [face]))
-        inside = plane(face.normal, w) < float(face.normal @ face.centre)  # behind the face
-        c = face.corners
-        for i in range(4):
-            n = np.cross(c[i] - camera, c[(i + 1) % 4] - camera)
-            if n @ (face.centre - camera) < 0:
-                n = -n
-            inside &= plane(n, w) >= float(n @ camera)
-        shadow[w] |= inside
-    whole = (slice(None), slice(None), slice(None))
-    keep = sub & shadow
-    keep &= plane(table.normal, whole) >= -(table.d - min_height)
-    # The box's slabs, over the index range of its corners (one voxel wider, for rounding).
-    corners = m.world_to_index(box.corners())
-    w = window(corners.min(axis=0) - 1, corners.max(axis=0) + 2)
-    inside_box = np.ones_like(keep[w])
-    for a in range(3):
-        ax = box.axes[:, a]
-        inside_box &= np.abs(plane(ax, w) - float(ax @ box.centre)) <= 0.5 * box.extent[a]
-    keep[w] &= ~inside_box
-    ijk = np.argwhere(keep)
-    return np.stack([index[0][ijk[:, 0]], index[1][ijk[:, 1]], index[2][ijk[:, 2]]], axis=1)
-
-
-def _union_outside(
-    m: TsdfMap, voxels: list[NDArray[np.int64]], boxes: list[OrientedBox], step: int
-) -> NDArray[np.float64]:
-    """The union (M, 3) [m] of the parts' occluded voxels (index lists), for one part its voxel
-    centres, for several one per ``step``-voxel cell (its centre), outside every part's box (each
-    part's list left only its own box out)."""
-    if len(voxels) == 1:
-        return m.index_to_world(voxels[0])
-    # Column by column: reductions over the length-3 axis of an (N, 3) array are slow.
-    cols = [np.concatenate([v[:, a] for v in voxels]) // step for a in range(3)]
-    if len(cols[0]) == 0:
-        return np.zeros((0, 3))
-    lo = np.array([c.min() for c in cols])
-    shape = tuple(int(c.max() - x + 1) for c, x in zip(cols, lo, strict=True))  # the cells' range only
-    grid = np.zeros(shape, dtype=bool)
-    grid.ravel()[((cols[0] - lo[0]) * shape[1] + cols[1] - lo[1]) * shape[2] + cols[2] - lo[2]] = True
-    cells = np.argwhere(grid)
-    pts = m.index_to_world((cells + lo) * step + (step - 1) / 2)
-    number = np.full(grid.shape, -1, dtype=np.intp)  # each marked cell's row in ``pts``
-    number[grid] = np.arange(len(pts))
-    inside = np.zeros(len(pts), dtype=bool)
-    for box in boxes:
-        # Only the cells in the range of the box's corners (one cell wider) can be inside it.
-        corners = m.world_to_index(box.corners()) // step - lo
-        a, b = np.maximum(corners.min(axis=0) - 1, 0), corners.max(axis=0) + 2
-        near = number[a[0] : b[0], a[1] : b[1], a[2] : b[2]].ravel()
-        near = near[near >= 0]
-        inside[near] |= box.contains(pts[near])
-    return pts[~inside]
-
-
-def _pyramid_range(
-    m: TsdfMap, camera: NDArray[np.float64], faces: list[Frontier]
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Index range [lo, hi) of the map holding the shadow pyramids of ``faces`` (their hulls' bounding
-    box), not clipped to the map."""
-    diag = float(np.linalg.norm(m.bounds.extent))
-    corners = np.vstack([f.corners for f in faces])
-    far = [camera + (c - camera) * (1.0 + diag / max(np.linalg.norm(c - camera), 1e-6)) for c in corners]
-    pts = np.vstack([corners, far])
-    return m.world_to_index(pts.min(axis=0, keepdims=True))[0], m.world_to_index(
-        pts.max(axis=0, keepdims=True)
-    )[0] + 1
-
-
-def _pyramid_slice(
-    m: TsdfMap, camera: NDArray[np.float64], faces: list[Frontier]
-) -> tuple[slice, slice, slice]:
-    """Index ranges of the map holding the shadow pyramids of ``faces`` (their hulls' bounding box)."""
-    lo, hi = _pyramid_range(m, camera, faces)
-    lo = np.maximum(lo, 0)
-    hi = np.minimum(hi, np.asarray(m.shape))
-    return tuple(slice(int(a), int(max(a, b))) for a, b in zip(lo, hi, strict=True))  # type: ignore[return-value]
-
-
 def check_camera(m: TsdfMap, camera: NDArray[np.float64]) -> None:
     """Refuse a camera outside the map or inside an object (behind a measured surface)."""
     ijk = m.world_to_index(camera[None])[0]
@@ -321,20 +195,21 @@ def find_table(
     """The table: the lowest of the large near-horizontal planes (the tops of occluders are planes
     too, and from a camera looking down over them they can hold more points than the table).
 
-    Planes are peeled off by RANSAC one after another (up to 4); a plane counts as large with at
-    least 5 % of the points (and 30). Without ``up``, the largest plane.
+    Planes are peeled off by RANSAC one after another (up to :data:`_TABLE_PLANES`); a plane counts
+    as large with at least :data:`_TABLE_MIN_SHARE` of the points (and :data:`_TABLE_MIN_POINTS`).
+    Without ``up``, the largest plane.
     """
     if up is None:
         return fit_plane(pts, options.table_threshold, rng)
     planes: list[Plane] = []
     rest = pts
-    for _ in range(4):
+    for _ in range(_TABLE_PLANES):
         plane = fit_plane(rest, options.table_threshold, rng, up=up, max_tilt_deg=options.table_max_tilt_deg)
-        if plane is None or plane.inliers < max(30, 0.05 * len(pts)):
+        if plane is None or plane.inliers < max(_TABLE_MIN_POINTS, _TABLE_MIN_SHARE * len(pts)):
             break
         planes.append(plane)
         rest = rest[np.abs(plane.height(rest)) >= options.table_threshold]
-        if len(rest) < 30:
+        if len(rest) < _TABLE_MIN_POINTS:
             break
     if not planes:
         return None
@@ -362,99 +237,42 @@ def extract_regions(
     rng = rng if rng is not None else np.random.default_rng(0)
     camera = np.asarray(camera_position, dtype=float)
     check_camera(m, camera)
-    t0 = time.perf_counter()
-    seconds: dict[str, float] = {}
+    watch = Stopwatch(digits=_DIGITS)
 
-    def lap(name: str, since: float) -> float:
-        now = time.perf_counter()
-        seconds[name] = round(now - since, 5)
-        return now
+    def nothing(reason: str, table: Plane | None = None) -> FrontierSet:
+        return FrontierSet(
+            camera_position=camera,
+            table=table,
+            regions=(),
+            frontiers=(),
+            boxes=(),
+            reason=reason,
+            seconds=watch.total(),
+        )
 
     surface = m.surface_points() if surface_points is None else np.asarray(surface_points, dtype=float)
     pts = voxel_filter(surface, options.cell)
-    t = lap("surface", t0)
-    empty = FrontierSet(camera, None, (), (), (), reason="")
+    watch.lap("surface")
     if len(pts) < 3:
-        return _with(empty, reason="the map has no surface", seconds=seconds)
+        return nothing("the map has no surface")
     table = find_table(pts, options, rng, up) if table is None else table
-    t = lap("table", t)
+    watch.lap("table")
     if table is None:
-        return _with(
-            empty, reason="no table plane (no near-horizontal plane in the surface)", seconds=seconds
-        )
+        return nothing("no table plane (no near-horizontal plane in the surface)")
     if table.height(camera[None])[0] < 0:
         table = Plane(-table.normal, -table.d, table.inliers)  # the camera is above the table
     h = table.height(pts)
     above = pts[h > options.table_threshold]
     if len(above) < options.min_cluster_points:
-        return _with(
-            FrontierSet(camera, table, (), (), ()), reason="no clusters above the table", seconds=seconds
-        )
+        return nothing("no clusters above the table", table)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above))
-    labels = np.asarray(cloud.cluster_dbscan(options.cluster_tolerance, 4))
-    t = lap("clusters", t)
-    unknown = m.unknown
-    step = max(1, round(options.region_cell / m.voxel_size))
-    scale = step**3
-    regions: list[Region] = []
-    frontiers: list[Frontier] = []
-    boxes: list[OrientedBox] = []
-    dropped: list[dict[str, Any]] = []
+    labels = np.asarray(cloud.cluster_dbscan(options.cluster_tolerance, _DBSCAN_MIN_POINTS))
+    watch.lap("clusters")
     occluders = find_occluders(m, above, labels, table, camera, options, rng)
-    t = lap("split", t)
-    for group in occluders:
-        # One region per cluster, as in Alg. 1: the union of its parts' shadows when it was split.
-        members: list[tuple[Occluder, OrientedBox, Frontier, NDArray[np.int64]]] = []
-        for occluder in group:
-            box = occluder.box
-            centroid = occluder.points.mean(axis=0)
-            if box is None:
-                dropped.append({"cluster_centroid": centroid.tolist(), "reason": "no box fits the cluster"})
-                continue
-            face = _front_face(box, camera)
-            if not occluder.observed(options.min_face_support):
-                where = (
-                    f"only {100 * occluder.support:.0f} % of it on the part's points"
-                    if occluder.support < options.min_face_support
-                    else "its centre is not on the part's points"
-                )
-                dropped.append(
-                    {
-                        "cluster_centroid": centroid.tolist(),
-                        "frontier_centre": face.centre.tolist(),
-                        "reason": "a part of a split cluster whose face toward the camera is not an observed "
-                        f"surface ({where})",
-                    }
-                )
-                continue
-            boxes.append(box)
-            frontiers.append(face)
-            facing = _facing_faces(box, camera)
-            occ = _occluded_voxels(m, unknown, step, camera, facing, table, box, options.min_region_height)
-            members.append((occluder, box, face, occ))
-        if not members:
-            continue
-        cluster = np.vstack([o.points for o, *_ in members])
-        centroid = cluster.mean(axis=0)
-        _, box, face, _ = max(members, key=lambda x: len(x[3]))  # the part casting most of the shadow
-        occ = _union_outside(m, [x[3] for x in members], [x[1] for x in members], step)
-        info = {"cluster_centroid": centroid.tolist(), "frontier_centre": face.centre.tolist()}
-        if len(members) > 1:
-            info["parts"] = len(members)
-        if len(occ) < options.min_region_voxels:
-            dropped.append({**info, "reason": f"too few occluded unknown voxels ({len(occ) * scale})"})
-            continue
-        mean = occ.mean(axis=0)
-        cov = np.cov(occ.T, bias=True)
-        if np.linalg.norm(mean - camera) <= np.linalg.norm(centroid - camera):
-            dropped.append({**info, "reason": "the region's mean is not behind the occluder"})
-            continue
-        if np.linalg.eigvalsh(cov)[0] < 1e-8:
-            dropped.append({**info, "reason": "degenerate covariance (a flat or thin region)"})
-            continue
-        regions.append(Region(mean, cov, len(occ) * scale, box, face, len(cluster)))
-    lap("regions", t)
-    seconds["total"] = round(time.perf_counter() - t0, 5)
+    watch.lap("split")
+    regions, frontiers, boxes, dropped = _regions(m, occluders, table, camera, options)
+    watch.lap("regions")
+    seconds = watch.total()
     regions.sort(key=lambda r: -r.trace)
     for r in regions[options.regions :]:
         dropped.append(
@@ -464,7 +282,114 @@ def extract_regions(
     reason = ""
     if not kept:
         reason = "no occluded unknown space behind the clusters" if boxes else "no clusters above the table"
-    return FrontierSet(camera, table, kept, tuple(frontiers), tuple(boxes), tuple(dropped), reason, seconds)
+    return FrontierSet(
+        camera_position=camera,
+        table=table,
+        regions=kept,
+        frontiers=tuple(frontiers),
+        boxes=tuple(boxes),
+        dropped=tuple(dropped),
+        reason=reason,
+        seconds=seconds,
+    )
+
+
+# One part of an occluder with a region: the part, its box, its frontier and its occluded voxels (N, 3).
+_Member = tuple[Occluder, OrientedBox, Frontier, NDArray[np.int64]]
+
+
+def _regions(
+    m: TsdfMap,
+    occluders: list[list[Occluder]],
+    table: Plane,
+    camera: NDArray[np.float64],
+    options: FrontierOptions,
+) -> tuple[list[Region], list[Frontier], list[OrientedBox], list[dict[str, Any]]]:
+    """The regions (unsorted) of the occluders, one per cluster, as in Alg. 1: the union of its
+    parts' shadows when it was split; the kept parts' frontiers and boxes, and what was dropped."""
+    unknown = m.unknown
+    step = max(1, round(options.region_cell / m.voxel_size))
+    regions: list[Region] = []
+    frontiers: list[Frontier] = []
+    boxes: list[OrientedBox] = []
+    dropped: list[dict[str, Any]] = []
+    for group in occluders:
+        members: list[_Member] = []
+        for occluder in group:
+            member = _member(occluder, camera, options, dropped)
+            if member is None:
+                continue
+            box, face = member
+            boxes.append(box)
+            frontiers.append(face)
+            facing = facing_faces(box, camera)
+            occ = occluded_voxels(m, unknown, step, camera, facing, table, box, options.min_region_height)
+            members.append((occluder, box, face, occ))
+        if members:
+            region = _region(m, members, step, camera, options, dropped)
+            if region is not None:
+                regions.append(region)
+    return regions, frontiers, boxes, dropped
+
+
+def _member(
+    occluder: Occluder, camera: NDArray[np.float64], options: FrontierOptions, dropped: list[dict[str, Any]]
+) -> tuple[OrientedBox, Frontier] | None:
+    """The box and frontier of an occluder that has both; else None, the reason in ``dropped``."""
+    box = occluder.box
+    centroid = occluder.points.mean(axis=0)
+    if box is None:
+        dropped.append({"cluster_centroid": centroid.tolist(), "reason": "no box fits the cluster"})
+        return None
+    face = _front_face(box, camera)
+    if not occluder.observed(options.min_face_support):
+        where = (
+            f"only {100 * occluder.support:.0f} % of it on the part's points"
+            if occluder.support < options.min_face_support
+            else "its centre is not on the part's points"
+        )
+        dropped.append(
+            {
+                "cluster_centroid": centroid.tolist(),
+                "frontier_centre": face.centre.tolist(),
+                "reason": "a part of a split cluster whose face toward the camera is not an observed "
+                f"surface ({where})",
+            }
+        )
+        return None
+    return box, face
+
+
+def _region(
+    m: TsdfMap,
+    members: list[_Member],
+    step: int,
+    camera: NDArray[np.float64],
+    options: FrontierOptions,
+    dropped: list[dict[str, Any]],
+) -> Region | None:
+    """The region of one cluster's parts; None when too small, not behind or degenerate (then the
+    reason is in ``dropped``)."""
+    cluster = np.vstack([o.points for o, *_ in members])
+    centroid = cluster.mean(axis=0)
+    _, box, face, _ = max(members, key=lambda x: len(x[3]))  # the part casting most of the shadow
+    occ = union_outside(m, [x[3] for x in members], [x[1] for x in members], step)
+    info = {"cluster_centroid": centroid.tolist(), "frontier_centre": face.centre.tolist()}
+    if len(members) > 1:
+        info["parts"] = len(members)
+    scale = step**3
+    if len(occ) < options.min_region_voxels:
+        dropped.append({**info, "reason": f"too few occluded unknown voxels ({len(occ) * scale})"})
+        return None
+    mean = occ.mean(axis=0)
+    cov = np.cov(occ.T, bias=True)
+    if np.linalg.norm(mean - camera) <= np.linalg.norm(centroid - camera):
+        dropped.append({**info, "reason": "the region's mean is not behind the occluder"})
+        return None
+    if np.linalg.eigvalsh(cov)[0] < _MIN_EIGENVALUE:
+        dropped.append({**info, "reason": "degenerate covariance (a flat or thin region)"})
+        return None
+    return Region(mean, cov, len(occ) * scale, box, face, len(cluster))
 
 
 def find_occluders(
@@ -503,14 +428,6 @@ def find_occluders(
             free = m.free
         out.append(split_cluster(cluster, m, free, table, camera, options.box_method, split, rng))
     return out
-
-
-def _with(fs: FrontierSet, *, reason: str, seconds: dict[str, float]) -> FrontierSet:
-    seconds = dict(seconds)
-    seconds.setdefault("total", round(sum(seconds.values()), 5))
-    return FrontierSet(
-        fs.camera_position, fs.table, fs.regions, fs.frontiers, fs.boxes, fs.dropped, reason, seconds
-    )
 
 
 def frontier_set_to_dict(fs: FrontierSet) -> dict[str, Any]:

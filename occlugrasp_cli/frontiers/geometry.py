@@ -1,4 +1,4 @@
-"""Geometry for Alg. 1: a RANSAC plane, oriented boxes (upright, minimal, PCA), box faces."""
+"""Geometry for Alg. 1: a RANSAC plane, oriented boxes (upright, minimal, PCA), box faces, frontiers."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 __all__ = [
     "BOX_METHODS",
+    "Frontier",
     "OrientedBox",
     "Plane",
     "fit_box",
@@ -102,6 +103,23 @@ class OrientedBox:
             "extent": self.extent.tolist(),
             "method": self.method,
             "corners": self.corners().tolist(),
+        }
+
+
+@dataclass(frozen=True)
+class Frontier:
+    """The face of an occluder's box toward the camera: ``corners`` (4, 3) around it, ``centre`` (3,),
+    ``normal`` (3,) pointing toward the camera [m]."""
+
+    corners: NDArray[np.float64]
+    centre: NDArray[np.float64]
+    normal: NDArray[np.float64]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "corners": self.corners.tolist(),
+            "centre": self.centre.tolist(),
+            "normal": self.normal.tolist(),
         }
 
 

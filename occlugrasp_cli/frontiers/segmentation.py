@@ -261,6 +261,134 @@ def _absorb_small(labels: NDArray[np.intp], pairs: NDArray[np.intp], smallest: i
 _Verdict = tuple[OrientedBox | None, float, float]
 
 
+class _Judge:
+    """Rates boxes seen from ``camera``: how hollow (share of the inside observed free) and how
+    observed (share of the face toward the camera on the part's points) each is."""
+
+    def __init__(
+        self, m: TsdfMap, free: NDArray[np.bool_], camera: NDArray[np.float64], options: SplitOptions
+    ) -> None:
+        self.m, self.free, self.camera, self.options = m, free, camera, options
+
+    def rate(self, box: OrientedBox | None, trees: list[cKDTree], merge: bool) -> _Verdict:
+        if box is None:
+            return None, 1.0, 0.0
+        o = self.options
+        hollow = free_fraction(self.m, self.free, box, o.free_margin, o.free_step)
+        if hollow > o.max_free_fraction and merge:
+            return box, hollow, 0.0  # a rejected merge: its support does not matter
+        return box, hollow, face_support(front_face(box, self.camera)[2], trees, o.support_distance)
+
+    def solid(self, verdict: _Verdict) -> bool:
+        box, f, s = verdict
+        return box is not None and f <= self.options.max_free_fraction and s >= self.options.min_face_support
+
+    def centred(self, box: OrientedBox | None, trees: list[cKDTree]) -> bool:
+        """Whether the centre of the box's face toward the camera has a point of ``trees`` near."""
+        return box is not None and any(
+            np.isfinite(
+                t.query(front_face(box, self.camera)[0], distance_upper_bound=self.options.support_distance)[
+                    0
+                ]
+            )
+            for t in trees
+        )
+
+
+class _Parts:
+    """The pieces of a cluster (N, 3) as they merge: their point indices, the KD-trees of the pieces
+    each merged (the same points), and for upright boxes their skeletons in table coordinates."""
+
+    def __init__(
+        self, points: NDArray[np.float64], labels: NDArray[np.intp], table: Plane, box_method: str
+    ) -> None:
+        self.points, self.table, self.box_method = points, table, box_method
+        self.upright = box_method == "upright"
+        self.idx = {k: np.flatnonzero(labels == k) for k in range(int(labels.max(initial=-1)) + 1)}
+        self.trees = {k: [cKDTree(points[v])] for k, v in self.idx.items()}
+        if self.upright:
+            # Boxes from the parts' skeletons (point indices) in table coordinates, projected once.
+            self.basis = table_basis(table)
+            self.local = project(points, self.basis)
+            self.skeleton = {k: v[_skeleton(self.local[v])] for k, v in self.idx.items()}
+
+    def _upright_box(self, u: NDArray[np.intp]) -> OrientedBox | None:
+        """The upright box of the points ``u`` (indices) — of a skeleton, or two joined."""
+        lu = self.local[u]
+        hull: NDArray[np.float64] | None = None
+        sk = np.arange(len(u))
+        if len(u) > 8:
+            try:
+                vertices = ConvexHull(lu[:, :2]).vertices
+            except (QhullError, ValueError):
+                pass
+            else:
+                # The skeleton's footprint hull is this one: give it, not computed again.
+                hull = lu[vertices, :2]
+                sk = np.unique(np.r_[vertices, np.argmin(lu[:, 2]), np.argmax(lu[:, 2])])
+        if len(sk) < 4:
+            return None
+        return upright_box(lu[sk, :2], lu[sk, 2] + self.table.d, self.table, hull=hull, basis=self.basis)
+
+    def merged_box(self, i: int, j: int) -> OrientedBox | None:
+        """The box of pieces ``i`` and ``j`` together."""
+        if self.upright:
+            return self._upright_box(np.concatenate([self.skeleton[i], self.skeleton[j]]))
+        return fit_box(self.points[np.concatenate([self.idx[i], self.idx[j]])], self.box_method, self.table)
+
+    def own_box(self, k: int) -> OrientedBox | None:
+        """The box of piece ``k`` as it was cut (needed only if it merges with nothing)."""
+        if not self.upright:
+            return fit_box(self.points[self.idx[k]], self.box_method, self.table)
+        lk = self.local[self.skeleton[k]]  # the box of the skeleton's points, as fit_box gives it
+        return (
+            None
+            if len(lk) < 4
+            else upright_box(lk[:, :2], lk[:, 2] + self.table.d, self.table, basis=self.basis)
+        )
+
+    def merge(self, i: int, j: int) -> None:
+        """Piece ``j`` joins piece ``i``."""
+        self.idx[i] = np.concatenate([self.idx[i], self.idx.pop(j)])
+        if self.upright:
+            self.skeleton[i] = self.idx[i][_skeleton(self.local[self.idx[i]])]
+            del self.skeleton[j]
+        self.trees[i] = self.trees[i] + self.trees.pop(j)
+
+
+def _adjacent(labels: NDArray[np.intp], pairs: NDArray[np.intp]) -> set[tuple[int, int]]:
+    """The pairs (lo, hi) of pieces with some pair of their points within the tolerance."""
+    a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
+    cross = a != b
+    lo, hi = np.minimum(a, b)[cross], np.maximum(a, b)[cross]
+    span = int(labels.max(initial=-1)) + 1
+    keys = np.unique(lo.astype(np.int64) * span + hi)  # the (lo, hi) pairs in lexicographic order
+    return {(int(x), int(y)) for x, y in zip(keys // span, keys % span, strict=True)}
+
+
+def _merge(parts: _Parts, judge: _Judge, adjacent: set[tuple[int, int]]) -> dict[int, _Verdict]:
+    """Merges adjacent pieces greedily while some merged box is solid and observed, the least hollow
+    first; the verdicts of the parts that merged."""
+    verdict: dict[int, _Verdict] = {}
+    merged: dict[tuple[int, int], _Verdict] = {}
+    while True:
+        for i, j in adjacent - merged.keys():
+            merged[i, j] = judge.rate(parts.merged_box(i, j), parts.trees[i] + parts.trees[j], merge=True)
+        good = [p for p in adjacent if judge.solid(merged[p])]
+        if not good:
+            return verdict
+        i, j = min(good, key=lambda p: (merged[p][1], -merged[p][2]))
+        parts.merge(i, j)
+        verdict[i] = merged[i, j]
+        verdict.pop(j, None)
+        adjacent = {
+            (min(i if x == j else x, i if y == j else y), max(i if x == j else x, i if y == j else y))
+            for x, y in adjacent
+        }
+        adjacent = {p for p in adjacent if p[0] != p[1]}
+        merged = {p: v for p, v in merged.items() if i not in p and j not in p}
+
+
 def split_cluster(
     points: NDArray[np.float64],
     m: TsdfMap,
@@ -278,103 +406,22 @@ def split_cluster(
     ``min_points`` points are left out; a part may still be hollow or unobserved when no merge
     makes it better (the caller decides what to keep).
     """
-    upright = box_method == "upright"
-
-    def rate(box: OrientedBox | None, trees: list[cKDTree], merge: bool) -> _Verdict:
-        if box is None:
-            return None, 1.0, 0.0
-        hollow = free_fraction(m, free, box, options.free_margin, options.free_step)
-        if hollow > options.max_free_fraction and merge:
-            return box, hollow, 0.0  # a rejected merge: its support does not matter
-        return box, hollow, face_support(front_face(box, camera)[2], trees, options.support_distance)
-
-    def solid(verdict: _Verdict) -> bool:
-        box, f, s = verdict
-        return box is not None and f <= options.max_free_fraction and s >= options.min_face_support
-
+    judge = _Judge(m, free, camera, options)
     tree = cKDTree(points)
-    whole = rate(fit_box(points, box_method, table), [tree], merge=False)
-    if solid(whole):
+    whole = judge.rate(fit_box(points, box_method, table), [tree], merge=False)
+    if judge.solid(whole):
         return [Occluder(points, *whole, split=False)]
     pairs = tree.query_pairs(options.tolerance, output_type="ndarray")
     pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]  # by first point: graphs are built as CSR
     labels = _absorb_small(_pieces(points, pairs, options, rng), pairs, options.min_plane_points)
-    idx = {k: np.flatnonzero(labels == k) for k in range(int(labels.max(initial=-1)) + 1)}
-    # A part's points are looked up through the trees of the pieces it merged (the same points).
-    trees = {k: [cKDTree(points[v])] for k, v in idx.items()}
-    if upright:
-        # Boxes from the parts' skeletons (point indices) in table coordinates, projected once.
-        basis = table_basis(table)
-        local = project(points, basis)
-        skeleton = {k: v[_skeleton(local[v])] for k, v in idx.items()}
-
-        def box_of(u: NDArray[np.intp]) -> OrientedBox | None:
-            """The upright box of the points ``u`` (indices) — of a skeleton, or two joined."""
-            lu = local[u]
-            hull: NDArray[np.float64] | None = None
-            sk = np.arange(len(u))
-            if len(u) > 8:
-                try:
-                    vertices = ConvexHull(lu[:, :2]).vertices
-                except (QhullError, ValueError):
-                    pass
-                else:
-                    # The skeleton's footprint hull is this one: give it, not computed again.
-                    hull = lu[vertices, :2]
-                    sk = np.unique(np.r_[vertices, np.argmin(lu[:, 2]), np.argmax(lu[:, 2])])
-            if len(sk) < 4:
-                return None
-            return upright_box(lu[sk, :2], lu[sk, 2] + table.d, table, hull=hull, basis=basis)
-
-    def own(k: int) -> _Verdict:
-        """The verdict of piece ``k`` as it was cut (needed only if it merges with nothing)."""
-        if not upright:
-            return rate(fit_box(points[idx[k]], box_method, table), trees[k], merge=False)
-        lk = local[skeleton[k]]  # the box of the skeleton's points, as fit_box gives it
-        box = None if len(lk) < 4 else upright_box(lk[:, :2], lk[:, 2] + table.d, table, basis=basis)
-        return rate(box, trees[k], merge=False)
-
-    verdict: dict[int, _Verdict] = {}  # of the parts that merged
-    # Adjacent pieces: some pair of their points within the tolerance.
-    a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
-    cross = a != b
-    lo, hi = np.minimum(a, b)[cross], np.maximum(a, b)[cross]
-    span = int(labels.max(initial=-1)) + 1
-    keys = np.unique(lo.astype(np.int64) * span + hi)  # the (lo, hi) pairs in lexicographic order
-    adjacent = {(int(x), int(y)) for x, y in zip(keys // span, keys % span, strict=True)}
-    merged: dict[tuple[int, int], _Verdict] = {}
-    while True:
-        for i, j in adjacent - merged.keys():
-            if upright:
-                box = box_of(np.concatenate([skeleton[i], skeleton[j]]))
-            else:
-                box = fit_box(points[np.concatenate([idx[i], idx[j]])], box_method, table)
-            merged[i, j] = rate(box, trees[i] + trees[j], merge=True)
-        good = [p for p in adjacent if solid(merged[p])]
-        if not good:
-            break
-        i, j = min(good, key=lambda p: (merged[p][1], -merged[p][2]))
-        idx[i] = np.concatenate([idx[i], idx.pop(j)])
-        if upright:
-            skeleton[i] = idx[i][_skeleton(local[idx[i]])]
-            del skeleton[j]
-        trees[i] = trees[i] + trees.pop(j)
-        verdict[i] = merged[i, j]
-        verdict.pop(j, None)
-        adjacent = {
-            (min(i if x == j else x, i if y == j else y), max(i if x == j else x, i if y == j else y))
-            for x, y in adjacent
-        }
-        adjacent = {p for p in adjacent if p[0] != p[1]}
-        merged = {p: v for p, v in merged.items() if i not in p and j not in p}
+    parts = _Parts(points, labels, table, box_method)
+    verdict = _merge(parts, judge, _adjacent(labels, pairs))
     out = []
-    for k, v in idx.items():
+    for k, v in parts.idx.items():
         if len(v) < options.min_points:
             continue
-        box, hollow, support = verdict[k] if k in verdict else own(k)
-        centred = box is not None and any(
-            np.isfinite(t.query(front_face(box, camera)[0], distance_upper_bound=options.support_distance)[0])
-            for t in trees[k]
-        )
+        own = verdict[k] if k in verdict else judge.rate(parts.own_box(k), parts.trees[k], merge=False)
+        box, hollow, support = own
+        centred = judge.centred(box, parts.trees[k])
         out.append(Occluder(points[v], box, hollow, support, split=True, centred=centred))
     return out

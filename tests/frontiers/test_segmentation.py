@@ -8,14 +8,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from occlugrasp_cli.frontiers.extract import (
-    _facing_faces,
-    _occluded_voxels,
-    _pyramid_slice,
-    _union_outside,
-)
 from occlugrasp_cli.frontiers.geometry import OrientedBox, Plane, fit_box
 from occlugrasp_cli.frontiers.segmentation import Occluder, _components, free_fraction
+from occlugrasp_cli.frontiers.shadows import facing_faces, occluded_voxels, pyramid_slice, union_outside
 from occlugrasp_cli.mapping import Bounds, TsdfMap
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -75,7 +70,7 @@ def test_components_rank_pieces_largest_first_as_on_the_whole_graph() -> None:
 
 def reference_shadow(m, unknown, step, camera, faces, table, box, min_height) -> set[tuple[int, int, int]]:
     """Every test on every sampled voxel of the pyramids' slice, no windows."""
-    sx, sy, sz = _pyramid_slice(m, camera, faces)
+    sx, sy, sz = pyramid_slice(m, camera, faces)
     sub = unknown[sx, sy, sz][::step, ::step, ::step]
     index = [np.arange(sl.start, sl.stop, step) for sl in (sx, sy, sz)]
     g = np.stack(np.meshgrid(*index, indexing="ij"), axis=-1).reshape(-1, 3)
@@ -102,8 +97,8 @@ def test_occluded_voxels_are_the_unknown_ones_in_the_shadow_outside_the_box() ->
         (np.array([0.1, 0.05, 0.45]), upright([0.5, 0.0, 0.12], [0.1, 0.25, 0.24], 0.3)),
         (np.array([0.15, -0.3, 0.3]), upright([0.6, 0.1, 0.1], [0.2, 0.05, 0.2], -0.5)),
     ):
-        faces = _facing_faces(box, camera)
-        got = _occluded_voxels(m, unknown, 2, camera, faces, table, box, 0.01)
+        faces = facing_faces(box, camera)
+        got = occluded_voxels(m, unknown, 2, camera, faces, table, box, 0.01)
         ref = reference_shadow(m, unknown, 2, camera, faces, table, box, 0.01)
         assert len(ref) > 500
         # Boundary voxels may differ by rounding between the two formulas, no more.
@@ -120,13 +115,13 @@ def test_union_outside_is_one_cell_per_marked_cell_outside_every_box() -> None:
     boxes = [upright([0.5, 0.0, 0.12], [0.2, 0.2, 0.24], 0.3), upright([0.7, 0.2, 0.1], [0.1, 0.1, 0.2], 0.0)]
     voxels = [np.unique(rng.integers([30, 10, 0], [90, 70, 40], size=(3000, 3)), axis=0) for _ in range(3)]
     step = 2
-    got = _union_outside(m, voxels, boxes, step)
+    got = union_outside(m, voxels, boxes, step)
     cells = np.unique(np.vstack(voxels) // step, axis=0)
     pts = m.index_to_world(cells * step + (step - 1) / 2)
     ref = pts[~(boxes[0].contains(pts) | boxes[1].contains(pts))]
     assert 0 < len(ref) < len(pts)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(_union_outside(m, voxels[:1], boxes, step), m.index_to_world(voxels[0]))
+    np.testing.assert_allclose(union_outside(m, voxels[:1], boxes, step), m.index_to_world(voxels[0]))
 
 
 def test_a_part_is_observed_only_with_its_face_centre_on_its_points() -> None:
