@@ -81,7 +81,7 @@ def voxel_keys(points: NDArray[np.float64], cell: float) -> NDArray[np.int64]:
     # One integer per cell, ordered as the rows (x, y, z): np.unique(axis=0) sorts rows far slower.
     keys -= keys.min(axis=0)
     span = keys.max(axis=0) + 1
-    return (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # type: ignore[no-any-return]
+    return (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
 
 
 def cell_sums(inverse: NDArray[np.intp], values: NDArray[np.float64], cells: int) -> NDArray[np.float64]:

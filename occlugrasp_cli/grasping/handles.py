@@ -289,7 +289,7 @@ def _clear(samples: _Samples, fits: CircleFits, opt: HandleOptions, min_arc: flo
 
 
 def _handles(
-    shells: CircleFits, found: list[Shell], opt: HandleOptions, is_free: IsFree | None
+    shells: CircleFits, found: tuple[Shell, ...], opt: HandleOptions, is_free: IsFree | None
 ) -> tuple[Handle, ...]:
     """Steps 5 and 6: handles from the aligned shells, largest first."""
     accept = None
@@ -310,7 +310,11 @@ def _handles(
 
 
 def _make_handle(
-    index: int, members: NDArray[np.intp], found: list[Shell], shells: CircleFits, options: HandleOptions
+    index: int,
+    members: NDArray[np.intp],
+    found: tuple[Shell, ...],
+    shells: CircleFits,
+    options: HandleOptions,
 ) -> Handle:
     mean, ax, t_lo, t_hi, r = handle_line(
         shells.centre[members], shells.axis[members], shells.radius[members]
@@ -322,6 +326,32 @@ def _make_handle(
         radius=r,
         length=t_hi - t_lo + options.neighbourhood_radius,
         shells=tuple(found[k] for k in members),
+    )
+
+
+def _too_small(n: int, opt: HandleOptions) -> str:
+    """Why a cloud of ``n`` points holds no neighbourhood ("" when it may)."""
+    if n == 0:
+        return "no surface points"
+    if n < opt.min_neighbours:
+        return f"only {n} surface points, fewer than the {opt.min_neighbours} a neighbourhood needs"
+    return ""
+
+
+def _shells(fits: CircleFits) -> tuple[Shell, ...]:
+    """The shells of step 4's fits, their axes pointing up."""
+    return tuple(
+        Shell(c.copy(), up_axis(a.copy()), float(r), float(e), n.copy())
+        for c, a, r, e, n in zip(fits.centre, fits.axis, fits.radius, fits.extent, fits.normal, strict=True)
+    )
+
+
+def _nothing_found(counts: dict[str, int], opt: HandleOptions) -> str:
+    """Why no handle was found: how many samples passed each step."""
+    return (
+        f"{counts['quadric-passed']} of {counts['samples']} samples passed the quadric test, "
+        f"{counts['circle-passed']} the circle fit, {counts['shells']} the clearance test; "
+        f"no handle with >= {opt.min_inliers} aligned shells"
     )
 
 
@@ -376,12 +406,8 @@ def detect_handles(
             found=False, handles=(), shells=shells, reason=reason, counts=counts, seconds=watch.total()
         )
 
-    if len(P) == 0:
-        return failed("no surface points")
-    if len(P) < opt.min_neighbours:
-        return failed(
-            f"only {len(P)} surface points, fewer than the {opt.min_neighbours} a neighbourhood needs"
-        )
+    if reason := _too_small(len(P), opt):
+        return failed(reason)
     samples = _sample(P, Nrm, opt, rng, focus, counts)
     if samples is None:
         return failed(f"no surface point within {float(focus[1]) if focus else 0:g} m of the focus")
@@ -398,22 +424,14 @@ def detect_handles(
     counts["circle-passed"] = int(circles.good.sum())
     watch.lap("circle")
     fits = _clear(samples, circles, opt, opt.min_arc if is_free is None else opt.mapped_min_arc)
-    shells = [
-        Shell(c.copy(), up_axis(a.copy()), float(r), float(e), n.copy())
-        for c, a, r, e, n in zip(fits.centre, fits.axis, fits.radius, fits.extent, fits.normal, strict=True)
-    ]
+    shells = _shells(fits)
     counts["shells"] = len(shells)
     watch.lap("clearance")
     handles = _handles(fits, shells, opt, is_free)
     counts["handles"] = len(handles)
     watch.lap("handles")
     if not handles:
-        return failed(
-            f"{counts['quadric-passed']} of {counts['samples']} samples passed the quadric test, "
-            f"{counts['circle-passed']} the circle fit, {counts['shells']} the clearance test; "
-            f"no handle with >= {opt.min_inliers} aligned shells",
-            tuple(shells),
-        )
+        return failed(_nothing_found(counts, opt), shells)
     return HandleDetection(
-        found=True, handles=handles, shells=tuple(shells), reason="", counts=counts, seconds=watch.total()
+        found=True, handles=handles, shells=shells, reason="", counts=counts, seconds=watch.total()
     )

@@ -22,10 +22,32 @@ ArrayLike3 = NDArray[np.float64] | tuple[float, float, float] | list[float]
 
 GRASP_SPEED = 0.08  # [m/s] the paper's grasp speed
 SIDE_TILT = np.radians(25.0)  # [rad] the tilted-down side grasps' angle
+UPRIGHT_Z = (
+    0.5  # a handle whose unit axis has |z| ≥ this (within 60° of vertical) is upright: tilted and end grasps
+)
+# The approach corridor's probes: from this far outside the handle's surface [m] (the fingertips)
+# to this far behind the pre-grasp [m] (the palm), at this many depths and positions across the opening.
+_CORRIDOR_START = 0.015
+_CORRIDOR_BEYOND = 0.04
+_CORRIDOR_DEPTHS = 8
+_CORRIDOR_ACROSS = 5
+# A candidate's score before IK: its free share, plus these per unit cosine between the approach and
+# the direction from the base (reachable) and from the viewpoint (the seen side), minus this per
+# unit of upward approach (a hand from below has the arm under the table), minus these for a tilted
+# side grasp (level ones first) and for an end grasp (the pads hold only the handle's end).
+_BASE_WEIGHT = 0.3
+_VIEW_WEIGHT = 0.2
+_BELOW_PENALTY = 0.5
+_TILT_PENALTY = 0.05
+_END_PENALTY = 0.2
+_END_MARGIN = 0.005  # [m] the pads of an end grasp stop this far short of the handle's end
+_END_CLEARANCE = 0.01  # [m] an end grasp's finger probes start this far beyond the end
+_PAD_SAMPLES = 5  # points of the axis checked across the pads' extent
 
 __all__ = [
     "GRASP_SPEED",
     "GRIPPERS",
+    "UPRIGHT_Z",
     "GraspError",
     "GraspPose",
     "Gripper",
@@ -145,9 +167,9 @@ def corridor_points(
     """(K, 3) probe points [m] where the fingers and palm pass on the way in, from just outside the
     handle back to beyond the pre-grasp, across the finger opening (the fingers travel at ±y)."""
     closing = unit(np.cross(approach, axis))
-    start = radius + 0.015
-    along = np.linspace(start, gripper.pregrasp_distance + 0.04, 8)
-    across = np.linspace(-0.5 * gripper.max_opening, 0.5 * gripper.max_opening, 5)
+    start = radius + _CORRIDOR_START
+    along = np.linspace(start, gripper.pregrasp_distance + _CORRIDOR_BEYOND, _CORRIDOR_DEPTHS)
+    across = np.linspace(-0.5 * gripper.max_opening, 0.5 * gripper.max_opening, _CORRIDOR_ACROSS)
     pts = centre - along[:, None, None] * approach + across[None, :, None] * closing
     return pts.reshape(-1, 3)
 
@@ -197,7 +219,7 @@ def grasp_candidates(
     up = a if a[2] >= 0 else -a
     # Upright handles are also approached tilted down (the palm then passes above what lies
     # low in front of the handle, often unseen); the fingers still close across the axis.
-    tilts = (0.0, SIDE_TILT) if up[2] >= 0.5 else (0.0,)
+    tilts = (0.0, SIDE_TILT) if up[2] >= UPRIGHT_Z else (0.0,)
     out: list[GraspPose] = []
     for phi in np.arange(n_approaches) * (2 * np.pi / n_approaches):
         d = np.cos(phi) * u + np.sin(phi) * v
@@ -209,11 +231,11 @@ def grasp_candidates(
                 continue
             score = (
                 free
-                + 0.3 * float(d @ toward)
-                + (0.2 * float(d @ seen_from) if seen_from is not None else 0.0)
+                + _BASE_WEIGHT * float(d @ toward)
+                + (_VIEW_WEIGHT * float(d @ seen_from) if seen_from is not None else 0.0)
             )
             # A hand coming from below has the arm under the table: prefer approaches from above.
-            score -= 0.5 * max(0.0, float(z[2])) + 0.05 * (tilt > 0)
+            score -= _BELOW_PENALTY * max(0.0, float(z[2])) + _TILT_PENALTY * (tilt > 0)
             for y in (closing, -closing):
                 T = np.eye(4)
                 T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, c
@@ -236,17 +258,21 @@ def _end_grasps(
 ) -> list[GraspPose]:
     """Grasps from above along the axis, the pads on the handle's upper end (rotations about it)."""
     up = a if a[2] >= 0 else -a
-    if up[2] < 0.5:  # a lying handle has no end to take from above
+    if up[2] < UPRIGHT_Z:  # a lying handle has no end to take from above
         return []
     z = -up
-    tip = c + (0.5 * length - gripper.pad_half_depth - 0.005) * up
+    tip = c + (0.5 * length - gripper.pad_half_depth - _END_MARGIN) * up
     u, v = horizontal_basis(up)
     out = []
     for phi in np.arange(n_rotations) * (np.pi / n_rotations):  # y and -y close the same way
         x = np.cos(phi) * u + np.sin(phi) * v
         y = np.cross(z, x)
         # The fingers come down on either side of the end: probe the columns they pass through.
-        along = np.linspace(0.5 * length + 0.01, 0.5 * length + gripper.pregrasp_distance + 0.04, 8)
+        along = np.linspace(
+            0.5 * length + _END_CLEARANCE,
+            0.5 * length + gripper.pregrasp_distance + _CORRIDOR_BEYOND,
+            _CORRIDOR_DEPTHS,
+        )
         probes = [c + t * up + side * 0.5 * gripper.max_opening * y for t in along for side in (-1.0, 1.0)]
         free = float(np.mean(is_free(np.asarray(probes))))
         if free < min_free:
@@ -256,7 +282,7 @@ def _end_grasps(
         P = T.copy()
         P[:3, 3] = tip - gripper.pregrasp_distance * z
         # Below the side grasps of equal freedom: the pads hold only the end of the handle.
-        out.append(GraspPose(T, P, z, free, free - 0.2))
+        out.append(GraspPose(T, P, z, free, free - _END_PENALTY))
     return out
 
 
@@ -286,7 +312,7 @@ def between_fingers(
     else:
         return False
     # Points of the axis across the pads' extent along it.
-    s = (np.linspace(-half, half, 5) - c[k]) / a[k]
+    s = (np.linspace(-half, half, _PAD_SAMPLES) - c[k]) / a[k]
     if np.any(np.abs(s) > 0.5 * length):
         return False
     p = c + s[:, None] * a

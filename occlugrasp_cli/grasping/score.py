@@ -34,6 +34,16 @@ __all__ = ["HandleScore", "free_space_lookup", "handle_score"]
 
 _WEIGHTS = {"support": 0.25, "radius_fit": 0.15, "clearance": 0.3, "observed": 0.3}
 _REACH_WEIGHT = 0.3
+_FULL_SHELLS = 10  # aligned shells that give full support
+_FULL_LENGTH = 0.08  # [m] handle length that gives full support (room to choose where the pads go)
+_RADIUS_MARGIN = 0.01  # [m] radius_fit falls from 1 to 0 over this margin below the widest radius
+_RING_GAPS = (0.02, 0.04)  # [m] clearance rings this far outside the handle's surface
+_RING_HEIGHTS = 5  # clearance rings along the handle, over the middle 80 % of its length
+_SECTORS = 24  # observed: sectors around the axis ...
+_SLICES = 4  # ... times slices along it
+_SURFACE_BAND = (
+    0.006  # [m] least half-width of the band around the radius that counts as the handle's surface
+)
 
 
 @dataclass(frozen=True)
@@ -95,14 +105,14 @@ def handle_score(
     c = np.asarray(centre, dtype=float)
     a = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
     u, v = horizontal_basis(a)
-    support = 0.5 * min(1.0, shells / 10.0) + 0.5 * min(1.0, length / 0.08)
-    radius_fit = float(np.clip((gripper.max_radius - radius) / 0.01, 0.0, 1.0))
+    support = 0.5 * min(1.0, shells / float(_FULL_SHELLS)) + 0.5 * min(1.0, length / _FULL_LENGTH)
+    radius_fit = float(np.clip((gripper.max_radius - radius) / _RADIUS_MARGIN, 0.0, 1.0))
 
-    angles = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+    angles = np.linspace(0.0, 2 * np.pi, _SECTORS, endpoint=False)
     ring = np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v  # (24, 3)
-    heights = np.linspace(-0.4 * length, 0.4 * length, 5)
+    heights = np.linspace(-0.4 * length, 0.4 * length, _RING_HEIGHTS)
     probes = [
-        c + h * a + (radius + gap) * ring for gap in (0.02, 0.04) for h in heights
+        c + h * a + (radius + gap) * ring for gap in _RING_GAPS for h in heights
     ]  # rings around the handle
     clearance = float(np.mean(is_free(np.concatenate(probes))))
 
@@ -110,11 +120,11 @@ def handle_score(
     along = d @ a
     radial = d - along[:, None] * a
     r = np.linalg.norm(radial, axis=1)
-    near = (np.abs(along) <= 0.5 * length) & (np.abs(r - radius) <= max(0.006, 0.25 * radius))
+    near = (np.abs(along) <= 0.5 * length) & (np.abs(r - radius) <= max(_SURFACE_BAND, 0.25 * radius))
     observed = 0.0
     if np.any(near):
         theta = np.arctan2(radial[near] @ v, radial[near] @ u)
-        sector = np.floor((theta + np.pi) / (2 * np.pi) * 24).astype(int) % 24
-        slab = np.clip(np.floor((along[near] / length + 0.5) * 4).astype(int), 0, 3)
-        observed = len(np.unique(sector * 4 + slab)) / 96.0
+        sector = np.floor((theta + np.pi) / (2 * np.pi) * _SECTORS).astype(int) % _SECTORS
+        slab = np.clip(np.floor((along[near] / length + 0.5) * _SLICES).astype(int), 0, _SLICES - 1)
+        observed = len(np.unique(sector * _SLICES + slab)) / float(_SECTORS * _SLICES)
     return HandleScore(float(support), radius_fit, clearance, float(observed), bool(reachable))
