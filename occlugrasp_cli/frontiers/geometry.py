@@ -24,6 +24,7 @@ __all__ = [
 ]
 
 BOX_METHODS = ("upright", "minimal", "pca")
+_STANDING = 0.05  # [m] an upright box whose points start lower than this above the table stands on it
 
 
 def project(points: NDArray[np.float64], vectors: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -240,7 +241,7 @@ def upright_box(
     centre2, t, size2 = _min_area_rectangle(xy, hull)
     top = float(np.max(h))
     bottom = max(0.0, float(np.min(h)))
-    bottom = 0.0 if bottom < 0.05 else bottom  # standing on the table: reach down to it
+    bottom = 0.0 if bottom < _STANDING else bottom  # standing on the table: reach down to it
     a1 = np.cos(t) * e1 + np.sin(t) * e2
     a2 = _cross(n, a1)
     axes = np.stack([a1, a2, n], axis=1)

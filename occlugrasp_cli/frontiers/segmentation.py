@@ -32,6 +32,11 @@ from .geometry import OrientedBox, Plane, fit_box, front_face, project, table_ba
 
 __all__ = ["Occluder", "SplitOptions", "face_support", "free_fraction", "split_cluster"]
 
+_NORMAL_NEIGHBOURS = 12  # nearest points a normal is fitted to (a local plane, not the whole piece)
+_NORMAL_REACH = 1.5  # normals from points within this many connectivity tolerances
+_FEW_POINTS = 8  # up to this many points a skeleton is all of them (a hull would not be cheaper)
+_ABSORB_PASSES = 3  # passes joining small pieces: a speck may touch only other specks at first
+
 
 @dataclass(frozen=True)
 class SplitOptions:
@@ -154,7 +159,7 @@ def _components(
 def _normals(points: NDArray[np.float64], radius: float) -> NDArray[np.float64]:
     """Unit normals (N, 3) of points (N, 3) from their neighbours within ``radius`` (sign arbitrary)."""
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=12))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=_NORMAL_NEIGHBOURS))
     return np.asarray(cloud.normals)
 
 
@@ -197,7 +202,7 @@ def _pieces(
 ) -> NDArray[np.intp]:
     """Over-segmentation of points (N, 3) with neighbour pairs (P, 2): a piece label per point (the
     connected pieces of the peeled planes, then the connected pieces of the rest)."""
-    normals = _normals(points, 1.5 * options.tolerance)
+    normals = _normals(points, _NORMAL_REACH * options.tolerance)
     labels = np.full(len(points), -1, dtype=np.intp)
     rest = np.arange(len(points))
     n = 0
@@ -221,7 +226,7 @@ def _skeleton(local: NDArray[np.float64]) -> NDArray[np.intp]:
     """Which points fix the upright box of points given in :func:`.geometry.table_basis` coordinates
     (N, 3): the vertices of their footprint's convex hull on the table and their lowest and highest
     points (indices, ascending); all of them for a few points or a degenerate footprint."""
-    if len(local) <= 8:
+    if len(local) <= _FEW_POINTS:
         return np.arange(len(local))
     try:
         hull = ConvexHull(local[:, :2]).vertices
@@ -235,7 +240,7 @@ def _absorb_small(labels: NDArray[np.intp], pairs: NDArray[np.intp], smallest: i
     touches most (edges and specks between boards, not objects); ``pairs`` (P, 2) are the adjacent
     point pairs."""
     labels = labels.copy()
-    for _ in range(3):  # a speck may touch only other specks at first
+    for _ in range(_ABSORB_PASSES):
         sizes = np.bincount(labels)
         a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
         cross = a != b
@@ -317,7 +322,7 @@ class _Parts:
         lu = self.local[u]
         hull: NDArray[np.float64] | None = None
         sk = np.arange(len(u))
-        if len(u) > 8:
+        if len(u) > _FEW_POINTS:
             try:
                 vertices = ConvexHull(lu[:, :2]).vertices
             except (QhullError, ValueError):

@@ -123,7 +123,9 @@ def pyramid_range(
     box), not clipped to the map."""
     diag = float(np.linalg.norm(m.bounds.extent))
     corners = np.vstack([f.corners for f in faces])
-    far = [camera + (c - camera) * (1.0 + diag / max(float(np.linalg.norm(c - camera)), 1e-6)) for c in corners]
+    far = [
+        camera + (c - camera) * (1.0 + diag / max(float(np.linalg.norm(c - camera)), 1e-6)) for c in corners
+    ]
     pts = np.vstack([corners, far])
     return m.world_to_index(pts.min(axis=0, keepdims=True))[0], m.world_to_index(
         pts.max(axis=0, keepdims=True)

@@ -398,8 +398,7 @@ def detect_handles(
         raise HandleError(f"options is a {type(opt).__name__}; valid: HandleOptions")
     rng = np.random.default_rng(0) if rng is None else rng
     P, Nrm = _cloud(points, normals)
-    counts = dict.fromkeys(_COUNTS, 0)
-    counts["points"] = len(P)
+    counts = {**dict.fromkeys(_COUNTS, 0), "points": len(P)}
 
     def failed(reason: str, shells: tuple[Shell, ...] = ()) -> HandleDetection:
         return HandleDetection(
@@ -408,6 +407,7 @@ def detect_handles(
 
     if reason := _too_small(len(P), opt):
         return failed(reason)
+    watch.restart()  # step 1 starts here: the input checks above count in the total only
     samples = _sample(P, Nrm, opt, rng, focus, counts)
     if samples is None:
         return failed(f"no surface point within {float(focus[1]) if focus else 0:g} m of the focus")
