@@ -43,9 +43,7 @@ __all__ = [
 _UP = np.array([0.0, 0.0, 1.0])
 # Options that are lengths > 0 [m].
 _LENGTHS = ("cell", "table_threshold", "cluster_tolerance", "region_cell", "plane_threshold")
-_DBSCAN_MIN_POINTS = (
-    4  # neighbours within cluster_tolerance that make a core point (PCL-like, few: TSDF surfaces are thin)
-)
+_DBSCAN_MIN_POINTS = 4  # points within cluster_tolerance of a DBSCAN core point: few, thin walls stay one
 _TABLE_PLANES = 4  # planes peeled off looking for the table (its top and the occluders' tops)
 _TABLE_MIN_SHARE = 0.05  # a plane is large with at least this share of the surface points ...
 _TABLE_MIN_POINTS = 30  # ... and at least this many (also: stop peeling with fewer left)

@@ -266,18 +266,8 @@ def _sample(
 def _clear(samples: _Samples, fits: CircleFits, opt: HandleOptions, min_arc: float) -> CircleFits:
     """Step 4: the good fits of step 3 that pass the clearance test: the shells."""
     g = np.flatnonzero(fits.good)
-    g = g[
-        clearance(
-            samples.points,
-            samples.tree,
-            fits.centre[g],
-            fits.axis[g],
-            fits.radius[g],
-            fits.extent[g],
-            opt,
-            min_arc,
-        )
-    ]
+    c, a, r, e = fits.centre[g], fits.axis[g], fits.radius[g], fits.extent[g]
+    g = g[clearance(samples.points, samples.tree, c, a, r, e, opt, min_arc)]
     return CircleFits(
         centre=fits.centre[g],
         axis=fits.axis[g],
