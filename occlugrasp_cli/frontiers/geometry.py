@@ -1,4 +1,4 @@
-"""Geometry for Alg. 1: a RANSAC plane, oriented boxes (upright, minimal, PCA), box faces."""
+"""Geometry for Alg. 1: a RANSAC plane, oriented boxes (upright, minimal, PCA), box faces, frontiers."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 __all__ = [
     "BOX_METHODS",
+    "Frontier",
     "OrientedBox",
     "Plane",
     "fit_box",
@@ -23,6 +24,7 @@ __all__ = [
 ]
 
 BOX_METHODS = ("upright", "minimal", "pca")
+_STANDING = 0.05  # [m] an upright box whose points start lower than this above the table stands on it
 
 
 def project(points: NDArray[np.float64], vectors: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -102,6 +104,23 @@ class OrientedBox:
             "extent": self.extent.tolist(),
             "method": self.method,
             "corners": self.corners().tolist(),
+        }
+
+
+@dataclass(frozen=True)
+class Frontier:
+    """The face of an occluder's box toward the camera: ``corners`` (4, 3) around it, ``centre`` (3,),
+    ``normal`` (3,) pointing toward the camera [m]."""
+
+    corners: NDArray[np.float64]
+    centre: NDArray[np.float64]
+    normal: NDArray[np.float64]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "corners": self.corners.tolist(),
+            "centre": self.centre.tolist(),
+            "normal": self.normal.tolist(),
         }
 
 
@@ -222,7 +241,7 @@ def upright_box(
     centre2, t, size2 = _min_area_rectangle(xy, hull)
     top = float(np.max(h))
     bottom = max(0.0, float(np.min(h)))
-    bottom = 0.0 if bottom < 0.05 else bottom  # standing on the table: reach down to it
+    bottom = 0.0 if bottom < _STANDING else bottom  # standing on the table: reach down to it
     a1 = np.cos(t) * e1 + np.sin(t) * e2
     a2 = _cross(n, a1)
     axes = np.stack([a1, a2, n], axis=1)
