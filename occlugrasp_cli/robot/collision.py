@@ -138,68 +138,9 @@ class ArmGeometry:
                 loaded, an unknown link is asked for, or a hand joint sits before an arm joint.
         """
         full = parse_urdf(robot.urdf).model
-        try:
-            full_geometry = pin.buildGeomFromUrdfString(
-                full, robot.urdf, pin.GeometryType.COLLISION, package_dirs=_package_dirs(package_dirs)
-            )
-        except (ValueError, RuntimeError, OSError) as error:
-            raise RobotError(
-                f"can't load the collision geometry of robot {robot.name}: {' '.join(str(error).split())}"
-            ) from error
-        objects = list(full_geometry.geometryObjects)
-        if not objects:
-            raise RobotError(
-                f"robot {robot.name}'s URDF has no <collision> geometry; collision checks need one per link"
-            )
-        with_shapes = tuple(dict.fromkeys(full.frames[o.parentFrame].name for o in objects))
-        model = robot.pin_model
-        if links is None:
-            chosen = [
-                link
-                for link in with_shapes
-                if model.frames[model.getFrameId(link, pin.FrameType.BODY)].parentJoint > 0
-            ]
-        else:
-            chosen = list(dict.fromkeys(links))
-            unknown = [link for link in chosen if link not in with_shapes]
-            if unknown:
-                raise RobotError(
-                    f"links without collision geometry in robot {robot.name}: {', '.join(unknown)}; "
-                    f"links with geometry: {', '.join(with_shapes)}"
-                )
-        if not chosen:
-            raise RobotError(f"robot {robot.name} has no collision geometry on the links that move")
-
-        # The full model's configuration matching the arm model at q = 0, with the hand open.
-        q_full = pin.neutral(full)
-        arm_joints = set(robot.joint_names)
-        locked = robot.locked
-        open_values = dict(OPEN_HAND if hand is None else hand)
-        arm_ids = [full.getJointId(name) for name in robot.joint_names]
-        used_hand: dict[str, float] = {}
-        for j in range(1, full.njoints):
-            name = str(full.names[j])
-            joint = full.joints[j]
-            if name in arm_joints:
-                continue
-            value = locked.get(name)
-            if name in open_values:
-                if any(_is_ancestor(full, j, a) for a in arm_ids):
-                    raise RobotError(f"hand joint {name} comes before an arm joint; it can't be held open")
-                if joint.nq != 1:
-                    raise RobotError(
-                        f"hand joint {name} has {joint.nq} coordinates; only 1-coordinate joints"
-                    )
-                value = float(open_values[name])
-                used_hand[name] = value
-            if value is None or joint.nq != 1:
-                if joint.nq == 2 and value is not None:  # continuous: (cos, sin)
-                    q_full[joint.idx_q : joint.idx_q + 2] = (np.cos(value), np.sin(value))
-                continue
-            q_full[joint.idx_q] = value
-        unknown_hand = [name for name in (hand or {}) if not full.existJointName(name)]
-        if unknown_hand:
-            raise RobotError(f"hand joints not in robot {robot.name}: {', '.join(unknown_hand)}")
+        objects = _collision_objects(robot, full, package_dirs)
+        chosen = _chosen_links(robot, full, objects, links)
+        q_full, used_hand = _open_configuration(robot, full, hand)
         data = full.createData()
         pin.forwardKinematics(full, data, q_full)
         q0 = np.zeros(robot.n_joints)
@@ -284,6 +225,86 @@ class ArmGeometry:
         per_link = {link: self._robot.T_world_frame(angles, link) for link in self._distinct_links}
         out = np.stack([per_link[link] for link in self._links], axis=-3)
         return out @ self._T_link_shape
+
+
+def _collision_objects(
+    robot: RobotModel, full: pin.Model, package_dirs: Iterable[str | Path]
+) -> list[pin.GeometryObject]:
+    """The URDF's collision shapes on the full model ``full``; RobotError if it has none or a mesh fails."""
+    try:
+        full_geometry = pin.buildGeomFromUrdfString(
+            full, robot.urdf, pin.GeometryType.COLLISION, package_dirs=_package_dirs(package_dirs)
+        )
+    except (ValueError, RuntimeError, OSError) as error:
+        raise RobotError(
+            f"can't load the collision geometry of robot {robot.name}: {' '.join(str(error).split())}"
+        ) from error
+    objects = list(full_geometry.geometryObjects)
+    if not objects:
+        raise RobotError(
+            f"robot {robot.name}'s URDF has no <collision> geometry; collision checks need one per link"
+        )
+    return objects
+
+
+def _chosen_links(
+    robot: RobotModel, full: pin.Model, objects: list[pin.GeometryObject], links: Sequence[str] | None
+) -> list[str]:
+    """The links whose shapes are kept: ``links``, or every link with a shape that moves with the arm."""
+    with_shapes = tuple(dict.fromkeys(full.frames[o.parentFrame].name for o in objects))
+    model = robot.pin_model
+    if links is None:
+        chosen = [
+            link
+            for link in with_shapes
+            if model.frames[model.getFrameId(link, pin.FrameType.BODY)].parentJoint > 0
+        ]
+    else:
+        chosen = list(dict.fromkeys(links))
+        unknown = [link for link in chosen if link not in with_shapes]
+        if unknown:
+            raise RobotError(
+                f"links without collision geometry in robot {robot.name}: {', '.join(unknown)}; "
+                f"links with geometry: {', '.join(with_shapes)}"
+            )
+    if not chosen:
+        raise RobotError(f"robot {robot.name} has no collision geometry on the links that move")
+    return chosen
+
+
+def _open_configuration(
+    robot: RobotModel, full: pin.Model, hand: Mapping[str, float] | None
+) -> tuple[NDArray[np.float64], dict[str, float]]:
+    """The full model's configuration matching the arm model at q = 0 with the hand open, and the
+    open values of the hand joints used."""
+    q_full = pin.neutral(full)
+    arm_joints = set(robot.joint_names)
+    locked = robot.locked
+    open_values = dict(OPEN_HAND if hand is None else hand)
+    arm_ids = [full.getJointId(name) for name in robot.joint_names]
+    used_hand: dict[str, float] = {}
+    for j in range(1, full.njoints):
+        name = str(full.names[j])
+        joint = full.joints[j]
+        if name in arm_joints:
+            continue
+        value = locked.get(name)
+        if name in open_values:
+            if any(_is_ancestor(full, j, a) for a in arm_ids):
+                raise RobotError(f"hand joint {name} comes before an arm joint; it can't be held open")
+            if joint.nq != 1:
+                raise RobotError(f"hand joint {name} has {joint.nq} coordinates; only 1-coordinate joints")
+            value = float(open_values[name])
+            used_hand[name] = value
+        if value is None or joint.nq != 1:
+            if joint.nq == 2 and value is not None:  # continuous: (cos, sin)
+                q_full[joint.idx_q : joint.idx_q + 2] = (np.cos(value), np.sin(value))
+            continue
+        q_full[joint.idx_q] = value
+    unknown_hand = [name for name in (hand or {}) if not full.existJointName(name)]
+    if unknown_hand:
+        raise RobotError(f"hand joints not in robot {robot.name}: {', '.join(unknown_hand)}")
+    return q_full, used_hand
 
 
 def _is_ancestor(model: pin.Model, ancestor: int, joint: int) -> bool:

@@ -24,20 +24,22 @@ configurations inside the limits from ``rng`` and starts from the one whose fram
 target. The first attempt that converges is returned, otherwise the best one; a failure is a
 result with ``found=False``, not an exception.
 
-:func:`look_at` builds a ROS optical camera pose looking from a point at another one.
+:func:`look_at` (re-exported from :mod:`occlugrasp_cli.robot.camera_pose`) builds a ROS optical
+camera pose looking from a point at another one.
 """
 
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from occlugrasp_cli import checks
 from occlugrasp_cli.errors import InternalError, RobotError
+from occlugrasp_cli.robot.camera_pose import look_at
 from occlugrasp_cli.robot.model import RobotModel
 
 __all__ = ["IKOptions", "IKResult", "look_at", "solve_ik"]
@@ -53,7 +55,8 @@ _MIN_DAMPING_FACTOR = 1e-3
 # error by less than _SLOW_DECREASE (a fraction): crawling along a joint limit, not converging.
 _SLOW_STEPS = 10
 _SLOW_DECREASE = 0.01
-# Weight of the orientation error when picking restart seeds [m/rad].
+# Weight of the orientation error when picking restart seeds [m/rad]: a radian of turn counts as
+# far as it moves a point 0.2 m from the frame (about a hand's length).
 _SEED_METRES_PER_RADIAN = 0.2
 # Largest change of any joint in one step [rad]; longer steps are scaled down (same direction).
 _MAX_STEP = 0.6
@@ -65,11 +68,6 @@ _FRAME_TYPES = (
     pin.FrameType.FIXED_JOINT,
     pin.FrameType.SENSOR,
 )
-
-
-def _finite_number(value: object) -> bool:
-    """Whether ``value`` is a finite real number (not a bool)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 @dataclass(frozen=True)
@@ -105,15 +103,10 @@ class IKOptions:
 
     def __post_init__(self) -> None:
         for name in ("position_tolerance", "rotation_tolerance", "damping"):
-            value = getattr(self, name)
-            if not (_finite_number(value) and value > 0):
-                raise RobotError(f"IK option {name} must be a positive number, got {value!r}")
+            checks.number(getattr(self, name), f"IK option {name}", RobotError, gt=0)
         for name, low in (("max_iterations", 1), ("restarts", 0), ("seed_candidates", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
-                raise RobotError(f"IK option {name} must be an integer >= {low}, got {value!r}")
-        if not (_finite_number(self.margin) and self.margin >= 0):
-            raise RobotError(f"IK option margin must be a number >= 0 [rad], got {self.margin!r}")
+            checks.integer(getattr(self, name), f"IK option {name}", RobotError, ge=low)
+        checks.number(self.margin, "IK option margin", RobotError, ge=0, unit="rad")
         if self.position_only and self.axis_only:
             raise RobotError("IK options position_only and axis_only exclude each other; choose at most one")
 
@@ -403,20 +396,7 @@ def solve_ik(
         RobotError: unknown frame, a frame the arm joints don't move, q0 of the wrong shape or not
             finite, or a target that is not a finite rigid transform.
     """
-    n = robot.n_joints
-    q_start = np.asarray(q0, dtype=float)
-    if q_start.shape != (n,) or not np.all(np.isfinite(q_start)):
-        raise RobotError(f"IK q0 must be {n} finite joint angles [rad], got shape {q_start.shape}")
-    if not robot.has_frame(frame):
-        robot.T_world_frame(q_start, frame)  # raises the robot's "unknown frame" error
-        raise RobotError(f"unknown frame {frame!r}")  # pragma: no cover - the line above raises
-    T_target = _checked_target(T_world_target)
-    if robot.pin_model.nv != n:  # pragma: no cover - RobotModel keeps revolute/continuous joints only
-        raise InternalError(f"pinocchio model has {robot.pin_model.nv} velocities for {n} joints")
-    frame_id = _frame_id(robot, frame)
-    if robot.pin_model.frames[frame_id].parentJoint == 0:
-        raise RobotError(f"frame {frame!r} does not move with the arm joints; IK needs a frame on the arm")
-
+    q_start, T_target, frame_id = _checked_problem(robot, frame, q0, T_world_target)
     solver = _Solver(robot, frame, frame_id, T_target, options)
     scale = options.position_tolerance / options.rotation_tolerance  # [m/rad]
     starts = options.restarts + 1
@@ -432,19 +412,47 @@ def solve_ik(
         iterations += attempt.iterations
         if attempt.converged:
             where = "q0" if k == 0 else "random"
-            return IKResult(
-                found=True,
-                q=_frozen(attempt.q),
-                position_error=attempt.position_error,
-                rotation_error=attempt.rotation_error,
-                iterations=iterations,
-                status=f"converged after {iterations} iterations (start {k + 1} of {starts}: {where})",
-            )
+            status = f"converged after {iterations} iterations (start {k + 1} of {starts}: {where})"
+            return _result(attempt, iterations, status)
         score = attempt.position_error + scale * attempt.rotation_error
         if best is None or score < best.position_error + scale * best.rotation_error:
             best = attempt
     assert best is not None
+    return _result(best, iterations, _failure(robot, frame, frame_id, T_target, options, best))
 
+
+def _checked_problem(
+    robot: RobotModel, frame: str, q0: ArrayLike, T_world_target: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """The start (n,) [rad], the checked target (4, 4) and the frame's pinocchio id; RobotError
+    for a bad one (see :func:`solve_ik`)."""
+    n = robot.n_joints
+    q_start = np.asarray(q0, dtype=float)
+    if q_start.shape != (n,) or not np.all(np.isfinite(q_start)):
+        raise RobotError(f"IK q0 must be {n} finite joint angles [rad], got shape {q_start.shape}")
+    if not robot.has_frame(frame):
+        robot.T_world_frame(q_start, frame)  # raises the robot's "unknown frame" error
+        raise RobotError(f"unknown frame {frame!r}")  # pragma: no cover - the line above raises
+    T_target = _checked_target(T_world_target)
+    if robot.pin_model.nv != n:  # pragma: no cover - RobotModel keeps revolute/continuous joints only
+        raise InternalError(f"pinocchio model has {robot.pin_model.nv} velocities for {n} joints")
+    frame_id = _frame_id(robot, frame)
+    if robot.pin_model.frames[frame_id].parentJoint == 0:
+        raise RobotError(f"frame {frame!r} does not move with the arm joints; IK needs a frame on the arm")
+    return q_start, T_target, frame_id
+
+
+def _failure(
+    robot: RobotModel,
+    frame: str,
+    frame_id: int,
+    T_target: NDArray[np.float64],
+    options: IKOptions,
+    best: _Attempt,
+) -> str:
+    """The status line of a failed solve: the best errors, why it stopped, and whether the target
+    is provably out of reach."""
+    starts = options.restarts + 1
     errors = _length(best.position_error)
     if options.mode != "position":
         errors += f", {_angle(best.rotation_error)}"
@@ -456,11 +464,16 @@ def solve_ik(
             f": the target is {_length(distance)} from {first_joint}, beyond the arm's reach of "
             f"at most {_length(reach)} to {frame}"
         )
+    return status
+
+
+def _result(attempt: _Attempt, iterations: int, status: str) -> IKResult:
+    """The result of ``attempt`` (its q frozen), after ``iterations`` of all attempts."""
     return IKResult(
-        found=False,
-        q=_frozen(best.q),
-        position_error=best.position_error,
-        rotation_error=best.rotation_error,
+        found=attempt.converged,
+        q=_frozen(attempt.q),
+        position_error=attempt.position_error,
+        rotation_error=attempt.rotation_error,
         iterations=iterations,
         status=status,
     )
@@ -470,52 +483,3 @@ def _frozen(q: NDArray[np.float64]) -> NDArray[np.float64]:
     out = np.array(q, dtype=float)
     out.setflags(write=False)
     return out
-
-
-def look_at(
-    position_world: ArrayLike, target_world: ArrayLike, up_world: ArrayLike = (0.0, 0.0, 1.0)
-) -> NDArray[np.float64]:
-    """Pose of a camera (ROS optical frame) at ``position_world`` looking at ``target_world``.
-
-    +z points at the target, +x to the image's right, +y down; the image's up (−y) is as close
-    to ``up_world`` as possible, so x is horizontal for the default up. Looking along ``up_world``
-    (or against it) leaves the roll undefined; then the world x axis (or y, if x is the viewing
-    axis) takes the place of ``up_world``.
-
-    Args:
-        position_world: (3,) camera position [m].
-        target_world: (3,) point to look at [m].
-        up_world: (3,) direction the image's up should follow (any length but 0).
-
-    Returns:
-        (4, 4) T_world_camera [m], right-handed.
-
-    Raises:
-        RobotError: the points coincide, or an input is not three finite numbers / up is zero.
-    """
-    p = np.asarray(position_world, dtype=float)
-    t = np.asarray(target_world, dtype=float)
-    up = np.asarray(up_world, dtype=float)
-    for name, v in (("position_world", p), ("target_world", t), ("up_world", up)):
-        if v.shape != (3,) or not np.all(np.isfinite(v)):
-            raise RobotError(f"look_at: {name} must be 3 finite numbers, got shape {v.shape}")
-    forward = t - p
-    distance = float(np.linalg.norm(forward))
-    if distance < 1e-12:
-        raise RobotError(
-            "look_at: the camera position and the target coincide; the view direction is undefined"
-        )
-    if float(np.linalg.norm(up)) == 0.0:
-        raise RobotError("look_at: up_world must not be the zero vector")
-    z = forward / distance
-    candidates = (up / np.linalg.norm(up), np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-    for candidate in candidates:
-        x = np.cross(z, candidate)  # looking along +X with up +Z: x = -Y, the image's right
-        norm = float(np.linalg.norm(x))
-        if norm > 1e-9:
-            break
-    x /= norm
-    y = np.cross(z, x)  # down
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, p
-    return T

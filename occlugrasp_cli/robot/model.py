@@ -54,6 +54,62 @@ def _movable(joint: pin.JointModel) -> bool:
     return joint.shortname() in REVOLUTE_TYPES | CONTINUOUS_TYPES
 
 
+def _movable_chain(full: pin.Model, frame_id: int) -> list[int]:
+    """The revolute and continuous joints (pinocchio ids) from the root to frame ``frame_id``, root first."""
+    chain = []
+    joint = int(full.frames[frame_id].parentJoint)
+    while joint > 0:
+        if _movable(full.joints[joint]):
+            chain.append(joint)
+        joint = int(full.parents[joint])
+    return chain[::-1]
+
+
+def _locked_configuration(
+    full: pin.Model, lock_ids: list[int], requested: dict[str, float]
+) -> tuple[NDArray[np.float64], dict[str, float]]:
+    """The configuration (nq,) of ``full`` the locked joints are held at, and the value of each
+    single-coordinate locked joint (requested values clamped into its limits, else 0)."""
+    q_ref = pin.neutral(full)
+    used_locked: dict[str, float] = {}
+    for j in lock_ids:
+        joint_name = str(full.names[j])
+        joint = full.joints[j]
+        value = requested.get(joint_name, 0.0)
+        if not np.isfinite(value):
+            raise RobotError(f"locked joint {joint_name} must be a finite value, got {value}")
+        if joint.nq == 1 and joint.nv == 1:
+            low = full.lowerPositionLimit[joint.idx_q]
+            high = full.upperPositionLimit[joint.idx_q]
+            value = float(np.clip(value, low, high)) if low <= high else value
+            q_ref[joint.idx_q] = value
+            used_locked[joint_name] = value
+        elif joint.shortname() in CONTINUOUS_TYPES:  # (cos, sin)
+            q_ref[joint.idx_q : joint.idx_q + 2] = (np.cos(value), np.sin(value))
+            used_locked[joint_name] = value
+        elif joint_name in requested:  # floating, planar, spherical: left at neutral
+            raise RobotError(
+                f"joint {joint_name} has {joint.nv} degrees of freedom and can't be locked at one value"
+            )
+    return q_ref, used_locked
+
+
+def _arm_limits(full: pin.Model, arm: list[int]) -> JointLimits:
+    """Position and velocity limits of the arm joints ``arm`` (continuous joints: ±inf positions)."""
+    lower, upper, velocity = [], [], []
+    for j in arm:
+        joint = full.joints[j]
+        if joint.shortname() in CONTINUOUS_TYPES:
+            lower.append(-np.inf)
+            upper.append(np.inf)
+        else:
+            lower.append(full.lowerPositionLimit[joint.idx_q])
+            upper.append(full.upperPositionLimit[joint.idx_q])
+        velocity.append(full.velocityLimit[joint.idx_v])
+    joint_names = tuple(str(full.names[j]) for j in arm)
+    return JointLimits(np.array(lower), np.array(upper), np.array(velocity), names=joint_names)
+
+
 def _checked_transform(T: ArrayLike, what: str) -> NDArray[np.float64]:
     matrix = np.array(T, dtype=float)
     if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
@@ -188,75 +244,28 @@ class RobotModel:
         parsed = parse_urdf(urdf)
         full = parsed.model
         requested = {str(k): float(v) for k, v in (locked or {}).items()}
-
         body_ids = {f.name: i for i, f in enumerate(full.frames) if f.type == pin.FrameType.BODY}
         link_names = tuple(f.name for f in full.frames if f.type == pin.FrameType.BODY)
-
-        def movable_chain(frame_id: int) -> list[int]:
-            chain = []
-            joint = int(full.frames[frame_id].parentJoint)
-            while joint > 0:
-                if _movable(full.joints[joint]):
-                    chain.append(joint)
-                joint = int(full.parents[joint])
-            return chain[::-1]
-
         if tip_link is None:
             ordered = [link for link in parsed.link_order if link in body_ids]
             ordered += [link for link in link_names if link not in set(ordered)]
-            tip_link = max(ordered, key=lambda link: len(movable_chain(body_ids[link])))
+            tip_link = max(ordered, key=lambda link: len(_movable_chain(full, body_ids[link])))
         elif tip_link not in body_ids:
             raise _unknown("tip link", tip_link, link_names, "links")
-
-        arm = movable_chain(body_ids[tip_link])
+        arm = _movable_chain(full, body_ids[tip_link])
         if not arm:
             raise RobotError(
                 f"the chain from {parsed.root_link} to {tip_link} has no revolute or continuous joint"
             )
-
-        q_ref = pin.neutral(full)
-        used_locked: dict[str, float] = {}
         lock_ids = [j for j in range(1, full.njoints) if j not in set(arm)]
-        for j in lock_ids:
-            joint_name = str(full.names[j])
-            joint = full.joints[j]
-            value = requested.get(joint_name, 0.0)
-            if not np.isfinite(value):
-                raise RobotError(f"locked joint {joint_name} must be a finite value, got {value}")
-            if joint.nq == 1 and joint.nv == 1:
-                low = full.lowerPositionLimit[joint.idx_q]
-                high = full.upperPositionLimit[joint.idx_q]
-                value = float(np.clip(value, low, high)) if low <= high else value
-                q_ref[joint.idx_q] = value
-                used_locked[joint_name] = value
-            elif joint.shortname() in CONTINUOUS_TYPES:  # (cos, sin)
-                q_ref[joint.idx_q : joint.idx_q + 2] = (np.cos(value), np.sin(value))
-                used_locked[joint_name] = value
-            elif joint_name in requested:  # floating, planar, spherical: left at neutral
-                raise RobotError(
-                    f"joint {joint_name} has {joint.nv} degrees of freedom and can't be locked at one value"
-                )
-
+        q_ref, used_locked = _locked_configuration(full, lock_ids, requested)
         reduced = pin.buildReducedModel(full, lock_ids, q_ref) if lock_ids else pin.Model(full)
-
-        lower, upper, velocity = [], [], []
-        for j in arm:
-            joint = full.joints[j]
-            if joint.shortname() in CONTINUOUS_TYPES:
-                lower.append(-np.inf)
-                upper.append(np.inf)
-            else:
-                lower.append(full.lowerPositionLimit[joint.idx_q])
-                upper.append(full.upperPositionLimit[joint.idx_q])
-            velocity.append(full.velocityLimit[joint.idx_v])
-        joint_names = tuple(str(full.names[j]) for j in arm)
+        limits = _arm_limits(full, arm)
         reduced_names = tuple(str(n) for n in list(reduced.names)[1:])
-        if reduced_names != joint_names:  # pragma: no cover - pinocchio keeps parents before children
+        if reduced_names != limits.names:  # pragma: no cover - pinocchio keeps parents before children
             raise InternalError(
-                f"reduced model joints {reduced_names} differ from the arm chain {joint_names}"
+                f"reduced model joints {reduced_names} differ from the arm chain {limits.names}"
             )
-        limits = JointLimits(np.array(lower), np.array(upper), np.array(velocity), names=joint_names)
-
         return cls(
             name=name,
             urdf=urdf,

@@ -30,6 +30,7 @@ import numpy as np
 import open3d as o3d
 from numpy.typing import ArrayLike, NDArray
 
+from .. import checks
 from ..errors import SimError
 from ..session.depth import Intrinsics
 
@@ -82,33 +83,18 @@ class NoiseModel:
     """Probability that a valid pixel randomly has no return."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.kind, str) or self.kind not in NOISE_KINDS:
-            raise _Error(f"noise kind '{self.kind}' is unknown; valid: {', '.join(NOISE_KINDS)}")
-        for name in (
-            "min_range",
-            "max_range",
-            "axial_coeff",
-            "baseline",
-            "disparity_step",
-            "grazing_deg",
-            "dropout",
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
-                raise _Error(f"noise {name}={value!r} is not a number")
-        if not (0.0 < self.min_range < self.max_range):
+        checks.choice(self.kind, "noise kind", NOISE_KINDS, _Error)
+        checks.number(self.min_range, "noise min_range", _Error, gt=0, unit="m")
+        checks.number(self.max_range, "noise max_range", _Error, gt=0, unit="m", finite=False)
+        if self.min_range >= self.max_range:
             raise _Error(
                 f"noise range [min_range={self.min_range}, max_range={self.max_range}] m is invalid; "
                 "valid: 0 < min_range < max_range"
             )
         for name in ("axial_coeff", "baseline", "disparity_step"):
-            value = getattr(self, name)
-            if not (0.0 <= value < math.inf):
-                raise _Error(f"noise {name}={value} is invalid; valid: a finite value >= 0")
-        if not (0.0 <= self.dropout < 1.0):
-            raise _Error(f"noise dropout={self.dropout} is invalid; valid: 0 <= dropout < 1")
-        if not (0.0 < self.grazing_deg <= 90.0):
-            raise _Error(f"noise grazing_deg={self.grazing_deg} is invalid; valid: 0 < grazing_deg <= 90")
+            checks.number(getattr(self, name), f"noise {name}", _Error, ge=0)
+        checks.number(self.dropout, "noise dropout", _Error, ge=0, lt=1)
+        checks.number(self.grazing_deg, "noise grazing_deg", _Error, gt=0, le=90, unit="deg")
 
     @property
     def is_random(self) -> bool:
