@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import stat
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -21,6 +23,7 @@ from numpy.typing import NDArray
 from ..errors import SimError
 from ..session.depth import Intrinsics
 from ..transforms import make_transform, rpy_to_matrix
+from .fields import Where, entry, number, numbers, pixels
 
 __all__ = [
     "BUILTIN_SCENES",
@@ -34,6 +37,7 @@ __all__ = [
     "Perturb",
     "Scene",
     "SceneObject",
+    "builtin_text",
     "load_scene",
     "parse_scene",
 ]
@@ -261,84 +265,40 @@ class Scene:
 
 # -- parsing -------------------------------------------------------------------------------
 
-
-class _Where:
-    """Error context: the file and the object being parsed."""
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-        self.obj: str | None = None
-
-    def fail(self, msg: str) -> SimError:
-        where = f"object '{self.obj}': " if self.obj else ""
-        prefix = f"{self.source}: " if self.source else ""
-        return SimError(f"{prefix}{where}{msg}")
-
-
-def _get(d: dict[str, Any], key: str, w: _Where, what: str = "") -> Any:
-    if not isinstance(d, dict):
-        raise w.fail(f"{what or 'entry'} must be a JSON object")
-    if key not in d:
-        raise w.fail(f"missing field '{key}'" + (f" in {what}" if what else ""))
-    return d[key]
-
-
 MAX_MESH_BYTES = 256 << 20  # a scene part's mesh file; a whole scanned room is less
 MAX_PERTURB_XYZ = 0.25  # [m] a trial's objects move around their place, not off the table
+# The largest perturbation of each kind: a trial moves objects around their place on the table.
+_PERTURB_MAX = {"xyz": (MAX_PERTURB_XYZ, "m"), "yaw": (math.pi, "rad"), "start_joints": (0.5, "rad")}
 
 
-def _show(value: Any, width: int = 60) -> str:
-    """``value`` as JSON for a message, cut to ``width`` characters (a bad field may be huge)."""
-    try:
-        text = json.dumps(value)
-    except (ValueError, RecursionError):
-        text = repr(value)
-    return text if len(text) <= width else text[: width - 1] + "…"
+def _mesh_path(d: dict[str, Any], w: Where, base: Path | None) -> Path:
+    """A mesh part's file: PLY, OBJ or STL, a regular file of at most MAX_MESH_BYTES."""
+    rel = entry(d, "path", w, "a mesh")
+    if not isinstance(rel, str):
+        raise w.fail(f"field 'path' must be a file name, got {json.dumps(rel)}")
+    path = (base / rel) if base is not None else Path(rel)
+    if path.suffix.lower() not in (".ply", ".obj", ".stl"):
+        raise w.fail(f"field 'path': {rel} is not a PLY, OBJ or STL file")
+    if not path.exists():
+        raise w.fail(f"field 'path': {path} does not exist (paths are relative to the scene file)")
+    # Read later by open3d, which would block on a FIFO or read /dev/zero forever.
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        raise w.fail(f"field 'path': {path} is not a regular file")
+    if st.st_size > MAX_MESH_BYTES:
+        raise w.fail(
+            f"field 'path': {path} is {st.st_size >> 20} MiB; a mesh part is at most {MAX_MESH_BYTES >> 20} MiB"
+        )
+    return path
 
 
-def _finite(value: Any) -> bool:
-    """A JSON number that is a finite float (not a bool; an integer too large for a float is not)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return False
-    try:
-        return math.isfinite(value)
-    except OverflowError:  # an integer of more than ~308 digits
-        return False
-
-
-def _numbers(value: Any, n: int, field_name: str, w: _Where, positive: bool = False) -> tuple[float, ...]:
-    ok = isinstance(value, list) and len(value) == n and all(_finite(v) for v in value)
-    if not ok:
-        raise w.fail(f"field '{field_name}' must be {n} numbers, got {_show(value)}")
-    if positive and any(v <= 0 for v in value):
-        raise w.fail(f"field '{field_name}' must be positive, got {_show(value)}")
-    return tuple(float(v) for v in value)
-
-
-def _number(value: Any, field_name: str, w: _Where, positive: bool = False, nonneg: bool = False) -> float:
-    if not _finite(value):
-        raise w.fail(f"field '{field_name}' must be a number, got {_show(value)}")
-    if positive and value <= 0:
-        raise w.fail(f"field '{field_name}' must be positive, got {value}")
-    if nonneg and value < 0:
-        raise w.fail(f"field '{field_name}' must be ≥ 0, got {value}")
-    return float(value)
-
-
-def _pixels(value: Any, field_name: str, w: _Where) -> int:
-    """An image size: a whole number of pixels >= 1 (``640`` or ``640.0``, not ``640.5``)."""
-    if not _finite(value) or value < 1 or value != int(value):
-        raise w.fail(f"field '{field_name}' must be a whole number of pixels >= 1, got {_show(value)}")
-    return int(value)
-
-
-def _part(d: dict[str, Any], w: _Where, base: Path | None, relative: bool) -> Part:
-    shape = _get(d, "shape", w)
+def _part(d: dict[str, Any], w: Where, base: Path | None, relative: bool) -> Part:
+    shape = entry(d, "shape", w)
     if shape not in SHAPES:
         raise w.fail(f"unknown shape {json.dumps(shape)}; valid shapes: {', '.join(SHAPES)}")
     if relative:
-        xyz = _numbers(d.get("xyz", [0, 0, 0]), 3, "xyz", w)
-        rpy = _numbers(d.get("rpy", [0, 0, 0]), 3, "rpy", w)
+        xyz = numbers(d.get("xyz", [0, 0, 0]), 3, "xyz", w)
+        rpy = numbers(d.get("rpy", [0, 0, 0]), 3, "rpy", w)
         T = make_transform(xyz, rpy_to_matrix(rpy))
     else:
         T = np.eye(4)
@@ -346,33 +306,15 @@ def _part(d: dict[str, Any], w: _Where, base: Path | None, relative: bool) -> Pa
     if not isinstance(handle, bool):
         raise w.fail(f"field 'handle' must be true or false, got {json.dumps(handle)}")
     if shape == "box":
-        size = _numbers(_get(d, "size", w, "a box"), 3, "size", w, positive=True)
+        size = numbers(entry(d, "size", w, "a box"), 3, "size", w, gt=0)
         part = Part("box", T, size=size, handle=handle)  # type: ignore[arg-type]
     elif shape == "cylinder":
-        radius = _number(_get(d, "radius", w, "a cylinder"), "radius", w, positive=True)
-        height = _number(_get(d, "height", w, "a cylinder"), "height", w, positive=True)
+        radius = number(entry(d, "radius", w, "a cylinder"), "radius", w, gt=0)
+        height = number(entry(d, "height", w, "a cylinder"), "height", w, gt=0)
         part = Part("cylinder", T, radius=radius, height=height, handle=handle)
     else:
-        rel = _get(d, "path", w, "a mesh")
-        if not isinstance(rel, str):
-            raise w.fail(f"field 'path' must be a file name, got {json.dumps(rel)}")
-        path = (base / rel) if base is not None else Path(rel)
-        if path.suffix.lower() not in (".ply", ".obj", ".stl"):
-            raise w.fail(f"field 'path': {rel} is not a PLY, OBJ or STL file")
-        if not path.exists():
-            raise w.fail(f"field 'path': {path} does not exist (paths are relative to the scene file)")
-        import os
-        import stat
-
-        # Read later by open3d, which would block on a FIFO or read /dev/zero forever.
-        st = os.stat(path)
-        if not stat.S_ISREG(st.st_mode):
-            raise w.fail(f"field 'path': {path} is not a regular file")
-        if st.st_size > MAX_MESH_BYTES:
-            raise w.fail(
-                f"field 'path': {path} is {st.st_size >> 20} MiB; a mesh part is at most {MAX_MESH_BYTES >> 20} MiB"
-            )
-        scale = _number(d.get("scale", 1.0), "scale", w, positive=True)
+        path = _mesh_path(d, w, base)
+        scale = number(d.get("scale", 1.0), "scale", w, gt=0)
         part = Part("mesh", T, path=path, scale=scale, handle=handle)
     if handle and shape != "cylinder":
         raise w.fail(f"a handle must be a cylinder (the gripper closes across its axis), not a {shape}")
@@ -384,128 +326,33 @@ def parse_scene(doc: Any, source: str = "", base: Path | None = None) -> Scene:
 
     Raises :class:`SimError` naming the object and the field at fault.
     """
-    w = _Where(source)
+    w = Where(source)
     if not isinstance(doc, dict):
         raise w.fail("a scene must be a JSON object")
-    schema = _get(doc, "schema", w)
+    schema = entry(doc, "schema", w)
     if schema != SCHEMA:
         raise w.fail(f"field 'schema' must be {json.dumps(SCHEMA)}, got {json.dumps(schema)}")
-    name = _get(doc, "name", w)
+    name = entry(doc, "name", w)
     if not isinstance(name, str) or not name:
         raise w.fail("field 'name' must be a non-empty string")
-    robot = _get(doc, "robot", w)
+    robot = entry(doc, "robot", w)
     from ..robot import BUILTIN_ROBOTS
 
     if robot not in BUILTIN_ROBOTS:
         raise w.fail(f"unknown robot {json.dumps(robot)}; valid robots: {', '.join(BUILTIN_ROBOTS)}")
-    start = _get(doc, "start_joints", w)
+    start = entry(doc, "start_joints", w)
     if not isinstance(start, list):
         raise w.fail("field 'start_joints' must be a list of joint angles [rad]")
-    start_q = np.array(_numbers(start, len(start), "start_joints", w))
-
-    cam = _get(doc, "camera", w)
-    w.obj = None
-    width, height = (_pixels(_get(cam, k, w, "camera"), f"camera.{k}", w) for k in ("width", "height"))
-    from ..limits import CAMERA_HZ, CAMERA_PIXELS
-
-    # The renderer allocates rays for every pixel: refuse a giant image before it does.
-    CAMERA_PIXELS.check(
-        width * height, f"{source or 'the scene'}: a {width}×{height} camera", hint="use a smaller camera"
+    scene = Scene(
+        name=name,
+        robot=robot,
+        start_joints=np.array(numbers(start, len(start), "start_joints", w)),
+        camera=_camera(entry(doc, "camera", w), w),
+        mount=_mount(entry(doc, "mount", w), w),
+        objects=_objects(entry(doc, "objects", w), w, base),
+        perturb=_perturb(doc.get("perturb", {}), w),
+        source=source,
     )
-    intr = Intrinsics(
-        width,
-        height,
-        _number(_get(cam, "fx", w, "camera"), "camera.fx", w, positive=True),
-        _number(_get(cam, "fy", w, "camera"), "camera.fy", w, positive=True),
-        _number(_get(cam, "cx", w, "camera"), "camera.cx", w),
-        _number(_get(cam, "cy", w, "camera"), "camera.cy", w),
-    )
-    noise = cam.get("noise", "kinect")
-    if noise not in NOISE_KINDS:
-        raise w.fail(f"unknown camera.noise {json.dumps(noise)}; valid: {', '.join(NOISE_KINDS)}")
-    camera = CameraSpec(
-        intr,
-        _number(cam.get("min_range", 0.35), "camera.min_range", w, positive=True),
-        _number(cam.get("max_range", 1.4), "camera.max_range", w, positive=True),
-        noise,
-        _number(cam.get("rate_hz", 10), "camera.rate_hz", w, positive=True),
-        _number(cam.get("dropout", 0.0), "camera.dropout", w, nonneg=True),
-    )
-    CAMERA_HZ.check(camera.rate_hz, f"{source or 'the scene'}: the camera", hint="lower camera.rate_hz")
-    if camera.min_range >= camera.max_range:
-        raise w.fail(f"camera.min_range {camera.min_range} must be below camera.max_range {camera.max_range}")
-
-    m = _get(doc, "mount", w)
-    parent = _get(m, "parent", w, "mount")
-    if not isinstance(parent, str):
-        raise w.fail("field 'mount.parent' must be a link name")
-    quat = np.array(_numbers(_get(m, "quat_xyzw", w, "mount"), 4, "mount.quat_xyzw", w))
-    if not np.linalg.norm(quat) > 1e-9:  # checked before it is normalized
-        raise w.fail("field 'mount.quat_xyzw' must not be zero")
-    T_pc = make_transform(_numbers(_get(m, "xyz", w, "mount"), 3, "mount.xyz", w), quat)
-    mount = Mount(parent, T_pc, str(m.get("frame", "camera_depth_optical_frame")))
-
-    objs = _get(doc, "objects", w)
-    if not isinstance(objs, list) or not objs:
-        raise w.fail("field 'objects' must be a non-empty list")
-    from ..limits import SCENE_OBJECTS, SCENE_PARTS
-
-    # Overlap and reach checks are quadratic in the parts: refuse a huge scene before them.
-    SCENE_OBJECTS.check(len(objs), source or "the scene", hint="use fewer objects")
-    n_parts = sum(
-        len(o["parts"]) if isinstance(o, dict) and isinstance(o.get("parts"), list) else 1 for o in objs
-    )
-    SCENE_PARTS.check(n_parts, source or "the scene", hint="use fewer parts")
-    objects: list[SceneObject] = []
-    seen: set[str] = set()
-    for i, o in enumerate(objs):
-        w.obj = None
-        oname = _get(o, "name", w, f"objects[{i}]")
-        if not isinstance(oname, str) or not oname:
-            raise w.fail(f"objects[{i}]: field 'name' must be a non-empty string")
-        w.obj = oname
-        if oname in seen:
-            raise w.fail("two objects have this name")
-        seen.add(oname)
-        role = _get(o, "role", w)
-        if role not in ROLES:
-            raise w.fail(f"unknown role {json.dumps(role)}; valid roles: {', '.join(ROLES)}")
-        xyz = _numbers(_get(o, "xyz", w), 3, "xyz", w)
-        rpy = _numbers(o.get("rpy", [0, 0, 0]), 3, "rpy", w)
-        if "parts" in o:
-            if "shape" in o:
-                raise w.fail("give either 'shape' or 'parts', not both")
-            plist = o["parts"]
-            if not isinstance(plist, list) or not plist:
-                raise w.fail("field 'parts' must be a non-empty list")
-            parts = tuple(_part(p, w, base, relative=True) for p in plist)
-        elif "shape" in o:
-            parts = (_part(o, w, base, relative=False),)
-        else:
-            raise w.fail("missing field 'shape' (or 'parts')")
-        if role == "graspable" and not any(p.handle for p in parts):
-            raise w.fail('a graspable object needs a part with "handle": true (a cylinder)')
-        objects.append(SceneObject(oname, role, xyz, rpy, parts))  # type: ignore[arg-type]
-    w.obj = None
-    pd = doc.get("perturb", {})
-    if not isinstance(pd, dict):
-        raise w.fail("field 'perturb' must be an object")
-    perturb = Perturb(
-        _number(pd.get("xyz", 0.0), "perturb.xyz", w, nonneg=True),
-        _number(pd.get("yaw", 0.0), "perturb.yaw", w, nonneg=True),
-        _number(pd.get("start_joints", 0.0), "perturb.start_joints", w, nonneg=True),
-    )
-    for key, top, unit in (
-        ("xyz", MAX_PERTURB_XYZ, "m"),
-        ("yaw", math.pi, "rad"),
-        ("start_joints", 0.5, "rad"),
-    ):
-        if getattr(perturb, key) > top:
-            raise w.fail(
-                f"field 'perturb.{key}' is {getattr(perturb, key):g} {unit}; valid: 0 to {top:g} {unit} "
-                "(a trial moves objects around their place on the table, not elsewhere)"
-            )
-    scene = Scene(name, robot, start_q, camera, mount, tuple(objects), perturb, source)
     from .geometry import check_overlaps, check_reach, check_robot
 
     check_robot(scene)
@@ -514,12 +361,125 @@ def parse_scene(doc: Any, source: str = "", base: Path | None = None) -> Scene:
     return scene
 
 
+def _camera(cam: Any, w: Where) -> CameraSpec:
+    """The ``camera`` field: intrinsics within the pixel limit, range, noise, rate and dropout."""
+    width, height = (pixels(entry(cam, k, w, "camera"), f"camera.{k}", w) for k in ("width", "height"))
+    from ..limits import CAMERA_HZ, CAMERA_PIXELS
+
+    # The renderer allocates rays for every pixel: refuse a giant image before it does.
+    where = w.source or "the scene"
+    CAMERA_PIXELS.check(width * height, f"{where}: a {width}×{height} camera", hint="use a smaller camera")
+    intr = Intrinsics(
+        width,
+        height,
+        number(entry(cam, "fx", w, "camera"), "camera.fx", w, gt=0),
+        number(entry(cam, "fy", w, "camera"), "camera.fy", w, gt=0),
+        number(entry(cam, "cx", w, "camera"), "camera.cx", w),
+        number(entry(cam, "cy", w, "camera"), "camera.cy", w),
+    )
+    noise = cam.get("noise", "kinect")
+    if noise not in NOISE_KINDS:
+        raise w.fail(f"unknown camera.noise {json.dumps(noise)}; valid: {', '.join(NOISE_KINDS)}")
+    camera = CameraSpec(
+        intr,
+        min_range=number(cam.get("min_range", 0.35), "camera.min_range", w, gt=0),
+        max_range=number(cam.get("max_range", 1.4), "camera.max_range", w, gt=0),
+        noise=noise,
+        rate_hz=number(cam.get("rate_hz", 10), "camera.rate_hz", w, gt=0),
+        dropout=number(cam.get("dropout", 0.0), "camera.dropout", w, ge=0),
+    )
+    CAMERA_HZ.check(camera.rate_hz, f"{where}: the camera", hint="lower camera.rate_hz")
+    if camera.min_range >= camera.max_range:
+        raise w.fail(f"camera.min_range {camera.min_range} must be below camera.max_range {camera.max_range}")
+    return camera
+
+
+def _mount(m: Any, w: Where) -> Mount:
+    """The ``mount`` field: the camera's parent link and pose on it."""
+    parent = entry(m, "parent", w, "mount")
+    if not isinstance(parent, str):
+        raise w.fail("field 'mount.parent' must be a link name")
+    quat = np.array(numbers(entry(m, "quat_xyzw", w, "mount"), 4, "mount.quat_xyzw", w))
+    if not np.linalg.norm(quat) > 1e-9:  # checked before it is normalized
+        raise w.fail("field 'mount.quat_xyzw' must not be zero")
+    T_pc = make_transform(numbers(entry(m, "xyz", w, "mount"), 3, "mount.xyz", w), quat)
+    return Mount(parent, T_pc, str(m.get("frame", "camera_depth_optical_frame")))
+
+
+def _objects(objs: Any, w: Where, base: Path | None) -> tuple[SceneObject, ...]:
+    """The ``objects`` field: named objects within the limits, each with its parts."""
+    if not isinstance(objs, list) or not objs:
+        raise w.fail("field 'objects' must be a non-empty list")
+    from ..limits import SCENE_OBJECTS, SCENE_PARTS
+
+    # Overlap and reach checks are quadratic in the parts: refuse a huge scene before them.
+    SCENE_OBJECTS.check(len(objs), w.source or "the scene", hint="use fewer objects")
+    n_parts = sum(
+        len(o["parts"]) if isinstance(o, dict) and isinstance(o.get("parts"), list) else 1 for o in objs
+    )
+    SCENE_PARTS.check(n_parts, w.source or "the scene", hint="use fewer parts")
+    objects: list[SceneObject] = []
+    seen: set[str] = set()
+    for i, o in enumerate(objs):
+        w.obj = None
+        oname = entry(o, "name", w, f"objects[{i}]")
+        if not isinstance(oname, str) or not oname:
+            raise w.fail(f"objects[{i}]: field 'name' must be a non-empty string")
+        w.obj = oname
+        if oname in seen:
+            raise w.fail("two objects have this name")
+        seen.add(oname)
+        objects.append(_object(o, oname, w, base))
+    w.obj = None
+    return tuple(objects)
+
+
+def _object(o: dict[str, Any], oname: str, w: Where, base: Path | None) -> SceneObject:
+    role = entry(o, "role", w)
+    if role not in ROLES:
+        raise w.fail(f"unknown role {json.dumps(role)}; valid roles: {', '.join(ROLES)}")
+    xyz = numbers(entry(o, "xyz", w), 3, "xyz", w)
+    rpy = numbers(o.get("rpy", [0, 0, 0]), 3, "rpy", w)
+    if "parts" in o:
+        if "shape" in o:
+            raise w.fail("give either 'shape' or 'parts', not both")
+        plist = o["parts"]
+        if not isinstance(plist, list) or not plist:
+            raise w.fail("field 'parts' must be a non-empty list")
+        parts = tuple(_part(p, w, base, relative=True) for p in plist)
+    elif "shape" in o:
+        parts = (_part(o, w, base, relative=False),)
+    else:
+        raise w.fail("missing field 'shape' (or 'parts')")
+    if role == "graspable" and not any(p.handle for p in parts):
+        raise w.fail('a graspable object needs a part with "handle": true (a cylinder)')
+    return SceneObject(oname, role, xyz, rpy, parts)  # type: ignore[arg-type]
+
+
+def _perturb(pd: Any, w: Where) -> Perturb:
+    """The ``perturb`` field: each kind between 0 and its largest value."""
+    if not isinstance(pd, dict):
+        raise w.fail("field 'perturb' must be an object")
+    values = {key: number(pd.get(key, 0.0), f"perturb.{key}", w, ge=0) for key in _PERTURB_MAX}
+    for key, (top, unit) in _PERTURB_MAX.items():
+        if values[key] > top:
+            raise w.fail(
+                f"field 'perturb.{key}' is {values[key]:g} {unit}; valid: 0 to {top:g} {unit} "
+                "(a trial moves objects around their place on the table, not elsewhere)"
+            )
+    return Perturb(**values)
+
+
+def builtin_text(name: str) -> str:
+    """The JSON text of the built-in scene ``name`` (one of :data:`BUILTIN_SCENES`)."""
+    return resources.files("occlugrasp_cli.sim").joinpath("scenes").joinpath(f"{name}.json").read_text()
+
+
 def load_scene(spec: str | Path) -> Scene:
     """A built-in scene by name (``occlugrasp sim scenes``), or a scene JSON file by path."""
     spec_s = str(spec)
     if spec_s in BUILTIN_SCENES:
-        text = resources.files("occlugrasp_cli.sim").joinpath("scenes", f"{spec_s}.json").read_text()
-        return parse_scene(json.loads(text), source=f"built-in scene {spec_s}", base=None)
+        return parse_scene(json.loads(builtin_text(spec_s)), source=f"built-in scene {spec_s}", base=None)
     path = Path(spec)
     if not path.exists():
         raise SimError(

@@ -103,10 +103,10 @@ def test_small_scene_parses(tmp_path: Path) -> None:
         (mutate(lambda d: d["objects"][1].pop("size")), ["'wall'", "missing field 'size'"]),
         (mutate(lambda d: d["objects"][1].pop("xyz")), ["'wall'", "missing field 'xyz'"]),
         (mutate(lambda d: d.pop("camera")), ["missing field 'camera'"]),
-        (mutate(lambda d: d["objects"][1].update(size=[0.1, 0.0, 0.3])), ["'wall'", "'size'", "positive"]),
+        (mutate(lambda d: d["objects"][1].update(size=[0.1, 0.0, 0.3])), ["'wall'", "'size'", "> 0"]),
         (
             mutate(lambda d: d["objects"][2]["parts"][0].update(radius=-0.01)),
-            ["'can'", "'radius'", "positive"],
+            ["'can'", "'radius'", "> 0"],
         ),
         (mutate(lambda d: d["objects"][2]["parts"][0].update(handle=False)), ["'can'", "handle"]),
         (

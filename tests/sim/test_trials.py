@@ -293,7 +293,7 @@ def test_methods_and_executors_parse() -> None:
         (["--executor", "dask://nohost"], ["'dask://nohost'", "local, dask, dask://HOST:PORT"]),
         (["--trials", "0"], ["--trials must be an integer >= 1"]),
         (["--jobs", "0"], ["--jobs must be an integer >= 1"]),
-        (["--budget", "-1"], ["--budget must be a positive number"]),
+        (["--budget", "-1"], ["--budget must be a finite number > 0"]),
     ],
 )
 def test_bad_values_are_one_line_errors(tmp_path: Path, args: list[str], needles: list[str]) -> None:
