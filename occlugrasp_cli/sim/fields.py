@@ -61,18 +61,20 @@ def is_finite(value: Any) -> bool:
         return False
 
 
-def number(value: Any, field_name: str, w: Where, **bounds: float) -> float:
-    """A finite number within ``bounds`` (``gt``, ``ge``, ``le``, ``lt`` as :func:`checks.number`)."""
+def number(
+    value: Any, field_name: str, w: Where, *, gt: float | None = None, ge: float | None = None
+) -> float:
+    """A finite number, above ``gt`` / at least ``ge`` when given."""
     if not is_finite(value):  # before checks: a huge integer overflows float(), a huge value fills the line
         raise w.fail(f"field '{field_name}' must be a finite number, got {show(value)}")
-    return checks.number(value, w.name(field_name), SimError, **bounds)
+    return checks.number(value, w.name(field_name), SimError, gt=gt, ge=ge)
 
 
-def numbers(value: Any, n: int, field_name: str, w: Where, **bounds: float) -> tuple[float, ...]:
-    """``n`` finite numbers, each within ``bounds``."""
+def numbers(value: Any, n: int, field_name: str, w: Where, *, gt: float | None = None) -> tuple[float, ...]:
+    """``n`` finite numbers, each above ``gt`` when given."""
     if not (isinstance(value, list) and len(value) == n and all(is_finite(v) for v in value)):
         raise w.fail(f"field '{field_name}' must be {n} numbers, got {show(value)}")
-    return tuple(checks.number(v, f"{w.name(field_name)} (each)", SimError, **bounds) for v in value)
+    return tuple(checks.number(v, f"{w.name(field_name)} (each)", SimError, gt=gt) for v in value)
 
 
 def pixels(value: Any, field_name: str, w: Where) -> int:

@@ -32,7 +32,7 @@ _CYLINDER_RESOLUTION = 48
 
 @functools.lru_cache(maxsize=64)
 def _mesh_file(path: str) -> o3d.geometry.TriangleMesh:
-    mesh = o3d.io.read_triangle_mesh(path)
+    mesh = o3d.io.read_triangle_mesh(path)  # type: ignore[arg-type]  # open3d's stubs say PathLike; str works
     if len(mesh.triangles) == 0:
         raise SimError(f"{path} holds no triangles")
     return mesh
@@ -90,7 +90,9 @@ def inside_part(
     mesh = part_mesh(part, T_world_part @ invert(part.T_object_part))
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    occ = scene.compute_occupancy(o3d.core.Tensor(points.astype(np.float32)))
+    # open3d's stubs make dtype and device of Tensor(np_array) required; they default at run time.
+    query = o3d.core.Tensor(points.astype(np.float32))  # type: ignore[call-overload]
+    occ = scene.compute_occupancy(query)
     return occ.numpy() > 0.5
 
 

@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import SimError
 from ..robot import IKOptions, RobotModel, look_at, solve_ik
 from .views import Clearance, HandleView, ViewOptions, _ik_near, handle_views
@@ -76,8 +76,8 @@ class JointTrajectory:
 
 
 def _from_samples(q: NDArray[np.float64], dt: float) -> JointTrajectory:
-    t = np.arange(len(q)) * dt
-    qd = np.gradient(q, dt, axis=0) if len(q) > 1 else np.zeros_like(q)
+    t = np.asarray(np.arange(len(q)) * dt, dtype=np.float64)
+    qd = np.asarray(np.gradient(q, dt, axis=0), dtype=float) if len(q) > 1 else np.zeros_like(q)
     return JointTrajectory(t, q, qd)
 
 
@@ -128,8 +128,7 @@ def waypoints(
     """
     points = np.asarray(points, dtype=float)
     holds = np.zeros(len(points)) if holds_s is None else np.asarray(holds_s, dtype=float)
-    if not (math.isfinite(speed) and speed > 0):
-        raise SimError(f"the camera speed must be a positive finite speed [m/s], got {speed!r}")
+    checks.number(speed, "the camera speed", SimError, gt=0, unit="m/s")
     if not (np.all(np.isfinite(holds)) and np.all(holds >= 0)):
         raise SimError("hold times must be finite seconds >= 0")
     vmax = np.where(robot.limits.velocity > 0, robot.limits.velocity, np.inf)
@@ -180,12 +179,9 @@ class RevealOptions:
     max_depth: int = 3
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.speed, (int, float)) and 0 < self.speed <= 2.0):
-            raise SimError(f"reveal speed={self.speed!r} must lie in (0, 2] [m/s]")
-        if not (isinstance(self.hold_s, (int, float)) and 0 <= self.hold_s <= 10.0):
-            raise SimError(f"reveal hold_s={self.hold_s!r} must lie in [0, 10] [s]")
-        if isinstance(self.max_depth, bool) or not isinstance(self.max_depth, int) or self.max_depth < 0:
-            raise SimError(f"reveal max_depth={self.max_depth!r} must be an integer >= 0")
+        checks.number(self.speed, "reveal speed", SimError, gt=0, le=2, unit="m/s")
+        checks.number(self.hold_s, "reveal hold_s", SimError, ge=0, le=10, unit="s")
+        checks.integer(self.max_depth, "reveal max_depth", SimError, ge=0)
 
 
 @dataclass(frozen=True)
@@ -288,6 +284,7 @@ def plan_reveal(
 def reveal(
     world: SimWorld,
     q0: NDArray[np.float64] | None = None,
+    *,
     rng: np.random.Generator | None = None,
     options: RevealOptions | None = None,
 ) -> JointTrajectory:
@@ -341,7 +338,7 @@ def load_motion(
     if spec == "reveal":
         if world is None:
             raise SimError("the reveal motion needs the simulated world (its views depend on the scene)")
-        return reveal(world, q0, rng)
+        return reveal(world, q0, rng=rng)
     path = Path(spec)
     if not path.exists():
         raise SimError(f"motion {spec!r} is neither one of {', '.join(MOTIONS)} nor an existing file")
@@ -361,16 +358,14 @@ def load_motion(
         bad = robot.limits.violations(p)
         if bad:
             raise SimError(f"{path}: waypoint {i} is outside the joint limits: {bad[0]}")
-    speed = doc.get("speed", CAMERA_SPEED)
-    if isinstance(speed, bool) or not isinstance(speed, (int, float)) or not (0 < speed < math.inf):
-        raise SimError(f"{path}: field 'speed' must be a positive camera speed [m/s], got {speed!r}")
+    speed = checks.number(
+        doc.get("speed", CAMERA_SPEED), f"{path}: field 'speed'", SimError, gt=0, unit="m/s"
+    )
     holds = doc.get("hold_s", 0.0)
-    if isinstance(holds, (int, float)) and not isinstance(holds, bool):
+    if checks.is_number(holds):
         holds = [holds] * len(arr)
     ok = isinstance(holds, list) and len(holds) == len(arr)
-    if not ok or not all(
-        isinstance(h, (int, float)) and not isinstance(h, bool) and 0 <= h <= 60 for h in holds
-    ):
+    if not ok or not all(checks.is_number(h) and 0 <= h <= 60 for h in holds):
         raise SimError(
             f"{path}: field 'hold_s' must be seconds in [0, 60] to stay at each waypoint: one number "
             f"or a list of {len(arr)}"

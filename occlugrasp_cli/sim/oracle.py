@@ -35,12 +35,13 @@ import time
 from collections import Counter
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field, replace
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import open3d as o3d
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import SimError
 from ..grasping import (
     CollisionChecker,
@@ -166,15 +167,10 @@ class OracleOptions:
 
     def __post_init__(self) -> None:
         for name, low in (("approaches", 4), ("approach_steps", 1), ("ik_retries", 0), ("max_candidates", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise SimError(f"oracle option {name} must be an integer >= {low}, got {value!r}")
+            checks.integer(getattr(self, name), f"oracle option {name}", SimError, ge=low)
         for name in ("padding", "free_margin", "reach_margin"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
-                raise SimError(f"oracle option {name} must be a distance >= 0 [m], got {value!r}")
-        if not (np.isfinite(self.check_step) and 0 < self.check_step <= 0.1):
-            raise SimError(f"oracle option check_step must be in (0, 0.1] rad, got {self.check_step!r}")
+            checks.number(getattr(self, name), f"oracle option {name}", SimError, ge=0, unit="m")
+        checks.number(self.check_step, "oracle option check_step", SimError, gt=0, le=0.1, unit="rad")
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,7 +221,7 @@ def _free_space(scene: Scene, skip: Collection[tuple[str, int]] = ()) -> FreeSpa
     """
     # (T_part_world, ("box", half size) or ("cylinder", (radius, half height)), bounding-sphere
     # centre [m], its radius [m]): parts far from all the probes are skipped.
-    parts: list[tuple[NDArray[np.float64], str, NDArray[np.float64], NDArray[np.float64], float]] = []
+    parts: list[tuple[NDArray[Any], str, NDArray[Any], NDArray[Any], float]] = []
     meshes = o3d.t.geometry.RaycastingScene()
     n_meshes = 0
     for obj in scene.objects:
@@ -264,7 +260,8 @@ def _free_space(scene: Scene, skip: Collection[tuple[str, int]] = ()) -> FreeSpa
             sd = np.linalg.norm(np.maximum(d, 0.0), axis=1) + np.minimum(d.max(axis=1), 0.0)
             free &= sd > margin
         if n_meshes:
-            q = o3d.core.Tensor(p.astype(np.float32))
+            # open3d's stubs make dtype and device of Tensor(np_array) required; they default at run time.
+            q = o3d.core.Tensor(p.astype(np.float32))  # type: ignore[call-overload]
             free &= meshes.compute_signed_distance(q).numpy() > margin
         return free
 

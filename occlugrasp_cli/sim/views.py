@@ -26,6 +26,7 @@ import numpy as np
 import open3d as o3d
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import SimError
 from ..robot import IKOptions, RobotModel, look_at, solve_ik
 from ..session.depth import Intrinsics
@@ -70,18 +71,18 @@ class ViewOptions:
     enough: int = 8
 
     def __post_init__(self) -> None:
-        if not self.distances or not all(isinstance(d, (int, float)) and d > 0 for d in self.distances):
-            raise SimError(f"view distances {self.distances!r} must be positive numbers [m]")
-        if not self.elevations_deg or not all(-90 < e < 90 for e in self.elevations_deg):
-            raise SimError(f"view elevations_deg {self.elevations_deg!r} must lie in (-90, 90) [deg]")
-        for name, low in (("azimuths", 1), ("min_pixels", 1), ("ik_tries", 1), ("enough", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise SimError(f"view option {name}={value!r} must be an integer >= {low}")
-        if not (0.0 <= self.min_fraction <= 1.0):
-            raise SimError(f"view option min_fraction={self.min_fraction!r} must lie in [0, 1]")
-        if not (0.0 <= self.clearance < 0.5):
-            raise SimError(f"view option clearance={self.clearance!r} must lie in [0, 0.5) [m]")
+        if not self.distances:
+            raise SimError("view distances must name at least one distance [m]")
+        for d in self.distances:
+            checks.number(d, "view distances: each", SimError, gt=0, unit="m")
+        if not self.elevations_deg:
+            raise SimError("view elevations_deg must name at least one elevation [deg]")
+        for e in self.elevations_deg:
+            checks.number(e, "view elevations_deg: each", SimError, gt=-90, lt=90, unit="deg")
+        for name in ("azimuths", "min_pixels", "ik_tries", "enough"):
+            checks.integer(getattr(self, name), f"view option {name}", SimError, ge=1)
+        checks.number(self.min_fraction, "view option min_fraction", SimError, ge=0, le=1)
+        checks.number(self.clearance, "view option clearance", SimError, ge=0, lt=0.5, unit="m")
 
 
 @dataclass(frozen=True)
@@ -137,7 +138,9 @@ class Clearance:
     def point_distance(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
         """(N,) distance of world points (N, 3) to the nearest mesh [m], 0 inside an object."""
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        d = self._raycast.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy().astype(float)
+        # open3d's stubs make dtype and device of Tensor(np_array) required; they default at run time.
+        query = o3d.core.Tensor(pts.astype(np.float32))  # type: ignore[call-overload]
+        d = self._raycast.compute_distance(query).numpy().astype(float)
         for part, T in self._parts:
             d[inside_part(part, T, pts)] = 0.0
         return d
@@ -331,7 +334,6 @@ def handle_views(
     screen = _Screen(scene, _scaled(cam.intrinsics, _SCREEN_FACTOR), noise)
     full = _Screen(scene, cam.intrinsics, noise)
     clearance = Clearance(scene, robot)
-    screen_min = options.min_pixels / _SCREEN_FACTOR**2
 
     names: list[str] = []
     for h in scene.handles():
@@ -340,41 +342,19 @@ def handle_views(
     views = []
     for name in names:
         centre = np.mean([h.centre for h in scene.handles() if h.object == name], axis=0)
-        cands = _candidates(centre, options, rng)
-        cands = cands[clearance.point_distance(cands) >= options.clearance]
-        idx = screen.handle_indices(name, scene)
-        scored = []
-        for p in cands:
-            T = look_at(p, centre)
-            seen = int(screen.scene_renderer.visible_counts(T)[idx].sum())
-            alone = int(screen.alone(name, scene).visible_counts(T).sum())
-            if alone and seen >= 0.7 * screen_min and seen >= 0.9 * options.min_fraction * alone:
-                scored.append((seen, T))
-        # Steep views first (10° bands), then the most handle pixels: from above, the camera also
-        # sees the space around the handle that a grasp needs, not only the handle itself.
-        scored.sort(key=lambda s: (*_preference(s[1], centre), -s[0]))  # stable: ties keep the grid order
+        scored, note = _screened(name, centre, scene, screen, clearance, options, rng)
         found: list[HandleView] = []
-        best_note = f"{len(cands)} candidate positions clear of the objects, {len(scored)} seeing the handle"
         for _, T in scored[: options.ik_tries]:
-            q = _ik_near(robot, T, q0, rng)
-            if q is None:
-                continue
-            if clearance.distance(q[None])[0] < options.clearance:
-                continue
-            T_wc = robot.T_world_camera(q)
-            pixels = int(full.scene_renderer.visible_counts(T_wc)[full.handle_indices(name, scene)].sum())
-            alone = int(full.alone(name, scene).visible_counts(T_wc).sum())
-            fraction = pixels / alone if alone else 0.0
-            if pixels < options.min_pixels or fraction < options.min_fraction:
-                continue
-            found.append(HandleView(name, q, T_wc, pixels, fraction))
-            if len(found) >= options.enough:
-                break
+            view = _view(name, T, scene, robot, full, clearance, q0, rng, options)
+            if view is not None:
+                found.append(view)
+                if len(found) >= options.enough:
+                    break
         if not found:
             raise SimError(
                 f"scene {scene.name}: no camera view of the handle of '{name}' (the arm can't reach a "
                 f"pose clear of the objects that shows ≥ {options.min_pixels} px and "
-                f"≥ {options.min_fraction:.0%} of it; {best_note})"
+                f"≥ {options.min_fraction:.0%} of it; {note})"
             )
         most = max(v.pixels for v in found)
         good = [v for v in found if v.pixels >= _PREFER_WITHIN * most]
@@ -389,3 +369,57 @@ def handle_views(
             )
         )
     return views
+
+
+def _screened(
+    name: str,
+    centre: NDArray[np.float64],
+    scene: Scene,
+    screen: _Screen,
+    clearance: Clearance,
+    options: ViewOptions,
+    rng: np.random.Generator,
+) -> tuple[list[tuple[int, NDArray[np.float64]]], str]:
+    """Candidate camera poses looking at ``centre`` that the low-resolution screen shows enough of
+    handle ``name`` from, best first, as (screen pixels, T_world_camera); and a note of how many."""
+    screen_min = options.min_pixels / _SCREEN_FACTOR**2
+    cands = _candidates(centre, options, rng)
+    cands = cands[clearance.point_distance(cands) >= options.clearance]
+    idx = screen.handle_indices(name, scene)
+    scored = []
+    for p in cands:
+        T = look_at(p, centre)
+        seen = int(screen.scene_renderer.visible_counts(T)[idx].sum())
+        alone = int(screen.alone(name, scene).visible_counts(T).sum())
+        if alone and seen >= 0.7 * screen_min and seen >= 0.9 * options.min_fraction * alone:
+            scored.append((seen, T))
+    # Steep views first (10° bands), then the most handle pixels: from above, the camera also
+    # sees the space around the handle that a grasp needs, not only the handle itself.
+    scored.sort(key=lambda s: (*_preference(s[1], centre), -s[0]))  # stable: ties keep the grid order
+    note = f"{len(cands)} candidate positions clear of the objects, {len(scored)} seeing the handle"
+    return scored, note
+
+
+def _view(
+    name: str,
+    T: NDArray[np.float64],
+    scene: Scene,
+    robot: RobotModel,
+    full: _Screen,
+    clearance: Clearance,
+    q0: NDArray[np.float64],
+    rng: np.random.Generator,
+    options: ViewOptions,
+) -> HandleView | None:
+    """The view of handle ``name`` the arm reaches near camera pose ``T``, if it is clear of the
+    objects and shows enough of the handle at full resolution."""
+    q = _ik_near(robot, T, q0, rng)
+    if q is None or clearance.distance(q[None])[0] < options.clearance:
+        return None
+    T_wc = robot.T_world_camera(q)
+    pixels = int(full.scene_renderer.visible_counts(T_wc)[full.handle_indices(name, scene)].sum())
+    alone = int(full.alone(name, scene).visible_counts(T_wc).sum())
+    fraction = pixels / alone if alone else 0.0
+    if pixels < options.min_pixels or fraction < options.min_fraction:
+        return None
+    return HandleView(name, q, T_wc, pixels, fraction)
