@@ -29,6 +29,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from occlugrasp_cli.errors import RobotError
+from occlugrasp_cli.readonly import ReadOnly
 from occlugrasp_cli.robot.builtin import robot_data_dir
 from occlugrasp_cli.robot.description import parse_urdf
 from occlugrasp_cli.robot.model import RobotModel
@@ -162,35 +163,20 @@ class ArmGeometry:
 
     # ---------------------------------------------------------------- attributes
 
-    @property
-    def robot(self) -> RobotModel:
-        """The arm model the shapes move with."""
-        return self._robot
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """(S,) shape names."""
-        return self._names
-
-    @property
-    def links(self) -> tuple[str, ...]:
-        """(S,) the link of each shape."""
-        return self._links
+    robot = ReadOnly[RobotModel]("The arm model the shapes move with.")
+    names = ReadOnly[tuple[str, ...]]("(S,) shape names.")
+    links = ReadOnly[tuple[str, ...]]("(S,) the link of each shape.")
+    geometries = ReadOnly[tuple[coal.CollisionGeometry, ...]](
+        "(S,) coal geometries (convex hulls of the meshes; primitives as they are)."
+    )
+    T_link_shape = ReadOnly[NDArray[np.float64]](
+        "(S, 4, 4) pose of each shape in its link's frame [m], read-only; fingers include the opening."
+    )
 
     @property
     def link_names(self) -> tuple[str, ...]:
         """The distinct links with shapes, base→tip."""
         return self._distinct_links
-
-    @property
-    def geometries(self) -> tuple[coal.CollisionGeometry, ...]:
-        """(S,) coal geometries (convex hulls of the meshes; primitives as they are)."""
-        return self._geometries
-
-    @property
-    def T_link_shape(self) -> NDArray[np.float64]:
-        """(S, 4, 4) pose of each shape in its link's frame [m], read-only; fingers include the opening."""
-        return self._T_link_shape
 
     @property
     def hand(self) -> dict[str, float]:

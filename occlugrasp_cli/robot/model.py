@@ -18,6 +18,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from occlugrasp_cli.errors import InternalError, RobotError
+from occlugrasp_cli.readonly import ReadOnly
 from occlugrasp_cli.robot.description import parse_urdf
 from occlugrasp_cli.robot.kinematics import CONTINUOUS_TYPES, REVOLUTE_TYPES, FrameChain
 from occlugrasp_cli.robot.limits import JointLimits
@@ -321,40 +322,22 @@ class RobotModel:
 
     # ---------------------------------------------------------------- read-only attributes
 
-    @property
-    def name(self) -> str:
-        """What the robot is called: "panda", "pr2" or what the caller passed."""
-        return self._name
-
-    @property
-    def urdf(self) -> str:
-        """The URDF text the model was built from."""
-        return self._urdf
-
-    @property
-    def base_frame(self) -> str:
-        """The URDF root link; the world frame."""
-        return self._base_frame
-
-    @property
-    def tip_link(self) -> str:
-        """The link whose chain from the root defines the arm."""
-        return self._tip_link
-
-    @property
-    def joint_names(self) -> tuple[str, ...]:
-        """The n arm joints, base→tip."""
-        return self._joint_names
+    name = ReadOnly[str]('What the robot is called: "panda", "pr2" or what the caller passed.')
+    urdf = ReadOnly[str]("The URDF text the model was built from.")
+    base_frame = ReadOnly[str]("The URDF root link; the world frame.")
+    tip_link = ReadOnly[str]("The link whose chain from the root defines the arm.")
+    joint_names = ReadOnly[tuple[str, ...]]("The n arm joints, base→tip.")
+    limits = ReadOnly[JointLimits]("Position [rad] and velocity [rad/s] limits of the arm joints.")
+    pin_model = ReadOnly[pin.Model]("The reduced pinocchio model: the arm joints, every other joint locked.")
+    pin_data = ReadOnly[pin.Data]("A ``pin.Data`` of :attr:`pin_model`, scratch space for pinocchio calls.")
+    link_names = ReadOnly[tuple[str, ...]](
+        "Every URDF link (pinocchio BODY frames), including those after the tip."
+    )
 
     @property
     def n_joints(self) -> int:
         """Number n of arm joints."""
         return len(self._joint_names)
-
-    @property
-    def limits(self) -> JointLimits:
-        """Position [rad] and velocity [rad/s] limits of the arm joints."""
-        return self._limits
 
     @property
     def locked(self) -> dict[str, float]:
@@ -375,21 +358,6 @@ class RobotModel:
     def camera_parent(self) -> str | None:
         """Link the camera is mounted on; None without a camera."""
         return self._camera[0] if self._camera else None
-
-    @property
-    def pin_model(self) -> pin.Model:
-        """The reduced pinocchio model: the arm joints, every other joint locked."""
-        return self._pin_model
-
-    @property
-    def pin_data(self) -> pin.Data:
-        """A ``pin.Data`` of :attr:`pin_model`, scratch space for pinocchio calls."""
-        return self._pin_data
-
-    @property
-    def link_names(self) -> tuple[str, ...]:
-        """Every URDF link (pinocchio BODY frames), including those after the tip."""
-        return self._link_names
 
     def has_link(self, name: str) -> bool:
         """Whether ``name`` is a URDF link of the robot."""

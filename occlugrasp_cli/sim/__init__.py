@@ -10,7 +10,6 @@ from .motion import (
     RevealOptions,
     load_motion,
     plan_reveal,
-    reveal,
     write_motion_file,
 )
 from .recorder import Recording, record_session
@@ -61,7 +60,6 @@ __all__ = [
     "parse_scene",
     "plan_reveal",
     "record_session",
-    "reveal",
     "seeded_trial",
     "start_view_pixels",
     "write_motion_file",

@@ -35,7 +35,6 @@ __all__ = [
     "hold",
     "load_motion",
     "plan_reveal",
-    "reveal",
     "sweep",
     "waypoints",
     "write_motion_file",
@@ -281,18 +280,6 @@ def plan_reveal(
     return MotionPlan(np.asarray(points), np.asarray(holds), float(options.speed), tuple(views))
 
 
-def reveal(
-    world: SimWorld,
-    q0: NDArray[np.float64] | None = None,
-    *,
-    rng: np.random.Generator | None = None,
-    options: RevealOptions | None = None,
-) -> JointTrajectory:
-    """The ``reveal`` motion: :func:`plan_reveal`, timed."""
-    q0 = world.scene.start_joints if q0 is None else np.asarray(q0, dtype=float)
-    return plan_reveal(world, q0, rng, options).trajectory(world.robot, q0)
-
-
 def write_motion_file(plan: MotionPlan, path: str | Path) -> Path:
     """Write ``plan`` as a motion file (``{"waypoints": ..., "hold_s": ..., "speed": ...}``) to edit or replay.
 
@@ -338,7 +325,7 @@ def load_motion(
     if spec == "reveal":
         if world is None:
             raise SimError("the reveal motion needs the simulated world (its views depend on the scene)")
-        return reveal(world, q0, rng=rng)
+        return plan_reveal(world, q0, rng).trajectory(world.robot, q0)
     path = Path(spec)
     if not path.exists():
         raise SimError(f"motion {spec!r} is neither one of {', '.join(MOTIONS)} nor an existing file")

@@ -32,6 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .. import checks
 from ..errors import SimError
+from ..readonly import ReadOnly
 from ..session.depth import Intrinsics
 
 __all__ = ["NOISE_KINDS", "DepthRenderer", "NoiseModel", "RayHits"]
@@ -259,20 +260,9 @@ class DepthRenderer:
             np.float32(intrinsics.fx * noise.baseline / noise.disparity_step) if noise.quantizes else None
         )
 
-    @property
-    def intrinsics(self) -> Intrinsics:
-        """The camera."""
-        return self._intrinsics
-
-    @property
-    def noise(self) -> NoiseModel:
-        """The sensor model :meth:`render` applies."""
-        return self._noise
-
-    @property
-    def n_meshes(self) -> int:
-        """Number of meshes given (geometry indices are 0 .. n_meshes - 1)."""
-        return self._n_meshes
+    intrinsics = ReadOnly[Intrinsics]("The camera.")
+    noise = ReadOnly[NoiseModel]("The sensor model :meth:`render` applies.")
+    n_meshes = ReadOnly[int]("Number of meshes given (geometry indices are 0 .. n_meshes - 1).")
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -38,54 +38,33 @@ from typing import Any
 from .. import __version__
 from ..report.errors import ReportError
 from ..report.table import TableI, Trial, build_table, finished, parse_trial, write_tables
-from .trial_set import (
-    DASK_HINT,
-    EXECUTORS,
-    METHOD_CHOICES,
-    RUNS_DIR,
-    SETTINGS_SCHEMA,
-    TRIAL_SCHEMA,
-    TRIALS_FILE,
-    Executor,
-    Method,
-    SceneSource,
-    SweepProgress,
-    SweepResult,
-    TrialOptions,
-    TrialsError,
-    TrialTask,
-    default_jobs,
-    parse_executor,
-    parse_methods,
-    parse_scenes,
-    prepare_out,
-    settings_doc,
-)
 
-__all__ = [
-    "DASK_HINT",
-    "EXECUTORS",
-    "METHOD_CHOICES",
-    "SETTINGS_SCHEMA",
-    "TRIAL_SCHEMA",
-    "Executor",
-    "Method",
-    "SceneSource",
-    "SweepProgress",
-    "SweepResult",
-    "TrialOptions",
-    "TrialTask",
-    "TrialsError",
-    "default_jobs",
-    "load_trials",
-    "parse_executor",
-    "parse_methods",
-    "parse_scenes",
-    "prepare_out",
-    "run_trial",
-    "run_trials",
-    "settings_doc",
-]
+# `X as X`: the trial set's names, defined here before trial_set.py, are importable from here still.
+from .trial_set import DASK_HINT as DASK_HINT
+from .trial_set import EXECUTORS as EXECUTORS
+from .trial_set import METHOD_CHOICES as METHOD_CHOICES
+from .trial_set import (
+    RUNS_DIR,
+    TRIALS_FILE,
+)
+from .trial_set import SETTINGS_SCHEMA as SETTINGS_SCHEMA
+from .trial_set import TRIAL_SCHEMA as TRIAL_SCHEMA
+from .trial_set import Executor as Executor
+from .trial_set import Method as Method
+from .trial_set import SceneSource as SceneSource
+from .trial_set import SweepProgress as SweepProgress
+from .trial_set import SweepResult as SweepResult
+from .trial_set import TrialOptions as TrialOptions
+from .trial_set import TrialsError as TrialsError
+from .trial_set import TrialTask as TrialTask
+from .trial_set import default_jobs as default_jobs
+from .trial_set import parse_executor as parse_executor
+from .trial_set import parse_methods as parse_methods
+from .trial_set import parse_scenes as parse_scenes
+from .trial_set import prepare_out as prepare_out
+from .trial_set import settings_doc as settings_doc
+
+__all__ = ["CONNECT_TIMEOUT_S", "load_trials", "run_trial", "run_trials"]
 
 CONNECT_TIMEOUT_S = 10.0  # [s] for a Dask scheduler to answer
 
