@@ -21,6 +21,7 @@ __all__ = [
     "LIMITS",
     "MAP_GIB",
     "MOTION_S",
+    "MOTION_WAYPOINTS",
     "PLAN_GIB",
     "RECORD_PIXELS",
     "SAMPLES",
@@ -98,6 +99,8 @@ CAMERA_HZ = Limit("camera frame rate", "OCCLUGRASP_MAX_CAMERA_HZ", 1000, "Hz")
 FRAMES = Limit("frames in one recording", "OCCLUGRASP_MAX_FRAMES", 20_000)
 RECORD_PIXELS = Limit("recorded pixels (frames × width × height)", "OCCLUGRASP_MAX_RECORD_PIXELS", 2e9)
 MOTION_S = Limit("of motion", "OCCLUGRASP_MAX_MOTION_S", 1800, "s")
+# Each waypoint costs a joint-limit check and a camera path of 41 poses (~0.5 ms): 10,000 take seconds.
+MOTION_WAYPOINTS = Limit("waypoints in one motion file", "OCCLUGRASP_MAX_MOTION_WAYPOINTS", 10_000)
 SCENE_OBJECTS = Limit("scene objects", "OCCLUGRASP_MAX_SCENE_OBJECTS", 200)
 SCENE_PARTS = Limit("scene parts (boxes, cylinders, meshes)", "OCCLUGRASP_MAX_SCENE_PARTS", 1000)
 
@@ -110,6 +113,7 @@ LIMITS = (
     CAMERA_HZ,
     FRAMES,
     MOTION_S,
+    MOTION_WAYPOINTS,
     SCENE_OBJECTS,
     SCENE_PARTS,
 )

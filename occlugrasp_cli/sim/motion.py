@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from .. import checks
 from ..errors import SimError
 from ..robot import IKOptions, RobotModel, look_at, solve_ik
+from .fields import is_finite
 from .views import Clearance, HandleView, ViewOptions, _ik_near, handle_views
 from .world import SimWorld
 
@@ -336,11 +337,15 @@ def load_motion(
     n = len(robot.joint_names)
     if not isinstance(pts, list) or not pts or not all(isinstance(p, list) and len(p) == n for p in pts):
         raise SimError(f"{path}: field 'waypoints' must be a non-empty list of {n}-angle lists [rad]")
+    from ..limits import MOTION_WAYPOINTS
+
+    # Each waypoint is checked and timed in Python: refuse a huge list before that work.
+    MOTION_WAYPOINTS.check(len(pts), f"{path}", hint="use fewer waypoints")
     if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for p in pts for v in p):
         raise SimError(f"{path}: field 'waypoints' must hold numbers (joint angles [rad])")
-    arr = np.asarray(pts, dtype=float)
-    if not np.all(np.isfinite(arr)):
+    if not all(is_finite(v) for p in pts for v in p):  # an integer too large for a float is not
         raise SimError(f"{path}: field 'waypoints' must hold finite joint angles [rad] (no NaN or inf)")
+    arr = np.asarray(pts, dtype=float)
     for i, p in enumerate(arr):
         bad = robot.limits.violations(p)
         if bad:

@@ -113,3 +113,36 @@ def test_cli_record_and_bad_motion(tmp_path: Path) -> None:
     assert bad.exit_code == 2 and "sweep, hold" in bad.stderr and not (tmp_path / "x").exists()
     unknown = CliRunner().invoke(cli, ["sim", "record", "--scene", "garage", "--out", str(tmp_path / "y")])
     assert unknown.exit_code == 2 and "bathroom, kitchen, pantry, shelf" in unknown.stderr
+
+
+def record_error(tmp_path: Path, *args: str, scene: dict | None = None) -> tuple[str, float]:
+    """The one ``Error:`` line of ``sim record`` with ``args`` (exit code 2), and the seconds it took."""
+    import time
+
+    path = write_scene(tmp_path, SMALL_SCENE if scene is None else scene, "bad_record.json")
+    t0 = time.perf_counter()
+    result = CliRunner().invoke(
+        cli, ["sim", "record", "--scene", str(path), "--out", str(tmp_path / "o"), *args]
+    )
+    seconds = time.perf_counter() - t0
+    assert result.exit_code == 2, result.output + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: "), result.stderr
+    assert not (tmp_path / "o").exists()
+    return lines[0], seconds
+
+
+def test_a_motion_file_of_200000_waypoints_is_refused_before_it_is_timed(tmp_path: Path) -> None:
+    q0 = SMALL_SCENE["start_joints"]
+    motion = tmp_path / "long.json"
+    motion.write_text(json.dumps({"waypoints": [q0] * 200_000}))
+    line, seconds = record_error(tmp_path, "--motion", str(motion))
+    assert "200,000 waypoints" in line and "OCCLUGRASP_MAX_MOTION_WAYPOINTS" in line, line
+    assert seconds < 30, seconds  # it took minutes when every waypoint was timed first
+
+
+def test_an_integer_too_large_for_a_float_in_a_waypoint_is_a_one_line_error(tmp_path: Path) -> None:
+    motion = tmp_path / "huge.json"
+    motion.write_text('{"waypoints": [[' + ", ".join(["1" + "0" * 400] + ["0"] * 6) + "]]}")
+    line, _ = record_error(tmp_path, "--motion", str(motion))
+    assert "field 'waypoints' must hold finite joint angles" in line, line
