@@ -16,7 +16,7 @@ from .recorder import Recording, record_session
 from .render import DepthRenderer, NoiseModel
 from .scene import BUILTIN_SCENES, Handle, Scene, SceneObject, load_scene, parse_scene
 from .views import Clearance, HandleView, ViewOptions, handle_views
-from .world import SimWorld
+from .world import MAX_SEED, SimWorld, check_seed
 
 if TYPE_CHECKING:
     from .oracle import OracleGrasp, OracleOptions, ViewPixels, oracle_grasp, seeded_trial, start_view_pixels
@@ -36,6 +36,7 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "BUILTIN_SCENES",
+    "MAX_SEED",
     "MOTIONS",
     "Clearance",
     "DepthRenderer",
@@ -53,6 +54,7 @@ __all__ = [
     "SimWorld",
     "ViewOptions",
     "ViewPixels",
+    "check_seed",
     "handle_views",
     "load_motion",
     "load_scene",

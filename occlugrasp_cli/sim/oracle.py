@@ -62,6 +62,7 @@ from .geometry import part_mesh, scene_meshes
 from .judge import _object_obstacles
 from .render import DepthRenderer, NoiseModel
 from .scene import Handle, Scene
+from .world import check_seed
 
 __all__ = [
     "OracleGrasp",
@@ -78,7 +79,7 @@ _REACH_IK = IKOptions(position_tolerance=2e-3, rotation_tolerance=1e-2, restarts
 
 def seeded_trial(scene: Scene, seed: int) -> Scene:
     """Trial ``seed`` of ``scene``: the draw of ``sim:NAME?seed=N`` and ``sim record --seed N``."""
-    return scene.perturbed(np.random.default_rng(seed))
+    return scene.perturbed(np.random.default_rng(check_seed(seed, "trial seed")))
 
 
 class ViewPixels(NamedTuple):

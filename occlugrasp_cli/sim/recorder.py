@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import __version__, checks
+from .. import __version__
 from ..errors import SimError
 from ..session import SessionWriter
 from .geometry import truth_mesh
 from .motion import JointTrajectory, load_motion
 from .scene import CameraSpec, Scene
-from .world import SimWorld
+from .world import SimWorld, check_seed
 
 __all__ = ["EPOCH_NS", "Recording", "record_session"]
 
@@ -55,9 +55,9 @@ def record_session(
     """Record one trial of ``scene`` (perturbed from ``seed``) moving along ``motion`` into ``out``.
 
     ``motion`` is ``sweep``, ``hold``, ``reveal`` or a JSON waypoint file (see :mod:`.motion`). ``progress``
-    is called with (frames done, frames in all).
+    is called with (frames done, frames in all). ``seed`` is at most :data:`~.world.MAX_SEED`.
     """
-    checks.integer(seed, "--seed", SimError, ge=0)
+    seed = check_seed(seed)
     rng = np.random.default_rng(seed)
     trial = scene.perturbed(rng)
     world = SimWorld(trial)

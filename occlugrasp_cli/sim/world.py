@@ -1,4 +1,7 @@
-"""A simulated world: one trial of a scene, the arm that moves the camera, and the depth renderer."""
+"""A simulated world: one trial of a scene, the arm that moves the camera, and the depth renderer.
+
+A trial is drawn from its seed, an integer in [0, :data:`MAX_SEED`] (:func:`check_seed`).
+"""
 
 from __future__ import annotations
 
@@ -7,12 +10,27 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
+from ..errors import SimError
 from ..robot import RobotModel, builtin_robot
 from .geometry import scene_meshes
 from .render import DepthRenderer, NoiseModel
 from .scene import Scene
 
-__all__ = ["SimWorld"]
+__all__ = ["MAX_SEED", "SimWorld", "check_seed"]
+
+# The largest trial seed: every JSON reader holds integers up to 2**53 - 1 exactly, and seeds are
+# kept in truth.json, run.json and trials.jsonl (numpy itself takes any size).
+MAX_SEED = 2**53 - 1
+
+
+def check_seed(seed: object, name: str = "--seed") -> int:
+    """``seed`` as an int if it is a trial seed (an integer in [0, MAX_SEED]), else SimError."""
+    value = checks.integer(seed, name, SimError, ge=0)
+    if value > MAX_SEED:
+        shown = f"{value:,}" if value < 10**30 else f"a {len(str(value))}-digit number"
+        raise SimError(f"{name} must be at most {MAX_SEED:,} (2**53 - 1), got {shown}")
+    return value
 
 
 class SimWorld:

@@ -146,3 +146,13 @@ def test_an_integer_too_large_for_a_float_in_a_waypoint_is_a_one_line_error(tmp_
     motion.write_text('{"waypoints": [[' + ", ".join(["1" + "0" * 400] + ["0"] * 6) + "]]}")
     line, _ = record_error(tmp_path, "--motion", str(motion))
     assert "field 'waypoints' must hold finite joint angles" in line, line
+
+
+def test_a_seed_beyond_the_largest_trial_seed_is_a_one_line_error(tmp_path: Path) -> None:
+    line, _ = record_error(tmp_path, "--seed", "99999999999999999999999")
+    assert "--seed must be at most 9,007,199,254,740,991 (2**53 - 1)" in line, line
+    line, _ = record_error(tmp_path, "--seed", "1" + "0" * 1000)
+    assert "a 1001-digit number" in line and len(line) < 200, line
+    from occlugrasp_cli.sim import MAX_SEED, check_seed
+
+    assert check_seed(MAX_SEED) == MAX_SEED
