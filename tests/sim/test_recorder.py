@@ -156,3 +156,21 @@ def test_a_seed_beyond_the_largest_trial_seed_is_a_one_line_error(tmp_path: Path
     from occlugrasp_cli.sim import MAX_SEED, check_seed
 
     assert check_seed(MAX_SEED) == MAX_SEED
+
+
+def test_a_999_hz_camera_is_bounded_by_the_frame_limits_before_any_frame(tmp_path: Path) -> None:
+    import copy
+
+    fast = copy.deepcopy(SMALL_SCENE)
+    fast["camera"]["rate_hz"] = 999  # within the camera rate limit (1000 Hz)
+    motion = tmp_path / "hold.json"
+    motion.write_text(json.dumps({"waypoints": [fast["start_joints"]], "hold_s": 30}))
+    line, seconds = record_error(tmp_path, "--motion", str(motion), scene=fast)
+    assert "frames in one recording, over the limit of 20,000" in line and "OCCLUGRASP_MAX_FRAMES" in line, line
+    assert seconds < 30, seconds  # refused before rendering: 30,000 frames would take minutes
+    vga = copy.deepcopy(fast)
+    vga["camera"].update(width=640, height=480, fx=525, fy=525, cx=319.5, cy=239.5)
+    motion.write_text(json.dumps({"waypoints": [fast["start_joints"]], "hold_s": 7}))
+    line, seconds = record_error(tmp_path, "--motion", str(motion), scene=vga)
+    assert "recorded pixels" in line and "OCCLUGRASP_MAX_RECORD_PIXELS" in line, line
+    assert seconds < 30, seconds
