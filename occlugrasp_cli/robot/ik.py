@@ -55,8 +55,7 @@ _MIN_DAMPING_FACTOR = 1e-3
 # error by less than _SLOW_DECREASE (a fraction): crawling along a joint limit, not converging.
 _SLOW_STEPS = 10
 _SLOW_DECREASE = 0.01
-# Weight of the orientation error when picking restart seeds [m/rad]: a radian of turn counts as
-# far as it moves a point 0.2 m from the frame (about a hand's length).
+# Restart seeds: orientation error weight [m/rad]; a turn counts as far as it moves a point a hand's length (0.2 m) away.
 _SEED_METRES_PER_RADIAN = 0.2
 # Largest change of any joint in one step [rad]; longer steps are scaled down (same direction).
 _MAX_STEP = 0.6
