@@ -166,7 +166,9 @@ def test_a_999_hz_camera_is_bounded_by_the_frame_limits_before_any_frame(tmp_pat
     motion = tmp_path / "hold.json"
     motion.write_text(json.dumps({"waypoints": [fast["start_joints"]], "hold_s": 30}))
     line, seconds = record_error(tmp_path, "--motion", str(motion), scene=fast)
-    assert "frames in one recording, over the limit of 20,000" in line and "OCCLUGRASP_MAX_FRAMES" in line, line
+    assert "frames in one recording, over the limit of 20,000" in line and "OCCLUGRASP_MAX_FRAMES" in line, (
+        line
+    )
     assert seconds < 30, seconds  # refused before rendering: 30,000 frames would take minutes
     vga = copy.deepcopy(fast)
     vga["camera"].update(width=640, height=480, fx=525, fy=525, cx=319.5, cy=239.5)
