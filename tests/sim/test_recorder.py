@@ -113,3 +113,66 @@ def test_cli_record_and_bad_motion(tmp_path: Path) -> None:
     assert bad.exit_code == 2 and "sweep, hold" in bad.stderr and not (tmp_path / "x").exists()
     unknown = CliRunner().invoke(cli, ["sim", "record", "--scene", "garage", "--out", str(tmp_path / "y")])
     assert unknown.exit_code == 2 and "bathroom, kitchen, pantry, shelf" in unknown.stderr
+
+
+def record_error(tmp_path: Path, *args: str, scene: dict | None = None) -> tuple[str, float]:
+    """The one ``Error:`` line of ``sim record`` with ``args`` (exit code 2), and the seconds it took."""
+    import time
+
+    path = write_scene(tmp_path, SMALL_SCENE if scene is None else scene, "bad_record.json")
+    t0 = time.perf_counter()
+    result = CliRunner().invoke(
+        cli, ["sim", "record", "--scene", str(path), "--out", str(tmp_path / "o"), *args]
+    )
+    seconds = time.perf_counter() - t0
+    assert result.exit_code == 2, result.output + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: "), result.stderr
+    assert not (tmp_path / "o").exists()
+    return lines[0], seconds
+
+
+def test_a_motion_file_of_200000_waypoints_is_refused_before_it_is_timed(tmp_path: Path) -> None:
+    q0 = SMALL_SCENE["start_joints"]
+    motion = tmp_path / "long.json"
+    motion.write_text(json.dumps({"waypoints": [q0] * 200_000}))
+    line, seconds = record_error(tmp_path, "--motion", str(motion))
+    assert "200,000 waypoints" in line and "OCCLUGRASP_MAX_MOTION_WAYPOINTS" in line, line
+    assert seconds < 30, seconds  # it took minutes when every waypoint was timed first
+
+
+def test_an_integer_too_large_for_a_float_in_a_waypoint_is_a_one_line_error(tmp_path: Path) -> None:
+    motion = tmp_path / "huge.json"
+    motion.write_text('{"waypoints": [[' + ", ".join(["1" + "0" * 400] + ["0"] * 6) + "]]}")
+    line, _ = record_error(tmp_path, "--motion", str(motion))
+    assert "field 'waypoints' must hold finite joint angles" in line, line
+
+
+def test_a_seed_beyond_the_largest_trial_seed_is_a_one_line_error(tmp_path: Path) -> None:
+    line, _ = record_error(tmp_path, "--seed", "99999999999999999999999")
+    assert "--seed must be at most 9,007,199,254,740,991 (2**53 - 1)" in line, line
+    line, _ = record_error(tmp_path, "--seed", "1" + "0" * 1000)
+    assert "a 1001-digit number" in line and len(line) < 200, line
+    from occlugrasp_cli.sim import MAX_SEED, check_seed
+
+    assert check_seed(MAX_SEED) == MAX_SEED
+
+
+def test_a_999_hz_camera_is_bounded_by_the_frame_limits_before_any_frame(tmp_path: Path) -> None:
+    import copy
+
+    fast = copy.deepcopy(SMALL_SCENE)
+    fast["camera"]["rate_hz"] = 999  # within the camera rate limit (1000 Hz)
+    motion = tmp_path / "hold.json"
+    motion.write_text(json.dumps({"waypoints": [fast["start_joints"]], "hold_s": 30}))
+    line, seconds = record_error(tmp_path, "--motion", str(motion), scene=fast)
+    assert "frames in one recording, over the limit of 20,000" in line and "OCCLUGRASP_MAX_FRAMES" in line, (
+        line
+    )
+    assert seconds < 30, seconds  # refused before rendering: 30,000 frames would take minutes
+    vga = copy.deepcopy(fast)
+    vga["camera"].update(width=640, height=480, fx=525, fy=525, cx=319.5, cy=239.5)
+    motion.write_text(json.dumps({"waypoints": [fast["start_joints"]], "hold_s": 7}))
+    line, seconds = record_error(tmp_path, "--motion", str(motion), scene=vga)
+    assert "recorded pixels" in line and "OCCLUGRASP_MAX_RECORD_PIXELS" in line, line
+    assert seconds < 30, seconds
