@@ -25,7 +25,10 @@ def is_number(value: object, finite: bool = True) -> bool:
     """Whether ``value`` is a real number, not a bool and not NaN (and finite unless ``finite=False``)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return False
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond the float range: a number, but not a finite float
+        return not finite
     return math.isfinite(v) if finite else not math.isnan(v)
 
 
@@ -34,14 +37,19 @@ def is_integer(value: object) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
+def _show(bound: float) -> str:
+    """A bound as written: integers exactly (2**53 - 1 is not 9.0072e+15), other numbers short."""
+    return str(bound) if isinstance(bound, int) else f"{bound:g}"
+
+
 def _bounds(gt: float | None, ge: float | None, le: float | None, lt: float | None) -> str:
-    low = f"> {gt:g}" if gt is not None else f">= {ge:g}" if ge is not None else ""
-    high = f"< {lt:g}" if lt is not None else f"<= {le:g}" if le is not None else ""
+    low = f"> {_show(gt)}" if gt is not None else f">= {_show(ge)}" if ge is not None else ""
+    high = f"< {_show(lt)}" if lt is not None else f"<= {_show(le)}" if le is not None else ""
     if low and high:
         lo, hi = (gt if gt is not None else ge), (lt if lt is not None else le)
         left = "(" if gt is not None else "["
         right = ")" if lt is not None else "]"
-        return f"in {left}{lo:g}, {hi:g}{right}"
+        return f"in {left}{_show(lo)}, {_show(hi)}{right}"  # type: ignore[arg-type]
     return low or high
 
 
@@ -52,6 +60,19 @@ def _within(v: float, gt: float | None, ge: float | None, le: float | None, lt: 
         and (le is None or v <= le)
         and (lt is None or v < lt)
     )
+
+
+def _as_float(value: object) -> float:
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except OverflowError:  # a huge integer: as large as a float gets
+        return math.inf if value > 0 else -math.inf  # type: ignore[operator]
+
+
+def _short(value: object) -> str:
+    """``repr(value)``, or its length when it would fill the line (a 10,000-digit integer)."""
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:20]}… ({len(text)} characters)"
 
 
 def number(
@@ -79,9 +100,12 @@ def number(
         what = f"{what} {bounds}"
     if unit:
         what = f"{what} [{unit}]"
-    if not is_number(value, finite) or not _within(float(value), gt, ge, le, lt):  # type: ignore[arg-type]
-        raise error(f"{name} must be {what}, got {value!r}")
-    return float(value)  # type: ignore[arg-type]
+    if not is_number(value, finite):
+        raise error(f"{name} must be {what}, got {_short(value)}")
+    v = _as_float(value)
+    if not _within(v, gt, ge, le, lt):
+        raise error(f"{name} must be {what}, got {_short(value)}")
+    return v
 
 
 def integer(
@@ -96,14 +120,14 @@ def integer(
     if not is_integer(value) or not _within(int(value), None, ge, le, None):  # type: ignore[call-overload]
         what = "an integer"
         bounds = _bounds(None, ge, le, None)
-        raise error(f"{name} must be {what}{' ' + bounds if bounds else ''}, got {value!r}")
+        raise error(f"{name} must be {what}{' ' + bounds if bounds else ''}, got {_short(value)}")
     return int(value)  # type: ignore[call-overload]
 
 
 def flag(value: object, name: str, error: type[OcclugraspError]) -> bool:
     """``value`` if it is a bool (true or false), else ``error``."""
     if not isinstance(value, bool):
-        raise error(f"{name} must be true or false, got {value!r}")
+        raise error(f"{name} must be true or false, got {_short(value)}")
     return value
 
 
@@ -111,12 +135,12 @@ def choice(value: object, name: str, choices: Iterable[str], error: type[Occlugr
     """``value`` if it is one of ``choices``, else ``error`` listing them."""
     valid = tuple(choices)
     if not isinstance(value, str) or value not in valid:
-        raise error(f"{name} must be one of {', '.join(valid)}, got {value!r}")
+        raise error(f"{name} must be one of {', '.join(valid)}, got {_short(value)}")
     return value
 
 
 def name(value: object, what: str, error: type[OcclugraspError]) -> str:
     """``value`` if it is a non-empty string without surrounding blanks, else ``error``."""
     if not isinstance(value, str) or not value or value.strip() != value:
-        raise error(f"{what} must be a non-empty name, got {value!r}")
+        raise error(f"{what} must be a non-empty name, got {_short(value)}")
     return value

@@ -52,3 +52,12 @@ def test_flag_choice_and_name() -> None:
         checks.choice("x", "h", ("exact", "bfgs"), RobotError)
     with pytest.raises(RobotError, match="must be a non-empty name"):
         checks.name(" a", "topic", RobotError)
+
+
+def test_huge_integers_are_numbers_beyond_every_finite_bound() -> None:
+    huge = 10**400
+    with pytest.raises(RobotError, match=r"must be a finite number > 0, got 1\d{19}… \(401 characters\)"):
+        checks.number(huge, "x", RobotError, gt=0)
+    assert checks.number(huge, "x", RobotError, gt=0, finite=False) == math.inf
+    with pytest.raises(RobotError, match=r"must be an integer in \[0, 9007199254740991\]"):
+        checks.integer(2**60, "seed", RobotError, ge=0, le=2**53 - 1)
