@@ -11,7 +11,8 @@ import math
 import os
 from dataclasses import dataclass
 
-from .errors import OcclugraspError
+from . import checks
+from .errors import InternalError, OcclugraspError
 
 __all__ = [
     "CAMERA_HZ",
@@ -45,8 +46,7 @@ class Limit:
     unit: str = ""
 
     def __post_init__(self) -> None:
-        if not (self.default > 0 and math.isfinite(self.default)):
-            raise ValueError(f"limit {self.env} needs a positive default, got {self.default}")
+        checks.number(self.default, f"the default of limit {self.env}", InternalError, gt=0)
 
     @property
     def value(self) -> float:
@@ -62,7 +62,7 @@ class Limit:
             v = float(raw)
         except ValueError:
             v = math.nan
-        if not (v > 0 and math.isfinite(v)):
+        if not (checks.is_number(v) and v > 0):
             raise LimitError(
                 f"environment variable {self.env}={raw!r} must be a positive number ({self.what})"
             )

@@ -8,23 +8,31 @@ recorder, a partial copy) is read record by record up to the cut, and the loss i
 
 from __future__ import annotations
 
-import contextlib
-import io
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import IO, Any, NamedTuple, cast
 
 import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Chunk, ChunkIndex, Message
 from mcap.stream_reader import CRCValidationError, breakup_chunk
-from mcap_ros2._dynamic import generate_dynamic
 
+from .. import checks
 from ..errors import SessionError
+from . import cdr
 
-__all__ = ["Bag", "RawMessage", "TopicInfo", "Truncation", "open_bag", "session_files"]
+__all__ = [
+    "Bag",
+    "Channel",
+    "RawMessage",
+    "SchemaDef",
+    "TopicInfo",
+    "Truncation",
+    "open_bag",
+    "session_files",
+]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 256 << 20  # a chunk claiming more is damaged (rosbag2 writes ~1-4 MiB chunks)
@@ -67,6 +75,21 @@ class Truncation:
         )
 
 
+class SchemaDef(NamedTuple):
+    """A message definition stored in an MCAP file: the type ``name`` and its ``ros2msg`` ``text``."""
+
+    name: str
+    text: str
+
+
+class Channel(NamedTuple):
+    """An MCAP channel: its ``topic``, the id of its schema in its file, its ``metadata`` (QoS...)."""
+
+    topic: str
+    schema_id: int
+    metadata: dict[str, str]
+
+
 class RawMessage(NamedTuple):
     """A message as stored: ``topic``, ``log_time_ns``, CDR ``data``, the ``type`` name, and which
     (file, schema) definition decodes it."""
@@ -106,6 +129,11 @@ class _Capped:
         return True
 
 
+def _reader_file(f: _Capped) -> IO[bytes]:
+    # The mcap readers call only read, seek and tell, which _Capped has.
+    return cast(IO[bytes], f)
+
+
 class _File:
     """One MCAP file: its channels, schemas, counts, and whether its summary is usable."""
 
@@ -113,8 +141,8 @@ class _File:
         self.path = path
         self.size = path.stat().st_size
         self.truncation: Truncation | None = None
-        self.schemas: dict[int, tuple[str, str]] = {}  # schema id -> (type name, ros2msg text)
-        self.channels: dict[int, tuple[str, int, dict[str, str]]] = {}  # id -> (topic, schema id, meta)
+        self.schemas: dict[int, SchemaDef] = {}  # by schema id
+        self.channels: dict[int, Channel] = {}  # by channel id
         self.counts: dict[int, int] = {}
         with path.open("rb") as raw_f:
             f = _Capped(raw_f, self.size)
@@ -126,7 +154,7 @@ class _File:
             f.seek(0)
             summary = None
             try:
-                summary = SeekingReader(f).get_summary()
+                summary = SeekingReader(_reader_file(f)).get_summary()
             except Exception:  # any garbled footer or summary record: scan the file instead
                 summary = None
             self.damaged: dict[int, str] = {}  # chunk offset -> why it was skipped
@@ -135,9 +163,9 @@ class _File:
                 self.indexed = True
                 self.chunk_indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
                 for sid, s in summary.schemas.items():
-                    self.schemas[sid] = (s.name, s.data.decode(errors="replace"))
+                    self.schemas[sid] = SchemaDef(s.name, s.data.decode(errors="replace"))
                 for cid, c in summary.channels.items():
-                    self.channels[cid] = (c.topic, c.schema_id, dict(c.metadata))
+                    self.channels[cid] = Channel(c.topic, c.schema_id, dict(c.metadata))
                 self.counts = dict(summary.statistics.channel_message_counts)
                 return
         # No usable summary: scan the file once to learn channels and counts, and where it ends.
@@ -153,7 +181,7 @@ class _File:
         counts: dict[int, int] = {}
         with self.path.open("rb") as raw_f:
             f = _Capped(raw_f, self.size)
-            reader = NonSeekingReader(f, record_size_limit=self.size + 1, validate_crcs=True)
+            reader = NonSeekingReader(_reader_file(f), record_size_limit=self.size + 1, validate_crcs=True)
             it = reader.iter_messages(log_time_order=False)
             intact = len(MCAP_MAGIC)
             while True:
@@ -175,9 +203,11 @@ class _File:
                     break
                 intact = f.tell()
                 if channel.id not in self.channels:
-                    self.channels[channel.id] = (channel.topic, channel.schema_id, dict(channel.metadata))
+                    self.channels[channel.id] = Channel(
+                        channel.topic, channel.schema_id, dict(channel.metadata)
+                    )
                     if schema is not None:
-                        self.schemas[schema.id] = (schema.name, schema.data.decode(errors="replace"))
+                        self.schemas[schema.id] = SchemaDef(schema.name, schema.data.decode(errors="replace"))
                 counts[channel.id] = counts.get(channel.id, 0) + 1
                 if channel_ids is None or channel.id in channel_ids:
                     yield channel.id, message.log_time, message.data
@@ -222,6 +252,11 @@ class _File:
             self.damaged[ci.chunk_start_offset] = why
         return []
 
+    def type_name(self, schema_id: int) -> str:
+        """The message type a schema id names, "" for a channel without a (known) schema."""
+        schema = self.schemas.get(schema_id)
+        return schema.name if schema is not None else ""
+
     def describe_damage(self) -> str | None:
         """One line on the damaged chunks met so far, or None."""
         if not self.damaged:
@@ -252,11 +287,11 @@ class Bag:
         self.warnings: list[str] = []  # about the folder itself (files listed twice, ...)
         topics: dict[str, TopicInfo] = {}
         for f in self._files:
-            for cid, (topic, sid, meta) in f.channels.items():
-                type_name = f.schemas.get(sid, ("", ""))[0]
-                old = topics.get(topic)
+            for cid, ch in f.channels.items():
+                old = topics.get(ch.topic)
                 count = f.counts.get(cid, 0) + (old.count if old else 0)
-                topics[topic] = TopicInfo(topic, type_name, count, meta if old is None else old.metadata)
+                meta = ch.metadata if old is None else old.metadata
+                topics[ch.topic] = TopicInfo(ch.topic, f.type_name(ch.schema_id), count, meta)
         # metadata.yaml may name QoS profiles the MCAP channels lack (older recorders).
         for entry in (metadata or {}).get("topics_with_message_count", []) or []:
             tm = entry.get("topic_metadata", {}) if isinstance(entry, dict) else {}
@@ -270,7 +305,7 @@ class Bag:
                     t = topics[name]
                     topics[name] = TopicInfo(t.name, t.type, t.count, meta)
         self.topics = dict(sorted(topics.items()))
-        self._decoders: dict[tuple[int, int], Any] = {}
+        self._decoders: dict[tuple[int, int], cdr.Decoder] = {}
 
     def damage(self) -> list[str]:
         """One line per file with damaged chunks met so far (reading skips them)."""
@@ -287,30 +322,28 @@ class Bag:
         """Raw messages of the given topics, file by file, in storage order (not sorted by time)."""
         wanted = set(topics)
         for fi, f in enumerate(self._files):
-            ids = {cid for cid, (topic, _, _) in f.channels.items() if topic in wanted}
+            ids = {cid for cid, ch in f.channels.items() if ch.topic in wanted}
             if not ids:
                 continue
             for cid, log_time, data in f.iter_raw(ids):
-                topic, sid, _ = f.channels[cid]
-                yield RawMessage(topic, f.schemas.get(sid, ("", ""))[0], log_time, data, (fi, sid))
+                ch = f.channels[cid]
+                yield RawMessage(ch.topic, f.type_name(ch.schema_id), log_time, data, (fi, ch.schema_id))
 
     def decode(self, raw: RawMessage) -> Any:
         """Decode a raw message with the definition the recording carries for its type."""
         return self._decoder(raw.schema_key)(raw.data)
 
-    def _decoder(self, key: tuple[int, int]) -> Any:
+    def _decoder(self, key: tuple[int, int]) -> cdr.Decoder:
         dec = self._decoders.get(key)
         if dec is None:
-            if key[1] not in self._files[key[0]].schemas:
-                raise SessionError(f"{self._files[key[0]].path} has a channel without a message definition")
-            name, text = self._files[key[0]].schemas[key[1]]
+            file, schema_id = self._files[key[0]], key[1]
+            schema = file.schemas.get(schema_id)
+            if schema is None:
+                raise SessionError(f"{file.path} has a channel without a message definition")
             try:
-                # The message parser prints its complaints to stderr before raising; the error
-                # below says it in one line instead.
-                with contextlib.redirect_stderr(io.StringIO()):
-                    dec = generate_dynamic(name, text)[name]
+                dec = cdr.decoder(schema.name, schema.text)
             except Exception as err:  # the recording's own schema text is malformed
-                raise SessionError(f"can't parse the message definition of {name}: {err}") from err
+                raise SessionError(f"can't parse the message definition of {schema.name}: {err}") from err
             self._decoders[key] = dec
         return dec
 
@@ -347,7 +380,7 @@ def _expected_counts(metadata: dict[str, Any] | None) -> dict[str, int]:
 
 
 def _is_count(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+    return checks.is_integer(value) and value >= 0
 
 
 def _check_metadata(info: dict[str, Any], meta_path: Path) -> dict[str, Any]:

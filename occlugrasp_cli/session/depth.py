@@ -8,7 +8,6 @@ nothing.
 from __future__ import annotations
 
 import io
-import math
 import struct
 from dataclasses import dataclass
 from typing import Any
@@ -16,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import OcclugraspError, SessionError
 
 __all__ = [
@@ -59,19 +59,12 @@ class Intrinsics:
     d: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            raise SessionError(f"camera intrinsics have a non-positive image size {self.width}×{self.height}")
-        bad = [
-            f"{k}={v}"
-            for k, v in (("fx", self.fx), ("fy", self.fy), ("cx", self.cx), ("cy", self.cy))
-            if not math.isfinite(v)
-        ]
-        if bad:
-            raise SessionError(f"camera intrinsics are not finite numbers: {', '.join(bad)}")
-        if not (self.fx > 0 and self.fy > 0):
-            raise SessionError(
-                f"camera intrinsics have non-positive focal lengths fx={self.fx}, fy={self.fy}"
-            )
+        for size in ("width", "height"):
+            checks.integer(getattr(self, size), f"camera intrinsics {size}", SessionError, ge=1)
+        for k in ("fx", "fy", "cx", "cy"):
+            checks.number(getattr(self, k), f"camera intrinsics {k}", SessionError, unit="px")
+        for focal in ("fx", "fy"):
+            checks.number(getattr(self, focal), f"camera intrinsics {focal}", SessionError, gt=0, unit="px")
 
     @property
     def K(self) -> NDArray[np.float64]:

@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import OcclugraspError, RobotError, SessionError
 from ..robot import RobotModel, load_robot
 from ..transforms import matrix_to_quat_xyzw
@@ -79,16 +80,15 @@ class SessionOptions:
     pose_tolerance_ms: float = 20.0
 
     def __post_init__(self) -> None:
-        tol = self.pose_tolerance_ms
-        if (
-            isinstance(tol, bool)
-            or not isinstance(tol, (int, float))
-            or not (0 < tol <= MAX_POSE_TOLERANCE_MS)
-        ):
-            raise SessionError(
-                f"--pose-tolerance must be a number of ms in (0, {MAX_POSE_TOLERANCE_MS:g}], got {tol!r} "
-                "(a pose interpolated over more than a minute is a guess)"
-            )
+        # Above a minute, a pose interpolated between joint samples is a guess.
+        checks.number(
+            self.pose_tolerance_ms,
+            "--pose-tolerance",
+            SessionError,
+            gt=0,
+            le=MAX_POSE_TOLERANCE_MS,
+            unit="ms",
+        )
 
     @property
     def tolerance_ns(self) -> int:

@@ -20,13 +20,12 @@ from typing import Any
 import numpy as np
 import yaml
 from mcap.writer import CompressionType, Writer
-from mcap_ros2._dynamic import serialize_dynamic
 from numpy.typing import ArrayLike
 
 from .. import __version__
 from ..errors import SessionError
 from ..transforms import matrix_to_quat_xyzw
-from . import schemas
+from . import cdr, schemas
 from .depth import Intrinsics, encode_compressed_depth, encode_image
 
 __all__ = ["DEFAULT_TOPICS", "SessionWriter"]
@@ -116,7 +115,7 @@ class SessionWriter:
             raise SessionError(f"can't write the session {self.out}: {_why(err)}") from err
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library=f"occlugrasp {__version__}")
-        self._schemas: dict[str, tuple[int, Any]] = {}
+        self._schemas: dict[str, tuple[int, cdr.Encoder]] = {}
         self._channels: dict[str, int] = {}
         self._counts: dict[str, int] = {}
         self._types: dict[str, str] = {}
@@ -136,7 +135,7 @@ class SessionWriter:
         if type_name not in self._schemas:
             text = schemas.schema_text(type_name)
             sid = self._writer.register_schema(type_name, "ros2msg", text.encode())
-            self._schemas[type_name] = (sid, serialize_dynamic(type_name, text)[type_name])
+            self._schemas[type_name] = (sid, cdr.encoder(type_name, text))
         sid, encode = self._schemas[type_name]
         if topic not in self._channels:
             qos = _qos(latched)
