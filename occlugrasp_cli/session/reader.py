@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import struct
-from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,18 +27,13 @@ from numpy.typing import NDArray
 from .. import checks
 from ..errors import OcclugraspError, RobotError, SessionError
 from ..robot import RobotModel, load_robot
-from ..transforms import matrix_to_quat_xyzw
 from . import schemas
 from .bag import Bag, RawMessage, open_bag
-from .depth import (
-    IMAGE_ENCODINGS,
-    SUPPORTED_DEPTH,
-    Intrinsics,
-    compressed_depth_format,
-    decode_compressed_depth,
-    decode_image,
-)
+from .depth import Intrinsics, decode_compressed_depth, decode_image
+from .info import describe_session
+from .poses import PoseTable, joint_poses, tf_poses
 from .tf import TransformBuffer, TransformLookupError
+from .topics import cdr_header, find_camera_info, find_depth, require_topic
 
 __all__ = ["MAX_POSE_TOLERANCE_MS", "DepthFrame", "PoseTable", "Session", "SessionOptions", "open_session"]
 
@@ -95,40 +89,8 @@ class SessionOptions:
         return int(round(self.pose_tolerance_ms * 1e6))
 
 
-@dataclass(frozen=True)
-class PoseTable:
-    """Poses of every depth frame, in storage order.
-
-    ``stamps_ns`` (F,); ``T_world_camera`` (F, 4, 4), NaN where not ``valid``; ``joints`` (F, n)
-    or None; ``valid`` (F,) bool; ``reasons`` (F,) why a frame has no pose ("" when it has one).
-    """
-
-    stamps_ns: NDArray[np.int64]
-    T_world_camera: NDArray[np.float64]
-    joints: NDArray[np.float64] | None
-    valid: NDArray[np.bool_]
-    reasons: tuple[str, ...]
-
-    @property
-    def skipped(self) -> dict[str, int]:
-        return dict(Counter(r for r in self.reasons if r))
-
-
-def _cdr_header(data: bytes) -> tuple[int, str]:
-    """(stamp_ns, frame_id) from the leading std_msgs/Header of a CDR message, without decoding the rest."""
-    end = "<" if data[1] & 1 else ">"
-    sec, nsec, n = struct.unpack_from(end + "iII", data, 4)
-    frame_id = data[16 : 16 + max(n - 1, 0)].decode(errors="replace")
-    return sec * 1_000_000_000 + nsec, frame_id
-
-
 def _stamp(header: Any) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
-
-def _parent_ns(topic: str) -> str:
-    topic = topic.removesuffix("/compressedDepth").removesuffix("/compressed")
-    return topic.rsplit("/", 1)[0]
 
 
 class Session:
@@ -141,7 +103,6 @@ class Session:
         self.options = options
         self.warnings: list[str] = [*bag.warnings, *(t.describe() for t in bag.truncation)]
         self._find_depth()
-        self._find_camera_info()
         self._read_aux()
         # _read_aux has read every chunk that holds depth or aux messages: their damage is known.
         self.warnings.extend(bag.damage())
@@ -150,106 +111,17 @@ class Session:
 
     # -- topic detection ---------------------------------------------------------------
 
-    def _first(self, topics: list[str]) -> dict[str, tuple[RawMessage, Any]]:
-        out: dict[str, tuple[RawMessage, Any]] = {}
-        for raw, msg in self.bag.messages(topics):
-            out.setdefault(raw.topic, (raw, msg))
-            if len(out) == len(topics):
-                break
-        return out
-
     def _find_depth(self) -> None:
-        bag, opt = self.bag, self.options
-        images = bag.topics_of_type(schemas.IMAGE, schemas.COMPRESSED_IMAGE)
-        if opt.depth_topic is not None:
-            if opt.depth_topic not in bag.topics:
-                raise SessionError(
-                    f"depth topic {opt.depth_topic} is not in the recording; image topics: "
-                    f"{', '.join(images) or 'none'}"
-                )
-            if opt.depth_topic not in images:
-                raise SessionError(
-                    f"topic {opt.depth_topic} is {bag.topics[opt.depth_topic].type}, not an image; "
-                    f"supported: {SUPPORTED_DEPTH}"
-                )
-            images = [opt.depth_topic]
-        if not images:
-            raise SessionError(
-                "no depth topic: the recording has no sensor_msgs/msg/Image or CompressedImage topic "
-                f"(topics: {', '.join(bag.topics) or 'none'}); supported: {SUPPORTED_DEPTH}"
-            )
-        first = self._first(images)
-        candidates: list[tuple[float, str, str]] = []
-        rejected: list[str] = []
-        for topic in images:
-            if topic not in first:
-                rejected.append(f"{topic} has no intact message")
-                continue
-            _, msg = first[topic]
-            if bag.topics[topic].type == schemas.IMAGE:
-                fmt = str(msg.encoding)
-                ok = fmt in IMAGE_ENCODINGS
-                label = f"encoding {fmt}"
-            else:
-                fmt = str(msg.format)
-                parsed = compressed_depth_format(fmt)
-                ok = parsed is not None and parsed[1] == "png" and parsed[0] in ("16UC1", "32FC1")
-                label = f"format '{fmt}'"
-            if not ok:
-                rejected.append(f"{topic} has {label}")
-                continue
-            score = 2.0 * ("depth" in topic) - 1.0 * ("aligned" in topic) + 0.5 * ("compressed" not in topic)
-            candidates.append((score, topic, fmt))
-        if not candidates:
-            raise SessionError(f"no depth topic: {'; '.join(rejected)}; supported: {SUPPORTED_DEPTH}")
-        candidates.sort(key=lambda c: (-c[0], c[1]))
-        _, self.depth_topic, self.depth_encoding = candidates[0]
-        self.depth_type = bag.topics[self.depth_topic].type
-        self.other_depth_topics = [c[1] for c in candidates[1:]]
-        _, msg = first[self.depth_topic]
-        self.camera_frame = str(msg.header.frame_id).lstrip("/")
-
-    def _find_camera_info(self) -> None:
-        bag, opt = self.bag, self.options
-        infos = bag.topics_of_type(schemas.CAMERA_INFO)
-        if opt.camera_info_topic is not None:
-            if opt.camera_info_topic not in infos:
-                raise SessionError(
-                    f"camera info topic {opt.camera_info_topic} is not a sensor_msgs/msg/CameraInfo topic "
-                    f"of the recording; CameraInfo topics: {', '.join(infos) or 'none'}"
-                )
-            infos = [opt.camera_info_topic]
-        if not infos:
-            raise SessionError(
-                f"no sensor_msgs/msg/CameraInfo topic: the intrinsics of {self.depth_topic} are needed "
-                "(record its camera_info topic too)"
-            )
-        first = self._first(infos)
-        frames = {t: str(m.header.frame_id).lstrip("/") for t, (_, m) in first.items()}
-        same_frame = [t for t in infos if frames.get(t) == self.camera_frame]
-        sibling = [t for t in infos if _parent_ns(t) == _parent_ns(self.depth_topic)]
-        if opt.camera_info_topic is not None:
-            chosen = opt.camera_info_topic
-        else:
-            ranked = sorted(same_frame, key=lambda t: (t not in sibling, t))
-            if not ranked:
-                listing = ", ".join(f"{t} ({frames.get(t, '?')})" for t in infos)
-                raise SessionError(
-                    f"no CameraInfo for the depth frame '{self.camera_frame}' of {self.depth_topic}; "
-                    f"CameraInfo topics and their frames: {listing}; name one with --camera-info-topic"
-                )
-            chosen = ranked[0]
-        self.camera_info_topic = chosen
+        depth = find_depth(self.bag, self.options.depth_topic)
+        self.depth_topic, self.depth_type, self.depth_encoding = depth.topic, depth.type, depth.encoding
+        self.camera_frame, self.other_depth_topics = depth.camera_frame, depth.others
+        self.camera_info_topic = find_camera_info(self.bag, self.options.camera_info_topic, depth)
 
     def _read_aux(self) -> None:
         """One pass over everything but depth pixels: stamps, intrinsics, joints, tf, URDF."""
         bag, opt = self.bag, self.options
         joint_topics = bag.topics_of_type(schemas.JOINT_STATE)
-        if opt.joints_topic is not None and opt.joints_topic not in joint_topics:
-            raise SessionError(
-                f"joints topic {opt.joints_topic} is not a sensor_msgs/msg/JointState topic of the recording; "
-                f"JointState topics: {', '.join(joint_topics) or 'none'}"
-            )
+        require_topic(opt.joints_topic, "joints", schemas.JOINT_STATE, joint_topics)
         tf_topics = bag.topics_of_type(schemas.TF_MESSAGE)
         desc_topics = [t for t in bag.topics_of_type(schemas.STRING) if t.endswith("robot_description")]
         wanted = [self.depth_topic, self.camera_info_topic, *joint_topics, *tf_topics, *desc_topics[:1]]
@@ -262,7 +134,7 @@ class Session:
         for raw in bag.raw(wanted):
             if raw.topic == self.depth_topic:
                 try:
-                    stamp, _ = _cdr_header(raw.data)
+                    stamp, _ = cdr_header(raw.data)
                 except struct.error:
                     stamp = raw.log_time_ns
                 stamps.append(stamp if stamp > 0 else raw.log_time_ns)
@@ -492,43 +364,11 @@ class Session:
     # -- poses ---------------------------------------------------------------------------
 
     def _compute_poses(self) -> PoseTable:
-        stamps = self.frame_stamps
-        F = len(stamps)
-        T = np.full((F, 4, 4), np.nan)
-        valid = np.zeros(F, dtype=bool)
-        reasons = [""] * F
         tol = self.options.tolerance_ns
-        joints_out: NDArray[np.float64] | None = None
         if self.pose_source == "joints":
             assert self.robot is not None
-            js, jq = self.joint_stamps, self.joint_positions
-            n = jq.shape[1]
-            joints_out = np.full((F, n), np.nan)
-            if len(js):
-                i = np.searchsorted(js, stamps)
-                lo, hi = np.clip(i - 1, 0, len(js) - 1), np.clip(i, 0, len(js) - 1)
-                near = np.minimum(np.abs(js[lo] - stamps), np.abs(js[hi] - stamps))
-                ok = near <= tol
-                span = (js[hi] - js[lo]).astype(float)
-                s = np.where(span > 0, (stamps - js[lo]) / np.where(span > 0, span, 1.0), 0.0)
-                s = np.clip(s, 0.0, 1.0)
-                q = jq[lo] + s[:, None] * (jq[hi] - jq[lo])
-                joints_out[ok] = q[ok]
-                valid = ok
-                if ok.any():
-                    T[ok] = self.robot.T_world_camera(q[ok])
-                for k in np.flatnonzero(~ok):
-                    reasons[k] = f"no joint sample within {tol / 1e6:g} ms"
-            else:
-                reasons = [f"no joint sample within {tol / 1e6:g} ms"] * F
-        else:
-            for k, stamp in enumerate(stamps):
-                try:
-                    T[k] = self.tf.lookup(self.world_frame, self.camera_frame, int(stamp), tol)
-                    valid[k] = True
-                except TransformLookupError as err:
-                    reasons[k] = str(err)
-        return PoseTable(stamps, T, joints_out, valid, tuple(reasons))
+            return joint_poses(self.robot, self.joint_stamps, self.joint_positions, self.frame_stamps, tol)
+        return tf_poses(self.tf, self.world_frame, self.camera_frame, self.frame_stamps, tol)
 
     def intrinsics_at(self, stamp_ns: int) -> Intrinsics:
         series = self.intrinsics_series
@@ -586,100 +426,7 @@ class Session:
 
     def describe(self, sample_frames: int = 8) -> dict[str, Any]:
         """What ``ros2 bag info`` shows plus what occlugrasp understood, as a JSON-ready dict."""
-        bag = self.bag
-        times = [s for s in self.frame_stamps.tolist()]
-        span_s = (max(times) - min(times)) / 1e9 if len(times) > 1 else 0.0
-        files = [{"path": str(p), "bytes": p.stat().st_size} for p in bag.files]
-        start = end = None
-        if bag.metadata is not None:
-            start = bag.metadata.get("starting_time", {}).get("nanoseconds_since_epoch")
-            dur = bag.metadata.get("duration", {}).get("nanoseconds")
-            end = None if start is None or dur is None else start + dur
-        depth_range = self._depth_range(sample_frames)
-        intr = self.intrinsics
-        out: dict[str, Any] = {
-            "schema": "occlugrasp/info/1",
-            "path": str(self.path),
-            "name": self.name,
-            "storage": "mcap",
-            "files": files,
-            "bytes": sum(f["bytes"] for f in files),
-            "message_count": bag.message_count,
-            "starting_time_ns": start,
-            "ending_time_ns": end,
-            "topics": [
-                {"name": t.name, "type": t.type, "count": t.count, "serialization_format": "cdr"}
-                for t in bag.topics.values()
-            ],
-            "warnings": list(self.warnings) + list(self.tf.conflicts),
-            "depth": {
-                "topic": self.depth_topic,
-                "type": self.depth_type,
-                "encoding": self.depth_encoding,
-                "frame_id": self.camera_frame,
-                "frames": len(times),
-                "rate_hz": (len(times) - 1) / span_s if span_s > 0 else None,
-                "width": intr.width,
-                "height": intr.height,
-                "range_m": depth_range,
-                "other_depth_topics": self.other_depth_topics,
-            },
-            "camera_info": {"topic": self.camera_info_topic, **intr.to_dict()},
-            "pose_source": self.pose_source,
-            "world_frame": self.world_frame,
-            "tf_topics": self.tf_topics,
-            "robot": None,
-            "joints": None,
-            "camera_mount": None,
-            "poses": {
-                "frames": len(times),
-                "posed": int(self.poses.valid.sum()),
-                "skipped": self.poses.skipped,
-                "tolerance_ms": self.options.pose_tolerance_ms,
-            },
-        }
-        if self.robot is not None:
-            out["robot"] = {
-                "name": self.robot.name,
-                "source": self.robot_source,
-                "base_frame": self.robot.base_frame,
-                "joints": list(self.robot.joint_names),
-            }
-        if self.pose_source == "joints":
-            js = self.joint_stamps
-            span = (js[-1] - js[0]) / 1e9 if len(js) > 1 else 0.0
-            out["joints"] = {
-                "topic": self.joints_topic,
-                "samples": len(js),
-                "rate_hz": (len(js) - 1) / span if span > 0 else None,
-            }
-            assert self.T_parent_camera is not None
-            out["camera_mount"] = {
-                "parent": self.mount_parent,
-                "child": self.camera_frame,
-                "xyz": self.T_parent_camera[:3, 3].tolist(),
-                "quat_xyzw": matrix_to_quat_xyzw(self.T_parent_camera[:3, :3]).tolist(),
-            }
-        return out
-
-    def _depth_range(self, sample_frames: int) -> list[float] | None:
-        """1st and 99th percentile of valid depth [m] over up to ``sample_frames`` evenly spread frames."""
-        F = len(self.frame_stamps)
-        if F == 0:
-            return None
-        pick = set(np.linspace(0, F - 1, min(sample_frames, F)).round().astype(int).tolist())
-        vals = []
-        for k, raw in enumerate(self.bag.raw([self.depth_topic])):
-            if k in pick:
-                d = self.decode(raw)
-                vals.append(d[d > 0][::7])
-            if k >= max(pick):
-                break
-        v = np.concatenate(vals) if vals else np.zeros(0)
-        if v.size == 0:
-            return None
-        lo, hi = np.percentile(v, [1, 99])
-        return [round(float(lo), 4), round(float(hi), 4)]
+        return describe_session(self, sample_frames)
 
 
 def _urdf_name(urdf: str) -> str:
