@@ -104,7 +104,8 @@ def read_cloud(path: str | Path) -> Any:
 
     if _vertex_count(Path(path)) == 0:
         return o3d.geometry.PointCloud()
-    return o3d.io.read_point_cloud(str(path))
+    # open3d's stubs ask for a PathLike; a str is what every open3d release takes.
+    return o3d.io.read_point_cloud(str(path))  # type: ignore[arg-type]
 
 
 def read_mesh(path: str | Path) -> Any:
@@ -113,4 +114,4 @@ def read_mesh(path: str | Path) -> Any:
 
     if _vertex_count(Path(path)) == 0:
         return o3d.geometry.TriangleMesh()
-    return o3d.io.read_triangle_mesh(str(path))
+    return o3d.io.read_triangle_mesh(str(path))  # type: ignore[arg-type]  # as in read_cloud

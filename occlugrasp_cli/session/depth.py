@@ -22,6 +22,7 @@ __all__ = [
     "IMAGE_ENCODINGS",
     "SUPPORTED_DEPTH",
     "Intrinsics",
+    "camera_info_fields",
     "compressed_depth_format",
     "decode_compressed_depth",
     "decode_image",
@@ -98,6 +99,23 @@ class Intrinsics:
             "distortion_model": self.distortion_model,
             "d": list(self.d),
         }
+
+
+def camera_info_fields(intrinsics: Intrinsics) -> dict[str, Any]:
+    """The fields of a ``sensor_msgs/CameraInfo`` of a rectified pinhole camera, all but ``header``."""
+    i = intrinsics
+    return {
+        "height": i.height,
+        "width": i.width,
+        "distortion_model": i.distortion_model or "plumb_bob",
+        "d": list(i.d) or [0.0] * 5,
+        "k": [i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0],
+        "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        "p": [i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        "binning_x": 0,
+        "binning_y": 0,
+        "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
+    }
 
 
 def _clean(depth_m: NDArray[np.floating]) -> NDArray[np.float32]:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -14,7 +15,7 @@ from numpy.typing import NDArray
 from ..robot import RobotModel
 from .tf import TransformBuffer, TransformLookupError
 
-__all__ = ["PoseTable", "joint_poses", "tf_poses"]
+__all__ = ["JointSamples", "PoseTable", "joint_poses", "tf_poses"]
 
 
 @dataclass(frozen=True)
@@ -36,29 +37,29 @@ class PoseTable:
         return dict(Counter(r for r in self.reasons if r))
 
 
-def joint_poses(
-    robot: RobotModel,
-    joint_stamps: NDArray[np.int64],
-    joint_positions: NDArray[np.float64],
-    stamps: NDArray[np.int64],
-    tolerance_ns: int,
-) -> PoseTable:
-    """Poses by FK of the joints interpolated linearly at each stamp.
+class JointSamples(NamedTuple):
+    """Joint samples sorted by time: ``stamps_ns`` (S,) [ns] and ``positions`` (S, n) [rad]."""
 
-    ``joint_stamps`` (S,) sorted [ns], ``joint_positions`` (S, n) [rad]; a frame is posed when a
-    joint sample lies within ``tolerance_ns`` of its stamp.
+    stamps_ns: NDArray[np.int64]
+    positions: NDArray[np.float64]
+
+
+def joint_poses(robot: RobotModel, joints: JointSamples, stamps: NDArray[np.int64], tol_ns: int) -> PoseTable:
+    """Poses by FK of the joints interpolated linearly at each stamp [ns].
+
+    A frame is posed when a joint sample lies within ``tol_ns`` of its stamp.
     """
     F = len(stamps)
     T = np.full((F, 4, 4), np.nan)
-    js, jq = joint_stamps, joint_positions
+    js, jq = joints
     joints_out = np.full((F, jq.shape[1]), np.nan)
-    why = f"no joint sample within {tolerance_ns / 1e6:g} ms"
+    why = f"no joint sample within {tol_ns / 1e6:g} ms"
     if not len(js):
         return PoseTable(stamps, T, joints_out, np.zeros(F, dtype=bool), (why,) * F)
     i = np.searchsorted(js, stamps)
     lo, hi = np.clip(i - 1, 0, len(js) - 1), np.clip(i, 0, len(js) - 1)
     near = np.minimum(np.abs(js[lo] - stamps), np.abs(js[hi] - stamps))
-    ok = near <= tolerance_ns
+    ok = near <= tol_ns
     span = (js[hi] - js[lo]).astype(float)
     s = np.where(span > 0, (stamps - js[lo]) / np.where(span > 0, span, 1.0), 0.0)
     s = np.clip(s, 0.0, 1.0)

@@ -31,7 +31,7 @@ from . import schemas
 from .bag import Bag, RawMessage, open_bag
 from .depth import Intrinsics, decode_compressed_depth, decode_image
 from .info import describe_session
-from .poses import PoseTable, joint_poses, tf_poses
+from .poses import JointSamples, PoseTable, joint_poses, tf_poses
 from .tf import TransformBuffer, TransformLookupError
 from .topics import cdr_header, find_camera_info, find_depth, require_topic
 
@@ -367,7 +367,8 @@ class Session:
         tol = self.options.tolerance_ns
         if self.pose_source == "joints":
             assert self.robot is not None
-            return joint_poses(self.robot, self.joint_stamps, self.joint_positions, self.frame_stamps, tol)
+            joints = JointSamples(self.joint_stamps, self.joint_positions)
+            return joint_poses(self.robot, joints, self.frame_stamps, tol)
         return tf_poses(self.tf, self.world_frame, self.camera_frame, self.frame_stamps, tol)
 
     def intrinsics_at(self, stamp_ns: int) -> Intrinsics:

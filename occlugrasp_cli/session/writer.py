@@ -26,7 +26,7 @@ from .. import __version__
 from ..errors import SessionError
 from ..transforms import matrix_to_quat_xyzw
 from . import cdr, schemas
-from .depth import Intrinsics, encode_compressed_depth, encode_image
+from .depth import Intrinsics, camera_info_fields, encode_compressed_depth, encode_image
 
 __all__ = ["DEFAULT_TOPICS", "SessionWriter"]
 
@@ -185,21 +185,8 @@ class SessionWriter:
         self.write(self.topics["tf"], schemas.TF_MESSAGE, msg, stamp_ns)
 
     def write_camera_info(self, intrinsics: Intrinsics, frame_id: str, stamp_ns: int) -> None:
-        i = intrinsics
-        d = list(i.d) or [0.0] * 5
-        msg = {
-            "header": {"stamp": _time(stamp_ns), "frame_id": frame_id},
-            "height": i.height,
-            "width": i.width,
-            "distortion_model": i.distortion_model or "plumb_bob",
-            "d": d,
-            "k": [i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0],
-            "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            "p": [i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-            "binning_x": 0,
-            "binning_y": 0,
-            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
-        }
+        header = {"stamp": _time(stamp_ns), "frame_id": frame_id}
+        msg = {"header": header, **camera_info_fields(intrinsics)}
         self.write(self.topics["camera_info"], schemas.CAMERA_INFO, msg, stamp_ns)
 
     def write_depth(self, depth_m: ArrayLike, frame_id: str, stamp_ns: int, encoding: str = "16UC1") -> None:
