@@ -19,9 +19,9 @@ from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Chunk, ChunkIndex, Message
 from mcap.stream_reader import CRCValidationError, breakup_chunk
 
-from .. import checks
 from ..errors import SessionError
 from . import cdr
+from .folder import expected_counts, session_files
 
 __all__ = [
     "Bag",
@@ -36,7 +36,6 @@ __all__ = [
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 256 << 20  # a chunk claiming more is damaged (rosbag2 writes ~1-4 MiB chunks)
-MAX_METADATA_BYTES = 16 << 20  # metadata.yaml is kilobytes
 
 
 @dataclass(frozen=True)
@@ -280,7 +279,7 @@ class Bag:
     def __init__(self, path: Path, files: list[Path], metadata: dict[str, Any] | None) -> None:
         self.path = path
         self.metadata = metadata
-        expected = _expected_counts(metadata)
+        expected = expected_counts(metadata)
         self._files = [_File(p, expected.get(p.name)) for p in files]
         self.files = files
         self.truncation = [f.truncation for f in self._files if f.truncation is not None]
@@ -363,62 +362,6 @@ def _yaml_text(value: Any) -> str:
     return value if isinstance(value, str) else yaml.safe_dump(value, sort_keys=False)
 
 
-def _expected_counts(metadata: dict[str, Any] | None) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for entry in (metadata or {}).get("files", []) or []:
-        if (
-            isinstance(entry, dict)
-            and isinstance(entry.get("path"), str)
-            and _is_count(entry.get("message_count"))
-        ):
-            out[Path(entry["path"]).name] = int(entry["message_count"])
-    if not out and metadata:
-        files = metadata.get("relative_file_paths") or []
-        if len(files) == 1 and _is_count(metadata.get("message_count")):
-            out[Path(files[0]).name] = int(metadata["message_count"])
-    return out
-
-
-def _is_count(value: Any) -> bool:
-    return checks.is_integer(value) and value >= 0
-
-
-def _check_metadata(info: dict[str, Any], meta_path: Path) -> dict[str, Any]:
-    """The fields of ``rosbag2_bagfile_information`` occlugrasp uses, checked for type.
-
-    A field of the wrong type is an error naming it when occlugrasp needs it (the file list,
-    the storage) and dropped when it is only reported (times, counts, QoS), so that a hand-edited
-    file can't turn into an internal error later.
-    """
-    storage = info.get("storage_identifier", "mcap")
-    if not isinstance(storage, str):
-        raise SessionError(
-            f"{meta_path}: storage_identifier must be a string such as 'mcap', got {storage!r}"
-        )
-    files = info.get("relative_file_paths")
-    if files is not None and (
-        not isinstance(files, list) or not all(isinstance(p, str) and p for p in files)
-    ):
-        raise SessionError(
-            f"{meta_path}: relative_file_paths must be a list of file names (e.g. [session_0.mcap]), "
-            f"got {str(files)[:60]!r}"
-        )
-    out = dict(info)
-    for key, sub in (("starting_time", "nanoseconds_since_epoch"), ("duration", "nanoseconds")):
-        v = info.get(key)
-        if not (isinstance(v, dict) and _is_count(v.get(sub))):
-            out.pop(key, None)
-    if not _is_count(info.get("message_count")):
-        out.pop("message_count", None)
-    for key in ("files", "topics_with_message_count"):
-        v = info.get(key)
-        out[key] = [e for e in v if isinstance(e, dict)] if isinstance(v, list) else []
-    out["topics_with_message_count"] = [
-        e for e in out["topics_with_message_count"] if isinstance(e.get("topic_metadata"), dict)
-    ]
-    return out
-
-
 def open_bag(path: str | Path) -> Bag:
     """Open a rosbag2 folder (``metadata.yaml`` + ``*.mcap``) or a bare ``.mcap`` file."""
     path = Path(path)
@@ -426,72 +369,3 @@ def open_bag(path: str | Path) -> Bag:
     bag = Bag(path, files, metadata)
     bag.warnings.extend(warnings)
     return bag
-
-
-def session_files(path: str | Path) -> tuple[list[Path], dict[str, Any] | None, list[str]]:
-    """What a recording is made of: (its MCAP files, its checked metadata or None, warnings).
-
-    The files are what is read, and what the work folder's cache hashes: a ``metadata.yaml``
-    may name files outside the folder, and a work folder inside the session folder is not part
-    of the session. Anything that is not a regular file or folder (a FIFO, ``/dev/zero``) is
-    refused before it is read.
-    """
-    from ..files import require_regular
-
-    path = Path(path)
-    if not path.exists():
-        raise SessionError(f"{path} does not exist; give a rosbag2 folder or a .mcap file")
-    require_regular(path, "session", SessionError, folder_ok=True)
-    metadata: dict[str, Any] | None = None
-    warnings: list[str] = []
-    if path.is_dir():
-        meta_path = path / "metadata.yaml"
-        if meta_path.exists() or meta_path.is_symlink():
-            st = require_regular(meta_path, "session file", SessionError)
-            if st.st_size > MAX_METADATA_BYTES:
-                raise SessionError(
-                    f"{meta_path} is {st.st_size >> 20} MiB; a rosbag2 metadata.yaml is kilobytes"
-                )
-            try:
-                doc = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
-            except yaml.YAMLError as err:
-                raise SessionError(f"{meta_path} is not valid YAML: {str(err).splitlines()[0]}") from err
-            except (UnicodeDecodeError, RecursionError, ValueError) as err:
-                raise SessionError(f"{meta_path} is not valid YAML ({type(err).__name__})") from err
-            info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
-            if not isinstance(info, dict):
-                raise SessionError(f"{meta_path} lacks rosbag2_bagfile_information")
-            metadata = _check_metadata(info, meta_path)
-            storage = metadata.get("storage_identifier", "mcap")
-            if storage != "mcap":
-                raise SessionError(
-                    f"{path} uses storage '{storage}'; occlugrasp reads MCAP storage "
-                    "(record with 'ros2 bag record -s mcap' or convert with 'ros2 bag convert')"
-                )
-            listed: list[str] = metadata.get("relative_file_paths") or []
-            unique = list(dict.fromkeys(listed))
-            if len(unique) < len(listed):
-                twice = sorted({p for p in listed if listed.count(p) > 1})
-                warnings.append(
-                    f"metadata.yaml lists {', '.join(twice)} more than once; each file is read once"
-                )
-            files = [path / p for p in unique]
-            missing = [p.name for p in files if not p.exists()]
-            if missing:
-                raise SessionError(f"{path}: files listed in metadata.yaml are missing: {', '.join(missing)}")
-            # The same file by two names (./x.mcap and x.mcap) is still one file.
-            by_real: dict[Path, Path] = {}
-            for p in files:
-                by_real.setdefault(p.resolve(), p)
-            if len(by_real) < len(files):
-                warnings.append("metadata.yaml names one file by two paths; it is read once")
-                files = list(by_real.values())
-        else:
-            files = sorted(p for p in path.glob("*.mcap") if p.is_file())
-        if not files:
-            raise SessionError(f"{path} holds no .mcap file; give a rosbag2 folder in MCAP storage")
-        for p in files:
-            require_regular(p, "session file", SessionError)
-    else:
-        files = [path]
-    return files, metadata, warnings

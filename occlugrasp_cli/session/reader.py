@@ -38,6 +38,7 @@ from .topics import cdr_header, find_camera_info, find_depth, require_topic
 __all__ = ["MAX_POSE_TOLERANCE_MS", "DepthFrame", "PoseTable", "Session", "SessionOptions", "open_session"]
 
 MAX_POSE_TOLERANCE_MS = 60_000.0
+_LIMIT_MARGIN = 0.1  # [rad] encoders and URDF limits disagree by less than this on real arms
 # What a message that decodes into the wrong shape raises when read: a damaged message definition
 # (the summary's schema records have no CRC that is checked) renames or retypes a field.
 _MALFORMED = (KeyError, IndexError, struct.error, UnicodeDecodeError, AttributeError, TypeError, ValueError)
@@ -348,7 +349,7 @@ class Session:
             q = self.joint_positions
         if not len(q):
             return
-        margin = 0.1  # [rad] encoders and URDF limits disagree by less than this on real arms
+        margin = _LIMIT_MARGIN
         lo, hi = robot.limits.lower, robot.limits.upper
         over = np.maximum(lo - margin - q, q - hi - margin)  # > 0: outside the limits by more than margin
         bad = over > 0

@@ -19,6 +19,9 @@ from .depth import IMAGE_ENCODINGS, SUPPORTED_DEPTH, compressed_depth_format
 __all__ = ["DepthTopic", "cdr_header", "find_camera_info", "find_depth", "require_topic"]
 
 _COMPRESSED_DEPTH_ENCODINGS = ("16UC1", "32FC1")
+# How a depth candidate's topic name ranks it: "depth" in the name is what matters, "aligned"
+# (depth registered to the colour camera, its holes filled) is avoided, uncompressed preferred.
+_NAMED_DEPTH, _ALIGNED, _UNCOMPRESSED = 2.0, -1.0, 0.5
 
 
 class DepthTopic(NamedTuple):
@@ -111,7 +114,11 @@ def find_depth(bag: Bag, depth_topic: str | None) -> DepthTopic:
         if not ok:
             rejected.append(f"{topic} has {label}")
             continue
-        score = 2.0 * ("depth" in topic) - 1.0 * ("aligned" in topic) + 0.5 * ("compressed" not in topic)
+        score = (
+            _NAMED_DEPTH * ("depth" in topic)
+            + _ALIGNED * ("aligned" in topic)
+            + _UNCOMPRESSED * ("compressed" not in topic)
+        )
         candidates.append((score, topic, fmt))
     if not candidates:
         raise SessionError(f"no depth topic: {'; '.join(rejected)}; supported: {SUPPORTED_DEPTH}")
