@@ -2,7 +2,7 @@
 
 A FIFO, a device (``/dev/zero``) or a socket would block or never end when read, so anything that
 is not a regular file (or, where a folder is allowed, a folder) is refused by its ``stat`` before
-it is opened. JSON nested deeper than Python's recursion limit would raise ``RecursionError``;
+it is opened; so are the kernel's pseudo-files (``/proc/kmsg`` is "regular" and blocks). JSON nested deeper than Python's recursion limit would raise ``RecursionError``;
 it is refused as malformed instead.
 """
 
@@ -16,9 +16,19 @@ from typing import Any
 
 from .errors import OcclugraspError
 
-__all__ = ["MAX_JSON_BYTES", "check_output_folder", "file_kind", "parse_json", "read_json", "require_regular"]
+__all__ = [
+    "MAX_JSON_BYTES",
+    "check_output_folder",
+    "file_kind",
+    "parse_json",
+    "pseudo_filesystem",
+    "read_json",
+    "require_regular",
+]
 
 MAX_JSON_BYTES = 64 << 20  # a scene, motion, manifest or robot file is kilobytes; refuse a runaway one
+# Kernel filesystems. /dev's own (devtmpfs) holds devices; /dev/shm, a tmpfs of its own, holds real files.
+_PSEUDO_ROOTS = ("/proc", "/sys", "/dev")
 
 
 def file_kind(mode: int) -> str:
@@ -48,10 +58,38 @@ def require_regular(
         raise error(f"{what} {path} does not exist") from err
     except OSError as err:
         raise error(f"{what} {path} can't be read: {err.strerror or err}") from err
-    if stat.S_ISREG(st.st_mode) or (folder_ok and stat.S_ISDIR(st.st_mode)):
-        return st
     wanted = "a regular file or a folder" if folder_ok else "a regular file"
-    raise error(f"{what} {path} is {file_kind(st.st_mode)}; give {wanted}")
+    if not (stat.S_ISREG(st.st_mode) or (folder_ok and stat.S_ISDIR(st.st_mode))):
+        raise error(f"{what} {path} is {file_kind(st.st_mode)}; give {wanted}")
+    root = pseudo_filesystem(path, st)
+    if root is not None:
+        raise error(
+            f"{what} {path} is on the kernel's {root} filesystem, whose files are made as they are read "
+            f"(a read may block or never end); give {wanted} on a disk"
+        )
+    return st
+
+
+def pseudo_filesystem(path: str | Path, st: os.stat_result) -> str | None:
+    """The kernel pseudo-filesystem (``/proc``, ``/sys``, ``/dev``) that ``path`` (of ``stat`` ``st``) is on, or None.
+
+    Their "regular" files claim a size of 0 or 4096 whatever they hold, and some block when read
+    (``/proc/kmsg``). On the same device as one of the roots (a bind mount elsewhere too), or
+    under ``/proc`` or ``/sys`` (every filesystem mounted there is one of the kernel's).
+    A symlink is followed: ``/proc/self/fd/3`` naming a file on a disk is that file.
+    """
+    real = os.path.realpath(path)
+    for root in _PSEUDO_ROOTS:
+        try:
+            # Only a root mounted on its own: a plain /dev folder (a chroot) shares the disk's device.
+            device = os.stat(root).st_dev
+            same_device = device == st.st_dev and device != os.stat("/").st_dev
+        except OSError:
+            same_device = False
+        under = root != "/dev" and (real == root or real.startswith(root + "/"))
+        if same_device or under:
+            return root
+    return None
 
 
 def read_json(path: str | Path, what: str, error: type[OcclugraspError] = OcclugraspError) -> Any:
