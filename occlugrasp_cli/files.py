@@ -2,8 +2,9 @@
 
 A FIFO, a device (``/dev/zero``) or a socket would block or never end when read, so anything that
 is not a regular file (or, where a folder is allowed, a folder) is refused by its ``stat`` before
-it is opened; so are the kernel's pseudo-files (``/proc/kmsg`` is "regular" and blocks). JSON nested deeper than Python's recursion limit would raise ``RecursionError``;
-it is refused as malformed instead.
+it is opened; so are the kernel's pseudo-files (``/proc/kmsg`` is "regular" and blocks). JSON
+nested deeper than Python's recursion limit would raise ``RecursionError``; it is refused as
+malformed instead.
 """
 
 from __future__ import annotations
