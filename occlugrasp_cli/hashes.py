@@ -59,10 +59,13 @@ def _session_tree(path: Path) -> str | None:
     if not ((path / "metadata.yaml").is_file() or any(path.glob("*.mcap"))):
         return None
     from .errors import OcclugraspError
+    from .limits import LimitError
     from .session.bag import session_files
 
     try:
         files, _metadata, _warnings = session_files(path)
+    except LimitError:
+        raise  # too large to read, so too large to hash as a plain tree
     except OcclugraspError:
         return None  # not a readable session: hashed as a plain tree (reading it will say why)
     digest = hashlib.sha256(b"occlugrasp-session-1\n")

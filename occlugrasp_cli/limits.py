@@ -27,6 +27,7 @@ __all__ = [
     "SAMPLES",
     "SCENE_OBJECTS",
     "SCENE_PARTS",
+    "SESSION_GIB",
     "Limit",
     "LimitError",
 ]
@@ -100,6 +101,8 @@ RECORD_PIXELS = Limit("recorded pixels (frames × width × height)", "OCCLUGRASP
 MOTION_S = Limit("of motion", "OCCLUGRASP_MAX_MOTION_S", 1800, "s")
 SCENE_OBJECTS = Limit("scene objects", "OCCLUGRASP_MAX_SCENE_OBJECTS", 200)
 SCENE_PARTS = Limit("scene parts (boxes, cylinders, meshes)", "OCCLUGRASP_MAX_SCENE_PARTS", 1000)
+# 20,000 frames of 640×480 16-bit depth are 12 GB uncompressed: a real session fits with room.
+SESSION_GIB = Limit("of session files", "OCCLUGRASP_MAX_SESSION_GIB", 16, "GiB")
 
 LIMITS = (
     MAP_GIB,
@@ -112,4 +115,5 @@ LIMITS = (
     MOTION_S,
     SCENE_OBJECTS,
     SCENE_PARTS,
+    SESSION_GIB,
 )

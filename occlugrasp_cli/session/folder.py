@@ -80,65 +80,77 @@ def session_files(path: str | Path) -> tuple[list[Path], dict[str, Any] | None, 
 
     The files are what is read, and what the work folder's cache hashes: a ``metadata.yaml``
     may name files outside the folder, and a work folder inside the session folder is not part
-    of the session. Anything that is not a regular file or folder (a FIFO, ``/dev/zero``) is
-    refused before it is read.
+    of the session. Anything that is not a regular file or folder (a FIFO, ``/dev/zero``, a
+    kernel pseudo-file) is refused before it is read, and so are files larger together than
+    :data:`~occlugrasp_cli.limits.SESSION_GIB` (a file padded to 20 GiB would take minutes to hash).
     """
     from ..files import require_regular
+    from ..limits import SESSION_GIB
 
     path = Path(path)
     if not path.exists():
         raise SessionError(f"{path} does not exist; give a rosbag2 folder or a .mcap file")
-    require_regular(path, "session", SessionError, folder_ok=True)
+    st = require_regular(path, "session", SessionError, folder_ok=True)
     metadata: dict[str, Any] | None = None
     warnings: list[str] = []
-    if path.is_dir():
+    if not path.is_dir():
+        files, sizes = [path], [st.st_size]
+    else:
         meta_path = path / "metadata.yaml"
         if meta_path.exists() or meta_path.is_symlink():
-            st = require_regular(meta_path, "session file", SessionError)
-            if st.st_size > MAX_METADATA_BYTES:
-                raise SessionError(
-                    f"{meta_path} is {st.st_size >> 20} MiB; a rosbag2 metadata.yaml is kilobytes"
-                )
-            try:
-                doc = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
-            except yaml.YAMLError as err:
-                raise SessionError(f"{meta_path} is not valid YAML: {str(err).splitlines()[0]}") from err
-            except (UnicodeDecodeError, RecursionError, ValueError) as err:
-                raise SessionError(f"{meta_path} is not valid YAML ({type(err).__name__})") from err
-            info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
-            if not isinstance(info, dict):
-                raise SessionError(f"{meta_path} lacks rosbag2_bagfile_information")
-            metadata = _check_metadata(info, meta_path)
-            storage = metadata.get("storage_identifier", "mcap")
-            if storage != "mcap":
-                raise SessionError(
-                    f"{path} uses storage '{storage}'; occlugrasp reads MCAP storage "
-                    "(record with 'ros2 bag record -s mcap' or convert with 'ros2 bag convert')"
-                )
-            listed: list[str] = metadata.get("relative_file_paths") or []
-            unique = list(dict.fromkeys(listed))
-            if len(unique) < len(listed):
-                twice = sorted({p for p in listed if listed.count(p) > 1})
-                warnings.append(
-                    f"metadata.yaml lists {', '.join(twice)} more than once; each file is read once"
-                )
-            files = [path / p for p in unique]
-            missing = [p.name for p in files if not p.exists()]
-            if missing:
-                raise SessionError(f"{path}: files listed in metadata.yaml are missing: {', '.join(missing)}")
-            # The same file by two names (./x.mcap and x.mcap) is still one file.
-            by_real: dict[Path, Path] = {}
-            for p in files:
-                by_real.setdefault(p.resolve(), p)
-            if len(by_real) < len(files):
-                warnings.append("metadata.yaml names one file by two paths; it is read once")
-                files = list(by_real.values())
+            metadata = _read_metadata(meta_path, path)
+            files = _listed_files(path, metadata, warnings)
         else:
             files = sorted(p for p in path.glob("*.mcap") if p.is_file())
         if not files:
             raise SessionError(f"{path} holds no .mcap file; give a rosbag2 folder in MCAP storage")
-        for p in files:
-            require_regular(p, "session file", SessionError)
-    else:
-        files = [path]
+        sizes = [require_regular(p, "session file", SessionError).st_size for p in files]
+    SESSION_GIB.check(sum(sizes) / 2**30, f"session {path}", hint="give a shorter recording")
     return files, metadata, warnings
+
+
+def _read_metadata(meta_path: Path, path: Path) -> dict[str, Any]:
+    """The checked ``rosbag2_bagfile_information`` of a session folder's ``metadata.yaml``."""
+    from ..files import require_regular
+
+    st = require_regular(meta_path, "session file", SessionError)
+    if st.st_size > MAX_METADATA_BYTES:
+        raise SessionError(f"{meta_path} is {st.st_size >> 20} MiB; a rosbag2 metadata.yaml is kilobytes")
+    try:
+        doc = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as err:
+        raise SessionError(f"{meta_path} is not valid YAML: {str(err).splitlines()[0]}") from err
+    except (UnicodeDecodeError, RecursionError, ValueError) as err:
+        raise SessionError(f"{meta_path} is not valid YAML ({type(err).__name__})") from err
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise SessionError(f"{meta_path} lacks rosbag2_bagfile_information")
+    metadata = _check_metadata(info, meta_path)
+    storage = metadata.get("storage_identifier", "mcap")
+    if storage != "mcap":
+        raise SessionError(
+            f"{path} uses storage '{storage}'; occlugrasp reads MCAP storage "
+            "(record with 'ros2 bag record -s mcap' or convert with 'ros2 bag convert')"
+        )
+    return metadata
+
+
+def _listed_files(path: Path, metadata: dict[str, Any], warnings: list[str]) -> list[Path]:
+    """The files ``metadata.yaml`` lists, each once; what is listed twice is added to ``warnings``."""
+    listed: list[str] = metadata.get("relative_file_paths") or []
+    unique = list(dict.fromkeys(listed))
+    if len(unique) < len(listed):
+        twice = sorted({p for p in listed if listed.count(p) > 1})
+        warnings.append(f"metadata.yaml lists {', '.join(twice)} more than once; each file is read once")
+    files = [path / p for p in unique]
+    missing = [p.name for p in files if not p.exists()]
+    if missing:
+        raise SessionError(f"{path}: files listed in metadata.yaml are missing: {', '.join(missing)}")
+    # The same file by two names (./x.mcap and x.mcap) is still one file.
+    by_real: dict[Path, Path] = {}
+    for p in files:
+        by_real.setdefault(p.resolve(), p)
+    if len(by_real) < len(files):
+        warnings.append("metadata.yaml names one file by two paths; it is read once")
+        files = list(by_real.values())
+    return files

@@ -316,3 +316,14 @@ def scene_mesh_fifo(out: Path) -> Path:
             {"name": "blob", "role": "clutter", "shape": "mesh", "path": "part.ply", "xyz": [0.3, 0.4, 0.0]}
         ),
     )
+
+
+@builder
+def mcap_padded_to_20_gib(out: Path) -> Path:
+    # A real session's MCAP made 20 GiB by a hole at its end: reading or hashing it would take
+    # minutes, so its size is refused first (the hole costs no disk).
+    path = session(out / "real")
+    padded = out / "padded.mcap"
+    padded.write_bytes(_mcap(path).read_bytes())
+    os.truncate(padded, 20 << 30)
+    return padded
