@@ -38,6 +38,10 @@ from .topics import cdr_header, find_camera_info, find_depth, require_topic
 __all__ = ["MAX_POSE_TOLERANCE_MS", "DepthFrame", "PoseTable", "Session", "SessionOptions", "open_session"]
 
 MAX_POSE_TOLERANCE_MS = 60_000.0
+# Joints that move more than _STILL_RAD [rad] over a session while the camera pose changes by no
+# more than _STILL_POSE (metres, and rotation-matrix entries) leave the camera where it is.
+_STILL_RAD = 1e-3
+_STILL_POSE = 1e-9
 _LIMIT_MARGIN = 0.1  # [rad] encoders and URDF limits disagree by less than this on real arms
 # What a message that decodes into the wrong shape raises when read: a damaged message definition
 # (the summary's schema records have no CRC that is checked) renames or retypes a field.
@@ -109,6 +113,7 @@ class Session:
         self.warnings.extend(bag.damage())
         self._find_robot_and_mount()
         self.poses = self._compute_poses()
+        self._check_camera_moves()
 
     # -- topic detection ---------------------------------------------------------------
 
@@ -371,6 +376,19 @@ class Session:
             joints = JointSamples(self.joint_stamps, self.joint_positions)
             return joint_poses(self.robot, joints, self.frame_stamps, tol)
         return tf_poses(self.tf, self.world_frame, self.camera_frame, self.frame_stamps, tol)
+
+    def _check_camera_moves(self) -> None:
+        """Warn when the joints move but the camera does not: it hangs from a link they do not move."""
+        poses = self.poses
+        if self.pose_source != "joints" or poses.joints is None or poses.valid.sum() < 2:
+            return
+        q, T = poses.joints[poses.valid], poses.T_world_camera[poses.valid]
+        if np.ptp(q, axis=0).max() > _STILL_RAD and np.ptp(T, axis=0).max() <= _STILL_POSE:
+            self.warnings.append(
+                f"the camera is mounted on link '{self.mount_parent}', which the joints on {self.joints_topic} "
+                "do not move: every frame has the same pose though the arm moves (is the camera's mount in "
+                "/tf_static on the right link?)"
+            )
 
     def intrinsics_at(self, stamp_ns: int) -> Intrinsics:
         series = self.intrinsics_series

@@ -327,3 +327,11 @@ def mcap_padded_to_20_gib(out: Path) -> Path:
     padded.write_bytes(_mcap(path).read_bytes())
     os.truncate(padded, 20 << 30)
     return padded
+
+
+@builder
+def camera_on_base_link(out: Path) -> Path:
+    # The mount names the robot's base: the joints move, the camera stays where it is.
+    return session(
+        out, mount=False, extra=lambda w: w.write_tf_static([("panda_link0", CAMERA_FRAME, MOUNT)], T0)
+    )

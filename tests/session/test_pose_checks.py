@@ -116,3 +116,20 @@ def test_nan_joint_samples_are_dropped_not_fused(make_session) -> None:
     assert np.all(np.isfinite(session.poses.T_world_camera[session.poses.valid]))
     assert session.poses.valid.all()
     assert any("NaN or inf" in w for w in session.warnings), session.warnings
+
+
+def test_a_camera_on_a_link_the_joints_do_not_move_is_warned(make_session) -> None:
+    # Mounted on the base link: the arm's joints move, the camera does not.
+    truth = make_session(
+        with_mount=False, extra=lambda w: w.write_tf_static([("panda_link0", CAMERA_FRAME, MOUNT)], 1)
+    )
+    session = open_session(truth.path)
+    assert session.pose_source == "joints" and session.poses.valid.all()
+    text = " | ".join(session.warnings)
+    assert "mounted on link 'panda_link0', which the joints on /joint_states do not move" in text, text
+    assert "every frame has the same pose" in text
+
+
+def test_a_camera_the_joints_move_is_not_warned(make_session) -> None:
+    session = open_session(make_session().path)
+    assert not any("do not move" in w for w in session.warnings), session.warnings
