@@ -8,6 +8,7 @@ nothing.
 from __future__ import annotations
 
 import io
+import math
 import struct
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +21,7 @@ from ..errors import OcclugraspError, SessionError
 
 __all__ = [
     "IMAGE_ENCODINGS",
+    "MAX_FOV_DEG",
     "SUPPORTED_DEPTH",
     "Intrinsics",
     "camera_info_fields",
@@ -30,6 +32,7 @@ __all__ = [
     "encode_image",
 ]
 
+MAX_FOV_DEG = 179.0  # [deg] a wider field of view is no pinhole camera: a focal length not in pixels
 # encoding -> (numpy dtype, scale to metres)
 IMAGE_ENCODINGS: dict[str, tuple[str, float]] = {
     "16UC1": ("u2", 1e-3),
@@ -64,8 +67,16 @@ class Intrinsics:
             checks.integer(getattr(self, size), f"camera intrinsics {size}", SessionError, ge=1)
         for k in ("fx", "fy", "cx", "cy"):
             checks.number(getattr(self, k), f"camera intrinsics {k}", SessionError, unit="px")
-        for focal in ("fx", "fy"):
-            checks.number(getattr(self, focal), f"camera intrinsics {focal}", SessionError, gt=0, unit="px")
+        for focal, size in (("fx", "width"), ("fy", "height")):
+            f = checks.number(
+                getattr(self, focal), f"camera intrinsics {focal}", SessionError, ge=1, unit="px"
+            )
+            fov = math.degrees(2.0 * math.atan(getattr(self, size) / (2.0 * f)))
+            if fov > MAX_FOV_DEG:
+                raise SessionError(
+                    f"camera intrinsics {focal}={f:g} px over a {size} of {getattr(self, size)} px is a field of "
+                    f"view of {fov:.2f}°; a pinhole camera sees less than {MAX_FOV_DEG:g}° (is k in pixels?)"
+                )
 
     @property
     def K(self) -> NDArray[np.float64]:

@@ -335,3 +335,9 @@ def camera_on_base_link(out: Path) -> Path:
     return session(
         out, mount=False, extra=lambda w: w.write_tf_static([("panda_link0", CAMERA_FRAME, MOUNT)], T0)
     )
+
+
+@builder
+def tiny_fx(out: Path) -> Path:
+    bad = SimpleNamespace(**{**SMALL.to_dict(), "fx": 1e-6, "d": ()})
+    return session(out, intrinsics=bad)

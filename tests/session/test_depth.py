@@ -60,3 +60,13 @@ def test_intrinsics_validate() -> None:
         Intrinsics(10, 10, 0, 1, 0, 0)
     K = Intrinsics(10, 8, 5.0, 6.0, 4.5, 3.5).K
     np.testing.assert_array_equal(K, [[5, 0, 4.5], [0, 6, 3.5], [0, 0, 1]])
+
+
+def test_implausible_intrinsics_are_refused() -> None:
+    with pytest.raises(
+        SessionError, match=r"camera intrinsics fx must be a finite number >= 1 \[px\], got 1e-06"
+    ):
+        Intrinsics(640, 480, 1e-6, 525.0, 319.5, 239.5)
+    with pytest.raises(SessionError, match=r"fx=2 px over a width of 640 px is a field of view of 179\.28°"):
+        Intrinsics(640, 480, 2.0, 525.0, 319.5, 239.5)
+    Intrinsics(640, 480, 3.0, 3.0, 319.5, 239.5)  # 178.9°: wide, but a camera's
