@@ -354,6 +354,12 @@ class Session:
             q = self.joint_positions
         if not len(q):
             return
+        dup = len(self.joint_stamps) - len(np.unique(self.joint_stamps))
+        if dup:
+            self.warnings.append(
+                f"{dup} joint sample(s) on {self.joints_topic} share a stamp with another sample: a frame at "
+                "that stamp gets the joints of one of them (a driver or recording fault?)"
+            )
         margin = _LIMIT_MARGIN
         lo, hi = robot.limits.lower, robot.limits.upper
         over = np.maximum(lo - margin - q, q - hi - margin)  # > 0: outside the limits by more than margin

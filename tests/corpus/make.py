@@ -341,3 +341,9 @@ def camera_on_base_link(out: Path) -> Path:
 def tiny_fx(out: Path) -> Path:
     bad = SimpleNamespace(**{**SMALL.to_dict(), "fx": 1e-6, "d": ()})
     return session(out, intrinsics=bad)
+
+
+@builder
+def joints_sharing_a_stamp(out: Path) -> Path:
+    # A second, different joint sample at the stamp of the one at 0.2 s.
+    return session(out, extra=lambda w: w.write_joints(JOINTS, [0.1] * 7, T0 + 200_000_000))

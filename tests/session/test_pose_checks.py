@@ -133,3 +133,15 @@ def test_a_camera_on_a_link_the_joints_do_not_move_is_warned(make_session) -> No
 def test_a_camera_the_joints_move_is_not_warned(make_session) -> None:
     session = open_session(make_session().path)
     assert not any("do not move" in w for w in session.warnings), session.warnings
+
+
+def test_joint_samples_sharing_a_stamp_are_warned(make_session) -> None:
+    names = [f"panda_joint{i}" for i in range(1, 8)]
+
+    def extra(w) -> None:  # a second, different sample at the stamp of the joint sample at 0.2 s
+        w.write_joints(names, [0.1] * 7, 1_700_000_000_200_000_000)
+
+    session = open_session(make_session(extra=extra).path)
+    text = " | ".join(session.warnings)
+    assert "1 joint sample(s) on /joint_states share a stamp with another sample" in text, text
+    assert not any("share a stamp" in w for w in open_session(make_session().path).warnings)
