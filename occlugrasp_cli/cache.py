@@ -235,11 +235,13 @@ class WorkFolder:
         """
         return recover(self.root, _check_stage_name(stage))
 
-    def status(self) -> list[StageStatus]:
+    def status(self, session: Path | None = None) -> list[StageStatus]:
         """:meth:`check` of every stage in :data:`STAGES`, in pipeline order, against what each recorded.
 
         A stage kept per variant (``plan/<method>/``, a work folder of its own) lists each variant
-        as ``<stage>/<variant>``.
+        as ``<stage>/<variant>``. With ``session``, the session asked about: the work folder is
+        named after the session's folder, so another session of the same name finds the first
+        one's folder; a stage made from a different recording is then stale and says so.
         """
         out: list[StageStatus] = []
         for stage in STAGES:
@@ -258,7 +260,10 @@ class WorkFolder:
                 out.extend(dataclasses.replace(sub.check(v), stage=f"{stage}/{v}") for v in variants)
             else:
                 out.append(self.check(stage))
-        return out
+        other = None if session is None else _other_session(out, Path(session))
+        if other is None:
+            return out
+        return [s if s.manifest is None else dataclasses.replace(s, state=STALE, reason=other) for s in out]
 
     # ----------------------------------------------------------------------------------- writing
 
@@ -387,6 +392,27 @@ def _hash_inputs(inputs: Mapping[str, Path], *, strict: bool) -> _Hashes:
             raise CacheError(f"input {name} ({full}) does not exist or can't be read")
         out[name] = (full, sha)
     return out
+
+
+def _other_session(statuses: list[StageStatus], session: Path) -> str | None:
+    """Why the stages were made from another recording than ``session``, or None when they were not.
+
+    The session is the one the first stage that records one (fuse does) was made from. Another
+    path holding the same recording (a copy, a moved folder) is the same session.
+    """
+    full = os.path.abspath(session)
+    for status in statuses:
+        inputs = (status.manifest or {}).get("inputs")
+        entry = inputs.get("session") if isinstance(inputs, dict) else None
+        if not (isinstance(entry, dict) and isinstance(entry.get("path"), str)):
+            continue
+        if entry["path"] == full or _try_hash(Path(full)) == entry.get("sha256"):
+            return None
+        return (
+            f"made from another session with the same folder name, {entry['path']}: run the stages "
+            "again to replace its results, or give this session a work folder of its own (--workdir)"
+        )
+    return None
 
 
 def _hash_outputs(folder: Path) -> dict[str, str]:

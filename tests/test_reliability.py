@@ -13,7 +13,7 @@ import yaml
 from click.testing import CliRunner
 from mcap.reader import SeekingReader
 
-from occlugrasp_cli.cache import MANIFEST, WorkFolder
+from occlugrasp_cli.cache import MANIFEST, WorkFolder, default_workdir
 from occlugrasp_cli.cli import cli
 from occlugrasp_cli.session import open_session
 
@@ -54,6 +54,22 @@ def test_a_listed_file_outside_the_folder_is_part_of_the_session(make_session, t
     status = run(["status", str(a.path)], tmp_path)
     assert re.search(r"fuse +stale", status.output) and "changed" in status.output, status.output
     assert "fused at" in fuse([str(a.path)], tmp_path).output  # not "up to date"
+
+
+def test_another_session_of_the_same_name_is_not_up_to_date(make_session, tmp_path: Path) -> None:
+    # The work folder is named after the session's folder: b/kitchen finds a/kitchen's results.
+    a, b = make_session(name="a/kitchen"), make_session(name="b/kitchen", frames=4)
+    fuse([str(a.path)], tmp_path)
+    work = WorkFolder(default_workdir(b.path, tmp_path))
+    assert work.root == default_workdir(a.path, tmp_path)
+    fused = {s.stage: s for s in work.status(b.path)}["fuse"]
+    assert fused.state == "stale", fused
+    assert fused.reason.startswith(f"made from another session with the same folder name, {a.path}: "), fused
+    assert "--workdir" in fused.reason
+    assert {s.stage: s for s in work.status(a.path)}["fuse"].up_to_date
+    copy = tmp_path / "c" / "kitchen"  # the same recording elsewhere is the same session
+    shutil.copytree(a.path, copy)
+    assert {s.stage: s for s in work.status(copy)}["fuse"].up_to_date
 
 
 def _fused(tmp_path: Path, make_session) -> tuple[Path, WorkFolder]:
