@@ -15,7 +15,13 @@ from numpy.typing import NDArray
 from ..robot import RobotModel
 from .tf import TransformBuffer, TransformLookupError
 
-__all__ = ["JointSamples", "PoseTable", "joint_poses", "tf_poses"]
+__all__ = ["JointSamples", "PoseTable", "checked_joints", "joint_poses", "still_camera", "tf_poses"]
+
+_LIMIT_MARGIN = 0.1  # [rad] encoders and URDF limits disagree by less than this on real arms
+# Joints that move more than _STILL_RAD [rad] over a session while the camera pose changes by no
+# more than _STILL_POSE (metres, and rotation-matrix entries) leave the camera where it is.
+_STILL_RAD = 1e-3
+_STILL_POSE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -86,3 +92,54 @@ def tf_poses(
         except TransformLookupError as err:
             reasons[k] = str(err)
     return PoseTable(stamps, T, None, valid, tuple(reasons))
+
+
+def checked_joints(joints: JointSamples, robot: RobotModel, topic: str) -> tuple[JointSamples, list[str]]:
+    """The finite joint samples, and warnings of samples that can't be the arm's.
+
+    Non-finite samples are dropped (a frame near them gets no pose rather than a NaN pose);
+    samples beyond the limits are kept (the limits may be the URDF's, stricter than the arm), and
+    samples sharing a stamp are said.
+    """
+    warnings: list[str] = []
+    js, q = joints
+    finite = np.all(np.isfinite(q), axis=1)
+    if not finite.all():
+        warnings.append(
+            f"{int((~finite).sum())} joint sample(s) on {topic} hold NaN or inf; they are not used"
+        )
+        js, q = js[finite], q[finite]
+    if not len(q):
+        return JointSamples(js, q), warnings
+    dup = len(js) - len(np.unique(js))
+    if dup:
+        warnings.append(
+            f"{dup} joint sample(s) on {topic} share a stamp with another sample: a frame at "
+            "that stamp gets the joints of one of them (a driver or recording fault?)"
+        )
+    margin = _LIMIT_MARGIN
+    lo, hi = robot.limits.lower, robot.limits.upper
+    over = np.maximum(lo - margin - q, q - hi - margin)  # > 0: outside the limits by more than margin
+    bad = over > 0
+    if bad.any():
+        j = int(np.argmax(over.max(axis=0)))
+        k = int(np.argmax(over[:, j]))
+        warnings.append(
+            f"{int(bad.any(axis=1).sum())} joint sample(s) on {topic} lie outside {robot.name}'s "
+            f"joint limits by more than {margin} rad (worst: {robot.joint_names[j]} = {q[k, j]:.3f} rad, "
+            f"limits [{lo[j]:.3f}, {hi[j]:.3f}]): is this the robot that was recorded?"
+        )
+    return JointSamples(js, q), warnings
+
+
+def still_camera(poses: PoseTable, link: str, topic: str) -> str | None:
+    """A warning when the joints move but the camera does not: it hangs from ``link``, which they do not move."""
+    if poses.joints is None or poses.valid.sum() < 2:
+        return None
+    q, T = poses.joints[poses.valid], poses.T_world_camera[poses.valid]
+    if np.ptp(q, axis=0).max() > _STILL_RAD and np.ptp(T, axis=0).max() <= _STILL_POSE:
+        return (
+            f"the camera is mounted on link '{link}', which the joints on {topic} do not move: every frame "
+            "has the same pose though the arm moves (is the camera's mount in /tf_static on the right link?)"
+        )
+    return None

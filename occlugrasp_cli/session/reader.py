@@ -31,18 +31,13 @@ from . import schemas
 from .bag import Bag, RawMessage, open_bag
 from .depth import Intrinsics, decode_compressed_depth, decode_image
 from .info import describe_session
-from .poses import JointSamples, PoseTable, joint_poses, tf_poses
+from .poses import JointSamples, PoseTable, checked_joints, joint_poses, still_camera, tf_poses
 from .tf import TransformBuffer, TransformLookupError
 from .topics import cdr_header, find_camera_info, find_depth, require_topic
 
 __all__ = ["MAX_POSE_TOLERANCE_MS", "DepthFrame", "PoseTable", "Session", "SessionOptions", "open_session"]
 
 MAX_POSE_TOLERANCE_MS = 60_000.0
-# Joints that move more than _STILL_RAD [rad] over a session while the camera pose changes by no
-# more than _STILL_POSE (metres, and rotation-matrix entries) leave the camera where it is.
-_STILL_RAD = 1e-3
-_STILL_POSE = 1e-9
-_LIMIT_MARGIN = 0.1  # [rad] encoders and URDF limits disagree by less than this on real arms
 # What a message that decodes into the wrong shape raises when read: a damaged message definition
 # (the summary's schema records have no CRC that is checked) renames or retypes a field.
 _MALFORMED = (KeyError, IndexError, struct.error, UnicodeDecodeError, AttributeError, TypeError, ValueError)
@@ -187,58 +182,14 @@ class Session:
     def _find_robot_and_mount(self) -> None:
         opt = self.options
         self.robot: RobotModel | None = None
-        self.robot_source: str | None = None
         self.mount_parent: str | None = None
         self.T_parent_camera: NDArray[np.float64] | None = None
         self.joints_topic: str | None = None
         has_joints = any(self._joint_msgs.values())
-        urdf_robot: RobotModel | None = None
-        if opt.robot is not None:
-            urdf_robot, self.robot_source = load_robot(opt.robot), "--robot " + opt.robot
-        elif self.urdf is not None:
-            urdf_robot = RobotModel.from_urdf(self.urdf, name=_urdf_name(self.urdf))
-            self.robot_source = self.robot_description_topic
-        chain = self.tf.ancestors(self.camera_frame)
-        for loop in self.tf.cycles:
-            if set(loop) & set(chain):
-                raise SessionError(
-                    f"tf has a cycle through the camera's frames: {' → '.join(loop)}; a tf tree gives each "
-                    "frame one parent, so which way the camera is mounted is ambiguous: fix the recording's "
-                    "/tf_static (or /tf)"
-                )
-        joint_topics = ", ".join(t for t, m in self._joint_msgs.items() if m)
-
-        if has_joints and urdf_robot is not None:
-            link = next((f for f in chain if urdf_robot.has_link(f)), None)
-            if link is not None:
-                try:
-                    T_link_camera = self.tf.lookup(link, self.camera_frame, None)
-                except TransformLookupError as err:
-                    raise SessionError(
-                        f"the camera frame '{self.camera_frame}' reaches robot link '{link}' only through "
-                        f"changing transforms ({err}); occlugrasp needs a fixed camera mount in /tf_static"
-                    ) from err
-                if opt.robot is None and self.urdf is not None:
-                    # Build the arm as the chain up to the link the camera is mounted on.
-                    # A mount with no joint below it (a camera on the base) keeps the default arm.
-                    with contextlib.suppress(RobotError):
-                        urdf_robot = RobotModel.from_urdf(self.urdf, name=urdf_robot.name, tip_link=link)
-                self._use_joints(urdf_robot, link, T_link_camera)
-                return
-            if len(chain) > 1 and not self.tf.moves(opt.world_frame or chain[-1], self.camera_frame):
-                # Joints were recorded but the robot has none of the camera's frames: posing by tf
-                # would put every frame at the static mount, a moving camera fused as if still.
-                raise RobotError(
-                    f"the camera frame '{self.camera_frame}' hangs from '{chain[-1]}' (tf: "
-                    f"{' → '.join(chain)}), which is not a link of robot {urdf_robot.name} (from "
-                    f"{self.robot_source}), so the joints on {joint_topics} can't move it: give the robot "
-                    "that was recorded (--robot panda|pr2|PATH.urdf)"
-                )
-            if len(chain) > 1:
-                self.warnings.append(
-                    f"the joints on {joint_topics} are not used: the camera's tf chain ({' → '.join(chain)}) "
-                    f"reaches no link of robot {urdf_robot.name}; the camera is posed by tf"
-                )
+        urdf_robot = self._load_robot()
+        chain = self._camera_chain()
+        if has_joints and urdf_robot is not None and self._mount_on_robot(urdf_robot, chain):
+            return
         if len(chain) > 1 or (opt.world_frame is not None and opt.world_frame != self.camera_frame):
             self.pose_source = "tf"
             self.world_frame = opt.world_frame or chain[-1]
@@ -250,9 +201,73 @@ class Session:
             if not self.tf.moves(self.world_frame, self.camera_frame):
                 self._static_tf_pose(urdf_robot, has_joints)
             return
+        raise self._unposed(has_joints, urdf_robot)
+
+    def _load_robot(self) -> RobotModel | None:
+        """The robot named by the options, else the recording's URDF, else None; sets ``robot_source``."""
+        opt = self.options
+        self.robot_source: str | None = None
+        if opt.robot is not None:
+            self.robot_source = "--robot " + opt.robot
+            return load_robot(opt.robot)
+        if self.urdf is not None:
+            self.robot_source = self.robot_description_topic
+            return RobotModel.from_urdf(self.urdf, name=_urdf_name(self.urdf))
+        return None
+
+    def _camera_chain(self) -> list[str]:
+        """The camera frame and its tf ancestors; a cycle through them is an error."""
+        chain = self.tf.ancestors(self.camera_frame)
+        for loop in self.tf.cycles:
+            if set(loop) & set(chain):
+                raise SessionError(
+                    f"tf has a cycle through the camera's frames: {' → '.join(loop)}; a tf tree gives each "
+                    "frame one parent, so which way the camera is mounted is ambiguous: fix the recording's "
+                    "/tf_static (or /tf)"
+                )
+        return chain
+
+    def _mount_on_robot(self, urdf_robot: RobotModel, chain: list[str]) -> bool:
+        """Pose by the joints when the camera's tf chain reaches a link of the robot (True), else say why not."""
+        opt = self.options
+        joint_topics = ", ".join(t for t, m in self._joint_msgs.items() if m)
+        link = next((f for f in chain if urdf_robot.has_link(f)), None)
+        if link is not None:
+            try:
+                T_link_camera = self.tf.lookup(link, self.camera_frame, None)
+            except TransformLookupError as err:
+                raise SessionError(
+                    f"the camera frame '{self.camera_frame}' reaches robot link '{link}' only through "
+                    f"changing transforms ({err}); occlugrasp needs a fixed camera mount in /tf_static"
+                ) from err
+            if opt.robot is None and self.urdf is not None:
+                # Build the arm as the chain up to the link the camera is mounted on.
+                # A mount with no joint below it (a camera on the base) keeps the default arm.
+                with contextlib.suppress(RobotError):
+                    urdf_robot = RobotModel.from_urdf(self.urdf, name=urdf_robot.name, tip_link=link)
+            self._use_joints(urdf_robot, link, T_link_camera)
+            return True
+        if len(chain) > 1 and not self.tf.moves(opt.world_frame or chain[-1], self.camera_frame):
+            # Joints were recorded but the robot has none of the camera's frames: posing by tf
+            # would put every frame at the static mount, a moving camera fused as if still.
+            raise RobotError(
+                f"the camera frame '{self.camera_frame}' hangs from '{chain[-1]}' (tf: "
+                f"{' → '.join(chain)}), which is not a link of robot {urdf_robot.name} (from "
+                f"{self.robot_source}), so the joints on {joint_topics} can't move it: give the robot "
+                "that was recorded (--robot panda|pr2|PATH.urdf)"
+            )
+        if len(chain) > 1:
+            self.warnings.append(
+                f"the joints on {joint_topics} are not used: the camera's tf chain ({' → '.join(chain)}) "
+                f"reaches no link of robot {urdf_robot.name}; the camera is posed by tf"
+            )
+        return False
+
+    def _unposed(self, has_joints: bool, urdf_robot: RobotModel | None) -> SessionError:
+        """The error of a camera that neither the joints nor tf can pose."""
         known = ", ".join(sorted(self.tf.frames)) or "none"
         if has_joints and urdf_robot is None:
-            raise SessionError(
+            return SessionError(
                 f"the session has joints ({', '.join(t for t, m in self._joint_msgs.items() if m)}) but no "
                 "/robot_description and the camera has no tf pose; give --robot panda|pr2|PATH.urdf"
             )
@@ -260,7 +275,7 @@ class Session:
             "connected to neither a robot link nor the world" if has_joints else "not connected to the world"
         )
         notes = f"; {'; '.join(self.tf.conflicts)}" if self.tf.conflicts else ""
-        raise SessionError(
+        return SessionError(
             f"the camera frame '{self.camera_frame}' of {self.depth_topic} is {what}: "
             f"no /tf or /tf_static transform leads to it (tf frames: {known}){notes}"
         )
@@ -339,39 +354,12 @@ class Session:
         self._check_joint_samples(robot)
 
     def _check_joint_samples(self, robot: RobotModel) -> None:
-        """Warn of joint samples that can't be the arm's: far outside its limits, or not finite.
-
-        Non-finite samples are dropped (a frame near them gets no pose rather than a NaN pose);
-        samples beyond the limits are kept (the limits may be the URDF's, stricter than the arm).
-        """
-        q = self.joint_positions
-        finite = np.all(np.isfinite(q), axis=1)
-        if not finite.all():
-            self.warnings.append(
-                f"{int((~finite).sum())} joint sample(s) on {self.joints_topic} hold NaN or inf; they are not used"
-            )
-            self.joint_stamps, self.joint_positions = self.joint_stamps[finite], q[finite]
-            q = self.joint_positions
-        if not len(q):
-            return
-        dup = len(self.joint_stamps) - len(np.unique(self.joint_stamps))
-        if dup:
-            self.warnings.append(
-                f"{dup} joint sample(s) on {self.joints_topic} share a stamp with another sample: a frame at "
-                "that stamp gets the joints of one of them (a driver or recording fault?)"
-            )
-        margin = _LIMIT_MARGIN
-        lo, hi = robot.limits.lower, robot.limits.upper
-        over = np.maximum(lo - margin - q, q - hi - margin)  # > 0: outside the limits by more than margin
-        bad = over > 0
-        if bad.any():
-            j = int(np.argmax(over.max(axis=0)))
-            k = int(np.argmax(over[:, j]))
-            self.warnings.append(
-                f"{int(bad.any(axis=1).sum())} joint sample(s) on {self.joints_topic} lie outside {robot.name}'s "
-                f"joint limits by more than {margin} rad (worst: {robot.joint_names[j]} = {q[k, j]:.3f} rad, "
-                f"limits [{lo[j]:.3f}, {hi[j]:.3f}]): is this the robot that was recorded?"
-            )
+        """Drop non-finite joint samples and warn of what can't be the arm's (see :func:`checked_joints`)."""
+        joints, warnings = checked_joints(
+            JointSamples(self.joint_stamps, self.joint_positions), robot, self.joints_topic or ""
+        )
+        self.joint_stamps, self.joint_positions = joints
+        self.warnings.extend(warnings)
 
     # -- poses ---------------------------------------------------------------------------
 
@@ -384,17 +372,9 @@ class Session:
         return tf_poses(self.tf, self.world_frame, self.camera_frame, self.frame_stamps, tol)
 
     def _check_camera_moves(self) -> None:
-        """Warn when the joints move but the camera does not: it hangs from a link they do not move."""
-        poses = self.poses
-        if self.pose_source != "joints" or poses.joints is None or poses.valid.sum() < 2:
-            return
-        q, T = poses.joints[poses.valid], poses.T_world_camera[poses.valid]
-        if np.ptp(q, axis=0).max() > _STILL_RAD and np.ptp(T, axis=0).max() <= _STILL_POSE:
-            self.warnings.append(
-                f"the camera is mounted on link '{self.mount_parent}', which the joints on {self.joints_topic} "
-                "do not move: every frame has the same pose though the arm moves (is the camera's mount in "
-                "/tf_static on the right link?)"
-            )
+        if self.pose_source == "joints":
+            warning = still_camera(self.poses, self.mount_parent or "", self.joints_topic or "")
+            self.warnings.extend([warning] if warning else [])
 
     def intrinsics_at(self, stamp_ns: int) -> Intrinsics:
         series = self.intrinsics_series
