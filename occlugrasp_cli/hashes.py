@@ -35,7 +35,8 @@ def path_sha256(path: Path) -> str:
 
     A directory (e.g. a rosbag2 session folder) hashes the sorted list of its files' relative POSIX
     paths together with each file's sha256, so renaming, adding, removing or editing any file inside
-    changes it. Raises ``OSError`` if the path doesn't exist or can't be read.
+    changes it. Raises ``OSError`` if the path doesn't exist or can't be read, and
+    :class:`~occlugrasp_cli.limits.LimitError` for a session folder too large to read.
     """
     path = Path(path)
     if not path.is_dir():
