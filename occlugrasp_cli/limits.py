@@ -11,7 +11,8 @@ import math
 import os
 from dataclasses import dataclass
 
-from .errors import OcclugraspError
+from . import checks
+from .errors import InternalError, OcclugraspError
 
 __all__ = [
     "CAMERA_HZ",
@@ -27,6 +28,7 @@ __all__ = [
     "SAMPLES",
     "SCENE_OBJECTS",
     "SCENE_PARTS",
+    "SESSION_GIB",
     "Limit",
     "LimitError",
 ]
@@ -46,8 +48,7 @@ class Limit:
     unit: str = ""
 
     def __post_init__(self) -> None:
-        if not (self.default > 0 and math.isfinite(self.default)):
-            raise ValueError(f"limit {self.env} needs a positive default, got {self.default}")
+        checks.number(self.default, f"the default of limit {self.env}", InternalError, gt=0)
 
     @property
     def value(self) -> float:
@@ -63,7 +64,7 @@ class Limit:
             v = float(raw)
         except ValueError:
             v = math.nan
-        if not (v > 0 and math.isfinite(v)):
+        if not (checks.is_number(v) and v > 0):
             raise LimitError(
                 f"environment variable {self.env}={raw!r} must be a positive number ({self.what})"
             )
@@ -103,6 +104,8 @@ MOTION_S = Limit("of motion", "OCCLUGRASP_MAX_MOTION_S", 1800, "s")
 MOTION_WAYPOINTS = Limit("waypoints in one motion file", "OCCLUGRASP_MAX_MOTION_WAYPOINTS", 10_000)
 SCENE_OBJECTS = Limit("scene objects", "OCCLUGRASP_MAX_SCENE_OBJECTS", 200)
 SCENE_PARTS = Limit("scene parts (boxes, cylinders, meshes)", "OCCLUGRASP_MAX_SCENE_PARTS", 1000)
+# 20,000 frames of 640×480 16-bit depth are 12 GB uncompressed: a real session fits with room.
+SESSION_GIB = Limit("of session files", "OCCLUGRASP_MAX_SESSION_GIB", 16, "GiB")
 
 LIMITS = (
     MAP_GIB,
@@ -116,4 +119,5 @@ LIMITS = (
     MOTION_WAYPOINTS,
     SCENE_OBJECTS,
     SCENE_PARTS,
+    SESSION_GIB,
 )

@@ -8,27 +8,34 @@ recorder, a partial copy) is read record by record up to the cut, and the loss i
 
 from __future__ import annotations
 
-import contextlib
-import io
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import IO, Any, NamedTuple, cast
 
 import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Chunk, ChunkIndex, Message
 from mcap.stream_reader import CRCValidationError, breakup_chunk
-from mcap_ros2._dynamic import generate_dynamic
 
 from ..errors import SessionError
+from . import cdr
+from .folder import expected_counts, session_files
 
-__all__ = ["Bag", "RawMessage", "TopicInfo", "Truncation", "open_bag", "session_files"]
+__all__ = [
+    "Bag",
+    "Channel",
+    "RawMessage",
+    "SchemaDef",
+    "TopicInfo",
+    "Truncation",
+    "open_bag",
+    "session_files",
+]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 256 << 20  # a chunk claiming more is damaged (rosbag2 writes ~1-4 MiB chunks)
-MAX_METADATA_BYTES = 16 << 20  # metadata.yaml is kilobytes
 
 
 @dataclass(frozen=True)
@@ -65,6 +72,21 @@ class Truncation:
             f"{self.file.name} is truncated: intact up to byte {self.bytes_read} of {self.file_size}; "
             f"read {self.messages_read} messages, {lost}"
         )
+
+
+class SchemaDef(NamedTuple):
+    """A message definition stored in an MCAP file: the type ``name`` and its ``ros2msg`` ``text``."""
+
+    name: str
+    text: str
+
+
+class Channel(NamedTuple):
+    """An MCAP channel: its ``topic``, the id of its schema in its file, its ``metadata`` (QoS...)."""
+
+    topic: str
+    schema_id: int
+    metadata: dict[str, str]
 
 
 class RawMessage(NamedTuple):
@@ -106,6 +128,11 @@ class _Capped:
         return True
 
 
+def _reader_file(f: _Capped) -> IO[bytes]:
+    # The mcap readers call only read, seek and tell, which _Capped has.
+    return cast(IO[bytes], f)
+
+
 class _File:
     """One MCAP file: its channels, schemas, counts, and whether its summary is usable."""
 
@@ -113,8 +140,8 @@ class _File:
         self.path = path
         self.size = path.stat().st_size
         self.truncation: Truncation | None = None
-        self.schemas: dict[int, tuple[str, str]] = {}  # schema id -> (type name, ros2msg text)
-        self.channels: dict[int, tuple[str, int, dict[str, str]]] = {}  # id -> (topic, schema id, meta)
+        self.schemas: dict[int, SchemaDef] = {}  # by schema id
+        self.channels: dict[int, Channel] = {}  # by channel id
         self.counts: dict[int, int] = {}
         with path.open("rb") as raw_f:
             f = _Capped(raw_f, self.size)
@@ -126,7 +153,7 @@ class _File:
             f.seek(0)
             summary = None
             try:
-                summary = SeekingReader(f).get_summary()
+                summary = SeekingReader(_reader_file(f)).get_summary()
             except Exception:  # any garbled footer or summary record: scan the file instead
                 summary = None
             self.damaged: dict[int, str] = {}  # chunk offset -> why it was skipped
@@ -135,9 +162,9 @@ class _File:
                 self.indexed = True
                 self.chunk_indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
                 for sid, s in summary.schemas.items():
-                    self.schemas[sid] = (s.name, s.data.decode(errors="replace"))
+                    self.schemas[sid] = SchemaDef(s.name, s.data.decode(errors="replace"))
                 for cid, c in summary.channels.items():
-                    self.channels[cid] = (c.topic, c.schema_id, dict(c.metadata))
+                    self.channels[cid] = Channel(c.topic, c.schema_id, dict(c.metadata))
                 self.counts = dict(summary.statistics.channel_message_counts)
                 return
         # No usable summary: scan the file once to learn channels and counts, and where it ends.
@@ -153,7 +180,7 @@ class _File:
         counts: dict[int, int] = {}
         with self.path.open("rb") as raw_f:
             f = _Capped(raw_f, self.size)
-            reader = NonSeekingReader(f, record_size_limit=self.size + 1, validate_crcs=True)
+            reader = NonSeekingReader(_reader_file(f), record_size_limit=self.size + 1, validate_crcs=True)
             it = reader.iter_messages(log_time_order=False)
             intact = len(MCAP_MAGIC)
             while True:
@@ -175,9 +202,11 @@ class _File:
                     break
                 intact = f.tell()
                 if channel.id not in self.channels:
-                    self.channels[channel.id] = (channel.topic, channel.schema_id, dict(channel.metadata))
+                    self.channels[channel.id] = Channel(
+                        channel.topic, channel.schema_id, dict(channel.metadata)
+                    )
                     if schema is not None:
-                        self.schemas[schema.id] = (schema.name, schema.data.decode(errors="replace"))
+                        self.schemas[schema.id] = SchemaDef(schema.name, schema.data.decode(errors="replace"))
                 counts[channel.id] = counts.get(channel.id, 0) + 1
                 if channel_ids is None or channel.id in channel_ids:
                     yield channel.id, message.log_time, message.data
@@ -222,6 +251,11 @@ class _File:
             self.damaged[ci.chunk_start_offset] = why
         return []
 
+    def type_name(self, schema_id: int) -> str:
+        """The message type a schema id names, "" for a channel without a (known) schema."""
+        schema = self.schemas.get(schema_id)
+        return schema.name if schema is not None else ""
+
     def describe_damage(self) -> str | None:
         """One line on the damaged chunks met so far, or None."""
         if not self.damaged:
@@ -245,18 +279,18 @@ class Bag:
     def __init__(self, path: Path, files: list[Path], metadata: dict[str, Any] | None) -> None:
         self.path = path
         self.metadata = metadata
-        expected = _expected_counts(metadata)
+        expected = expected_counts(metadata)
         self._files = [_File(p, expected.get(p.name)) for p in files]
         self.files = files
         self.truncation = [f.truncation for f in self._files if f.truncation is not None]
         self.warnings: list[str] = []  # about the folder itself (files listed twice, ...)
         topics: dict[str, TopicInfo] = {}
         for f in self._files:
-            for cid, (topic, sid, meta) in f.channels.items():
-                type_name = f.schemas.get(sid, ("", ""))[0]
-                old = topics.get(topic)
+            for cid, ch in f.channels.items():
+                old = topics.get(ch.topic)
                 count = f.counts.get(cid, 0) + (old.count if old else 0)
-                topics[topic] = TopicInfo(topic, type_name, count, meta if old is None else old.metadata)
+                meta = ch.metadata if old is None else old.metadata
+                topics[ch.topic] = TopicInfo(ch.topic, f.type_name(ch.schema_id), count, meta)
         # metadata.yaml may name QoS profiles the MCAP channels lack (older recorders).
         for entry in (metadata or {}).get("topics_with_message_count", []) or []:
             tm = entry.get("topic_metadata", {}) if isinstance(entry, dict) else {}
@@ -270,7 +304,7 @@ class Bag:
                     t = topics[name]
                     topics[name] = TopicInfo(t.name, t.type, t.count, meta)
         self.topics = dict(sorted(topics.items()))
-        self._decoders: dict[tuple[int, int], Any] = {}
+        self._decoders: dict[tuple[int, int], cdr.Decoder] = {}
 
     def damage(self) -> list[str]:
         """One line per file with damaged chunks met so far (reading skips them)."""
@@ -287,30 +321,28 @@ class Bag:
         """Raw messages of the given topics, file by file, in storage order (not sorted by time)."""
         wanted = set(topics)
         for fi, f in enumerate(self._files):
-            ids = {cid for cid, (topic, _, _) in f.channels.items() if topic in wanted}
+            ids = {cid for cid, ch in f.channels.items() if ch.topic in wanted}
             if not ids:
                 continue
             for cid, log_time, data in f.iter_raw(ids):
-                topic, sid, _ = f.channels[cid]
-                yield RawMessage(topic, f.schemas.get(sid, ("", ""))[0], log_time, data, (fi, sid))
+                ch = f.channels[cid]
+                yield RawMessage(ch.topic, f.type_name(ch.schema_id), log_time, data, (fi, ch.schema_id))
 
     def decode(self, raw: RawMessage) -> Any:
         """Decode a raw message with the definition the recording carries for its type."""
         return self._decoder(raw.schema_key)(raw.data)
 
-    def _decoder(self, key: tuple[int, int]) -> Any:
+    def _decoder(self, key: tuple[int, int]) -> cdr.Decoder:
         dec = self._decoders.get(key)
         if dec is None:
-            if key[1] not in self._files[key[0]].schemas:
-                raise SessionError(f"{self._files[key[0]].path} has a channel without a message definition")
-            name, text = self._files[key[0]].schemas[key[1]]
+            file, schema_id = self._files[key[0]], key[1]
+            schema = file.schemas.get(schema_id)
+            if schema is None:
+                raise SessionError(f"{file.path} has a channel without a message definition")
             try:
-                # The message parser prints its complaints to stderr before raising; the error
-                # below says it in one line instead.
-                with contextlib.redirect_stderr(io.StringIO()):
-                    dec = generate_dynamic(name, text)[name]
+                dec = cdr.decoder(schema.name, schema.text)
             except Exception as err:  # the recording's own schema text is malformed
-                raise SessionError(f"can't parse the message definition of {name}: {err}") from err
+                raise SessionError(f"can't parse the message definition of {schema.name}: {err}") from err
             self._decoders[key] = dec
         return dec
 
@@ -330,62 +362,6 @@ def _yaml_text(value: Any) -> str:
     return value if isinstance(value, str) else yaml.safe_dump(value, sort_keys=False)
 
 
-def _expected_counts(metadata: dict[str, Any] | None) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for entry in (metadata or {}).get("files", []) or []:
-        if (
-            isinstance(entry, dict)
-            and isinstance(entry.get("path"), str)
-            and _is_count(entry.get("message_count"))
-        ):
-            out[Path(entry["path"]).name] = int(entry["message_count"])
-    if not out and metadata:
-        files = metadata.get("relative_file_paths") or []
-        if len(files) == 1 and _is_count(metadata.get("message_count")):
-            out[Path(files[0]).name] = int(metadata["message_count"])
-    return out
-
-
-def _is_count(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
-
-
-def _check_metadata(info: dict[str, Any], meta_path: Path) -> dict[str, Any]:
-    """The fields of ``rosbag2_bagfile_information`` occlugrasp uses, checked for type.
-
-    A field of the wrong type is an error naming it when occlugrasp needs it (the file list,
-    the storage) and dropped when it is only reported (times, counts, QoS), so that a hand-edited
-    file can't turn into an internal error later.
-    """
-    storage = info.get("storage_identifier", "mcap")
-    if not isinstance(storage, str):
-        raise SessionError(
-            f"{meta_path}: storage_identifier must be a string such as 'mcap', got {storage!r}"
-        )
-    files = info.get("relative_file_paths")
-    if files is not None and (
-        not isinstance(files, list) or not all(isinstance(p, str) and p for p in files)
-    ):
-        raise SessionError(
-            f"{meta_path}: relative_file_paths must be a list of file names (e.g. [session_0.mcap]), "
-            f"got {str(files)[:60]!r}"
-        )
-    out = dict(info)
-    for key, sub in (("starting_time", "nanoseconds_since_epoch"), ("duration", "nanoseconds")):
-        v = info.get(key)
-        if not (isinstance(v, dict) and _is_count(v.get(sub))):
-            out.pop(key, None)
-    if not _is_count(info.get("message_count")):
-        out.pop("message_count", None)
-    for key in ("files", "topics_with_message_count"):
-        v = info.get(key)
-        out[key] = [e for e in v if isinstance(e, dict)] if isinstance(v, list) else []
-    out["topics_with_message_count"] = [
-        e for e in out["topics_with_message_count"] if isinstance(e.get("topic_metadata"), dict)
-    ]
-    return out
-
-
 def open_bag(path: str | Path) -> Bag:
     """Open a rosbag2 folder (``metadata.yaml`` + ``*.mcap``) or a bare ``.mcap`` file."""
     path = Path(path)
@@ -393,72 +369,3 @@ def open_bag(path: str | Path) -> Bag:
     bag = Bag(path, files, metadata)
     bag.warnings.extend(warnings)
     return bag
-
-
-def session_files(path: str | Path) -> tuple[list[Path], dict[str, Any] | None, list[str]]:
-    """What a recording is made of: (its MCAP files, its checked metadata or None, warnings).
-
-    The files are what is read, and what the work folder's cache hashes: a ``metadata.yaml``
-    may name files outside the folder, and a work folder inside the session folder is not part
-    of the session. Anything that is not a regular file or folder (a FIFO, ``/dev/zero``) is
-    refused before it is read.
-    """
-    from ..files import require_regular
-
-    path = Path(path)
-    if not path.exists():
-        raise SessionError(f"{path} does not exist; give a rosbag2 folder or a .mcap file")
-    require_regular(path, "session", SessionError, folder_ok=True)
-    metadata: dict[str, Any] | None = None
-    warnings: list[str] = []
-    if path.is_dir():
-        meta_path = path / "metadata.yaml"
-        if meta_path.exists() or meta_path.is_symlink():
-            st = require_regular(meta_path, "session file", SessionError)
-            if st.st_size > MAX_METADATA_BYTES:
-                raise SessionError(
-                    f"{meta_path} is {st.st_size >> 20} MiB; a rosbag2 metadata.yaml is kilobytes"
-                )
-            try:
-                doc = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
-            except yaml.YAMLError as err:
-                raise SessionError(f"{meta_path} is not valid YAML: {str(err).splitlines()[0]}") from err
-            except (UnicodeDecodeError, RecursionError, ValueError) as err:
-                raise SessionError(f"{meta_path} is not valid YAML ({type(err).__name__})") from err
-            info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
-            if not isinstance(info, dict):
-                raise SessionError(f"{meta_path} lacks rosbag2_bagfile_information")
-            metadata = _check_metadata(info, meta_path)
-            storage = metadata.get("storage_identifier", "mcap")
-            if storage != "mcap":
-                raise SessionError(
-                    f"{path} uses storage '{storage}'; occlugrasp reads MCAP storage "
-                    "(record with 'ros2 bag record -s mcap' or convert with 'ros2 bag convert')"
-                )
-            listed: list[str] = metadata.get("relative_file_paths") or []
-            unique = list(dict.fromkeys(listed))
-            if len(unique) < len(listed):
-                twice = sorted({p for p in listed if listed.count(p) > 1})
-                warnings.append(
-                    f"metadata.yaml lists {', '.join(twice)} more than once; each file is read once"
-                )
-            files = [path / p for p in unique]
-            missing = [p.name for p in files if not p.exists()]
-            if missing:
-                raise SessionError(f"{path}: files listed in metadata.yaml are missing: {', '.join(missing)}")
-            # The same file by two names (./x.mcap and x.mcap) is still one file.
-            by_real: dict[Path, Path] = {}
-            for p in files:
-                by_real.setdefault(p.resolve(), p)
-            if len(by_real) < len(files):
-                warnings.append("metadata.yaml names one file by two paths; it is read once")
-                files = list(by_real.values())
-        else:
-            files = sorted(p for p in path.glob("*.mcap") if p.is_file())
-        if not files:
-            raise SessionError(f"{path} holds no .mcap file; give a rosbag2 folder in MCAP storage")
-        for p in files:
-            require_regular(p, "session file", SessionError)
-    else:
-        files = [path]
-    return files, metadata, warnings

@@ -16,12 +16,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import OcclugraspError, SessionError
 
 __all__ = [
     "IMAGE_ENCODINGS",
+    "MAX_FOV_DEG",
     "SUPPORTED_DEPTH",
     "Intrinsics",
+    "camera_info_fields",
     "compressed_depth_format",
     "decode_compressed_depth",
     "decode_image",
@@ -29,6 +32,7 @@ __all__ = [
     "encode_image",
 ]
 
+MAX_FOV_DEG = 179.0  # [deg] a wider field of view is no pinhole camera: a focal length not in pixels
 # encoding -> (numpy dtype, scale to metres)
 IMAGE_ENCODINGS: dict[str, tuple[str, float]] = {
     "16UC1": ("u2", 1e-3),
@@ -59,19 +63,20 @@ class Intrinsics:
     d: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            raise SessionError(f"camera intrinsics have a non-positive image size {self.width}×{self.height}")
-        bad = [
-            f"{k}={v}"
-            for k, v in (("fx", self.fx), ("fy", self.fy), ("cx", self.cx), ("cy", self.cy))
-            if not math.isfinite(v)
-        ]
-        if bad:
-            raise SessionError(f"camera intrinsics are not finite numbers: {', '.join(bad)}")
-        if not (self.fx > 0 and self.fy > 0):
-            raise SessionError(
-                f"camera intrinsics have non-positive focal lengths fx={self.fx}, fy={self.fy}"
+        for size in ("width", "height"):
+            checks.integer(getattr(self, size), f"camera intrinsics {size}", SessionError, ge=1)
+        for k in ("fx", "fy", "cx", "cy"):
+            checks.number(getattr(self, k), f"camera intrinsics {k}", SessionError, unit="px")
+        for focal, size in (("fx", "width"), ("fy", "height")):
+            f = checks.number(
+                getattr(self, focal), f"camera intrinsics {focal}", SessionError, ge=1, unit="px"
             )
+            fov = math.degrees(2.0 * math.atan(getattr(self, size) / (2.0 * f)))
+            if fov > MAX_FOV_DEG:
+                raise SessionError(
+                    f"camera intrinsics {focal}={f:g} px over a {size} of {getattr(self, size)} px is a field of "
+                    f"view of {fov:.2f}°; a pinhole camera sees less than {MAX_FOV_DEG:g}° (is k in pixels?)"
+                )
 
     @property
     def K(self) -> NDArray[np.float64]:
@@ -105,6 +110,23 @@ class Intrinsics:
             "distortion_model": self.distortion_model,
             "d": list(self.d),
         }
+
+
+def camera_info_fields(intrinsics: Intrinsics) -> dict[str, Any]:
+    """The fields of a ``sensor_msgs/CameraInfo`` of a rectified pinhole camera, all but ``header``."""
+    i = intrinsics
+    return {
+        "height": i.height,
+        "width": i.width,
+        "distortion_model": i.distortion_model or "plumb_bob",
+        "d": list(i.d) or [0.0] * 5,
+        "k": [i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0],
+        "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        "p": [i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        "binning_x": 0,
+        "binning_y": 0,
+        "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
+    }
 
 
 def _clean(depth_m: NDArray[np.floating]) -> NDArray[np.float32]:

@@ -20,14 +20,13 @@ from typing import Any
 import numpy as np
 import yaml
 from mcap.writer import CompressionType, Writer
-from mcap_ros2._dynamic import serialize_dynamic
 from numpy.typing import ArrayLike
 
 from .. import __version__
 from ..errors import SessionError
 from ..transforms import matrix_to_quat_xyzw
-from . import schemas
-from .depth import Intrinsics, encode_compressed_depth, encode_image
+from . import cdr, schemas
+from .depth import Intrinsics, camera_info_fields, encode_compressed_depth, encode_image
 
 __all__ = ["DEFAULT_TOPICS", "SessionWriter"]
 
@@ -116,7 +115,7 @@ class SessionWriter:
             raise SessionError(f"can't write the session {self.out}: {_why(err)}") from err
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library=f"occlugrasp {__version__}")
-        self._schemas: dict[str, tuple[int, Any]] = {}
+        self._schemas: dict[str, tuple[int, cdr.Encoder]] = {}
         self._channels: dict[str, int] = {}
         self._counts: dict[str, int] = {}
         self._types: dict[str, str] = {}
@@ -136,7 +135,7 @@ class SessionWriter:
         if type_name not in self._schemas:
             text = schemas.schema_text(type_name)
             sid = self._writer.register_schema(type_name, "ros2msg", text.encode())
-            self._schemas[type_name] = (sid, serialize_dynamic(type_name, text)[type_name])
+            self._schemas[type_name] = (sid, cdr.encoder(type_name, text))
         sid, encode = self._schemas[type_name]
         if topic not in self._channels:
             qos = _qos(latched)
@@ -186,21 +185,8 @@ class SessionWriter:
         self.write(self.topics["tf"], schemas.TF_MESSAGE, msg, stamp_ns)
 
     def write_camera_info(self, intrinsics: Intrinsics, frame_id: str, stamp_ns: int) -> None:
-        i = intrinsics
-        d = list(i.d) or [0.0] * 5
-        msg = {
-            "header": {"stamp": _time(stamp_ns), "frame_id": frame_id},
-            "height": i.height,
-            "width": i.width,
-            "distortion_model": i.distortion_model or "plumb_bob",
-            "d": d,
-            "k": [i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0],
-            "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            "p": [i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-            "binning_x": 0,
-            "binning_y": 0,
-            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
-        }
+        header = {"stamp": _time(stamp_ns), "frame_id": frame_id}
+        msg = {"header": header, **camera_info_fields(intrinsics)}
         self.write(self.topics["camera_info"], schemas.CAMERA_INFO, msg, stamp_ns)
 
     def write_depth(self, depth_m: ArrayLike, frame_id: str, stamp_ns: int, encoding: str = "16UC1") -> None:

@@ -316,3 +316,34 @@ def scene_mesh_fifo(out: Path) -> Path:
             {"name": "blob", "role": "clutter", "shape": "mesh", "path": "part.ply", "xyz": [0.3, 0.4, 0.0]}
         ),
     )
+
+
+@builder
+def mcap_padded_to_20_gib(out: Path) -> Path:
+    # A real session's MCAP made 20 GiB by a hole at its end: reading or hashing it would take
+    # minutes, so its size is refused first (the hole costs no disk).
+    path = session(out / "real")
+    padded = out / "padded.mcap"
+    padded.write_bytes(_mcap(path).read_bytes())
+    os.truncate(padded, 20 << 30)
+    return padded
+
+
+@builder
+def camera_on_base_link(out: Path) -> Path:
+    # The mount names the robot's base: the joints move, the camera stays where it is.
+    return session(
+        out, mount=False, extra=lambda w: w.write_tf_static([("panda_link0", CAMERA_FRAME, MOUNT)], T0)
+    )
+
+
+@builder
+def tiny_fx(out: Path) -> Path:
+    bad = SimpleNamespace(**{**SMALL.to_dict(), "fx": 1e-6, "d": ()})
+    return session(out, intrinsics=bad)
+
+
+@builder
+def joints_sharing_a_stamp(out: Path) -> Path:
+    # A second, different joint sample at the stamp of the one at 0.2 s.
+    return session(out, extra=lambda w: w.write_joints(JOINTS, [0.1] * 7, T0 + 200_000_000))
