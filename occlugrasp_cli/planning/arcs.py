@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from occlugrasp_cli.belief import ExplorationProblem
+from occlugrasp_cli.geometry import METRES_PER_RADIAN
 
 __all__ = ["ARC_DIRECTIONS", "look_at_arcs"]
 
@@ -33,7 +34,6 @@ ARC_DIRECTIONS: tuple[tuple[float, float, float], ...] = (
     (0.7, 0.0, 0.7),
 )
 _UP = np.array([0.0, 0.0, 1.0])
-_AXIS_WEIGHT = 0.2  # [m/rad]: viewing-axis error weighed against position error
 _MAX_ELEVATION = np.radians(80.0)  # keep the arcs short of looking straight down
 _APPROACH_MARGIN = 0.1  # [m] approaching arcs stop this far outside the camera's min range
 _JACOBIAN_STEP = 1e-6  # [rad] central-difference step of the IK's Jacobian
@@ -125,7 +125,7 @@ def look_at_arcs(
     idx = np.arange(n)
     h = _JACOBIAN_STEP
     for t in range(T):
-        target = np.concatenate([positions[:, t], _AXIS_WEIGHT * axes[:, t]], axis=1)  # (K, 6)
+        target = np.concatenate([positions[:, t], METRES_PER_RADIAN * axes[:, t]], axis=1)  # (K, 6)
         # Projected Gauss–Newton: each step stays inside the joint limits and the control box
         # around the previous step's joints, so joints that hit the box leave the rest to others.
         low = np.maximum(problem.joint_lower, q - problem.control_bound)
@@ -135,7 +135,7 @@ def look_at_arcs(
             batch[:, 1 + idx, idx] += h
             batch[:, 1 + n + idx, idx] -= h
             poses = robot.T_world_camera(batch.reshape(-1, n)).reshape(K, 2 * n + 1, 4, 4)
-            feature = np.concatenate([poses[..., :3, 3], _AXIS_WEIGHT * poses[..., :3, 2]], axis=-1)
+            feature = np.concatenate([poses[..., :3, 3], METRES_PER_RADIAN * poses[..., :3, 2]], axis=-1)
             error = feature[:, 0] - target  # (K, 6)
             J = np.swapaxes((feature[:, 1 : 1 + n] - feature[:, 1 + n :]) / (2 * h), 1, 2)  # (K, 6, n)
             JtJ = np.swapaxes(J, 1, 2) @ J + damping * np.eye(n)

@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from occlugrasp_cli import checks
 from occlugrasp_cli.errors import InternalError, RobotError
+from occlugrasp_cli.geometry import METRES_PER_RADIAN
 from occlugrasp_cli.robot.camera_pose import look_at
 from occlugrasp_cli.robot.model import RobotModel
 
@@ -55,8 +56,6 @@ _MIN_DAMPING_FACTOR = 1e-3
 # error by less than _SLOW_DECREASE (a fraction): crawling along a joint limit, not converging.
 _SLOW_STEPS = 10
 _SLOW_DECREASE = 0.01
-# Restart seeds: orientation error weight [m/rad]; a turn counts as far as it moves a point a hand's length (0.2 m) away.
-_SEED_METRES_PER_RADIAN = 0.2
 # Largest change of any joint in one step [rad]; longer steps are scaled down (same direction).
 _MAX_STEP = 0.6
 # Frame types in the order a name is resolved when frames share it (as RobotModel does).
@@ -303,10 +302,10 @@ class _Solver:
         score = np.linalg.norm(T[:, :3, 3] - self.p_target, axis=1)
         if self.mode == "pose":
             cos = 0.5 * (np.einsum("nij,ij->n", T[:, :3, :3], self.R_target) - 1.0)
-            score += _SEED_METRES_PER_RADIAN * np.arccos(np.clip(cos, -1.0, 1.0))
+            score += METRES_PER_RADIAN * np.arccos(np.clip(cos, -1.0, 1.0))
         elif self.mode == "axis":
             cos = T[:, :3, 2] @ self.z_target
-            score += _SEED_METRES_PER_RADIAN * np.arccos(np.clip(cos, -1.0, 1.0))
+            score += METRES_PER_RADIAN * np.arccos(np.clip(cos, -1.0, 1.0))
         return candidates[int(np.argmin(score))]
 
 
