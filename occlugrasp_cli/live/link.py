@@ -18,6 +18,7 @@ from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import OcclugraspError
 from ..grasping.poses import Gripper
 from ..robot import RobotModel
@@ -115,8 +116,7 @@ class Trajectory:
     allowed: tuple[tuple[NDArray[np.float64], float], ...] = ()
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise LinkError(f"unknown trajectory kind {self.kind!r}; valid: {', '.join(KINDS)}")
+        checks.choice(self.kind, "trajectory kind", KINDS, LinkError)
 
     @property
     def duration(self) -> float:

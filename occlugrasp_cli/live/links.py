@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -15,7 +16,11 @@ SCHEMES = ("sim:NAME|PATH[?seed=N]", "rosbridge://HOST:PORT")
 
 
 def load_robot_config(path: str | Path) -> Any:
-    """A :class:`~.roslink.RobotConfig` from a robot file (TOML or JSON; docs/robot.md)."""
+    """A :class:`~.roslink.RobotConfig` from a robot file (TOML or JSON; docs/robot.md).
+
+    TOML is read with the standard library's ``tomllib`` (Python 3.11 on); before that, a TOML robot
+    file is a one-line error asking for its JSON form (the same settings).
+    """
     from ..files import MAX_JSON_BYTES, require_regular
     from .roslink import RobotConfig
 
@@ -34,12 +39,7 @@ def load_robot_config(path: str | Path) -> Any:
         raise LinkError(f"can't read the robot file {p}: {err.strerror or err}") from err
     kind = "JSON" if p.suffix.lower() == ".json" else "TOML"
     try:
-        if p.suffix.lower() == ".json":
-            doc = json.loads(text)
-        else:
-            import tomllib
-
-            doc = tomllib.loads(text)
+        doc = json.loads(text) if kind == "JSON" else _toml(text, p)
     except ValueError as err:  # json.JSONDecodeError and tomllib.TOMLDecodeError are ValueErrors
         raise LinkError(f"the robot file {p} is not valid {kind}: {' '.join(str(err).split())}") from err
     except RecursionError as err:
@@ -53,6 +53,17 @@ def load_robot_config(path: str | Path) -> Any:
             f"the robot file {p} has unknown settings {', '.join(unknown)}; valid: {', '.join(sorted(known))}"
         )
     return RobotConfig(**doc)
+
+
+def _toml(text: str, path: Path) -> Any:
+    if sys.version_info >= (3, 11):
+        import tomllib
+
+        return tomllib.loads(text)
+    raise LinkError(
+        f"the robot file {path} is TOML, which needs Python 3.11 or later (tomllib); "
+        "write the same settings as JSON (a .json robot file)"
+    )
 
 
 def open_link(uri: str, robot_config: str | Path | None = None) -> RobotLink:

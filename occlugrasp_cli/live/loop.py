@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
 from ..cache import write_json_atomic
 from ..errors import OcclugraspError
 from ..frontiers import FrontierError, FrontierOptions, extract_regions, frontier_set_to_dict
@@ -128,31 +129,29 @@ class RunOptions:
     grasp: GraspOptions = field(default_factory=GraspOptions)
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise RunError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+        checks.choice(self.method, "--method", METHODS, RunError)
         for name in ("samples", "horizon", "regions", "max_plans"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise RunError(f"--{name.replace('_', '-')} must be an integer >= 1, got {v!r}")
+            checks.integer(getattr(self, name), _flag(name), RunError, ge=1)
+        # The CLI's tests match these three messages (tests/test_cli_run.py): checks' predicates,
+        # the run's own words.
         for name in ("budget", "look", "min_region_volume"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise RunError(f"--{name.replace('_', '-')} must be a number >= 0, got {v!r}")
+            if not (checks.is_number(v := getattr(self, name)) and v >= 0):
+                raise RunError(f"{_flag(name)} must be a number >= 0, got {v!r}")
         if self.budget <= 0:
             raise RunError(f"--budget must be > 0 seconds, got {self.budget!r}")
-        if self.voxel_size is not None and not (math.isfinite(self.voxel_size) and self.voxel_size > 0):
+        if self.voxel_size is not None and not (checks.is_number(self.voxel_size) and self.voxel_size > 0):
             raise RunError(f"--voxel-size must be a positive length [m], got {self.voxel_size!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise RunError(f"--seed must be an integer >= 0, got {self.seed!r}")
-        if self.drop_joints is not None and not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            for v in self.drop_joints
-        ):
-            raise RunError(f"--drop-joints must be finite joint angles [rad], got {list(self.drop_joints)!r}")
+        checks.integer(self.seed, "--seed", RunError, ge=0)
+        for v in self.drop_joints or ():
+            checks.number(v, "--drop-joints", RunError, unit="rad")
         # Size limits before anything is written (the planners check them again, later).
         HORIZON.check(self.horizon, f"--horizon {self.horizon}", option="--horizon")
         if self.method == "sample":
             SAMPLES.check(self.samples, f"--samples {self.samples}", option="--samples")
+
+
+def _flag(name: str) -> str:
+    return f"--{name.replace('_', '-')}"
 
 
 @dataclass

@@ -45,6 +45,7 @@ from urllib.parse import urlsplit
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import OcclugraspError
 from ..grasping.poses import gripper_for
 from ..robot import BUILTIN_ROBOTS, RobotModel, builtin_robot, load_robot
@@ -73,6 +74,7 @@ _HISTORY = 1000  # joint states kept for posing frames (10 s at 100 Hz)
 _UNPOSED = 8  # frames waiting for the joint states of their stamp (the oldest are dropped)
 _HOLD_S = 0.1  # [s] time_from_start of the hold point a stop sends
 _RECONNECT_S = 0.5  # [s] between attempts to connect again
+_CHOICES = {"camera_compression": COMPRESSIONS, "trajectory_mode": TRAJECTORY_MODES, "gripper": GRIPPERS}
 _FJT = "control_msgs/action/FollowJointTrajectory"
 _JT = "trajectory_msgs/msg/JointTrajectory"
 
@@ -132,30 +134,18 @@ class RobotConfig:
     reconnect: bool = True
 
     def __post_init__(self) -> None:
-        choices = {
-            "camera_compression": COMPRESSIONS,
-            "trajectory_mode": TRAJECTORY_MODES,
-            "gripper": GRIPPERS,
-        }
         for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name in choices and value not in choices[f.name]:
-                raise LinkError(
-                    f"robot setting {f.name} = {value!r} is unknown; valid: {', '.join(choices[f.name])}"
-                )
-            if f.type.startswith("str") and not (
-                (value is None and "None" in f.type) or (isinstance(value, str) and value)
-            ):
-                raise LinkError(f"robot setting {f.name} must be a non-empty name, got {value!r}")
-            if f.type == "float" and not (
-                isinstance(value, (int, float))
-                and not isinstance(value, bool)
-                and math.isfinite(value)
-                and value > 0
-            ):
-                raise LinkError(f"robot setting {f.name} must be a number > 0, got {value!r}")
-            if f.type == "bool" and not isinstance(value, bool):
-                raise LinkError(f"robot setting {f.name} must be true or false, got {value!r}")
+            value, what = getattr(self, f.name), f"robot setting {f.name}"
+            if f.name in _CHOICES:
+                # In the words `sim serve --robot-config`'s test matches (tests/test_cli_serve.py).
+                if value not in _CHOICES[f.name]:
+                    raise LinkError(f"{what} = {value!r} is unknown; valid: {', '.join(_CHOICES[f.name])}")
+            elif f.type == "float":
+                checks.number(value, what, LinkError, gt=0)
+            elif f.type == "bool":
+                checks.flag(value, what, LinkError)
+            elif value is not None or "None" not in f.type:
+                checks.name(value, what, LinkError)
 
 
 def parse_rosbridge_uri(uri: str) -> tuple[str, int]:

@@ -36,7 +36,6 @@ trajectory that passed reaches :meth:`RobotLink.execute`.
 from __future__ import annotations
 
 import functools
-import math
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, fields
@@ -45,6 +44,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .. import checks
 from ..frontiers.geometry import Plane, project
 from ..grasping.collision import CollisionChecker, trajectory_contacts
 from ..grasping.poses import Gripper
@@ -100,11 +100,8 @@ class SafetyOptions:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
-            if not ok or not (math.isfinite(float(value)) and float(value) > 0):
-                raise SafetyError(f"safety option {f.name} must be a finite number > 0, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+            value = checks.number(getattr(self, f.name), f"safety option {f.name}", SafetyError, gt=0)
+            object.__setattr__(self, f.name, value)
 
 
 @dataclass(frozen=True, eq=False)
@@ -262,7 +259,7 @@ def _shape_problem(trajectory: Trajectory, n: int) -> str:
         if (
             centre.shape != (3,)
             or not np.all(np.isfinite(centre))
-            or not (math.isfinite(radius) and radius >= 0)
+            or not (checks.is_number(radius) and radius >= 0)
         ):
             return f"allowed sphere {i} must be (centre (3,) [m], radius ≥ 0 [m]), got {sphere!r}"
     return ""

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import queue
 import threading
 import time
@@ -37,6 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import checks
 from ..errors import SimError
 from ..rosbridge import camera_info, depth_image, joint_state, tf_message
 from ..rosbridge.server import ActionGoal, RosbridgeServer
@@ -89,7 +89,7 @@ class SimServer:
         speed: float = 1.0,
         names: RobotConfig | None = None,
     ) -> None:
-        if not (math.isfinite(speed) and speed > 0):
+        if not (checks.is_number(speed) and speed > 0):  # the words tests/test_cli_serve.py matches
             raise SimError(
                 f"--speed {speed} is invalid; valid: a number > 0 (1 = real time, 2 = twice as fast)"
             )
@@ -397,7 +397,7 @@ def serve(
     """Serve one simulated trial until Ctrl-C; ``rate_hz`` overrides the scene's camera rate [Hz];
     ``names``: a robot file's topic and action names (default: the client's defaults)."""
     if rate_hz is not None:
-        if not (math.isfinite(rate_hz) and 0 < rate_hz <= MAX_RATE_HZ):
+        if not (checks.is_number(rate_hz) and 0 < rate_hz <= MAX_RATE_HZ):
             raise SimError(
                 f"--rate-hz {rate_hz} is invalid; valid: a camera rate in (0, {MAX_RATE_HZ:g}] [Hz]"
             )

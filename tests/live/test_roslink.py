@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Iterator
 from dataclasses import replace
@@ -377,7 +378,7 @@ def test_no_server_is_a_one_line_error() -> None:
 
 
 def test_robot_settings_are_checked() -> None:
-    with pytest.raises(LinkError, match="state_timeout_s must be a number > 0"):
+    with pytest.raises(LinkError, match="state_timeout_s must be a finite number > 0"):
         RobotConfig(state_timeout_s=0)
     with pytest.raises(LinkError, match="depth must be a non-empty name"):
         RobotConfig(depth="")
@@ -396,7 +397,7 @@ def test_the_shipped_robot_files_load(path: Path) -> None:
         ("robot = \n", ".toml", "not valid TOML"),
         ("{", ".json", "not valid JSON"),
         ("[1]", ".json", "must hold a table"),
-        ("state_timeout_s = -1\n", ".toml", "state_timeout_s must be a number > 0"),
+        ("state_timeout_s = -1\n", ".toml", "state_timeout_s must be a finite number > 0"),
         ("trajectory_mode = 'ros1'\n", ".toml", "trajectory_mode = 'ros1' is unknown; valid: action, topic"),
         ('{"gripper": "robotiq"}', ".json", "gripper = 'robotiq' is unknown; valid: franka, gripper_command"),
         (
@@ -413,6 +414,19 @@ def test_bad_robot_files(tmp_path: Path, text: str, suffix: str, needle: str) ->
     path.write_text(text)
     with pytest.raises(LinkError, match=needle):
         load_robot_config(path)
+
+
+def test_a_toml_robot_file_before_python_3_11_is_a_one_line_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "robot.toml"
+    path.write_text("robot = 'panda'\n")
+    monkeypatch.setattr(sys, "version_info", (3, 10, 14))
+    with pytest.raises(LinkError, match=r"is TOML, which needs Python 3\.11 or later.*as JSON"):
+        load_robot_config(path)
+    json_path = tmp_path / "robot.json"
+    json_path.write_text('{"robot": "panda"}')
+    assert load_robot_config(json_path).robot == "panda"
 
 
 def _finished(link: RosbridgeLink, timeout_s: float) -> ExecutionStatus:

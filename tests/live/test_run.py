@@ -438,7 +438,7 @@ def test_run_refuses_a_folder_in_use(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("kw", "needle"),
     [
-        ({"method": "random"}, "unknown method"),
+        ({"method": "random"}, "--method must be one of optimize, sample"),
         ({"horizon": 0}, "--horizon"),
         ({"samples": 0}, "--samples"),
         ({"budget": -1.0}, "--budget"),
