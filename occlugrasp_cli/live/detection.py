@@ -129,7 +129,8 @@ def isolated(detection: Any, points: NDArray[np.float64]) -> Any:
     when its side ring holds more than a third as many points as its shell, or when the surface
     within its radius continues over the 10 cm beyond each end at half the shell's density or more.
     """
-    kept, dropped = [], []
+    kept: list[Handle] = []
+    dropped: list[Handle] = []
     for h in detection.handles:
         d = points - h.centre
         s = d @ h.axis

@@ -204,7 +204,7 @@ def workspace_bounds(
         + (f"from 3 cm below the table (z = {z0:.3f} m)" if table is not None else "from 3 cm below the base")
         + " up to the reach; the shorter sides grown to the longest (toward the base)"
     )
-    return Bounds(tuple(lo3.round(3)), tuple(hi3.round(3))), why  # type: ignore[arg-type]
+    return Bounds(tuple(lo3.round(3)), tuple(hi3.round(3))), why
 
 
 class _Clock:
@@ -306,6 +306,7 @@ class _Run:
         if self.map is None:
             self.pending += new
             return
+        assert self.shadows is not None  # made with the map
         with self.clock.timed("fusing"):
             for f in self.pending + new:
                 self.map.integrate(f)
@@ -594,7 +595,7 @@ class _Run:
 
     def forget(self, handle: Any) -> None:
         """The grasped object has left: the space around its handle, down to the table, is unknown again."""
-        assert self.map is not None
+        assert self.map is not None and self.shadows is not None
         ends = np.stack([handle.centre + s * 0.5 * handle.length * handle.axis for s in (-1, 1)])
         r = handle.radius + FORGET_MARGIN
         lo, hi = ends.min(axis=0) - r, ends.max(axis=0) + r

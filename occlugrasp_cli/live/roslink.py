@@ -270,10 +270,20 @@ class RosbridgeLink:
             throttle = int(1000 / cfg.camera_rate_hz)
             # Camera info stays JSON: rosbridge_suite's ROS 2 CBOR conversion fails on fixed-size
             # arrays (CameraInfo's k, r, p), and the message is small anyway.
-            kw = {"throttle_ms": throttle, "queue_length": 1}
-            conn.subscribe(cfg.camera_info, "sensor_msgs/msg/CameraInfo", self._on_info, **kw)
             conn.subscribe(
-                cfg.depth, "sensor_msgs/msg/Image", self._on_depth, **kw, compression=cfg.camera_compression
+                cfg.camera_info,
+                "sensor_msgs/msg/CameraInfo",
+                self._on_info,
+                throttle_ms=throttle,
+                queue_length=1,
+            )
+            conn.subscribe(
+                cfg.depth,
+                "sensor_msgs/msg/Image",
+                self._on_depth,
+                throttle_ms=throttle,
+                queue_length=1,
+                compression=cfg.camera_compression,
             )
         old = self._conns.get(name)
         if old is not None:
@@ -289,10 +299,11 @@ class RosbridgeLink:
             if self._lost is None:
                 self._lost = f"the {name} connection {why}"
             goal = self._goal
-            halt = goal is not None and not goal.done.is_set() and not goal.halting
-            if halt:
+            if goal is not None and (goal.done.is_set() or goal.halting):
+                goal = None  # nothing runs, or its stop is under way
+            if goal is not None:
                 goal.halting = True
-        if halt:  # stop first, then say it ended: whoever waits on it finds the arm stopped
+        if goal is not None:  # stop first, then say it ended: whoever waits on it finds the arm stopped
             self._halt()
             goal.end("fault", f"the {name} connection {why} during the trajectory")
         if self.config.reconnect:

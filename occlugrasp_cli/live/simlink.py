@@ -224,7 +224,7 @@ class SimLink:
             self._finger_open = 0.0
             self._leaving = target
         holding = self._holding is not None
-        return GripperResult(True, self._opening(), holding, truth["why"], truth)
+        return GripperResult(True, self._opening(), holding, str(truth["why"]), truth)
 
     def stop(self) -> None:
         if self._status.state == "running":

@@ -140,7 +140,7 @@ class RosbridgeClient:
             raise ClientError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
         sub_id = f"subscribe:{topic}:{next(self._ids)}"
         self._topics.setdefault(topic, {})[sub_id] = callback
-        doc = {"op": "subscribe", "id": sub_id, "topic": topic, "type": msg_type}
+        doc: dict[str, Any] = {"op": "subscribe", "id": sub_id, "topic": topic, "type": msg_type}
         doc |= {
             "throttle_rate": int(throttle_ms),
             "queue_length": int(queue_length),

@@ -141,6 +141,7 @@ def depth_of(msg: Any) -> NDArray[np.float32]:
     CBOR, or a list of byte values)."""
     what = "an Image"
     raw = _field(msg, "data", what)
+    data: bytes | bytearray | memoryview
     try:
         if isinstance(raw, str):
             data = base64.b64decode(raw, validate=True)
