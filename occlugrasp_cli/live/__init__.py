@@ -13,17 +13,11 @@ from occlugrasp_cli.live.link import (
     Trajectory,
 )
 from occlugrasp_cli.live.links import SCHEMES, open_link
-from occlugrasp_cli.live.loop import (
-    OUTCOMES,
-    RUN_SCHEMA,
-    RunError,
-    RunOptions,
-    RunResult,
-    run,
-    workspace_bounds,
-)
+from occlugrasp_cli.live.loop import run
+from occlugrasp_cli.live.options import OUTCOMES, RUN_SCHEMA, RunError, RunOptions, RunResult
 from occlugrasp_cli.live.safety import Guard, SafetyError, SafetyOptions, Verdict, check_trajectory
 from occlugrasp_cli.live.simlink import SimLink
+from occlugrasp_cli.live.workspace import workspace_bounds
 
 __all__ = [
     "KINDS",

@@ -16,13 +16,13 @@ SCHEMES = ("sim:NAME|PATH[?seed=N]", "rosbridge://HOST:PORT")
 
 
 def load_robot_config(path: str | Path) -> Any:
-    """A :class:`~.roslink.RobotConfig` from a robot file (TOML or JSON; docs/robot.md).
+    """A :class:`~.rosconfig.RobotConfig` from a robot file (TOML or JSON; docs/robot.md).
 
     TOML is read with the standard library's ``tomllib`` (Python 3.11 on); before that, a TOML robot
     file is a one-line error asking for its JSON form (the same settings).
     """
     from ..files import MAX_JSON_BYTES, require_regular
-    from .roslink import RobotConfig
+    from .rosconfig import RobotConfig
 
     p = Path(path)
     if not p.exists():

@@ -45,19 +45,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import checks
-from ..frontiers.geometry import Plane, project
+from ..frontiers.geometry import Plane
 from ..grasping.collision import CollisionChecker, trajectory_contacts
 from ..grasping.poses import Gripper
 from ..robot import RobotModel
 from ..session import Intrinsics
 from .link import LinkError, RobotLink, Trajectory
+from .motion import FramePath, dense_samples
 
 __all__ = ["NEAR_FROM", "Guard", "NearView", "SafetyError", "SafetyOptions", "Verdict", "check_trajectory"]
 
 _T0_TOLERANCE = 1e-9  # [s] how far from 0 the first time may be
-_EPS = 1e-5  # fraction of a sample step for the finite-difference tangents
-# Where the speed along a step is evaluated (fractions of the step); the chord speed is added.
-_SPEED_GRID = np.linspace(0.0, 1.0, 9)
 _CARVED_KEEP = 8  # carved checkers kept per map checker
 # [m] where the near view starts: closer, the arm's own hand and fingers fill the view.
 NEAR_FROM = 0.15
@@ -139,96 +137,14 @@ class Verdict(NamedTuple):
     checked: int
 
 
-def _frame_positions(robot: RobotModel, q: NDArray[np.float64], frame: str) -> NDArray[np.float64]:
-    return robot.T_world_frame(q, frame)[:, :3, 3]
+class _Samples(NamedTuple):
+    """A trajectory as checked: waypoints ``t`` (K,) [s], ``q`` (K, n) [rad], and its dense samples
+    ``ts`` (M,) [s], ``qs`` (M, n) [rad] (:func:`~.motion.dense_samples`)."""
 
-
-class _Path:
-    """One frame's positions along the dense samples and its tangents at both ends of every step.
-
-    ``p`` (M, 3) [m] at the samples; ``m0``, ``m1`` (M − 1, 3) [m per step] the derivatives of the
-    position with respect to the step fraction s ∈ [0, 1] at the start and end of each step.
-    """
-
-    def __init__(self, robot: RobotModel, frame: str, Q: NDArray[np.float64]) -> None:
-        D = np.diff(Q, axis=0)
-        M = len(Q)
-        # One FK batch: the samples, a tiny step into each step from its start, and back from its end.
-        P = _frame_positions(robot, np.concatenate([Q, Q[:-1] + _EPS * D, Q[1:] - _EPS * D]), frame)
-        self.p = P[:M]
-        self.m0 = (P[M : 2 * M - 1] - self.p[:-1]) / _EPS
-        self.m1 = (self.p[1:] - P[2 * M - 1 :]) / _EPS
-
-    def top_speed(self, dt: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Highest speed [m/s] along every step of ``dt`` (M − 1,) [s], and where (step fraction)."""
-        s = _SPEED_GRID[None, :, None]
-        p0, p1 = self.p[:-1, None, :], self.p[1:, None, :]
-        # Derivative of the cubic Hermite curve through (p0, m0) and (p1, m1).
-        dp = (
-            (6 * s**2 - 6 * s) * (p0 - p1)
-            + (3 * s**2 - 4 * s + 1) * self.m0[:, None]
-            + (3 * s**2 - 2 * s) * self.m1[:, None]
-        )
-        speeds = np.linalg.norm(dp, axis=2)  # (M − 1, G) [m per step]
-        chord = np.linalg.norm(self.p[1:] - self.p[:-1], axis=1)
-        best = np.argmax(speeds, axis=1)
-        top = np.maximum(speeds[np.arange(len(best)), best], chord)
-        return top / dt, _SPEED_GRID[best]
-
-    def lowest(self, table: Plane) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Lowest height [m] above the table along every step, and where (step fraction)."""
-        n = np.asarray(table.normal, dtype=float)
-        h = table.height(self.p)
-        h0, h1 = h[:-1], h[1:]
-        g0, g1 = project(self.m0, n), project(self.m1, n)
-        # The height along a step is a cubic in s; its minimum is at an end or a root of h'(s) = A s² + B s + C.
-        A = 6 * (h0 - h1) + 3 * (g0 + g1)
-        B = -6 * (h0 - h1) - 4 * g0 - 2 * g1
-        C = g0
-        disc = B * B - 4 * A * C
-        root = np.sqrt(np.maximum(disc, 0.0))
-        qq = -0.5 * (B + np.where(B >= 0, root, -root))  # the cancellation-free quadratic formula
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r1 = qq / A
-            r2 = C / qq
-        candidates = [np.zeros_like(h0), np.ones_like(h0)]
-        for r in (r1, r2):
-            candidates.append(np.clip(np.where(np.isfinite(r) & (disc >= 0), r, 0.0), 0.0, 1.0))
-        s = np.stack(candidates, axis=1)  # (M − 1, 4)
-
-        def height(s: NDArray[np.float64]) -> NDArray[np.float64]:
-            s2, s3 = s * s, s * s * s
-            return (
-                (2 * s3 - 3 * s2 + 1) * h0[:, None]
-                + (s3 - 2 * s2 + s) * g0[:, None]
-                + (-2 * s3 + 3 * s2) * h1[:, None]
-                + (s3 - s2) * g1[:, None]
-            )
-
-        heights = height(s)
-        best = np.argmin(heights, axis=1)
-        rows = np.arange(len(best))
-        return heights[rows, best], s[rows, best]
-
-
-def _dense(
-    t_s: NDArray[np.float64], q: NDArray[np.float64], resolution: float
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Samples (M,) [s], (M, n) [rad] of the linear path, no joint moving more than ``resolution``
-    between two: the waypoints and the same points between them as
-    :func:`~occlugrasp_cli.grasping.collision.trajectory_contacts` checks."""
-    dq = np.diff(q, axis=0)
-    steps = np.maximum(1, np.ceil(np.max(np.abs(dq), axis=1) / resolution - 1e-9)).astype(np.intp)
-    segment = np.repeat(np.arange(len(dq)), steps)
-    first = np.cumsum(steps) - steps
-    s = (np.arange(len(segment)) - first[segment] + 1) / steps[segment]
-    Q = q[segment] + s[:, None] * dq[segment]
-    T = t_s[segment] + s * np.diff(t_s)[segment]
-    end = s == 1.0
-    # Exactly the waypoints at segment ends: a waypoint on a limit must not drift past it by rounding.
-    Q[end] = q[segment[end] + 1]
-    T[end] = t_s[segment[end] + 1]
-    return np.concatenate([t_s[:1], T]), np.vstack([q[:1], Q])
+    t: NDArray[np.float64]
+    q: NDArray[np.float64]
+    ts: NDArray[np.float64]
+    qs: NDArray[np.float64]
 
 
 def _shape_problem(trajectory: Trajectory, n: int) -> str:
@@ -352,18 +268,18 @@ def check_trajectory(
     if problem:
         return Verdict(False, problem, 0)
     # 3. motion on dense samples, then 4. the map
-    ts, qs = _dense(t, q, opts.resolution)
+    samples = _Samples(t, q, *dense_samples(t, q, opts.resolution))
     problem = (
-        _limit_problem(robot, t, q, ts, qs)
-        or _motion_problem(trajectory.kind, robot, gripper, camera, ts, qs, opts, table)
-        or _map_problem(trajectory, robot, t, q, opts.resolution, checker)
+        _limit_problem(robot, samples)
+        or _motion_problem(trajectory.kind, robot, gripper, camera, samples, opts, table)
+        or _map_problem(trajectory, robot, samples, opts.resolution, checker)
         or (
-            _near_problem(robot, ts, qs, opts, near)
+            _near_problem(robot, samples, opts, near)
             if near is not None and trajectory.kind == "explore"
             else ""
         )
     )
-    return Verdict(not problem, problem, len(ts))
+    return Verdict(not problem, problem, len(samples.ts))
 
 
 def _start_problem(
@@ -379,14 +295,9 @@ def _start_problem(
     return ""
 
 
-def _limit_problem(
-    robot: RobotModel,
-    t: NDArray[np.float64],
-    q: NDArray[np.float64],
-    ts: NDArray[np.float64],
-    qs: NDArray[np.float64],
-) -> str:
-    """Joint positions on the dense samples ``qs`` at ``ts``, velocities per waypoint segment."""
+def _limit_problem(robot: RobotModel, samples: _Samples) -> str:
+    """Joint positions on the dense samples, velocities per waypoint segment."""
+    t, q, ts, qs = samples
     names, limits = robot.joint_names, robot.limits
     outside = (qs < limits.lower) | (qs > limits.upper)
     if np.any(outside):
@@ -410,15 +321,15 @@ def _motion_problem(
     robot: RobotModel,
     gripper: Gripper,
     camera: str,
-    ts: NDArray[np.float64],
-    qs: NDArray[np.float64],
+    samples: _Samples,
     opts: SafetyOptions,
     table: Plane | None,
 ) -> str:
     """The camera's (exploring) or tool's (otherwise) speed, and both frames' height above the table."""
+    ts, qs = samples.ts, samples.qs
     explore = kind == "explore"
     speed_frame = camera if explore else gripper.tcp_frame
-    paths = {speed_frame: _Path(robot, speed_frame, qs)}
+    paths = {speed_frame: FramePath(robot, speed_frame, qs)}
     dt = np.diff(ts)
     limit = opts.camera_speed if explore else opts.tool_speed
     speed, where = paths[speed_frame].top_speed(dt)
@@ -434,7 +345,7 @@ def _motion_problem(
         return ""
     for frame, label in ((camera, "camera"), (gripper.tcp_frame, gripper.tcp_frame)):
         if frame not in paths:
-            paths[frame] = _Path(robot, frame, qs)
+            paths[frame] = FramePath(robot, frame, qs)
         height, where = paths[frame].lowest(table)
         low = np.flatnonzero(height < opts.table_clearance)
         if len(low):
@@ -449,12 +360,13 @@ def _motion_problem(
 def _map_problem(
     trajectory: Trajectory,
     robot: RobotModel,
-    t: NDArray[np.float64],
-    q: NDArray[np.float64],
+    samples: _Samples,
     resolution: float,
     checker: CollisionChecker | None,
 ) -> str:
-    """Allowed spheres only where they may be, and no contact with the (carved) obstacles."""
+    """Allowed spheres only where they may be, and no contact with the (carved) obstacles (checked
+    on the waypoints, as :func:`~occlugrasp_cli.grasping.collision.trajectory_contacts` samples them)."""
+    t, q = samples.t, samples.q
     if trajectory.allowed and trajectory.kind not in NEIGHBOURHOOD_KINDS:
         return (
             f"only an approach or its retreat may enter the target's neighbourhood; this {trajectory.kind} has "
@@ -471,10 +383,9 @@ def _map_problem(
     return f"{c.what} at t={when:.2f} s"
 
 
-def _near_problem(
-    robot: RobotModel, ts: NDArray[np.float64], qs: NDArray[np.float64], opts: SafetyOptions, near: NearView
-) -> str:
+def _near_problem(robot: RobotModel, samples: _Samples, opts: SafetyOptions, near: NearView) -> str:
     """Rule 5 at camera poses ``near_step`` apart along the samples (the first and last included)."""
+    ts, qs = samples.ts, samples.qs
     T = robot.T_world_camera(qs)
     keep, last = [], None
     for k, p in enumerate(T[:, :3, 3]):

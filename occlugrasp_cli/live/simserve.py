@@ -42,7 +42,7 @@ from ..rosbridge import camera_info, depth_image, joint_state, tf_message
 from ..rosbridge.server import ActionGoal, RosbridgeServer
 from ..sim.scene import Scene
 from .link import Trajectory
-from .roslink import RobotConfig
+from .rosconfig import RobotConfig
 from .simlink import TICK_NS, SimLink
 
 __all__ = ["APPROACH_RADIUS", "ERROR_CODES", "OUTCOME_TOPIC", "Faults", "SimServer", "serve"]
