@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..cache import write_json_atomic
+from ..errors import OcclugraspError
 from ..frontiers import FrontierError, FrontierOptions, extract_regions, frontier_set_to_dict
 from ..grasping import plan_grasp
 from ..grasping.collision import CollisionChecker, map_obstacles
@@ -47,8 +48,9 @@ from ..planning import controls_to_execute, make_planner, plan_exploration
 from .detection import isolated
 from .link import RobotLink, Trajectory
 from .options import OUTCOMES, RUN_SCHEMA, Progress, RunError, RunOptions, RunResult
+from .recording import discard_out, make_out
 from .state import FORGET_MARGIN, RunState
-from .summary import progress_line, run_summary
+from .summary import progress_line, write_run
 from .workspace import GRASP_MARGIN, grasp_region, handle_key, inside_map, spread, swept_box, workspace_bounds
 
 __all__ = [
@@ -401,38 +403,39 @@ def run(
 
     Raises:
         RunError: ``out`` exists and is not empty.
+        OcclugraspError: the run can't start as asked (e.g. a map over the memory limit); then
+            nothing of it is left under ``out``.
     """
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise RunError(f"{out} exists and is not empty; choose a new --out folder")
-    out.mkdir(parents=True, exist_ok=True)
-    r = _Run(link, options, out, progress)
+    made = make_out(out)
+    try:
+        r = _Run(link, options, out, progress)
+    except OcclugraspError:
+        discard_out(out, made)
+        raise
     outcome, reason = "budget", ""
     wall0 = time.perf_counter()
     try:
         r.hold(options.look)
         r.q_start = r.q_now.copy()
-        r.make_map()
+        try:
+            r.make_map()  # its bounds come from the first look: only now is its size known
+        except OcclugraspError:  # e.g. over the memory limit: a bad input leaves nothing behind
+            r.recorder.abort()
+            discard_out(out, made)
+            raise
         r.sync()
         outcome, reason = _loop(r)
     except KeyboardInterrupt:
         link.stop()
         outcome, reason = "interrupted", "Ctrl-C: the arm was stopped"
     finally:
-        with_session = not r.recorder.closed
-        if with_session:
+        if not r.recorder.closed:
             r.recorder.event(link.now_ns(), event="end", outcome=outcome, reason=reason)
             r.recorder.close()
-    doc = run_summary(r, outcome, reason, time.perf_counter() - wall0)
-    from ..report.figures import run_figure
-
-    try:
-        surface = r.map.surface_points() if r.map is not None else np.zeros((0, 3))
-        cams = np.asarray(r.T_cams)[:, :3, 3] if r.T_cams else np.zeros((0, 3))
-        run_figure(doc, surface, cams, out / "run.png")
-    except Exception as err:  # a figure must never lose a run's record
-        doc["figure_error"] = str(err)
-    write_json_atomic(out / "run.json", doc)
+    doc = write_run(r, out, outcome, reason, time.perf_counter() - wall0)
     return RunResult(out, doc)
 
 

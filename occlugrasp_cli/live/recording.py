@@ -12,13 +12,14 @@ Messages are written in time order: what the robot reported up to now, then what
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
 from ..session import SessionWriter, schemas
 from .link import JointState, RobotInfo, Trajectory
 
-__all__ = ["EVENTS_TOPIC", "GRIPPER_TOPIC", "TRAJECTORY_TOPIC", "RunRecorder"]
+__all__ = ["EVENTS_TOPIC", "GRIPPER_TOPIC", "TRAJECTORY_TOPIC", "RunRecorder", "discard_out", "make_out"]
 
 TRAJECTORY_TOPIC = "/occlugrasp/joint_trajectory"
 GRIPPER_TOPIC = "/occlugrasp/gripper"
@@ -83,3 +84,25 @@ class RunRecorder:
     def abort(self) -> None:
         self.closed = True
         self._w.abort()
+
+
+def make_out(out: Path) -> Path | None:
+    """Make the run folder ``out`` (absent or empty); the outermost folder this made (``out`` or a
+    parent of it), None when ``out`` was there."""
+    made = None
+    for p in (out, *out.parents):
+        if p.exists():
+            break
+        made = p
+    out.mkdir(parents=True, exist_ok=True)
+    return made
+
+
+def discard_out(out: Path, made: Path | None) -> None:
+    """Remove what a run wrote: the folders :func:`make_out` made, else everything in ``out`` (it
+    was empty before the run)."""
+    for p in [made] if made is not None else list(out.iterdir()):
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)

@@ -5,14 +5,18 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
+from ..cache import write_json_atomic
 from .options import RUN_SCHEMA
 
 if TYPE_CHECKING:
     from .state import RunState
 
-__all__ = ["Clock", "progress_line", "run_summary"]
+__all__ = ["Clock", "progress_line", "run_summary", "write_run"]
 
 
 class Clock:
@@ -106,3 +110,18 @@ def run_summary(r: RunState, outcome: str, reason: str, wall_s: float) -> dict[s
         "options": {k: v for k, v in asdict(r.options).items() if k not in ("safety", "handles", "grasp")},
         "session": "session",
     }
+
+
+def write_run(r: RunState, out: Path, outcome: str, reason: str, wall_s: float) -> dict[str, Any]:
+    """Write ``run.json`` (:func:`run_summary`) and ``run.png`` of a finished run into ``out``; the summary."""
+    doc = run_summary(r, outcome, reason, wall_s)
+    from ..report.figures import run_figure
+
+    try:
+        surface = r.map.surface_points() if r.map is not None else np.zeros((0, 3))
+        cams = np.asarray(r.T_cams)[:, :3, 3] if r.T_cams else np.zeros((0, 3))
+        run_figure(doc, surface, cams, out / "run.png")
+    except Exception as err:  # a figure must never lose a run's record
+        doc["figure_error"] = str(err)
+    write_json_atomic(out / "run.json", doc)
+    return doc

@@ -13,7 +13,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from occlugrasp_cli.errors import OcclugraspError
+from occlugrasp_cli.errors import FusionError, OcclugraspError
 from occlugrasp_cli.grasping.handles import Handle, HandleDetection
 from occlugrasp_cli.grasping.poses import between_fingers
 from occlugrasp_cli.live import OUTCOMES, RUN_SCHEMA, RunError, RunOptions, SimLink, Trajectory, run
@@ -424,6 +424,18 @@ def test_a_dry_run_with_a_handle_in_view_ends(tmp_path: Path) -> None:
 
     result = run(link, options(dry_run=True), tmp_path / "out", progress=progress)
     assert result.outcome == "done" and link.sent == []
+
+
+@pytest.mark.parametrize("existing", [False, True])
+def test_a_map_over_the_memory_limit_leaves_nothing_half_written(tmp_path: Path, existing: bool) -> None:
+    # The map's size is known only after the first look (its bounds come from it): the session
+    # recorded until then, and the folders made for it, go again with the error.
+    out = tmp_path / "runs" / "out"
+    if existing:
+        out.mkdir(parents=True)
+    with pytest.raises(FusionError, match="the map would need"):
+        run(Spy(SimLink(tiny_pantry(), 0)), options(bounds=None, voxel_size=1e-5), out)
+    assert sorted(p.name for p in tmp_path.rglob("*")) == (["out", "runs"] if existing else [])
 
 
 def test_run_refuses_a_folder_in_use(tmp_path: Path) -> None:
