@@ -31,6 +31,10 @@ CHANGE_TSDF = 0.25  # normalized tsdf change that moves a surface (a quarter of 
 FOCUS_RADIUS = 0.08  # [m] around a change: samples are drawn there (a neighbourhood and more)
 _FOCUS_GRID = 0.01  # [m] changed voxels are thinned to one per cube of this size
 _END = 0.10  # [m] beyond a handle's ends where its surface must not go on
+_SHELL = 0.006  # [m] beyond a handle's radius: still on its shell
+_RING = (0.012, 0.04)  # [m] beyond its radius: the side ring where a handle has almost no surface
+_RING_MOST = 3  # a side ring with more than 1/_RING_MOST of the shell's points: a surface going on
+_GOES_ON = 0.5  # surface beyond both ends at this share of the shell's density: an edge going on
 
 
 class HandleTracker:
@@ -136,18 +140,18 @@ def isolated(detection: Any, points: NDArray[np.float64]) -> Any:
         s = d @ h.axis
         r = np.linalg.norm(d - s[:, None] * h.axis, axis=1)
         along = np.abs(s) <= 0.5 * h.length
-        shell = int(np.count_nonzero(along & (r <= h.radius + 0.006)))
-        ring = int(np.count_nonzero(along & (r > h.radius + 0.012) & (r < h.radius + 0.04)))
+        shell = int(np.count_nonzero(along & (r <= h.radius + _SHELL)))
+        ring = int(np.count_nonzero(along & (r > h.radius + _RING[0]) & (r < h.radius + _RING[1])))
         # Counted as the shell is (inside its radius too): a rim's wall lies on the plane through
         # the fitted axis, inside the "cylinder", not on it.
-        inside = r <= h.radius + 0.006
+        inside = r <= h.radius + _SHELL
         beyond = [
             int(np.count_nonzero(inside & (sign * s > 0.5 * h.length) & (sign * s < 0.5 * h.length + _END)))
             for sign in (1.0, -1.0)
         ]
         density = shell / max(h.length, 1e-6)
-        goes_on = min(beyond) / _END >= 0.5 * density
-        (dropped if ring > shell / 3 or goes_on else kept).append(h)
+        goes_on = min(beyond) / _END >= _GOES_ON * density
+        (dropped if ring > shell / _RING_MOST or goes_on else kept).append(h)
     if not dropped:
         return detection
     why = f"{len(dropped)} handle(s) continue into a surface or past both ends (an edge, not a handle)"

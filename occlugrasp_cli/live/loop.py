@@ -49,7 +49,7 @@ from .detection import isolated
 from .link import RobotLink, Trajectory
 from .options import OUTCOMES, RUN_SCHEMA, Progress, RunError, RunOptions, RunResult
 from .recording import discard_out, make_out
-from .state import FORGET_MARGIN, RunState
+from .state import FORGET_MARGIN, SPEED_SHARE, RunState
 from .summary import progress_line, write_run
 from .workspace import GRASP_MARGIN, grasp_region, handle_key, inside_map, spread, swept_box, workspace_bounds
 
@@ -74,6 +74,8 @@ _COARSE_CELL = 0.02  # [m] obstacle cells for exploration and the carry (the gra
 _PADDING = 0.01
 _FALLBACK_SAMPLES = 50  # sampled plans tried when a plan's first step can't be executed
 _IDLE_LIMIT = 5  # iterations in a row that move nothing before the run gives up
+_IDLE_WAIT_S = 0.5  # [s] robot time let pass after an iteration that moved nothing (new frames)
+_CARRY_PLAN_S = 2.0  # [s] the path planner's time for the carry to the drop pose
 # A region found before and missing from this extraction is explored still while this share of
 # it is unknown (its occluder seen from too close or askew no longer passes as one, but nothing
 # behind it was seen): a run is done when the hidden space was looked into, not when it stops
@@ -272,10 +274,10 @@ class _Run(RunState):
         # checked against the map around itself when it strays outside.
         region = swept_box(self.geometry, np.stack([self.q_now, drop]), GRASP_MARGIN)
         checker = self.checker(cell=_COARSE_CELL, region=region)
-        found = plan_path(checker, self.q_now, drop, PathOptions(time_budget=2.0), self.rng)
+        found = plan_path(checker, self.q_now, drop, PathOptions(time_budget=_CARRY_PLAN_S), self.rng)
         path = found.path if found.found else np.stack([self.q_now, drop])
         self.guard.set_world(self.table, self.covering(checker, region, path, _COARSE_CELL), self.near)
-        t = time_path(self.robot, path, self.gripper.tcp_frame, 0.97 * self.options.safety.tool_speed)
+        t = time_path(self.robot, path, self.gripper.tcp_frame, SPEED_SHARE * self.options.safety.tool_speed)
         self.send(Trajectory(t, path, "carry"), "carry to the drop pose")
 
     def explore(self, it_dir: Path) -> tuple[str, dict[str, Any]]:
@@ -492,4 +494,4 @@ def _loop(r: _Run) -> tuple[str, str]:
             idle += 1
             if idle >= _IDLE_LIMIT:
                 return "budget", f"{idle} iterations in a row moved nothing (last: {did})"
-            r.hold(0.5)
+            r.hold(_IDLE_WAIT_S)

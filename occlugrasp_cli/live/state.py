@@ -24,7 +24,7 @@ from .safety import Guard, NearView
 from .summary import Clock
 from .workspace import handle_key, workspace_bounds
 
-__all__ = ["FORGET_MARGIN", "RunState"]
+__all__ = ["FORGET_MARGIN", "SPEED_SHARE", "RunState"]
 
 FORGET_MARGIN = 0.06  # [m] around a grasped handle: the object's body is in there
 _WAIT_S = 0.5  # [s] robot time between looks at an execution (frames are fused meanwhile)
@@ -33,6 +33,10 @@ _CORRIDOR = 0.25  # [m] around a handle: where a grasp's approach and hand go
 _REPLAN_GROWTH = (
     0.10  # a handle that could not be grasped is planned again when this share more is seen near it
 )
+SPEED_SHARE = 0.97  # of the safety speed limits, what motions are timed to (room for its numerical slack)
+_ABOVE_TABLE = 0.005  # [m] where a forgotten box ends above the table (the table's surface stays)
+# One local solve from where the retreat ends: the lift is a short straight move from there.
+_LIFT_IK = IKOptions(restarts=0, max_iterations=100)
 _HIDDEN_SAMPLES = 200  # points drawn from a region's Gaussian to tell how much of it is still unknown
 
 
@@ -247,7 +251,7 @@ class RunState:
         r = handle.radius + FORGET_MARGIN
         lo, hi = ends.min(axis=0) - r, ends.max(axis=0) + r
         if self.table is not None:
-            lo[2] = min(lo[2], -self.table.d + 0.005)
+            lo[2] = min(lo[2], -self.table.d + _ABOVE_TABLE)
         self.map.forget(lo, hi)
         self.shadows.forget(lo, hi)
         self.map_version += 1
@@ -264,10 +268,10 @@ class RunState:
             self.gripper.tcp_frame,
             T,
             q_back[-1],
-            options=IKOptions(restarts=0, max_iterations=100),
+            options=_LIFT_IK,
         )
         path = np.vstack([q_back, ik.q[None]]) if ik.found else q_back
-        t = time_path(self.robot, path, self.gripper.tcp_frame, 0.97 * self.options.safety.tool_speed)
+        t = time_path(self.robot, path, self.gripper.tcp_frame, SPEED_SHARE * self.options.safety.tool_speed)
         return self.send(Trajectory(t, path, "retreat", allowed=spheres), "retreat and lift")
 
     def _end_attempt(self, record: dict[str, Any], outcome: str, why: str) -> str:
@@ -279,7 +283,7 @@ class RunState:
 
     def explore_trajectory(self, joints: NDArray[np.float64]) -> Trajectory:
         frame = self.robot.camera_frame or self.robot.tip_link
-        t = time_path(self.robot, joints, frame, 0.97 * self.options.safety.camera_speed)
+        t = time_path(self.robot, joints, frame, SPEED_SHARE * self.options.safety.camera_speed)
         return Trajectory(t, joints, "explore")
 
     def executable(self, joints: NDArray[np.float64]) -> Trajectory | None:

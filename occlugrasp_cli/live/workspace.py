@@ -26,6 +26,13 @@ __all__ = [
 ]
 
 GRASP_MARGIN = 0.3  # [m] around the arm and the handles: the map the grasp planner avoids
+_REACH_SAMPLES = 4000  # random joint samples whose camera and tool positions span the reach
+_LOOK_AHEAD = 0.7  # [m] along the start camera's optical axis: the point it looks at
+_SECTOR = 50.0  # [deg] either side of that point's azimuth about the base: the reach kept
+_BASE_CLEAR = 0.1  # [m] from the base's vertical axis: closer, the arm reaches over itself
+_BELOW_TABLE = 0.03  # [m] how far below the table (or the base) the map goes
+_AROUND_CAMERA = 0.1  # [m] the start camera's box, always inside the map
+_SWEEP_STEPS = 5  # samples per step of a motion whose swept box is taken
 
 
 def workspace_bounds(
@@ -37,19 +44,19 @@ def workspace_bounds(
     the base of the point the start camera looks at, from 3 cm below the table (or the base) up;
     the shorter sides are then grown to the longest (the map's volume is a cube of it anyway).
     """
-    q = robot.limits.sample(np.random.default_rng(0), 4000)
+    q = robot.limits.sample(np.random.default_rng(0), _REACH_SAMPLES)
     pts = np.concatenate([robot.T_world_camera(q)[:, :3, 3], robot.T_world_frame(q, tool_frame)[:, :3, 3]])
     # The sector around the point the camera looks at (0.7 m along its optical axis).
-    look = T_world_camera[:3, 3] + 0.7 * T_world_camera[:3, 2]
+    look = T_world_camera[:3, 3] + _LOOK_AHEAD * T_world_camera[:3, 2]
     az0 = math.atan2(look[1], look[0])
     az = np.arctan2(pts[:, 1], pts[:, 0])
-    near = np.abs((az - az0 + np.pi) % (2 * np.pi) - np.pi) <= np.radians(50)
-    near &= np.hypot(pts[:, 0], pts[:, 1]) >= 0.1
+    near = np.abs((az - az0 + np.pi) % (2 * np.pi) - np.pi) <= np.radians(_SECTOR)
+    near &= np.hypot(pts[:, 0], pts[:, 1]) >= _BASE_CLEAR
     z0 = float(-table.d) if table is not None else 0.0
-    near &= pts[:, 2] >= z0 - 0.03
-    p = np.vstack([pts[near], T_world_camera[:3, 3] + 0.1, T_world_camera[:3, 3] - 0.1])
+    near &= pts[:, 2] >= z0 - _BELOW_TABLE
+    p = np.vstack([pts[near], T_world_camera[:3, 3] + _AROUND_CAMERA, T_world_camera[:3, 3] - _AROUND_CAMERA])
     lo3, hi3 = p.min(axis=0), p.max(axis=0)
-    lo3[2] = z0 - 0.03
+    lo3[2] = z0 - _BELOW_TABLE
     # The map's volume is a cube of its longest side: up to that side, the shorter ones grow for
     # nothing, the horizontal ones toward the base (plans may look from above it), the height up.
     side = float(np.max(hi3 - lo3))
@@ -77,7 +84,7 @@ def swept_box(
     """(lo, hi) [m] around the arm's collision shapes (their bounding spheres) along ``joints``
     (K, n), densified, ± ``margin``."""
     q = np.asarray(joints, dtype=float)
-    steps = [np.linspace(a, b, 6)[:-1] for a, b in itertools.pairwise(q)]
+    steps = [np.linspace(a, b, _SWEEP_STEPS + 1)[:-1] for a, b in itertools.pairwise(q)]
     dense = np.vstack([*steps, q[-1:]])
     centre, radius = _bounding_spheres(geometry)
     T = geometry.placements(dense)  # (K, S, 4, 4)
