@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .. import checks
 from ..errors import OcclugraspError
 from ..session.depth import Intrinsics, decode_image, encode_image
 from ..transforms import make_transform, matrix_to_quat_xyzw
@@ -154,7 +155,7 @@ def depth_of(msg: Any) -> NDArray[np.float32]:
     except (binascii.Error, TypeError, ValueError) as err:
         raise MessageError(f"{what}'s data is neither base64 nor a list of bytes") from err
     fields = {k: _field(msg, k, what) for k in ("height", "width", "encoding", "step")}
-    if not all(isinstance(fields[k], int) and fields[k] >= 0 for k in ("height", "width", "step")):
+    if not all(checks.is_integer(fields[k]) and fields[k] >= 0 for k in ("height", "width", "step")):
         raise MessageError(f"{what} has a size that is not whole numbers: {fields}")
     image = SimpleNamespace(**fields, is_bigendian=int(msg.get("is_bigendian", 0)), data=data)
     try:
