@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .. import checks
 from ..errors import OcclugraspError
-from ..session.depth import Intrinsics, decode_image, encode_image
+from ..session.depth import Intrinsics, camera_info_fields, decode_image, encode_image
 from ..transforms import make_transform, matrix_to_quat_xyzw
 
 __all__ = [
@@ -166,20 +166,7 @@ def depth_of(msg: Any) -> NDArray[np.float32]:
 
 def camera_info(stamp_ns: int, intrinsics: Intrinsics, frame_id: str) -> dict[str, Any]:
     """``sensor_msgs/CameraInfo`` of a rectified pinhole camera (ROS 2 field names)."""
-    i = intrinsics
-    return {
-        "header": _header(stamp_ns, frame_id),
-        "height": i.height,
-        "width": i.width,
-        "distortion_model": i.distortion_model or "plumb_bob",
-        "d": list(i.d) or [0.0] * 5,
-        "k": [i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0],
-        "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        "p": [i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        "binning_x": 0,
-        "binning_y": 0,
-        "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
-    }
+    return {"header": _header(stamp_ns, frame_id), **camera_info_fields(intrinsics)}
 
 
 def intrinsics_of(msg: Any) -> Intrinsics:
