@@ -32,7 +32,7 @@ from ..sim.geometry import truth_mesh
 from ..sim.judge import GraspJudge
 from ..sim.recorder import EPOCH_NS, TRUTH_SCHEMA
 from ..sim.scene import Scene, load_scene
-from ..sim.world import SimWorld
+from ..sim.world import SimWorld, check_seed
 from .link import ExecutionStatus, GripperResult, JointState, LinkError, RobotInfo, Trajectory, new_view
 
 __all__ = ["SimLink", "parse_sim_uri"]
@@ -57,9 +57,9 @@ def parse_sim_uri(uri: str) -> tuple[Scene, int]:
     if unknown:
         raise LinkError(f"{uri}: unknown URI parameter {', '.join(unknown)}; valid: seed")
     seed_text = params.get("seed", ["0"])[-1]
-    if not seed_text.isdigit():
+    if not seed_text.isascii() or not seed_text.isdigit():  # str.isdigit alone passes '²', which int() refuses
         raise LinkError(f"{uri}: seed must be an integer >= 0, got {seed_text!r}")
-    return load_scene(spec), int(seed_text)
+    return load_scene(spec), check_seed(int(seed_text), f"sim:{spec}: seed")
 
 
 class SimLink:
@@ -68,7 +68,7 @@ class SimLink:
     def __init__(
         self, scene: Scene, seed: int = 0, *, uri: str | None = None, keyframes: bool = False
     ) -> None:
-        self.seed = int(seed)
+        self.seed = check_seed(seed, "seed")
         self.keyframes = keyframes
         self._T_rendered: NDArray[np.float64] | None = None
         self.uri = uri or f"sim:{scene.name}?seed={self.seed}"

@@ -270,3 +270,18 @@ def test_an_idle_wait_lets_the_time_pass(link: SimLink) -> None:
     assert status.state == "idle"
     assert link.now_ns() - t == 100 * TICK_NS
     assert len(link.joint_states()) == 100 and len(link.frames()) == 10
+
+
+@pytest.mark.parametrize(
+    "query", ["seed=-1", "seed=²", "seed=1e3", "seed=9007199254740992", "seed=" + "9" * 400]
+)
+def test_a_bad_or_too_large_seed_in_the_uri_is_one_line(query: str) -> None:
+    with pytest.raises(OcclugraspError, match="seed must be") as caught:
+        parse_sim_uri(f"sim:pantry?{query}")
+    assert "\n" not in str(caught.value) and len(str(caught.value)) < 200
+    assert caught.value.exit_code == 2
+
+
+def test_the_largest_seed_is_accepted() -> None:
+    _, seed = parse_sim_uri("sim:pantry?seed=9007199254740991")
+    assert seed == 2**53 - 1
