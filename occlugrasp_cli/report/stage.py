@@ -95,11 +95,11 @@ def _plan_work(path: Path, kind: str, workdir: Path | None) -> tuple[WorkFolder,
                 inputs[s.stage] = folder
         return work, inputs
     if workdir is not None:
-        raise ReportError(
-            f"--workdir is for sessions; the report of a {kind} folder goes into {path}/report/"
-        )
+        raise ReportError(f"workdir is for sessions; the report of a {kind} folder goes into {path}/report/")
     work = WorkFolder(path)
-    names = ("run.json", "run.png", "iterations", "session") if kind == "run" else ("trials.jsonl",)
+    names: tuple[str, ...] = (
+        ("run.json", "run.png", "iterations", "session") if kind == "run" else ("trials.jsonl",)
+    )
     if kind == "trials":
         from .table import TABLE_FILES
 
@@ -112,14 +112,14 @@ def _check_out(out: Path | None) -> Path | None:
         return None
     out = Path(os.path.abspath(out))
     if out.is_dir():
-        raise ReportError(f"--out {out} is a folder; give a file name such as {out / 'report.html'}")
+        raise ReportError(f"out {out} is a folder; give a file name such as {out / 'report.html'}")
     # The page is written beside and renamed over it: a device or a FIFO would be replaced.
     if (out.exists() or out.is_symlink()) and not out.is_file():
-        raise ReportError(f"--out {out} is not a regular file (a device, FIFO or socket); give a file name")
+        raise ReportError(f"out {out} is not a regular file (a device, FIFO or socket); give a file name")
     if not out.parent.is_dir():
-        raise ReportError(f"--out {out}: the folder {out.parent} does not exist")
+        raise ReportError(f"out {out}: the folder {out.parent} does not exist")
     if not os.access(out.parent, os.W_OK):
-        raise ReportError(f"--out {out}: the folder {out.parent} is not writable")
+        raise ReportError(f"out {out}: the folder {out.parent} is not writable")
     return out
 
 

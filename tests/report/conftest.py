@@ -10,7 +10,7 @@ import pytest
 
 from occlugrasp_cli.live import SimLink, run
 from occlugrasp_cli.mapping import FuseOptions
-from occlugrasp_cli.pipeline import run_frontiers, run_plan
+from occlugrasp_cli.pipeline import PlanStageOptions, run_frontiers, run_plan
 
 from ..live.test_run import options, tiny_pantry
 from . import browser
@@ -25,7 +25,7 @@ def session_work(tmp_path_factory: pytest.TempPathFactory) -> Path:
     work = tmp_path_factory.mktemp("session") / "work"
     fuse = FuseOptions(voxel_size=0.01)
     run_frontiers(SAMPLE, fuse_options=fuse, workdir=work)
-    run_plan(SAMPLE, method="sample", samples=20, fuse_options=fuse, workdir=work)
+    run_plan(SAMPLE, PlanStageOptions(method="sample", samples=20), fuse_options=fuse, workdir=work)
     return work
 
 
