@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 
 import click
 
-from .shell import progress
+from .shell import handle_errors, progress
 
 __all__ = [
     "LibraryChoice",
@@ -27,6 +27,7 @@ __all__ = [
     "session_argument",
     "session_options",
     "session_options_from",
+    "stage_command",
     "workdir_option",
 ]
 
@@ -171,11 +172,23 @@ def force_option(fn: F) -> F:
     )(fn)
 
 
+def stage_command(*options: Callable[[Any], Any]) -> Callable[[Callable[..., Any]], click.Command]:
+    """A command of a cached stage: SESSION, the session and fuse options, its own ``options``, then
+    --workdir, --force and --json; errors as one line."""
+
+    def decorate(fn: Callable[..., Any]) -> click.Command:
+        stack = [session_argument, session_options, fuse_options, *options]
+        for option in reversed([*stack, workdir_option, force_option, json_option, handle_errors]):
+            fn = option(fn)
+        return click.command()(fn)
+
+    return decorate
+
+
 def run_stage(
     stage: Callable[..., Any],
     session: Path,
     kw: dict[str, Any],
-    *,
     workdir: Path | None,
     force: bool,
     as_json: bool,

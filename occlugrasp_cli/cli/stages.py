@@ -13,12 +13,12 @@ from .names import flags_named
 from .options import (
     LibraryChoice,
     force_option,
-    fuse_options,
     json_option,
     run_stage,
     session_argument,
     session_options,
     session_options_from,
+    stage_command,
     workdir_option,
 )
 from .shell import echo_stage_json, handle_errors
@@ -69,14 +69,7 @@ def info(session: Path, as_json: bool, **kw: Any) -> None:
     click.echo(json.dumps(desc, indent=2) if as_json else format_info(desc))
 
 
-@click.command()
-@session_argument
-@session_options
-@fuse_options
-@workdir_option
-@force_option
-@json_option
-@handle_errors
+@stage_command()
 def fuse(session: Path, workdir: Path | None, force: bool, as_json: bool, **kw: Any) -> None:
     """Fuse the session's posed depth frames into a TSDF map (unknown / free / surface voxels).
 
@@ -91,28 +84,22 @@ def fuse(session: Path, workdir: Path | None, force: bool, as_json: bool, **kw: 
     from ..pipeline import run_fuse
     from ..report.text import format_fuse
 
-    out = run_stage(run_fuse, session, kw, workdir=workdir, force=force, as_json=as_json, fuse_as="options")
+    out = run_stage(run_fuse, session, kw, workdir, force, as_json, fuse_as="options")
     _echo_stage(out, as_json, format_fuse)
 
 
-@click.command()
-@session_argument
-@session_options
-@fuse_options
-@_regions_option("Keep the M largest regions.")
-@_camera_from_option("Where the camera is: 'last' (the last fused frame) or a fused frame index.")
-@click.option(
-    "--box",
-    "box_method",
-    type=LibraryChoice("occlugrasp_cli.frontiers", "BOX_METHODS"),
-    default="upright",
-    show_default=True,
-    help="How occluders' boxes are fitted.",
+@stage_command(
+    _regions_option("Keep the M largest regions."),
+    _camera_from_option("Where the camera is: 'last' (the last fused frame) or a fused frame index."),
+    click.option(
+        "--box",
+        "box_method",
+        type=LibraryChoice("occlugrasp_cli.frontiers", "BOX_METHODS"),
+        default="upright",
+        show_default=True,
+        help="How occluders' boxes are fitted.",
+    ),
 )
-@workdir_option
-@force_option
-@json_option
-@handle_errors
 def frontiers(
     session: Path,
     n_regions: int,
@@ -139,38 +126,27 @@ def frontiers(
     options = FrontierOptions(regions=n_regions, box_method=box_method)
     with flags_named(camera_from="--camera-from"):
         out = run_stage(
-            run_frontiers,
-            session,
-            kw,
-            workdir=workdir,
-            force=force,
-            as_json=as_json,
-            options=options,
-            camera_from=camera_from,
+            run_frontiers, session, kw, workdir, force, as_json, options=options, camera_from=camera_from
         )
     _echo_stage(out, as_json, format_frontiers)
 
 
-@click.command()
-@session_argument
-@session_options
-@fuse_options
-@click.option(
-    "--method",
-    type=LibraryChoice("occlugrasp_cli.planning", "METHODS"),
-    default="optimize",
-    show_default=True,
-    help="SQP trajectory optimization, or the cheapest of N random control sequences.",
+@stage_command(
+    click.option(
+        "--method",
+        type=LibraryChoice("occlugrasp_cli.planning", "METHODS"),
+        default="optimize",
+        show_default=True,
+        help="SQP trajectory optimization, or the cheapest of N random control sequences.",
+    ),
+    click.option(
+        "--samples", type=int, default=200, show_default=True, help="N sequences for --method sample."
+    ),
+    click.option("--horizon", type=int, default=5, show_default=True, help="T planning steps."),
+    _regions_option("M largest regions to explore."),
+    _seed_option("Random seed (sampling, restarts)."),
+    _camera_from_option("'last' or a fused frame index: where the plan starts."),
 )
-@click.option("--samples", type=int, default=200, show_default=True, help="N sequences for --method sample.")
-@click.option("--horizon", type=int, default=5, show_default=True, help="T planning steps.")
-@_regions_option("M largest regions to explore.")
-@_seed_option("Random seed (sampling, restarts).")
-@_camera_from_option("'last' or a fused frame index: where the plan starts.")
-@workdir_option
-@force_option
-@json_option
-@handle_errors
 def plan(
     session: Path,
     method: str,
@@ -206,9 +182,9 @@ def plan(
             run_plan,
             session,
             kw,
-            workdir=workdir,
-            force=force,
-            as_json=as_json,
+            workdir,
+            force,
+            as_json,
             options=options,
             frontier_options=FrontierOptions(regions=max(n_regions, 1)),
             camera_from=camera_from,
@@ -216,18 +192,15 @@ def plan(
     _echo_stage(out, as_json, lambda where, cached, d: format_plan(method, where, cached, d))
 
 
-@click.command()
-@session_argument
-@session_options
-@fuse_options
-@click.option(
-    "--handle", "handle_id", metavar="ID", help="Grasp this handle (h0, h1, ...; default: the best-scored)."
+@stage_command(
+    click.option(
+        "--handle",
+        "handle_id",
+        metavar="ID",
+        help="Grasp this handle (h0, h1, ...; default: the best-scored).",
+    ),
+    _seed_option("Random seed (sampling, IK restarts, OMPL)."),
 )
-@_seed_option("Random seed (sampling, IK restarts, OMPL).")
-@workdir_option
-@force_option
-@json_option
-@handle_errors
 def grasp(
     session: Path,
     handle_id: str | None,
@@ -253,15 +226,7 @@ def grasp(
 
     with flags_named(seed="--seed", handle="--handle"):
         options = GraspStageOptions(grasp=GraspOptions(handle=handle_id), seed=seed)
-        out = run_stage(
-            run_grasp,
-            session,
-            kw,
-            workdir=workdir,
-            force=force,
-            as_json=as_json,
-            options=options,
-        )
+        out = run_stage(run_grasp, session, kw, workdir, force, as_json, options=options)
     _echo_stage(out, as_json, format_grasp)
 
 
@@ -332,7 +297,7 @@ def report(
     """
     from ..report import make_report
 
-    with flags_named(out="--out", workdir="--workdir"):
+    with flags_named(out="--out", workdir="--workdir", foxglove="--foxglove"):
         result = make_report(path, out=out, foxglove=foxglove, workdir=workdir, force=force)
     shown = result.out or result.html
     if as_json:

@@ -7,6 +7,8 @@ optimization.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 __all__ = ["PAPER_METHODS", "PAPER_ROWS", "PAPER_SCENES", "PAPER_TABLE_I", "paper_value"]
 
 PAPER_SCENES: tuple[str, ...] = ("bathroom", "kitchen", "shelf")
@@ -43,7 +45,7 @@ _SPREAD: dict[str, tuple[list[float], list[float]]] = {
         [3.0, 2.2, 1.5, 2.5, 0.8, 3.7, 2.8, 1.9, 1.6, 1.5, 3.7, 1.5, 2.0, 1.0, 1.4],
     ),
 }
-_PLAIN: dict[str, list[float]] = {
+_PLAIN: dict[str, Sequence[float]] = {
     "objects": [20] * 5 + [30] * 5 + [10] * 5,
     "grasped": [14, 19, 18, 20, 20, 15, 21, 23, 28, 27, 6, 8, 7, 8, 9],
     "missed": [7, 6, 6, 4, 0, 14, 21, 12, 9, 7, 5, 6, 5, 8, 1],

@@ -200,17 +200,9 @@ def _iteration_row(it: Iteration, thumb: bytes, base: Path) -> list[Any]:
     ]
 
 
-def run_page(
-    folder: Path,
-    doc: dict[str, Any],
-    iterations: Sequence[Iteration],
-    base: Path,
-    thumbnails: Mapping[int, bytes],
-) -> Page:
-    """The page of a run folder from its ``run.json``, iterations and their thumbnails (PNG, by index;
-    :func:`~occlugrasp_cli.report.figures.iteration_thumbnail`); links relative to ``base``."""
+def _outcome_section(folder: Path, doc: dict[str, Any]) -> Section:
+    """The run's facts (outcome, grasps, method, travel, frames, time, map) and its figure."""
     o = doc["outcome"]
-    page = Page(f"occlugrasp report: run {folder.name}", f"run folder {folder} · robot {doc['robot']}")
     objects = doc.get("objects")
     facts = [
         ("outcome", f"{o['outcome']}: {o['reason']}"),
@@ -251,9 +243,13 @@ def run_page(
                 f"run.png is missing{': ' + doc['figure_error'] if doc.get('figure_error') else ''}.",
             )
         )
-    page.add(Section("outcome", "Outcome", body))
-    page.add(_attempts_section(doc))
-    page.add(_time_section(doc))
+    return Section("outcome", "Outcome", body)
+
+
+def _iterations_section(
+    iterations: Sequence[Iteration], thumbnails: Mapping[int, bytes], base: Path
+) -> Section:
+    """One table row per iteration, with its thumbnail."""
     rows = [_iteration_row(it, thumbnails[it.index], base) for it in iterations]
     it_body: list[Any] = [
         "Each thumbnail is a top view: occluders' boxes (orange), frontiers (red), regions' 2σ ellipses (blue), "
@@ -269,7 +265,11 @@ def run_page(
         )
     else:
         it_body.append(notice("missing", "The run folder has no iterations/ folder."))
-    page.add(Section("iterations", f"Iterations ({len(rows)})", it_body))
+    return Section("iterations", f"Iterations ({len(rows)})", it_body)
+
+
+def _artifacts_section(folder: Path, doc: dict[str, Any], base: Path) -> Section:
+    """Links to the run's files: its summary, figure, recording and iterations (and the true scene)."""
     session = folder / doc.get("session", "session")
     art = [
         [link(folder / "run.json", "run.json", base=base), "the run's summary (occlugrasp/run/1)"],
@@ -283,5 +283,22 @@ def run_page(
     for name in ("truth.json", "truth_mesh.ply"):
         if (session / name).is_file():
             art.append([link(session / name, f"session/{name}", base=base), "simulation: the true scene"])
-    page.add(Section("artifacts", "Artifacts", [table(["file", "what"], art)]))
+    return Section("artifacts", "Artifacts", [table(["file", "what"], art)])
+
+
+def run_page(
+    folder: Path,
+    doc: dict[str, Any],
+    iterations: Sequence[Iteration],
+    base: Path,
+    thumbnails: Mapping[int, bytes],
+) -> Page:
+    """The page of a run folder from its ``run.json``, iterations and their thumbnails (PNG, by index;
+    :func:`~occlugrasp_cli.report.figures.iteration_thumbnail`); links relative to ``base``."""
+    page = Page(f"occlugrasp report: run {folder.name}", f"run folder {folder} · robot {doc['robot']}")
+    page.add(_outcome_section(folder, doc))
+    page.add(_attempts_section(doc))
+    page.add(_time_section(doc))
+    page.add(_iterations_section(iterations, thumbnails, base))
+    page.add(_artifacts_section(folder, doc, base))
     return page

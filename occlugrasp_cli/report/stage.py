@@ -189,7 +189,7 @@ def make_report(
     kind = report_kind(path)
     out_path = _check_out(Path(out) if out is not None else None)
     if foxglove and kind == "trials":
-        raise ReportError("--foxglove is for a session or a run folder; a trial set has no 3-D results")
+        raise ReportError("foxglove is for a session or a run folder; a trial set has no 3-D results")
     work, inputs = _plan_work(path, kind, workdir)
     name = _name(path)
     viz_name = f"{name}.viz.mcap"

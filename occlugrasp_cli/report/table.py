@@ -209,8 +209,9 @@ def read_trials(path: Path) -> tuple[Trial, ...]:
         where = f"{path} line {number}"
         try:
             line = json.loads(raw)
-        except ValueError as e:
-            raise ReportError(f"{where} is not JSON ({e.msg})") from e
+        except ValueError as e:  # a JSONDecodeError, or e.g. an integer of too many digits
+            why = e.msg if isinstance(e, json.JSONDecodeError) else str(e)
+            raise ReportError(f"{where} is not JSON ({why})") from e
         out.append(parse_trial(line, where, number))
     if not out:
         raise ReportError(f"{path} holds no trial")
@@ -270,7 +271,8 @@ class TableI:
     @property
     def partial(self) -> bool:
         """Some trial asked for has not run to an end (missing, or it raised)."""
-        short = any(c.asked is not None and c.cells["trials"].value < c.asked for c in self.columns)
+        # The trials cell counts the trials that ran to an end: its n.
+        short = any(c.asked is not None and c.cells["trials"].n < c.asked for c in self.columns)
         return short or bool(self.errors)
 
     def to_dict(self) -> dict[str, Any]:
@@ -312,7 +314,7 @@ def _cells(ok: Sequence[Trial], errors: int) -> dict[str, Cell]:
     cells = {
         "trials": Cell(n, None, n),
         "errors": Cell(errors, None, n + errors),
-        "objects": Cell(None if None in objects else sum(int(o) for o in objects), None, n),
+        "objects": Cell(None if None in objects else sum(int(o) for o in objects if o is not None), None, n),
     }
     for key in ("grasped", "missed", "collisions"):
         cells[key] = Cell(sum(int(t.doc.get(key) or 0) for t in ok), None, n)
