@@ -46,6 +46,7 @@ PLAN_SCHEMA = "occlugrasp/plan/1"
 HANDLES_SCHEMA = "occlugrasp/handles/1"
 GRASP_SCHEMA = "occlugrasp/grasp/1"
 Progress = Callable[[int, int], None]
+Warn = Callable[[str], None]
 
 
 @dataclass(frozen=True)
@@ -285,10 +286,12 @@ def run_plan(
     workdir: Path | None = None,
     force: bool = False,
     progress: Progress | None = None,
+    warn: Warn | None = None,
 ) -> StageOutcome:
     """The ``plan`` stage (runs frontiers, and fuse, first when needed): ``plan/<method>.json`` and a figure.
 
-    Plans from the joints of the fused frame the frontiers were cast from.
+    Plans from the joints of the fused frame the frontiers were cast from. ``warn`` hears, in one
+    line, when fewer regions were found than ``options.regions`` asks for.
     """
     options = options or PlanStageOptions()
     planner = options.planner()
@@ -297,6 +300,9 @@ def run_plan(
     )
     fused = up.fuse()
     front = _frontiers(up, fused, frontier_options or FrontierOptions(), camera_from)
+    found = len(front.summary["regions"])
+    if warn is not None and 0 < found < options.regions:
+        warn(f"regions {options.regions}: only {found} occluded region(s) found; planning for {found}")
     params = {"artifact_schema": PLAN_SCHEMA, **options.params()}
     inputs = {"regions": front.path("regions.json"), "poses": fused.path("poses.npz"), "session": up.path}
     # One folder per method (plan/optimize/, plan/sample/): both plans can be kept and compared.

@@ -56,7 +56,7 @@ class NonEmptyPath(click.Path):
     """A path option that refuses '' (which would mean the current folder) as a usage error."""
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        if isinstance(value, str) and not value.strip():
+        if isinstance(value, str) and not value:
             self.fail("an empty path is not a path; give a file or folder name", param, ctx)
         return super().convert(value, param, ctx)
 
@@ -69,7 +69,7 @@ def _apply(fn: F, options: list[Callable[[F], F]]) -> F:
 
 def session_argument(fn: F) -> F:
     """The SESSION argument: a rosbag2 folder or a .mcap file (existence is checked by the library)."""
-    return click.argument("session", type=click.Path(path_type=Path))(fn)
+    return click.argument("session", type=NonEmptyPath(path_type=Path))(fn)
 
 
 def session_options(fn: F) -> F:
@@ -161,7 +161,7 @@ def json_option(fn: F) -> F:
 def workdir_option(fn: F) -> F:
     return click.option(
         "--workdir",
-        type=click.Path(path_type=Path, file_okay=False),
+        type=NonEmptyPath(path_type=Path, file_okay=False),
         help="Work folder for artifacts (default: occlugrasp-out/<session name>/).",
     )(fn)
 

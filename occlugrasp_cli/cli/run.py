@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from .options import LibraryChoice, json_option
+from .options import LibraryChoice, NonEmptyPath, json_option
 from .shell import handle_errors
 
 __all__ = ["run_command"]
@@ -35,7 +35,7 @@ def _drop_joints(text: str | None) -> tuple[float, ...] | None:
 )
 @click.option(
     "--robot-config",
-    type=click.Path(path_type=Path),
+    type=NonEmptyPath(path_type=Path),
     help="Robot file (TOML or JSON) of a rosbridge:// robot: topics, actions, timeouts (docs/robot.md).",
 )
 @click.option(
@@ -64,7 +64,7 @@ def _drop_joints(text: str | None) -> tuple[float, ...] | None:
     "--seed", type=int, default=0, show_default=True, help="Randomness of planners, detector, IK, OMPL."
 )
 @click.option(
-    "--out", type=click.Path(path_type=Path), required=True, help="Run folder to write (new or empty)."
+    "--out", type=NonEmptyPath(path_type=Path), required=True, help="Run folder to write (new or empty)."
 )
 @click.option(
     "--dry-run", is_flag=True, help="Plan one iteration and print what would be sent; send nothing."

@@ -10,7 +10,7 @@ import os
 import sys
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 import click
 
@@ -23,15 +23,16 @@ F = TypeVar("F", bound=Callable[..., Any])
 INTERRUPTED = "Interrupted; nothing half-written was kept."
 
 
-def _quiet_broken_pipe() -> None:
-    """The reader of our output went away (``status | head -1``): stop without a word.
+def _quiet_broken_pipe() -> NoReturn:
+    """The reader of our output went away (``status | head -1``, ``--help | true``): it has what it
+    wanted, so stop without a word and with success (a pipeline under ``set -o pipefail`` goes on).
 
     stdout is pointed at /dev/null so that Python's own flush at exit does not fail again.
     """
     with contextlib.suppress(OSError):
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
-    sys.exit(141)  # 128 + SIGPIPE, as a shell tool killed by the signal
+    sys.exit(0)
 
 
 def _one_line(text: str) -> str:
@@ -80,6 +81,20 @@ class OneLineErrors(click.Group):
         except BrokenPipeError:
             _quiet_broken_pipe()
         sys.exit(rv if isinstance(rv, int) else 0)
+
+    # click turns a closed pipe into exit code 1 before main() sees it: the help and version text
+    # (printed while the context is made) and a subcommand's help (printed in invoke) stop here first.
+    def make_context(self, *args: Any, **kwargs: Any) -> click.Context:
+        try:
+            return super().make_context(*args, **kwargs)
+        except BrokenPipeError:
+            _quiet_broken_pipe()
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except BrokenPipeError:
+            _quiet_broken_pipe()
 
 
 def handle_errors(fn: F) -> F:

@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from .options import json_option
+from .options import NonEmptyPath, json_option
 from .shell import handle_errors, progress
 
 __all__ = ["sim"]
@@ -68,7 +68,7 @@ def sim_scenes(as_json: bool) -> None:
 @sim.command("record")
 @_scene_option
 @_trial_seed_option
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="Session folder to write.")
+@click.option("--out", type=NonEmptyPath(path_type=Path), required=True, help="Session folder to write.")
 @click.option(
     "--motion",
     default="sweep",
@@ -125,7 +125,7 @@ def sim_record(scene_spec: str, seed: int, out: Path, motion: str, force: bool, 
 @click.option("--rate-hz", type=float, help="Camera rate [Hz] (default: the scene's).")
 @click.option(
     "--robot-config",
-    type=click.Path(path_type=Path),
+    type=NonEmptyPath(path_type=Path),
     help="Robot file (TOML or JSON) whose topic and action names to serve under (default: the client's defaults).",
 )
 @handle_errors
@@ -201,7 +201,10 @@ def sim_serve(
 @click.option("--keep-runs", is_flag=True, help="Keep each trial's run folder in OUT/runs/ (else deleted).")
 @click.option("--force", is_flag=True, help="Discard OUT's trials of other settings and start over.")
 @click.option(
-    "--out", type=click.Path(path_type=Path), required=True, help="Trial set folder (a rerun goes on in it)."
+    "--out",
+    type=NonEmptyPath(path_type=Path),
+    required=True,
+    help="Trial set folder (a rerun goes on in it).",
 )
 @handle_errors
 def sim_trials(

@@ -8,10 +8,12 @@ from pathlib import Path
 from typing import Any
 
 import click
+from click.core import ParameterSource
 
-from .names import flags_named
+from .names import flags_named, renamed
 from .options import (
     LibraryChoice,
+    NonEmptyPath,
     force_option,
     json_option,
     run_stage,
@@ -174,7 +176,10 @@ def plan(
     from ..pipeline import PlanStageOptions, run_plan
     from ..report.text import format_plan
 
-    with flags_named(seed="--seed", horizon="--horizon", camera_from="--camera-from"):
+    flags = {"seed": "--seed", "horizon": "--horizon", "camera_from": "--camera-from", "regions": "--regions"}
+    # Fewer regions than asked for is said when --regions was given: the default asks for no number.
+    asked = click.get_current_context().get_parameter_source("n_regions") is not ParameterSource.DEFAULT
+    with flags_named(**flags):
         options = PlanStageOptions(
             method=method, samples=samples, horizon=horizon, regions=n_regions, seed=seed
         )
@@ -188,6 +193,7 @@ def plan(
             options=options,
             frontier_options=FrontierOptions(regions=max(n_regions, 1)),
             camera_from=camera_from,
+            warn=(lambda line: click.echo(f"warning: {renamed(line, flags)}", err=True)) if asked else None,
         )
     _echo_stage(out, as_json, lambda where, cached, d: format_plan(method, where, cached, d))
 
@@ -260,10 +266,10 @@ def status(session: Path, workdir: Path | None, as_json: bool) -> None:
 
 
 @click.command()
-@click.argument("path", type=click.Path(path_type=Path))
+@click.argument("path", type=NonEmptyPath(path_type=Path))
 @click.option(
     "--out",
-    type=click.Path(path_type=Path, dir_okay=False),
+    type=NonEmptyPath(path_type=Path, dir_okay=False),
     help="Also write the page here (default: only the report stage's report.html).",
 )
 @click.option(
