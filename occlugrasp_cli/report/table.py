@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .. import __version__
+from .. import __version__, checks
 from ..cache import write_atomic, write_json_atomic
 from .errors import ReportError
 from .paper import PAPER_SCENES
@@ -138,10 +138,6 @@ class Trial:
         return [float(t) for t in self.doc.get("plan_s") or []]
 
 
-def _number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _method_name(line: Mapping[str, Any], doc: Mapping[str, Any]) -> str:
     method = str(line.get("method", doc.get("method", "")))
     if method == "sample":
@@ -156,13 +152,15 @@ def _check_summary(doc: Mapping[str, Any], where: str) -> None:
         raise ReportError(
             f"{where} lacks the run summary field(s) {', '.join(lacking)} (as in run.json) and has no error"
         )
-    bad = [k for k in ("grasped", "missed", "plans", "distance_m") if not _number(doc[k])]
+    bad = [k for k in ("grasped", "missed", "plans", "distance_m") if not checks.is_number(doc[k])]
     if bad:
         raise ReportError(f"{where}: {', '.join(bad)} must be numbers")
-    if not isinstance(doc["time_s"], dict) or not all(_number(doc["time_s"].get(p)) for p in _TIME_PARTS):
+    if not isinstance(doc["time_s"], dict) or not all(
+        checks.is_number(doc["time_s"].get(p)) for p in _TIME_PARTS
+    ):
         raise ReportError(f"{where}: time_s needs the numbers {', '.join(_TIME_PARTS)} [s]")
     plan_s = doc.get("plan_s")
-    if plan_s is not None and not (isinstance(plan_s, list) and all(_number(t) for t in plan_s)):
+    if plan_s is not None and not (isinstance(plan_s, list) and all(checks.is_number(t) for t in plan_s)):
         raise ReportError(f"{where}: plan_s must be a list of planning times [s]")
 
 

@@ -57,6 +57,7 @@ TOPICS = {
     "arm": "/occlugrasp/viz/arm",
 }
 _KEY_MOVE, _KEY_TURN = 0.08, np.deg2rad(6.0)  # the run loop's key-frame rule
+_OPENING = 0.08  # [m] the fingers drawn apart where the robot's gripper is unknown
 _ARM_PERIOD_NS = 250_000_000  # the executed path is drawn every 0.25 s of a run
 
 
@@ -128,7 +129,7 @@ def _opening(robot: Any) -> float:
 
         return float(gripper_for(robot.name).max_opening)
     except Exception:
-        return 0.08
+        return _OPENING
 
 
 def _session_viz(session_path: Path, work: WorkFolder, log: _Log) -> str:
@@ -190,7 +191,9 @@ def _session_viz(session_path: Path, work: WorkFolder, log: _Log) -> str:
         if robot is not None and grasp.get("found"):
             q = np.asarray(grasp["trajectory"]["q"], dtype=float)
             tool_path = robot.T_world_frame(q, _tool_frame(robot, grasp))[:, :3, 3]
-        made = grasp_messages(t_last, frame, grasp, tool_path, _opening(robot) if robot is not None else 0.08)
+        made = grasp_messages(
+            t_last, frame, grasp, tool_path, _opening(robot) if robot is not None else _OPENING
+        )
         if made is not None:
             log.add("grasp", t_last, made[0])
             log.add("grasp_pose", t_last, made[1])
