@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .cache import WorkFolder, default_workdir, write_json_atomic
-from .errors import FusionError
+from .cache import StageRun, WorkFolder, default_workdir, write_json_atomic
+from .errors import FusionError, OcclugraspError
 from .frontiers import FrontierError, FrontierOptions, extract_regions, frontier_set_to_dict
 from .mapping import FuseOptions, TsdfMap, fuse_session
 from .plyio import read_cloud, read_mesh
@@ -131,7 +131,7 @@ def _fuse(up: _Session, options: FuseOptions) -> StageOutcome:
     return StageOutcome("fuse", run.dir, run.cached, summary)
 
 
-def _write_fuse(run: Any, up: _Session, options: FuseOptions) -> None:
+def _write_fuse(run: StageRun, up: _Session, options: FuseOptions) -> None:
     """Fuse the session and write the fuse stage's artifacts into ``run``."""
     from .plyio import write_cloud, write_mesh
     from .report.figures import fuse_figure
@@ -266,7 +266,7 @@ def _frontiers(up: _Session, fused: StageOutcome, options: FrontierOptions, came
     return StageOutcome("frontiers", run.dir, run.cached, doc)
 
 
-def _joints(fused: StageOutcome, stage: str, error: Any) -> tuple[np.ndarray, np.ndarray]:
+def _joints(fused: StageOutcome, stage: str, error: type[OcclugraspError]) -> tuple[np.ndarray, np.ndarray]:
     """The fused frames' joints (N, n) [rad] and camera poses (N, 4, 4); ``error`` if the session has no joints."""
     with np.load(fused.path("poses.npz")) as z:
         joints, T_all = z["joints"], z["T_world_camera"]
@@ -314,7 +314,7 @@ def run_plan(
 
 
 def _write_plan(
-    run: Any,
+    run: StageRun,
     up: _Session,
     fused: StageOutcome,
     front: StageOutcome,
@@ -412,7 +412,7 @@ def run_grasp(
 
 
 def _write_grasp(
-    run: Any,
+    run: StageRun,
     up: _Session,
     fused: StageOutcome,
     handle_options: HandleOptions,
