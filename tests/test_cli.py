@@ -83,3 +83,17 @@ def test_installed_entry_point_exits_2_on_bad_input(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("Error:") and len(proc.stderr.strip().splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
+
+
+def test_choice_lists_are_the_library_constants() -> None:
+    from occlugrasp_cli.frontiers import BOX_METHODS
+    from occlugrasp_cli.planning import METHODS
+
+    params = {
+        (name, p.name): p.type
+        for name, command in cli.commands.items()
+        for p in getattr(command, "params", [])
+    }
+    assert tuple(params["plan", "method"].choices) == METHODS
+    assert tuple(params["run", "method"].choices) == METHODS
+    assert tuple(params["frontiers", "box_method"].choices) == BOX_METHODS

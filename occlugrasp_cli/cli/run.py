@@ -40,7 +40,7 @@ def _drop_joints(text: str | None) -> tuple[float, ...] | None:
 )
 @click.option(
     "--method",
-    type=LibraryChoice("occlugrasp_cli.planning", "METHODS"),
+    type=LibraryChoice("planning/mpc.py", "METHODS"),
     default="optimize",
     show_default=True,
 )

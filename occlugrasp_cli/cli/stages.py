@@ -96,7 +96,7 @@ def fuse(session: Path, workdir: Path | None, force: bool, as_json: bool, **kw: 
     click.option(
         "--box",
         "box_method",
-        type=LibraryChoice("occlugrasp_cli.frontiers", "BOX_METHODS"),
+        type=LibraryChoice("frontiers/geometry.py", "BOX_METHODS"),
         default="upright",
         show_default=True,
         help="How occluders' boxes are fitted.",
@@ -136,7 +136,7 @@ def frontiers(
 @stage_command(
     click.option(
         "--method",
-        type=LibraryChoice("occlugrasp_cli.planning", "METHODS"),
+        type=LibraryChoice("planning/mpc.py", "METHODS"),
         default="optimize",
         show_default=True,
         help="SQP trajectory optimization, or the cheapest of N random control sequences.",
