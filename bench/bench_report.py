@@ -30,13 +30,13 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--workdir", type=Path, help="work folder to use (default: a temporary one)")
     args = ap.parse_args()
-    from occlugrasp_cli.pipeline import run_grasp, run_plan
+    from occlugrasp_cli.pipeline import PlanStageOptions, run_grasp, run_plan
     from occlugrasp_cli.report import make_report
 
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench-report-")) / args.session.name
     t0 = time.perf_counter()
-    run_plan(args.session, method="optimize", workdir=work)
-    run_plan(args.session, method="sample", samples=200, workdir=work)
+    run_plan(args.session, PlanStageOptions(method="optimize"), workdir=work)
+    run_plan(args.session, PlanStageOptions(method="sample", samples=200), workdir=work)
     run_grasp(args.session, workdir=work)
     stages_s = time.perf_counter() - t0
 

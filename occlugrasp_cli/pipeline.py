@@ -15,7 +15,7 @@ import numpy as np
 from .cache import StageRun, WorkFolder, default_workdir, write_json_atomic
 from .errors import FusionError, OcclugraspError
 from .frontiers import FrontierError, FrontierOptions, extract_regions, frontier_set_to_dict
-from .mapping import FuseOptions, TsdfMap, fuse_session
+from .mapping import FuseOptions, TsdfMap, check_map, fuse_session
 from .plyio import read_cloud, read_mesh
 from .session import SessionOptions, open_session
 from .stage_options import GraspStageOptions, PlanStageOptions
@@ -88,17 +88,6 @@ class _Session:
         return robot
 
 
-def _refuse_oversized_map(options: FuseOptions) -> None:
-    """Refuse bounds and a voxel size whose map would not fit, before anything is read."""
-    if (
-        options.bounds is not None
-        and options.voxel_size is not None
-        and TsdfMap.bytes_needed(options.bounds, options.voxel_size) > options.max_bytes
-    ):
-        # Refused with the map's own message.
-        TsdfMap(options.bounds, options.voxel_size, options.truncation, max_bytes=options.max_bytes)
-
-
 def run_fuse(
     session_path: str | Path,
     *,
@@ -120,7 +109,8 @@ def _fuse(up: _Session, options: FuseOptions) -> StageOutcome:
     session_options = up.options
     # Checked before it is hashed: a FIFO or /dev/zero would block or never end.
     session_files(session_path)
-    _refuse_oversized_map(options)
+    if options.bounds is not None and options.voxel_size is not None:  # refused before anything is read
+        check_map(options.bounds, options.voxel_size, options.truncation, max_bytes=options.max_bytes)
     params = {"artifact_schema": FUSE_SCHEMA, "session": asdict(session_options), **options.params()}
     with up.work().run("fuse", params, {"session": session_path}, force=up.force) as run:
         if not run.cached:

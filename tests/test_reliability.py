@@ -67,6 +67,8 @@ def test_another_session_of_the_same_name_is_not_up_to_date(make_session, tmp_pa
     assert fused.reason.startswith(f"made from another session with the same folder name, {a.path}: "), fused
     assert "--workdir" in fused.reason
     assert {s.stage: s for s in work.status(a.path)}["fuse"].up_to_date
+    status = run(["status", str(b.path)], tmp_path)  # what the user sees
+    assert re.search(r"fuse +stale", status.output) and "another session" in status.output, status.output
     copy = tmp_path / "c" / "kitchen"  # the same recording elsewhere is the same session
     shutil.copytree(a.path, copy)
     assert {s.stage: s for s in work.status(copy)}["fuse"].up_to_date

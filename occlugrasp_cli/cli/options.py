@@ -1,14 +1,12 @@
 """Options shared by several commands, as decorators, and the library options they make.
 
 Library modules are imported when a command runs, not when the CLI loads: ``occlugrasp --help``
-stays fast. Choice lists are the library's own constants (:class:`LibraryChoice`).
+stays fast. Choice lists are the library's own constants (occlugrasp_cli.choices).
 """
 
 from __future__ import annotations
 
-import ast
-import functools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -17,7 +15,6 @@ import click
 from .shell import handle_errors, progress
 
 __all__ = [
-    "LibraryChoice",
     "NonEmptyPath",
     "force_option",
     "fuse_options",
@@ -32,38 +29,6 @@ __all__ = [
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
-
-
-class LibraryChoice(click.Choice):
-    """A choice among the values of a library constant, e.g. ``LibraryChoice("planning/mpc.py", "METHODS")``.
-
-    The constant (a literal tuple of strings) is read from the module's source, not imported:
-    importing the planning package takes seconds, and ``occlugrasp plan --help`` should not.
-    """
-
-    def __init__(self, module_file: str, constant: str) -> None:
-        self._where = (module_file, constant)
-        super().__init__((), case_sensitive=True)
-
-    @property  # type: ignore[override]
-    def choices(self) -> Sequence[str]:
-        return _literal_constant(*self._where)
-
-    @choices.setter
-    def choices(self, value: Sequence[str]) -> None:
-        pass  # the constant is the list; click's __init__ sets it
-
-
-@functools.cache
-def _literal_constant(module_file: str, constant: str) -> tuple[str, ...]:
-    """The value of ``CONSTANT = (...)`` in the package's ``module_file``."""
-    source = Path(__file__).resolve().parents[1].joinpath(module_file).read_text(encoding="utf-8")
-    for node in ast.parse(source).body:
-        if isinstance(node, ast.Assign) and any(
-            isinstance(t, ast.Name) and t.id == constant for t in node.targets
-        ):
-            return tuple(ast.literal_eval(node.value))
-    raise LookupError(f"{module_file} has no constant {constant}")  # occlugrasp's fault: a test checks
 
 
 class NonEmptyPath(click.Path):

@@ -9,7 +9,9 @@ from typing import Any
 
 import click
 
-from .options import LibraryChoice, NonEmptyPath, json_option
+from occlugrasp_cli.choices import METHODS
+
+from .options import NonEmptyPath, json_option
 from .shell import handle_errors
 
 __all__ = ["run_command"]
@@ -40,7 +42,7 @@ def _drop_joints(text: str | None) -> tuple[float, ...] | None:
 )
 @click.option(
     "--method",
-    type=LibraryChoice("planning/mpc.py", "METHODS"),
+    type=click.Choice(METHODS),
     default="optimize",
     show_default=True,
 )

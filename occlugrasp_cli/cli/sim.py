@@ -53,15 +53,9 @@ def sim_scenes(as_json: bool) -> None:
       occlugrasp sim scenes --json
     """
     from ..report.text import format_scenes
-    from ..sim import BUILTIN_SCENES, load_scene
+    from ..sim.catalog import scene_summaries
 
-    rows = []
-    for name in BUILTIN_SCENES:
-        scene = load_scene(name)
-        roles: dict[str, list[str]] = {}
-        for obj in scene.objects:
-            roles.setdefault(obj.role, []).append(obj.name)
-        rows.append({"name": name, "robot": scene.robot, "objects": roles, "handles": len(scene.handles())})
+    rows = scene_summaries()
     click.echo(json.dumps(rows, indent=2) if as_json else format_scenes(rows))
 
 

@@ -10,9 +10,10 @@ from typing import Any
 import click
 from click.core import ParameterSource
 
+from occlugrasp_cli.choices import BOX_METHODS, METHODS
+
 from .names import flags_named, renamed
 from .options import (
-    LibraryChoice,
     NonEmptyPath,
     force_option,
     json_option,
@@ -96,7 +97,7 @@ def fuse(session: Path, workdir: Path | None, force: bool, as_json: bool, **kw: 
     click.option(
         "--box",
         "box_method",
-        type=LibraryChoice("frontiers/geometry.py", "BOX_METHODS"),
+        type=click.Choice(BOX_METHODS),
         default="upright",
         show_default=True,
         help="How occluders' boxes are fitted.",
@@ -136,7 +137,7 @@ def frontiers(
 @stage_command(
     click.option(
         "--method",
-        type=LibraryChoice("planning/mpc.py", "METHODS"),
+        type=click.Choice(METHODS),
         default="optimize",
         show_default=True,
         help="SQP trajectory optimization, or the cheapest of N random control sequences.",
@@ -257,7 +258,7 @@ def status(session: Path, workdir: Path | None, as_json: bool) -> None:
         raise SessionError(f"{session} does not exist; give a rosbag2 folder or a .mcap file")
     require_regular(session, "session", SessionError, folder_ok=True)
     work = WorkFolder(workdir or default_workdir(session))
-    rows = work.status()
+    rows = work.status(session)
     if as_json:
         out = [{"stage": r.stage, "state": r.state, "reason": r.reason} for r in rows]
         click.echo(json.dumps({"workdir": str(work.root), "stages": out}, indent=2))

@@ -10,6 +10,8 @@ import open3d as o3d
 from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, QhullError
 
+from occlugrasp_cli.choices import BOX_METHODS
+
 __all__ = [
     "BOX_METHODS",
     "Frontier",
@@ -23,7 +25,7 @@ __all__ = [
     "upright_box",
 ]
 
-BOX_METHODS = ("upright", "minimal", "pca")
+
 _STANDING = 0.05  # [m] an upright box whose points start lower than this above the table stands on it
 
 

@@ -57,7 +57,8 @@ def parse_sim_uri(uri: str) -> tuple[Scene, int]:
     if unknown:
         raise LinkError(f"{uri}: unknown URI parameter {', '.join(unknown)}; valid: seed")
     seed_text = params.get("seed", ["0"])[-1]
-    if not seed_text.isascii() or not seed_text.isdigit():  # str.isdigit alone passes '²', which int() refuses
+    # str.isdigit alone passes '²', which int() refuses
+    if not seed_text.isascii() or not seed_text.isdigit():
         raise LinkError(f"{uri}: seed must be an integer >= 0, got {seed_text!r}")
     return load_scene(spec), check_seed(int(seed_text), f"sim:{spec}: seed")
 

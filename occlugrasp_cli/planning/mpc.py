@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from occlugrasp_cli import checks
 from occlugrasp_cli.belief import BeliefError, BeliefOptions, CameraModel, ExplorationProblem
+from occlugrasp_cli.choices import METHODS
 from occlugrasp_cli.frontiers import FrontierSet, Plane
 from occlugrasp_cli.planning.errors import PlanningError
 from occlugrasp_cli.planning.result import Planner, PlanResult, nothing_to_explore
@@ -25,8 +26,6 @@ from occlugrasp_cli.planning.sqp import OptimizingPlanner, SQPOptions
 from occlugrasp_cli.robot import RobotModel
 
 __all__ = ["METHODS", "Execution", "controls_to_execute", "make_planner", "make_problem", "plan_exploration"]
-
-METHODS = ("optimize", "sample")
 
 
 def make_planner(method: str, *, samples: int = 200, sqp: SQPOptions | None = None) -> Planner:

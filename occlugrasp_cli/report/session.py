@@ -18,9 +18,9 @@ from .html import Markup, Page, Section, bytes_text, definition_list, figure, li
 __all__ = ["session_page", "session_stage_statuses"]
 
 
-def session_stage_statuses(work: WorkFolder) -> list[StageStatus]:
-    """Every stage's status except the report's own (it is what is being made)."""
-    return [s for s in work.status() if s.stage != "report"]
+def session_stage_statuses(work: WorkFolder, session: Path) -> list[StageStatus]:
+    """Every stage's status for ``session`` except the report's own (it is what is being made)."""
+    return [s for s in work.status(session) if s.stage != "report"]
 
 
 def _command(stage: str, session: Path) -> str:

@@ -89,7 +89,7 @@ def _plan_work(path: Path, kind: str, workdir: Path | None) -> tuple[WorkFolder,
         inputs: dict[str, Path] = {"session": path}
         from .session import session_stage_statuses
 
-        for s in session_stage_statuses(work):
+        for s in session_stage_statuses(work, path):
             folder = work.root / s.stage
             if s.manifest is not None and folder.is_dir():
                 inputs[s.stage] = folder
@@ -131,7 +131,7 @@ class _Builder:
         if kind == "session":
             from .session import session_stage_statuses
 
-            self.statuses = session_stage_statuses(work)
+            self.statuses = session_stage_statuses(work, path)
             self.info, self.info_error = _session_info(path, work)
         elif kind == "run":
             from .figures import iteration_thumbnail

@@ -192,12 +192,14 @@ def format_status(root: Path, rows: list[Any]) -> str:
 
 
 def format_scenes(rows: list[dict[str, Any]]) -> str:
-    """The ``occlugrasp sim scenes`` text: one line a scene, its graspables among the rest."""
+    """The ``occlugrasp sim scenes`` text: one line a scene (the name in a column as wide as the
+    longest), its robot, its graspables among the rest (occluders, then supports)."""
+    width = max((len(r["name"]) for r in rows), default=0)
     lines = []
     for r in rows:
         hidden = ", ".join(r["objects"].get("graspable", []))
         occl = ", ".join(r["objects"].get("occluder", []) + r["objects"].get("support", []))
-        lines.append(f"{r['name']:<9} {r['robot']}: graspable {hidden}; among {occl}")
+        lines.append(f"{r['name']:<{width}} {r['robot']}: graspable {hidden}; among {occl}")
     return "\n".join(lines)
 
 

@@ -251,14 +251,15 @@ def test_a_large_scene_is_checked_pair_by_pair_only_where_parts_can_touch(tmp_pa
 
 
 def test_the_scene_listing_sizes_its_name_column_to_the_longest_name(tmp_path: Path) -> None:
-    from occlugrasp_cli.sim.catalog import scene_lines, scene_summaries
+    from occlugrasp_cli.report.text import format_scenes
+    from occlugrasp_cli.sim.catalog import scene_summaries
 
     long_name = write_scene(tmp_path, SMALL_SCENE, "a_scene_with_a_long_name.json")
     rows = scene_summaries([*BUILTIN_SCENES, str(long_name)])
-    lines = scene_lines(rows)
+    lines = format_scenes(rows).splitlines()
     assert [line.split(" ", 1)[0] for line in lines] == [r["name"] for r in rows]
     # Every robot column starts where the longest name ends, one blank after it.
     column = len(str(long_name)) + 1
     assert all(line[column:].startswith(r["robot"] + ":") for line, r in zip(lines, rows, strict=True))
-    builtin = scene_lines(scene_summaries())
+    builtin = format_scenes(scene_summaries()).splitlines()
     assert builtin[0].startswith(f"{BUILTIN_SCENES[0]:<{max(map(len, BUILTIN_SCENES))}} ")
