@@ -47,6 +47,7 @@ sample-sessions: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check occlugrasp_cli tests bench
 	$(BIN)/ruff format --check occlugrasp_cli tests bench
+	$(BIN)/mypy
 
 # The report tests render pages in headless Chromium (Debian's package): install it when it is missing
 # and apt is there (as root); without it those tests are skipped, except in CI, where they fail.

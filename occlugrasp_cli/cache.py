@@ -225,14 +225,8 @@ class WorkFolder:
         return StageStatus(stage, UP_TO_DATE, "", manifest)
 
     def recover(self, stage: str) -> list[str]:
-        """Repair what a killed run of ``stage`` left behind; returns what was done, one line each.
-
-        A run killed between the two renames of the swap leaves no stage folder, its previous
-        result in ``.<stage>.old-*`` and possibly the new, complete one (its manifest is written
-        before the swap) in ``.<stage>.tmp-*``. Then the swap is finished with the newest complete
-        new folder, else undone with the newest old one. Temporary folders whose run is over
-        (their owner's pid, in the name, is not alive) are removed; those of a live run are left.
-        """
+        """Repair what a killed run of ``stage`` left behind (see :func:`occlugrasp_cli.swap.recover`);
+        returns what was done, one line each."""
         return recover(self.root, _check_stage_name(stage))
 
     def status(self, session: Path | None = None) -> list[StageStatus]:
