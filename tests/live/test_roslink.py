@@ -201,7 +201,8 @@ def test_a_stalled_goal_is_stopped_when_its_time_is_up() -> None:
             status = link.wait(10.0)
             assert status.state == "fault" and "ran 1 s past its 0.5 s: stalled" in status.reason
             assert until(lambda: sim.server.received.get("cancel_action_goal", 0) == 1)
-            assert sim.server.received["send_action_goal"] == 2  # the goal, then the stop (an empty goal)
+            # The goal, then the stop (an empty goal, on a connection of its own: it may arrive after the cancel).
+            assert until(lambda: sim.server.received.get("send_action_goal", 0) == 2)
         finally:
             link.close()
 
@@ -255,7 +256,8 @@ def test_the_loop_grasps_over_rosbridge(tmp_path: Path) -> None:
     with SimServer(tiny_pantry(), 0, speed=4.0) as sim:
         link = RosbridgeLink(f"rosbridge://127.0.0.1:{sim.server.port}", CONFIG)
         try:
-            result = run(link, options(), tmp_path / "out")
+            # Robot time runs in real time here (×4), computing included: a loaded machine needs more of it.
+            result = run(link, options(budget=120.0), tmp_path / "out")
         finally:
             link.close()
     assert result.doc["grasped"] == 1, result.doc["attempts"]
@@ -362,7 +364,8 @@ def test_the_loop_grasps_over_rosbridge_with_topic_trajectories_and_gripper_comm
     with SimServer(tiny_pantry(), 0, speed=4.0) as sim:
         link = RosbridgeLink(f"rosbridge://127.0.0.1:{sim.server.port}", TOPIC)
         try:
-            result = run(link, options(), tmp_path / "out")
+            # Robot time runs in real time here (×4), computing included: a loaded machine needs more of it.
+            result = run(link, options(budget=120.0), tmp_path / "out")
         finally:
             link.close()
     assert result.doc["grasped"] == 1, result.doc["attempts"]
