@@ -117,12 +117,11 @@ def taubin_quadrics(Y: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[n
     """Taubin fits of implicit quadrics to S point sets: Y (S, K, 3) (centred, scaled to ~1), weights
     w (S, K) (0 = padding). Returns (S, 10) coefficients of
     [x², y², z², xy, xz, yz, x, y, z, 1] minimizing Σ f² / Σ |∇f|²."""
-    x, y, z = Y[..., 0], Y[..., 1], Y[..., 2]
-    m = np.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z], axis=-1)  # (S, K, 9)
+    m = _monomials(Y)  # (S, 9, K)
     n = w.sum(axis=1)  # (S,)
-    mw = m * w[..., None]
-    M = np.matmul(np.swapaxes(mw, 1, 2), m)  # (S, 9, 9)
-    s1 = mw.sum(axis=1)  # (S, 9): weighted monomial sums
+    mw = m * w[:, None, :]
+    M = np.matmul(mw, np.swapaxes(m, 1, 2))  # (S, 9, 9)
+    s1 = mw.sum(axis=2)  # (S, 9): weighted monomial sums
     # Eliminate the constant coefficient c0 = -s1·c / n (it has no gradient).
     M -= s1[:, :, None] * s1[:, None, :] / n[:, None, None]
     # N = Σ J Jᵀ over points, J (9, 3) the monomials' gradients: its entries are first and second
@@ -153,47 +152,55 @@ def taubin_quadrics(Y: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[n
     return np.concatenate([c, c0[:, None]], axis=1)
 
 
+def _monomials(Y: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The monomials [x², y², z², xy, xz, yz, x, y, z] (S, 9, K) of the points Y (S, K, 3)."""
+    Yt = np.ascontiguousarray(np.swapaxes(Y, 1, 2))  # (S, 3, K): contiguous rows per coordinate
+    x, y, z = Yt[:, 0], Yt[:, 1], Yt[:, 2]
+    m = np.empty((len(Y), 9, Y.shape[1]))
+    np.multiply(Yt, Yt, out=m[:, 0:3])
+    np.multiply(x, y, out=m[:, 3])
+    np.multiply(x, z, out=m[:, 4])
+    np.multiply(y, z, out=m[:, 5])
+    m[:, 6:9] = Yt
+    return m
+
+
 def curvature_axes(
     coef: NDArray[np.float64], Y: NDArray[np.float64], valid: NDArray[np.bool_]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     """At the points Y (S, Q, 3) (``valid`` (S, Q)) of quadrics ``coef`` (S, 10): the median of the
     largest |principal curvature| per set, and at the point with that median the unit normal and the
     cylinder axis (principal direction × normal), each (S, 3). Returns (|κ| (S,), normal, axis, ok (S,))."""
-    a, b, c, d, e, f, g, h, i = (coef[:, k, None] for k in range(9))
-    x, y, z = Y[..., 0], Y[..., 1], Y[..., 2]
-    grad = np.stack(
-        [2 * a * x + d * y + e * z + g, 2 * b * y + d * x + f * z + h, 2 * c * z + e * x + f * y + i], -1
-    )
-    H = np.stack(
-        [
-            np.stack([2 * coef[:, 0], coef[:, 3], coef[:, 4]], -1),
-            np.stack([coef[:, 3], 2 * coef[:, 1], coef[:, 5]], -1),
-            np.stack([coef[:, 4], coef[:, 5], 2 * coef[:, 2]], -1),
-        ],
-        axis=-2,
-    )  # (S, 3, 3)
-    gnorm = np.linalg.norm(grad, axis=-1)  # (S, Q)
+    H = _hessians(coef)  # (S, 3, 3)
+    grad = Y @ H + coef[:, None, 6:9]  # ∇f = H y + (g, h, i), H symmetric
+    gnorm = np.sqrt(np.einsum("sqi,sqi->sq", grad, grad))  # (S, Q)
     ok_pt = valid & (gnorm > 1e-12)
-    nrm = grad / np.where(gnorm > 1e-12, gnorm, 1.0)[..., None]
-    t1, t2 = perpendicular_basis(nrm)
-    Ht1 = np.einsum("sij,sqj->sqi", H, t1)
-    Ht2 = np.einsum("sij,sqj->sqi", H, t2)
     gs = np.where(gnorm > 1e-12, gnorm, 1.0)
-    p = np.einsum("sqi,sqi->sq", t1, Ht1) / gs
-    q = np.einsum("sqi,sqi->sq", t1, Ht2) / gs
-    r = np.einsum("sqi,sqi->sq", t2, Ht2) / gs
-    half_tr = 0.5 * (p + r)
-    disc = np.sqrt(np.maximum(0.25 * (p - r) ** 2 + q * q, 0.0))
-    k_a, k_b = half_tr + disc, half_tr - disc
-    kmax = np.where(np.abs(k_a) >= np.abs(k_b), k_a, k_b)  # the principal curvature of largest |κ|
-    kabs = np.where(ok_pt, np.abs(kmax), np.inf)
+    nrm = grad / gs[..., None]
+    # The principal curvatures are the eigenvalues of the Hessian projected on the tangent plane,
+    # over |∇f|: their sum is (tr H − nᵀHn) / |∇f|, their squares' sum ‖(I − nnᵀ) H (I − nnᵀ)‖² /
+    # |∇f|² = (‖H‖² − 2‖Hn‖² + (nᵀHn)²) / |∇f|²; no tangent basis is needed until the median point.
+    Hn = nrm @ H
+    nHn = np.einsum("sqi,sqi->sq", nrm, Hn)
+    trace = np.einsum("sii->s", H)[:, None]
+    squares = np.einsum("sij,sij->s", H, H)[:, None] - 2.0 * np.einsum("sqi,sqi->sq", Hn, Hn) + nHn * nHn
+    half_tr = 0.5 * (trace - nHn) / gs
+    disc = np.sqrt(np.maximum(0.5 * squares / (gs * gs) - half_tr * half_tr, 0.0))
+    kabs = np.where(ok_pt, np.abs(half_tr) + disc, np.inf)  # the largest |principal curvature|
     # The point with the median |κ| of each set (lower median).
     n_ok = ok_pt.sum(axis=1)
-    order = np.argsort(kabs, axis=1)
-    pick = order[np.arange(len(coef)), np.maximum((n_ok - 1) // 2, 0)]
     rows = np.arange(len(coef))
+    pick = _kth_smallest(kabs, np.maximum((n_ok - 1) // 2, 0))
     kap = kabs[rows, pick]
-    pp, qq, rr, kk = p[rows, pick], q[rows, pick], r[rows, pick], kmax[rows, pick]
+    n_pick = nrm[rows, pick]
+    t1, t2 = perpendicular_basis(n_pick)
+    g_pick = gs[rows, pick]
+    Ht1, Ht2 = np.einsum("sij,sj->si", H, t1), np.einsum("sij,sj->si", H, t2)
+    pp = np.einsum("si,si->s", t1, Ht1) / g_pick
+    qq = np.einsum("si,si->s", t1, Ht2) / g_pick
+    rr = np.einsum("si,si->s", t2, Ht2) / g_pick
+    half, d = 0.5 * (pp + rr), np.sqrt(np.maximum(0.25 * (pp - rr) ** 2 + qq * qq, 0.0))
+    kk = np.where(half >= 0, half + d, half - d)  # the principal curvature of largest |κ|
     # Eigenvector of [[p, q], [q, r]] for κ: (q, κ − p) or (κ − r, q), whichever is longer.
     v1 = np.stack([qq, kk - pp], -1)
     v2 = np.stack([kk - rr, qq], -1)
@@ -201,11 +208,30 @@ def curvature_axes(
     small = np.linalg.norm(v, axis=-1) < 1e-12  # umbilic: any direction is principal
     v[small] = (1.0, 0.0)
     v = unit(v)
-    n_pick = nrm[rows, pick]
-    direction = v[:, :1] * t1[rows, pick] + v[:, 1:] * t2[rows, pick]
+    direction = v[:, :1] * t1 + v[:, 1:] * t2
     axis = unit(np.cross(direction, n_pick))
     ok = (n_ok > 0) & np.isfinite(kap)
     return kap, n_pick, axis, ok
+
+
+def _hessians(coef: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The constant Hessians (S, 3, 3) of quadrics ``coef`` (S, 10) [x², y², z², xy, xz, yz, …]."""
+    H = np.empty((len(coef), 3, 3))
+    H[:, 0, 0], H[:, 1, 1], H[:, 2, 2] = 2 * coef[:, 0], 2 * coef[:, 1], 2 * coef[:, 2]
+    H[:, 0, 1] = H[:, 1, 0] = coef[:, 3]
+    H[:, 0, 2] = H[:, 2, 0] = coef[:, 4]
+    H[:, 1, 2] = H[:, 2, 1] = coef[:, 5]
+    return H
+
+
+def _kth_smallest(values: NDArray[np.float64], kth: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Column (S,) of the ``kth[s]``-smallest value of each row of ``values`` (S, Q)."""
+    pick = np.empty(len(values), dtype=np.intp)
+    for k in np.unique(kth):  # one partition per distinct rank: mostly one
+        rows = np.flatnonzero(kth == k)
+        part = np.argpartition(values[rows], k, axis=1)
+        pick[rows] = part[:, k]
+    return pick
 
 
 def circle_fits(
