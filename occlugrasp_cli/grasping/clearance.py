@@ -15,13 +15,15 @@ from .handle_options import HandleOptions
 
 __all__ = ["arc_coverage", "clearance", "knn"]
 
+_WORKERS = -1  # threads of the k-d tree queries (-1: all cores)
+
 
 def knn(
     tree: cKDTree, queries: NDArray[np.float64], k: int, radius: float
 ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
     """The ``k`` nearest points within ``radius`` of each query: distances (Q, k) (inf = none) and
     ids (Q, k) (-1 = none), nearest first."""
-    d, i = tree.query(queries, k=k, distance_upper_bound=radius)
+    d, i = tree.query(queries, k=k, distance_upper_bound=radius, workers=_WORKERS)
     d = d.reshape(len(queries), k)
     i = np.where(np.isfinite(d), i.reshape(len(queries), k), -1)
     return d, i
@@ -52,7 +54,7 @@ def clearance(
     complete_to = np.where(np.isfinite(d[:, -1]), d[:, -1], np.inf)  # (C,) exact below this distance
     valid = ids >= 0
     rel = points[np.where(valid, ids, 0)] - centre[:, None, :]  # (C, K, 3)
-    along = np.einsum("ckd,cd->ck", rel, axis)
+    along = (rel @ axis[:, :, None])[..., 0]
     dist = np.sqrt(np.maximum(np.einsum("ckd,ckd->ck", rel, rel) - along * along, 0.0))
     in_slab = valid & (np.abs(along) < extent[:, None])
     # Ring k: r_k = radius + k·step. With u = dist − radius, "inside" counts u ≤ k·step and "gap"
@@ -75,10 +77,15 @@ def clearance(
     allowed = r_k <= limit + 1e-9
     allowed &= np.hypot(r_k + gap, extent[:, None]) <= complete_to[:, None]
     good = (in_gap < options.clearance_max_gap) & (inside > options.clearance_min_inside) & allowed
+    passed = good.any(axis=1)
     # A quarter-cylinder of radius ~ the truncation is what a TSDF makes of a box edge whose faces
     # weren't seen (a silhouette edge): only the arc tells it from a cylinder, and it spans ≤ 90°.
-    arc = arc_coverage(rel, along, dist, axis, radius, in_slab, 0.5 * gap)
-    return good.any(axis=1) & (arc >= min_arc)
+    # The arc is never negative: measured only where it decides, for the shells with a free ring.
+    if min_arc > 0 and passed.any():
+        p = np.flatnonzero(passed)
+        arc = arc_coverage(rel[p], along[p], dist[p], axis[p], radius[p], in_slab[p], 0.5 * gap)
+        passed[p] = arc >= min_arc
+    return passed
 
 
 def arc_coverage(

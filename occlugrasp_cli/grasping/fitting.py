@@ -6,6 +6,8 @@ weight 0 marks padding.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
@@ -23,6 +25,10 @@ __all__ = [
     "fit_quadrics",
     "taubin_quadrics",
 ]
+
+
+_BLOCK = 1024  # samples fitted at a time, at most
+_WORKERS = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
 class QuadricFits(NamedTuple):
@@ -57,13 +63,30 @@ def fit_quadrics(P: NDArray[np.float64], nb: NDArray[np.intp], opt: HandleOption
     X = P[np.where(valid, nb, 0)]  # (S, K, 3)
     w = valid.astype(float)
     n_pts = w.sum(axis=1)
-    centroid = np.einsum("sk,skd->sd", w, X) / n_pts[:, None]
+    centroid = (w[:, None, :] @ X)[:, 0] / n_pts[:, None]
     h = opt.neighbourhood_radius
-    Y = (X - centroid[:, None, :]) / h
-    Y[~valid] = 0.0
-    coef = taubin_quadrics(Y, w)
     Q = min(opt.curvature_points, nb.shape[1])
-    kap_scaled, _, axis, ok = curvature_axes(coef, Y[:, :Q], valid[:, :Q])
+    kap_scaled = np.empty(len(nb))
+    axis = np.empty((len(nb), 3))
+    ok = np.empty(len(nb), dtype=bool)
+
+    def fit_block(blk: slice) -> None:
+        Y = (X[blk] - centroid[blk, None, :]) / h
+        Y[~valid[blk]] = 0.0
+        coef = taubin_quadrics(Y, w[blk])
+        kap_scaled[blk], _, axis[blk], ok[blk] = curvature_axes(coef, Y[:, :Q], valid[blk, :Q])
+
+    # Blocks of samples: the (B, 9, K) arrays stay in cache, and numpy's batched linear algebra
+    # releases the GIL, so the blocks run on all cores. Each block writes its own rows.
+    n_blocks = _WORKERS * -(-len(nb) // (_WORKERS * _BLOCK))  # a multiple of the workers
+    size = -(-len(nb) // n_blocks)
+    blocks = [slice(b, b + size) for b in range(0, len(nb), size)]
+    if len(blocks) > 1 and _WORKERS > 1:
+        with ThreadPoolExecutor(_WORKERS) as pool:
+            list(pool.map(fit_block, blocks))
+    else:
+        for b in blocks:
+            fit_block(b)
     with np.errstate(divide="ignore"):
         curv_radius = h / kap_scaled  # 1 / |κ| in world units (κ scales with 1 / h)
     lo = opt.target_radius - 2 * opt.radius_error
@@ -82,24 +105,24 @@ def fit_circles(
     X = fit.X[sel]
     rel = X - fit.centroid[sel, None, :]
     ws = fit.w[sel]
-    P2 = np.stack([np.einsum("skd,sd->sk", rel, u), np.einsum("skd,sd->sk", rel, v)], -1)
+    P2 = rel @ np.stack([u, v], -1)  # (S', K, 2)
     c2, rad, rms, ok_c = circle_fits(P2, ws, opt.circle_iterations)
     centre = fit.centroid[sel] + c2[:, :1] * u + c2[:, 1:] * v
     radial = fit.centroid[sel] - centre
     radial -= np.einsum("sd,sd->s", radial, ax)[:, None] * ax
     outward = unit(radial)
-    extent = np.max(np.abs(np.einsum("skd,sd->sk", rel, ax)) * ws, axis=1)
+    extent = np.max(np.abs((rel @ ax[:, :, None])[..., 0]) * ws, axis=1)
     good = ok_c & (rad >= opt.min_shell_radius) & (rad <= opt.target_radius + opt.radius_error)
     good &= (rad <= opt.max_radius) & (extent > 0) & (rms <= opt.max_circle_rms)
     if Nrm is not None:
         Ns = Nrm[np.where(fit.valid[sel], nb[sel], 0)]  # (S', K, 3)
-        nbar = unit(np.einsum("sk,skd->sd", ws, Ns))
+        nbar = unit((ws[:, None, :] @ Ns)[:, 0])
         if opt.convex_only:
             good &= np.einsum("sd,sd->s", nbar, outward) > 0.0
         # On a cylinder the normals are radial: mean cosine between each point's normal and the
         # direction from the axis to it.
         radial_k = X - centre[:, None, :]
-        radial_k -= np.einsum("skd,sd->sk", radial_k, ax)[..., None] * ax[:, None, :]
+        radial_k -= (radial_k @ ax[:, :, None]) * ax[:, None, :]
         cos_k = np.einsum("skd,skd->sk", Ns, unit(radial_k))
         radial_fit = np.einsum("sk,sk->s", ws, cos_k) / ws.sum(axis=1)
         good &= radial_fit >= opt.min_normal_fit
