@@ -1,7 +1,8 @@
 """Benchmark of grasp handle detection (``occlugrasp_cli.grasping.handles``): speed, precision, recall.
 
 Run: ``.venv/bin/python bench/bench_handles.py [--quick] [--seeds N] [--repeats 5] [--voxel 0.005]
-[--reveal-cache DIR] [--reveal-seen side|all] [--no-free-space] [--skip speed|accuracy|reveal]``
+[--reveal-cache DIR] [--reveal-seen side|all] [--no-free-space] [--skip speed|accuracy|reveal]
+[--baseline DIR]``
 
 Every section detects with ``is_free = free_space_lookup(map)`` of the fused map (the free space
 behind a handle, ``detect_handles`` step 6) unless ``--no-free-space``.
@@ -10,7 +11,8 @@ Sections (times are medians, the machine is shared and noisy):
 
 1. **Speed** on the fused surface of a simulated kitchen trial (seed 0) over the table around the
    objects, at a voxel fine enough for ≥ 100 k points: ``detect_handles`` at the defaults,
-   repeated, with its per-step split. Target: ≤ 1 s per call.
+   repeated, with its per-step split, also with the quadric blocks and k-d tree queries on one
+   thread. Target (issue 17): ≤ 0.2 s per call on a quiet machine (0.435 s before it).
 2. **Precision and recall** on simulated views where handles are visible, made without the robot:
    for each built-in scene and seed 0..N-1 (``Scene.perturbed``), cameras are placed 0.5–0.7 m
    from each true handle on a ring of azimuths and elevations, looking at it; the views that see
@@ -37,6 +39,11 @@ Sections (times are medians, the machine is shared and noisy):
    on; and it lists the handles only the other seen rule counts. Targets: precision ≥ 0.9,
    recall ≥ 0.9, ≥ 20 seen handles.
 
+``--baseline DIR`` (a checkout of an earlier commit, e.g. ``git worktree add /tmp/base <commit>``)
+runs that code's ``detect_handles`` beside the current one: in section 1 the calls alternate and the
+table adds its split and the speed-up; in sections 2 and 3 it detects on the same clouds, its
+precision and recall are printed, and a target asks them to equal the current code's.
+
 ``--seeds N`` sets the trials per scene of sections 2 and 3 (defaults 4 and 6, ``--quick`` 2 and 2).
 
 A final table lists every target with PASS/FAIL; the exit code is 1 if any target fails.
@@ -45,14 +52,18 @@ A final table lists every target with PASS/FAIL; the exit code is 1 if any targe
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import os
 import sys
 import tempfile
 import time
+import types
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,6 +71,8 @@ from sessions import frame_sightings, handle_sightings, reveal_sessions, seen_ha
 from tables import fmt, med, table
 
 import occlugrasp_cli  # first: preloads libusb for open3d
+from occlugrasp_cli.grasping import clearance as clearance_module
+from occlugrasp_cli.grasping import fitting as fitting_module
 from occlugrasp_cli.grasping.handles import Handle, HandleDetection, HandleOptions, detect_handles
 from occlugrasp_cli.grasping.score import free_space_lookup
 from occlugrasp_cli.mapping import fuse_session
@@ -71,7 +84,7 @@ from occlugrasp_cli.sim import BUILTIN_SCENES, Scene, SimWorld, load_scene
 # isort: split
 import open3d as o3d  # after occlugrasp_cli, which preloads libusb for open3d
 
-TARGET_SECONDS = 1.0
+TARGET_SECONDS = 0.2  # issue 17 (on a quiet machine; 0.435 s before it)
 TARGET_PRECISION = 0.9
 TARGET_RECALL = 0.9
 MIN_SEEN = 20
@@ -139,11 +152,68 @@ def classify(
     return matched, n_matched, unmatched
 
 
+Detect = Callable[..., HandleDetection]
+
+
+def load_baseline(root: Path) -> Detect:
+    """``detect_handles`` of the checkout at ``root`` (e.g. a worktree of an earlier commit), imported
+    as the package ``occlugrasp_baseline`` beside the current one; the package ``__init__`` files
+    are skipped (stub packages), so only the handle modules and what they import are loaded."""
+    name = "occlugrasp_baseline"
+    for pkg, sub in ((name, ""), (f"{name}.grasping", "/grasping")):
+        stub = types.ModuleType(pkg)
+        stub.__path__ = [str(root / f"occlugrasp_cli{sub}")]
+        sys.modules[pkg] = stub
+    detect: Detect = importlib.import_module(f"{name}.grasping.handles").detect_handles
+    return detect
+
+
+def same_handles(a: HandleDetection, b: Any) -> bool:
+    """Whether two detections found the same handles (centre, axis, radius to 1 µm / 1e-6, inliers)."""
+    return len(a.handles) == len(b.handles) and all(
+        x.inliers == y.inliers
+        and np.allclose(x.centre, y.centre, rtol=0, atol=1e-6)
+        and np.allclose(x.axis, y.axis, rtol=0, atol=1e-6)
+        and abs(x.radius - y.radius) <= 1e-6
+        for x, y in zip(a.handles, b.handles, strict=True)
+    )
+
+
+@dataclass
+class Tally:
+    """Precision / recall counts of one detector over the trials, and its call times [s]."""
+
+    det: int = 0
+    match: int = 0
+    found: int = 0
+    seen: int = 0
+    same: int = 0  # trials with the same handles as the current code
+    times: list[float] | None = None
+
+    def add(self, det: Any, cyl: list[Cylinder], seen: list[Cylinder], seconds: float, same: bool) -> None:
+        matched_truth, n_match, _ = classify(det, cyl)
+        self.det += len(det.handles)
+        self.match += n_match
+        self.seen += len(seen)
+        self.found += sum(c.label in matched_truth for c in seen)
+        self.same += same
+        self.times = (self.times or []) + [seconds]
+
+    def line(self, label: str, trials: int) -> str:
+        p = self.match / self.det if self.det else math.nan
+        r = self.found / self.seen if self.seen else math.nan
+        return (
+            f"{label}: precision {fmt(p, 3)} ({self.match}/{self.det}), recall {fmt(r, 3)} "
+            f"({self.found}/{self.seen}), same handles as the current code in {self.same}/{trials} trials, "
+            f"median call {med(self.times or [math.nan]) * 1000:.0f} ms"
+        )
+
+
 def views_of(world: SimWorld, handle: Cylinder, n_views: int) -> tuple[list[NDArray[np.float64]], int]:
     """The ``n_views`` candidate camera poses that see the most pixels of ``handle``, and the most
     pixels any of them sees."""
     mesh = world.parts.index((handle.object, handle.part))
-    scored = []
+    scored: list[tuple[int, int, NDArray[np.float64]]] = []
     for dist in (0.5, 0.6, 0.7):
         for elev in (20.0, 40.0, 60.0):
             for az in np.arange(0.0, 360.0, 45.0) + 22.5 * (dist == 0.6):
@@ -183,6 +253,20 @@ def fuse_views(
 # -- 1. speed ------------------------------------------------------------------------------------------
 
 
+def single_threaded(detect: Detect) -> Detect:
+    """``detect`` with the current code's quadric blocks and k-d tree queries on one thread."""
+
+    def run(*args: Any, **kwargs: Any) -> HandleDetection:
+        workers = fitting_module._WORKERS, clearance_module._WORKERS
+        fitting_module._WORKERS, clearance_module._WORKERS = 1, 1
+        try:
+            return detect(*args, **kwargs)
+        finally:
+            fitting_module._WORKERS, clearance_module._WORKERS = workers
+
+    return run
+
+
 def bench_speed(args: argparse.Namespace, targets: list[tuple[str, str, str, bool | None]]) -> None:
     scene = load_scene("kitchen").perturbed(np.random.default_rng(0))
     world = SimWorld(scene)
@@ -199,29 +283,50 @@ def bench_speed(args: argparse.Namespace, targets: list[tuple[str, str, str, boo
         f"\nspeed cloud: kitchen seed 0, {len(poses)} views fused at {args.speed_voxel * 1000:g} mm over "
         f"{np.round(b.extent, 2).tolist()} m in {t_fuse:.1f} s: {len(P):,} surface points"
     )
-    detect_handles(P, N, rng=np.random.default_rng(0), is_free=free)  # warm-up
-    runs: list[HandleDetection] = []
-    walls = []
+    # The variants timed in turn, call by call (the machine's load drifts: ratios hold).
+    variants: dict[str, Detect] = {
+        "current": detect_handles,
+        "current, 1 thread": single_threaded(detect_handles),
+    }
+    if args.baseline_detect is not None:
+        variants = {"baseline": args.baseline_detect, **variants}
+    for detect in variants.values():
+        detect(P, N, rng=np.random.default_rng(0), is_free=free)  # warm-up
+    runs: dict[str, list[Any]] = {k: [] for k in variants}
+    walls: dict[str, list[float]] = {k: [] for k in variants}
     for k in range(args.repeats):
-        t = time.perf_counter()
-        runs.append(detect_handles(P, N, rng=np.random.default_rng(k), is_free=free))
-        walls.append(time.perf_counter() - t)
-    steps = list(runs[0].seconds)
-    rows = [[s, med([r.seconds[s] for r in runs]) * 1000] for s in steps]
-    rows.append(["wall time of the call", med(walls) * 1000])
-    cnt = runs[0].counts
+        for name, detect in variants.items():
+            t = time.perf_counter()
+            runs[name].append(detect(P, N, rng=np.random.default_rng(k), is_free=free))
+            walls[name].append(time.perf_counter() - t)
+    steps = list(runs["current"][0].seconds)
+    rows = [[s, *(med([r.seconds[s] for r in runs[v]]) * 1000 for v in variants)] for s in steps]
+    rows.append(["wall time of the call", *(med(walls[v]) * 1000 for v in variants)])
+    note = "counts (first call): " + ", ".join(f"{k} {fmt(v)}" for k, v in runs["current"][0].counts.items())
+    if "baseline" in variants:
+        same = sum(same_handles(a, b) for a, b in zip(runs["current"], runs["baseline"], strict=True))
+        ratios = [med(walls["baseline"]) / med(walls[v]) for v in variants]
+        rows.append(["speed-up (baseline / variant)", *ratios])
+        note += f"\nbaseline {args.baseline}: the same handles in {same}/{args.repeats} calls"
+        for v in variants:
+            if v != "baseline":
+                targets.append(
+                    (f"speed: {v} vs baseline", f"{ratios[list(variants).index(v)]:.2f}×", "", None)
+                )
     table(
-        f"1. detect_handles speed on {len(P):,} points, median of {args.repeats} calls [ms]",
-        ["step", "ms"],
+        f"1. detect_handles speed on {len(P):,} points, median of {args.repeats} calls [ms], load "
+        f"{os.getloadavg()[0]:.2f}",
+        ["step", *variants],
         rows,
-        note="counts (first call): " + ", ".join(f"{k} {fmt(v)}" for k, v in cnt.items()),
+        note=note,
     )
+    wall = med(walls["current"])
     targets.append(
         (
             f"speed: median call on {len(P):,} points",
-            f"{med(walls):.3f} s",
+            f"{wall:.3f} s",
             f"≤ {TARGET_SECONDS} s",
-            med(walls) <= TARGET_SECONDS,
+            wall <= TARGET_SECONDS,
         )
     )
     if len(P) < 100_000:
@@ -231,6 +336,56 @@ def bench_speed(args: argparse.Namespace, targets: list[tuple[str, str, str, boo
 # -- 2. precision / recall -------------------------------------------------------------------------------
 
 
+def compare(
+    args: argparse.Namespace,
+    tallies: tuple[Tally, Tally],
+    det: HandleDetection,
+    inputs: tuple[NDArray[np.float64], NDArray[np.float64], np.random.Generator, Any],
+    cyl: list[Cylinder],
+    seen: list[Cylinder],
+    seconds: float,
+) -> None:
+    """Tally the current detection and, with ``--baseline``, the baseline's on the same inputs (its
+    default options: the current ``HandleOptions`` is another class there)."""
+    tallies[0].add(det, cyl, seen, seconds, True)
+    if args.baseline_detect is None:
+        return
+    P, N, rng, free = inputs
+    t = time.perf_counter()
+    base = args.baseline_detect(P, N, None, rng=rng, is_free=free)
+    tallies[1].add(base, cyl, seen, time.perf_counter() - t, same_handles(det, base))
+
+
+def baseline_note(args: argparse.Namespace, tallies: tuple[Tally, Tally], trials: int) -> str:
+    if args.baseline_detect is None:
+        return ""
+    return (
+        "\n"
+        + tallies[0].line("current", trials)
+        + "\n"
+        + tallies[1].line(f"baseline {args.baseline}", trials)
+    )
+
+
+def baseline_targets(
+    args: argparse.Namespace,
+    tallies: tuple[Tally, Tally],
+    targets: list[tuple[str, str, str, bool | None]],
+    prefix: str,
+) -> None:
+    """With ``--baseline``: precision and recall the same as the baseline's (a target)."""
+    if args.baseline_detect is None:
+        return
+    cur, base = tallies
+    same = (cur.match, cur.det, cur.found, cur.seen) == (base.match, base.det, base.found, base.seen)
+    measured = (
+        f"{cur.match}/{cur.det}, {cur.found}/{cur.seen} vs {base.match}/{base.det}, {base.found}/{base.seen}"
+    )
+    targets.append((f"{prefix}precision and recall as the baseline's", measured, "equal", same))
+    n = len(cur.times or [])
+    targets.append((f"{prefix}trials with the baseline's handles", f"{base.same}/{n}", "", None))
+
+
 def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, bool | None]]) -> None:
     rows = []
     n_det = n_match = n_other = n_seen = n_found = 0
@@ -238,6 +393,7 @@ def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, 
     false_pos: list[str] = []
     times = []
     options = HandleOptions()
+    tallies = (Tally(), Tally())
     for name in BUILTIN_SCENES:
         for seed in range(args.seeds):
             scene = load_scene(name).perturbed(np.random.default_rng(seed))
@@ -258,6 +414,7 @@ def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, 
             free = free_space_lookup(m) if args.free_space else None
             det = detect_handles(P, N, options, rng=np.random.default_rng(seed), is_free=free)
             times.append(time.perf_counter() - t)
+            compare(args, tallies, det, (P, N, np.random.default_rng(seed), free), cyl, seen, times[-1])
             matched_truth, det_match, unmatched = classify(det, cyl)
             det_other = sum(other is not None for _, other in unmatched)
             for h, other in unmatched:
@@ -335,8 +492,10 @@ def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, 
             "other cyl. = detections on a non-handle cylinder part (counted as false positives)."
             + ("\nmissed: " + "; ".join(misses) if misses else "")
             + ("\nfalse positives: " + "; ".join(false_pos) if false_pos else "")
+            + baseline_note(args, tallies, len(times))
         ),
     )
+    baseline_targets(args, tallies, targets, "")
     targets.append(("precision", fmt(precision, 3), f"≥ {TARGET_PRECISION}", precision >= TARGET_PRECISION))
     targets.append(("recall", fmt(recall, 3), f"≥ {TARGET_RECALL}", recall >= TARGET_RECALL))
     targets.append(("seen handles", str(n_seen), f"≥ {MIN_SEEN}", n_seen >= MIN_SEEN))
@@ -419,6 +578,7 @@ def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bo
     false_pos: list[str] = []
     not_seen: list[str] = []  # handles the other rule counts as seen, this one doesn't
     times = []
+    tallies = (Tally(), Tally())
     for path in paths:
         truth = json.loads((path / "truth.json").read_text())
         fused = fuse_session(open_session(path))
@@ -433,6 +593,7 @@ def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bo
         frames = list(frame_sightings(path))  # renders every frame: once for all three uses
         pixels = seen_handles(path, side_only=side_only, frames=frames)
         seen = [c for c in true_handles if pixels.get(c.object, 0) >= args.reveal_pixels]
+        compare(args, tallies, det, (P, N, np.random.default_rng(truth["seed"]), free), cyl, seen, times[-1])
         matched_truth, det_match, unmatched = classify(det, cyl)
         det_other = sum(other is not None for _, other in unmatched)
         for h, other in unmatched:
@@ -526,8 +687,10 @@ def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bo
                 if not_seen
                 else ""
             )
+            + baseline_note(args, tallies, len(times))
         ),
     )
+    baseline_targets(args, tallies, targets, "reveal: ")
     targets.append(
         ("reveal: precision", fmt(precision, 3), f"≥ {TARGET_PRECISION}", precision >= TARGET_PRECISION)
     )
@@ -570,12 +733,20 @@ def main() -> None:
         help="detect on points and normals alone (no is_free lookup of the fused map)",
     )
     parser.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        help="a checkout of an earlier commit (e.g. a git worktree): its detect_handles is timed and "
+        "scored beside the current one",
+    )
+    parser.add_argument(
         "--skip", action="append", default=[], choices=["speed", "accuracy", "reveal"], help="skip a section"
     )
     args = parser.parse_args()
     args.reveal_seeds = args.seeds or (2 if args.quick else 6)
     args.seeds = args.seeds or (2 if args.quick else 4)
     args.repeats = args.repeats or (3 if args.quick else 5)
+    args.baseline_detect = None if args.baseline is None else load_baseline(args.baseline.resolve())
     if args.seeds < 1 or args.repeats < 1 or args.views < 1:
         parser.error("counts must be ≥ 1")
     t_all = time.perf_counter()

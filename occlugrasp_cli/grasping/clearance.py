@@ -77,7 +77,7 @@ def clearance(
     allowed = r_k <= limit + 1e-9
     allowed &= np.hypot(r_k + gap, extent[:, None]) <= complete_to[:, None]
     good = (in_gap < options.clearance_max_gap) & (inside > options.clearance_min_inside) & allowed
-    passed = good.any(axis=1)
+    passed: NDArray[np.bool_] = np.any(good, axis=1)
     # A quarter-cylinder of radius ~ the truncation is what a TSDF makes of a box edge whose faces
     # weren't seen (a silhouette edge): only the arc tells it from a cylinder, and it spans ≤ 90°.
     # The arc is never negative: measured only where it decides, for the shells with a free ring.
