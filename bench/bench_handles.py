@@ -204,8 +204,9 @@ class Tally:
         r = self.found / self.seen if self.seen else math.nan
         return (
             f"{label}: precision {fmt(p, 3)} ({self.match}/{self.det}), recall {fmt(r, 3)} "
-            f"({self.found}/{self.seen}), same handles as the current code in {self.same}/{trials} trials, "
-            f"median call {med(self.times or [math.nan]) * 1000:.0f} ms"
+            f"({self.found}/{self.seen}), "
+            + (f"the current code's handles in {self.same}/{trials} trials, " if label != "current" else "")
+            + f"median call {med(self.times or [math.nan]) * 1000:.0f} ms"
         )
 
 
