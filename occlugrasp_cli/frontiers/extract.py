@@ -411,7 +411,6 @@ def find_occluders(
         tolerance=options.cluster_tolerance,
         min_points=options.min_cluster_points,
     )
-    free: NDArray[np.bool_] | None = None
     out: list[list[Occluder]] = []
     for label in range(int(labels.max(initial=-1)) + 1):
         cluster = above[labels == label]
@@ -422,9 +421,8 @@ def find_occluders(
         if not options.split_clusters:
             out.append([Occluder(cluster, fit_box(cluster, options.box_method, table), 0.0, 1.0, False)])
             continue
-        if free is None:
-            free = m.free
-        out.append(split_cluster(cluster, m, free, table, camera, options.box_method, split, rng))
+        # The free grid is read at the few lattice points tested, not built (a pass over the map).
+        out.append(split_cluster(cluster, m, None, table, camera, options.box_method, split, rng))
     return out
 
 

@@ -83,19 +83,22 @@ class OrientedBox:
     def volume(self) -> float:
         return float(np.prod(self.extent))
 
+    def face(
+        self, axis: int, sign: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """(centre (3,), outward normal (3,), corners (4, 3) in order around it) of the face at
+        ``sign`` (±1) along the box axis ``axis``."""
+        u, v = [a for a in range(3) if a != axis]
+        n = sign * self.axes[:, axis]
+        c = self.centre + n * 0.5 * self.extent[axis]
+        du = self.axes[:, u] * 0.5 * self.extent[u]
+        dv = self.axes[:, v] * 0.5 * self.extent[v]
+        corners = np.array([c - du - dv, c + du - dv, c + du + dv, c - du + dv])
+        return c, n, corners
+
     def faces(self) -> list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
         """(centre (3,), outward normal (3,), corners (4, 3) in order around the face) for the 6 faces."""
-        out = []
-        for axis in range(3):
-            u, v = [a for a in range(3) if a != axis]
-            for sign in (-1.0, 1.0):
-                n = sign * self.axes[:, axis]
-                c = self.centre + n * 0.5 * self.extent[axis]
-                du = self.axes[:, u] * 0.5 * self.extent[u]
-                dv = self.axes[:, v] * 0.5 * self.extent[v]
-                corners = np.array([c - du - dv, c + du - dv, c + du + dv, c - du + dv])
-                out.append((c, n, corners))
-        return out
+        return [self.face(axis, sign) for axis in range(3) for sign in (-1.0, 1.0)]
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -128,10 +131,20 @@ def front_face(
     box: OrientedBox, camera: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """(centre (3,), outward normal (3,), corners (4, 3)) of the box face toward the camera (3,):
-    the face whose axis is most aligned with the camera → box-centre ray, on the camera's side."""
+    the face whose axis is most aligned with the camera → box-centre ray, on the camera's side.
+
+    The face of :meth:`OrientedBox.faces` (the first of equals, in its order), only that one built.
+    """
     ray = box.centre - camera
     ray = ray / (np.linalg.norm(ray) or 1.0)
-    return max(box.faces(), key=lambda f: float(-(f[1] @ ray)))
+    best, pick = -np.inf, (0, -1.0)
+    for axis in range(3):
+        # -(n @ ray) for n = ±axis: the +1 face's exactly, the -1 face's its negation (exact too).
+        d = float((1.0 * box.axes[:, axis]) @ ray)
+        for sign, score in ((-1.0, d), (1.0, -d)):
+            if score > best:
+                best, pick = score, (axis, sign)
+    return box.face(*pick)
 
 
 def fit_plane(

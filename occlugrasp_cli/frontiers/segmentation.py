@@ -27,7 +27,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from ..mapping import TsdfMap
+from ..mapping import FREE_TSDF, TsdfMap
 from .geometry import OrientedBox, Plane, fit_box, front_face, project, table_basis, upright_box
 
 __all__ = ["Occluder", "SplitOptions", "face_support", "free_fraction", "split_cluster"]
@@ -86,31 +86,52 @@ class Occluder:
 
 
 def free_fraction(
-    m: TsdfMap, free: NDArray[np.bool_], box: OrientedBox, margin: float = 0.01, step: float = 0.02
+    m: TsdfMap, free: NDArray[np.bool_] | None, box: OrientedBox, margin: float = 0.01, step: float = 0.02
 ) -> float:
     """Share of the box's inside (its faces moved ``margin`` [m] inward, sampled every ``step`` [m])
-    that the map observed free; 0 for a box too thin to have an inside, or outside the map."""
+    that the map observed free; 0 for a box too thin to have an inside, or outside the map.
+
+    ``free`` is the map's observed-free grid (``m.free``), or None to read the lattice points'
+    weight and tsdf alone (the same test, without building the grid).
+    """
     half = np.maximum(0.5 * box.extent - margin, 0.0)
     axes = [np.arange(-h, h + 1e-9, step) + (h % step) / 2 if h > step else np.zeros(1) for h in half]
     if all(len(a) == 1 for a in axes):
         return 0.0
     # The lattice along the box's axes, one world coordinate at a time, broadcast (n0, n1, n2):
     # no list of points, no reductions over a length-3 axis.
-    ax, origin, shape = box.axes, m.origin, free.shape
+    ax, origin, shape = box.axes, m.origin, m.shape
     valid: NDArray[np.bool_] | None = None
     flat: NDArray[np.int64] | None = None
+    index = []
     for c in range(3):
         offset = axes[0][:, None, None] * ax[c, 0] + axes[1][None, :, None] * ax[c, 1]
         offset = offset + axes[2][None, None, :] * ax[c, 2]
         i = np.floor((box.centre[c] + offset - origin[c]) / m.voxel_size).astype(np.int64)
         ok = (i >= 0) & (i < shape[c])
         valid = ok if valid is None else valid & ok
+        index.append(i)
         flat = i if flat is None else flat * shape[c] + i
     assert valid is not None and flat is not None
     n = int(np.count_nonzero(valid))
     if n == 0:
         return 0.0
-    return float(np.count_nonzero(free.ravel()[flat[valid]]) / n)
+    if free is not None:
+        return float(np.count_nonzero(free.ravel()[flat[valid]]) / n)
+    at = tuple(i[valid] for i in index)
+    seen = m.weight[at] > 0
+    seen &= m.tsdf[at] > FREE_TSDF
+    return float(np.count_nonzero(seen) / n)
+
+
+def _face_weights(n: int) -> tuple[NDArray[np.float64], ...]:
+    """The bilinear weights (n², 1) of the 4 corners at the centres of an n×n grid over a face."""
+    s = (np.arange(n) + 0.5) / n
+    a, b = (x.reshape(-1, 1) for x in np.meshgrid(s, s, indexing="ij"))
+    return (1 - a) * (1 - b), a * (1 - b), a * b, (1 - a) * b
+
+
+_FACE_WEIGHTS = {5: _face_weights(5)}
 
 
 def face_support(
@@ -118,14 +139,16 @@ def face_support(
 ) -> float:
     """Share of an n×n grid over a face (corners (4, 3) in order) with a point of ``trees`` within
     ``distance`` [m]: near 1 for a face on the object's seen surface, near 0 for one in mid-air."""
-    s = (np.arange(n) + 0.5) / n
-    a, b = (x.reshape(-1, 1) for x in np.meshgrid(s, s, indexing="ij"))
+    w = _FACE_WEIGHTS.get(n) or _face_weights(n)
     c = corners
-    pts = (1 - a) * (1 - b) * c[0] + a * (1 - b) * c[1] + a * b * c[2] + (1 - a) * b * c[3]
+    pts = w[0] * c[0] + w[1] * c[1] + w[2] * c[2] + w[3] * c[3]
     near = np.zeros(len(pts), dtype=bool)
-    for tree in trees:
-        d, _ = tree.query(pts, distance_upper_bound=distance)
-        near |= np.isfinite(d)
+    for k, tree in enumerate(trees):
+        rest = np.flatnonzero(~near) if k else slice(None)  # only the points no tree had near yet
+        if k and not len(rest):
+            break
+        d, _ = tree.query(pts[rest], distance_upper_bound=distance)
+        near[rest] = np.isfinite(d)
     return float(np.mean(near))
 
 
@@ -271,7 +294,7 @@ class _Judge:
     observed (share of the face toward the camera on the part's points) each is."""
 
     def __init__(
-        self, m: TsdfMap, free: NDArray[np.bool_], camera: NDArray[np.float64], options: SplitOptions
+        self, m: TsdfMap, free: NDArray[np.bool_] | None, camera: NDArray[np.float64], options: SplitOptions
     ) -> None:
         self.m, self.free, self.camera, self.options = m, free, camera, options
 
@@ -397,7 +420,7 @@ def _merge(parts: _Parts, judge: _Judge, adjacent: set[tuple[int, int]]) -> dict
 def split_cluster(
     points: NDArray[np.float64],
     m: TsdfMap,
-    free: NDArray[np.bool_],
+    free: NDArray[np.bool_] | None,
     table: Plane,
     camera: NDArray[np.float64],
     box_method: str,
@@ -407,7 +430,8 @@ def split_cluster(
     """The occluders of one cluster (N, 3) seen from ``camera`` (3,): the cluster itself when its box
     is solid and observed, else its parts (see the module), each with its box and the two shares.
 
-    ``free`` is the map's observed-free voxel grid (``m.free``). Parts with fewer than
+    ``free`` is the map's observed-free voxel grid (``m.free``), or None to read the map's grids at
+    the few points tested (the same answers, without building the grid). Parts with fewer than
     ``min_points`` points are left out; a part may still be hollow or unobserved when no merge
     makes it better (the caller decides what to keep).
     """
