@@ -143,12 +143,13 @@ def face_support(
     c = corners
     pts = w[0] * c[0] + w[1] * c[1] + w[2] * c[2] + w[3] * c[3]
     near = np.zeros(len(pts), dtype=bool)
-    for k, tree in enumerate(trees):
-        rest = np.flatnonzero(~near) if k else slice(None)  # only the points no tree had near yet
-        if k and not len(rest):
-            break
+    rest = np.arange(len(pts))
+    for tree in trees:
         d, _ = tree.query(pts[rest], distance_upper_bound=distance)
         near[rest] = np.isfinite(d)
+        rest = np.flatnonzero(~near)  # only the points no tree had near yet
+        if not len(rest):
+            break
     return float(np.mean(near))
 
 
