@@ -1,6 +1,12 @@
 """Benchmark of Alg. 1 (``occlugrasp_cli.frontiers.extract_regions``): speed, growth and accuracy.
 
-Run: ``.venv/bin/python bench/bench_frontiers.py [--quick] [--seeds 10] [--repeats 7] [--cache DIR]``
+Run: ``.venv/bin/python bench/bench_frontiers.py [--quick] [--seeds 10] [--repeats 7] [--cache DIR] [--baseline DIR]``
+
+``--baseline DIR`` (a checkout of earlier code, e.g. ``git worktree add /tmp/base <commit>``) imports
+that checkout's ``occlugrasp_cli/frontiers`` beside this one (over this checkout's map code) and times
+both interleaved on every map, both ways: section 1b gives before/after medians and ratios, 1c the
+stage split before → after; every frontier set is compared to the last bit, and section 2e gives the
+accuracy summary rows of both, judged on the same maps.
 
 ``--cache DIR`` keeps the recorded sessions in DIR between runs (default: a temporary folder
 removed at the end); a session already there (with its ``truth.json``) is reused, not recorded again.
@@ -12,7 +18,9 @@ Sections (times are medians of repeated calls on the same map; the machine is sh
    ``--repeats`` calls each with ``surface_points`` passed precomputed (as ``run_frontiers`` does
    with ``surface.ply``) and without (the map extracts them), interleaved. Median, p90, the stage
    split from ``FrontierSet.seconds`` and the ratio to the original system's 9.6 s per call. The
-   same is summarized over every recorded seed's map (section 2).
+   same is summarized over every recorded seed's map (section 2). The other sample sessions (the
+   reveal motions) are timed too (speed only; issue 17's target: ≤ 50 ms median on every sample map,
+   both ways).
 2. **Accuracy** (simulated) on the three sample sessions and on sweeps of each built-in scene for
    seeds 0..N-1 recorded into a temp dir, against ``truth.json``:
 
@@ -50,7 +58,10 @@ target fails.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
+import importlib.util
+import io
 import json
 import math
 import os
@@ -59,6 +70,7 @@ import sys
 import tempfile
 import time
 from collections import Counter, defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,7 +81,14 @@ from scipy.spatial import ConvexHull, QhullError
 from tables import fmt, med, mem_available, pct, table
 
 import occlugrasp_cli  # first: preloads libusb for open3d
-from occlugrasp_cli.frontiers import BOX_METHODS, FrontierError, FrontierOptions, FrontierSet, extract_regions
+from occlugrasp_cli.frontiers import (
+    BOX_METHODS,
+    FrontierError,
+    FrontierOptions,
+    FrontierSet,
+    extract_regions,
+    frontier_set_to_dict,
+)
 from occlugrasp_cli.frontiers.extract import Frontier, find_occluders, find_table
 from occlugrasp_cli.frontiers.geometry import OrientedBox, Plane, fit_box
 from occlugrasp_cli.mapping import FuseOptions, FuseResult, TsdfMap, fuse_session
@@ -86,10 +105,65 @@ ROLES_REAL = ("occluder", "support")
 
 # Targets (the issue text).
 TARGET_MS = 200.0
+TARGET17_MS = 50.0  # issue 17: median per sample map, both ways
 ORIGINAL_S = (9.6, 11.7)  # the original system's seconds per extraction
 TARGET_MAHALANOBIS = 3.0
 TARGET_FACE_M = 0.02
 UNION_SHARE = 0.10  # an object holding this share of a cluster's points counts as covered by it
+
+
+# -- the code under test, and the baseline it is timed against ------------------------------------
+
+
+@dataclass(frozen=True)
+class Impl:
+    """One implementation of Alg. 1: this checkout's (``new``) or another checkout's (``base``)."""
+
+    label: str
+    extract_regions: Callable[..., Any]
+    options: Callable[..., Any]  # its FrontierOptions
+    find_table: Callable[..., Any]
+    find_occluders: Callable[..., Any]
+    fit_box: Callable[..., Any]
+    to_dict: Callable[..., dict[str, Any]]
+
+
+NEW = Impl("new", extract_regions, FrontierOptions, find_table, find_occluders, fit_box, frontier_set_to_dict)
+BASE: Impl | None = None  # set by --baseline
+
+
+def load_baseline(root: Path) -> Impl:
+    """The frontiers package of another checkout (``root/occlugrasp_cli/frontiers``), imported as
+    ``occlugrasp_cli._baseline_frontiers``: its own Alg. 1 over this checkout's map and shared helpers
+    (``occlugrasp_cli.mapping``, ``.geometry``, ``.timing``), so the two are timed on the very same maps."""
+    name = "occlugrasp_cli._baseline_frontiers"
+    folder = root / "occlugrasp_cli" / "frontiers"
+    spec = importlib.util.spec_from_file_location(
+        name, folder / "__init__.py", submodule_search_locations=[str(folder)]
+    )
+    if spec is None or spec.loader is None or not folder.is_dir():
+        raise SystemExit(f"--baseline {root}: no occlugrasp_cli/frontiers there")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    ex, ge = sys.modules[f"{name}.extract"], sys.modules[f"{name}.geometry"]
+    return Impl(
+        "base",
+        ex.extract_regions,
+        ex.FrontierOptions,
+        ex.find_table,
+        ex.find_occluders,
+        ge.fit_box,
+        ex.frontier_set_to_dict,
+    )
+
+
+def same_result(a: FrontierSet, b: FrontierSet) -> bool:
+    """Whether two frontier sets are the same to the last bit (their JSON, the seconds aside)."""
+    da, db = frontier_set_to_dict(a), frontier_set_to_dict(b)
+    da.pop("seconds", None)
+    db.pop("seconds", None)
+    return json.dumps(da) == json.dumps(db)
 
 
 # -- small helpers -------------------------------------------------------------------------------
@@ -264,7 +338,12 @@ def voxel_filter(points: NDArray[np.float64], cell: float) -> NDArray[np.float64
 
 
 def rebuild_clusters(
-    m: TsdfMap, surface: NDArray[np.float64], table: Plane, camera: NDArray[np.float64], opts: FrontierOptions
+    m: TsdfMap,
+    surface: NDArray[np.float64],
+    table: Plane,
+    camera: NDArray[np.float64],
+    opts: FrontierOptions,
+    impl: Impl = NEW,
 ) -> list[NDArray[np.float64]]:
     """The occluders' points Alg. 1 fits boxes to, in its order (label order, size and height
     filters, hollow clusters split, parts whose face is not observed left out)."""
@@ -276,8 +355,8 @@ def rebuild_clusters(
     labels = np.asarray(cloud.cluster_dbscan(opts.cluster_tolerance, 4))
     # The extraction's generator, drawn as it draws it: the table's RANSAC first, then the splits.
     rng = np.random.default_rng(0)
-    find_table(pts, opts, rng, np.array([0.0, 0.0, 1.0]))
-    groups = find_occluders(m, above, labels, table, camera, opts, rng)
+    impl.find_table(pts, opts, rng, np.array([0.0, 0.0, 1.0]))
+    groups = impl.find_occluders(m, above, labels, table, camera, opts, rng)
     return [o.points for g in groups for o in g if o.box is not None and o.observed(opts.min_face_support)]
 
 
@@ -354,6 +433,10 @@ class TrialResult:
     table_tilt: float = math.nan  # angle of the table normal from up [deg]
     table_height: float = math.nan  # the table's height at the cluster/camera xy [m]
     regions_by_method: dict[str, int] = field(default_factory=dict)
+    ms: dict[str, list[float]] = field(default_factory=dict)  # "<impl>/<surf|map>" → ms per call
+    split: dict[str, dict[str, float]] = field(default_factory=dict)  # impl → median stage seconds
+    identical: bool | None = None  # the baseline's regions the same to the last bit (None: no baseline)
+    base: TrialResult | None = None  # the baseline's accuracy on the same map
 
 
 def frames_in_view(trial_scene: Scene, fused: FuseResult, p: NDArray[np.float64]) -> int:
@@ -403,52 +486,61 @@ def visibility(trial_scene: Scene, fused: FuseResult) -> dict[str, int]:
 
 def time_extraction(
     m: TsdfMap, camera: NDArray[np.float64], surface: NDArray[np.float64], repeats: int
-) -> tuple[list[float], list[float]]:
-    """ms per call with and without ``surface_points``, interleaved (order alternating)."""
-    with_s: list[float] = []
-    without: list[float] = []
+) -> tuple[dict[str, list[float]], dict[str, list[dict[str, float]]]]:
+    """ms per call, keyed ``<impl>/surf`` (``surface_points`` passed) and ``<impl>/map`` (the map
+    extracts them), for this checkout and the baseline (when given), all interleaved (the order
+    rotating each round), and each implementation's stage split (``FrontierSet.seconds``) of its
+    calls with the surface passed."""
+    impls = [NEW] + ([BASE] if BASE is not None else [])
+    runs = [(impl, way) for impl in impls for way in ("surf", "map")]
+    ms: dict[str, list[float]] = {f"{i.label}/{w}": [] for i, w in runs}
+    split: dict[str, list[dict[str, float]]] = {i.label: [] for i in impls}
     for k in range(repeats):
-        order = (True, False) if k % 2 == 0 else (False, True)
-        for pass_surface in order:
+        for impl, way in runs[k % len(runs) :] + runs[: k % len(runs)]:
             t = time.perf_counter()
-            extract_regions(m, camera, surface_points=surface if pass_surface else None)
-            (with_s if pass_surface else without).append(1000 * (time.perf_counter() - t))
-    return with_s, without
+            fs = impl.extract_regions(m, camera, surface_points=surface if way == "surf" else None)
+            ms[f"{impl.label}/{way}"].append(1000 * (time.perf_counter() - t))
+            if way == "surf":
+                split[impl.label].append(dict(fs.seconds))
+    return ms, split
 
 
-def evaluate(
+def median_split(splits: list[dict[str, float]]) -> dict[str, float]:
+    """The median seconds of each stage over calls."""
+    return {k: med([s.get(k, 0.0) for s in splits]) for k in (splits[0] if splits else {})}
+
+
+def judge(
+    impl: Impl,
     name: str,
     scene_name: str,
     seed: int,
     source: str,
-    session_path: Path,
-    truth_path: Path,
+    fused: FuseResult,
+    truth: Truth,
+    seen: dict[str, int],
     trial_scene: Scene,
-    repeats: int,
 ) -> TrialResult:
-    fused = fuse_session(open_session(session_path), FuseOptions())
+    """The accuracy of one implementation on one fused map (handles, faces, boxes, table)."""
     m = fused.map
     camera = fused.T_world_camera[-1, :3, 3].copy()
-    truth = load_truth(truth_path)
-    seen = visibility(trial_scene, fused)
     surface = m.surface_points()
-    opts = FrontierOptions()
+    opts = impl.options()
     try:
         t = time.perf_counter()
-        fs = extract_regions(m, camera, opts, surface_points=surface)
+        fs = impl.extract_regions(m, camera, opts, surface_points=surface)
         cold = 1000 * (time.perf_counter() - t)
         by_method = {"upright": fs}
         for method in BOX_METHODS:
             if method != "upright":
-                by_method[method] = extract_regions(
-                    m, camera, FrontierOptions(box_method=method), surface_points=surface
+                by_method[method] = impl.extract_regions(
+                    m, camera, impl.options(box_method=method), surface_points=surface
                 )
-        fs_all = extract_regions(m, camera, FrontierOptions(regions=1000), surface_points=surface)
+        fs_all = impl.extract_regions(m, camera, impl.options(regions=1000), surface_points=surface)
     except FrontierError as err:
         return TrialResult(
             name, scene_name, seed, source, [], [], [], [], [], math.nan, {}, 0, 0, "", [], "", error=str(err)
         )
-    ms_s, ms_m = time_extraction(m, camera, surface, repeats)
 
     # Handles.
     unknown = m.unknown
@@ -501,9 +593,10 @@ def evaluate(
 
     # Boxes: rebuild the clusters, check them against the extraction's upright boxes, compare methods.
     boxes: list[BoxResult] = []
-    clusters = rebuild_clusters(m, surface, fs.table, camera, opts) if fs.table is not None else []
+    clusters = rebuild_clusters(m, surface, fs.table, camera, opts, impl) if fs.table is not None else []
     ok = len(clusters) == len(fs.boxes) and all(
-        (b2 := fit_box(c, "upright", fs.table)) is not None and np.allclose(b2.centre, b.centre, atol=1e-9)
+        (b2 := impl.fit_box(c, "upright", fs.table)) is not None
+        and np.allclose(b2.centre, b.centre, atol=1e-9)
         for c, b in zip(clusters, fs.boxes, strict=False)
     )
     checked = f"{len(clusters)}/{len(fs.boxes)} {'ok' if ok else 'MISMATCH'}"
@@ -549,8 +642,8 @@ def evaluate(
         handles,
         faces,
         boxes,
-        ms_s,
-        ms_m,
+        [],
+        [],
         cold,
         stages,
         len(fs.regions),
@@ -568,7 +661,37 @@ def evaluate(
         # (a vertical "table" has no such point: nan).
         if abs(n[2]) > 1e-3:
             result.table_height = float(-(fs.table.d + n[0] * camera[0] + n[1] * camera[1]) / n[2])
-    del fused, m, unknown
+    return result
+
+
+def evaluate(
+    name: str,
+    scene_name: str,
+    seed: int,
+    source: str,
+    session_path: Path,
+    truth_path: Path,
+    trial_scene: Scene,
+    repeats: int,
+) -> TrialResult:
+    """Fuse the session, judge this checkout (and the baseline, as ``.base``) and time both."""
+    fused = fuse_session(open_session(session_path), FuseOptions())
+    truth = load_truth(truth_path)
+    seen = visibility(trial_scene, fused)
+    args = (name, scene_name, seed, source, fused, truth, seen, trial_scene)
+    result = judge(NEW, *args)
+    if BASE is not None:
+        result.base = judge(BASE, *args)
+        if result.fs is not None and result.base.fs is not None:
+            result.identical = same_result(result.fs, result.base.fs)
+    if not result.error:
+        m = fused.map
+        result.ms, split = time_extraction(
+            m, fused.T_world_camera[-1, :3, 3].copy(), m.surface_points(), repeats
+        )
+        result.ms_surface, result.ms_map = result.ms["new/surf"], result.ms["new/map"]
+        result.split = {k: median_split(v) for k, v in split.items()}
+    del fused
     gc.collect()
     return result
 
@@ -598,6 +721,54 @@ def sample_trials(repeats: int) -> list[TrialResult]:
         out.append(
             evaluate(f"{scene}/sample", scene, seed, "sample", mcap, folder / "truth.json", trial, repeats)
         )
+    return out
+
+
+def other_samples(repeats: int) -> list[TrialResult]:
+    """Speed (and, with a baseline, sameness) on the sample sessions not named after a built-in
+    scene (the reveal motions): every sample map is timed; their accuracy is not in section 2."""
+    out = []
+    for folder in sorted(p for p in SAMPLES.iterdir() if p.is_dir() and p.name not in SCENES):
+        mcap = next(folder.glob("*.mcap"), None)
+        if mcap is None:
+            continue
+        fused = fuse_session(open_session(mcap), FuseOptions())
+        m, camera = fused.map, fused.T_world_camera[-1, :3, 3].copy()
+        surface = m.surface_points()
+        r = TrialResult(
+            f"{folder.name}/sample",
+            folder.name,
+            0,
+            "sample",
+            [],
+            [],
+            [],
+            [],
+            [],
+            math.nan,
+            {},
+            0,
+            0,
+            "",
+            [],
+            "",
+        )
+        try:
+            t = time.perf_counter()
+            fs = extract_regions(m, camera, surface_points=surface)
+            r.cold_ms, r.stages, r.fs = 1000 * (time.perf_counter() - t), dict(fs.seconds), fs
+            r.regions, r.frontiers = len(fs.regions), len(fs.frontiers)
+            if BASE is not None:
+                r.identical = same_result(fs, BASE.extract_regions(m, camera, surface_points=surface))
+        except FrontierError as err:
+            r.error = str(err)
+        if not r.error:
+            r.ms, split = time_extraction(m, camera, surface, repeats)
+            r.ms_surface, r.ms_map = r.ms["new/surf"], r.ms["new/map"]
+            r.split = {k: median_split(v) for k, v in split.items()}
+        out.append(r)
+        del fused, m
+        gc.collect()
     return out
 
 
@@ -713,6 +884,120 @@ def report_speed(samples: list[TrialResult], recorded: list[TrialResult], target
             f"≤ {TARGET_MS:.0f} ms",
             pct(allp, 90) <= TARGET_MS,
         )
+
+
+def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], targets: Targets) -> None:
+    """This checkout against the baseline, timed interleaved on the same maps: medians, ratios and
+    the stage split of each (issue 17's target: ≤ 50 ms median on every sample map, both ways)."""
+    rows, split_rows = [], []
+    pooled = [
+        (f"{sc}/seeds ×{len(rs)}", rs)
+        for sc in SCENES
+        if (rs := [r for r in recorded if r.scene == sc and r.ms])
+    ]
+    for name, rs in [(r.name, [r]) for r in maps if r.ms] + pooled:
+        t = {
+            k: med([x for r in rs for x in r.ms.get(k, [])])
+            for k in ("base/surf", "new/surf", "base/map", "new/map")
+        }
+        same = [r.identical for r in rs if r.identical is not None]
+        rows.append(
+            [
+                name,
+                t["base/surf"],
+                t["new/surf"],
+                f"×{t['base/surf'] / t['new/surf']:.2f}",
+                t["base/map"],
+                t["new/map"],
+                f"×{t['base/map'] / t['new/map']:.2f}",
+                f"{sum(same)}/{len(same)}" if same else "-",
+            ]
+        )
+        if len(rs) == 1 and "base" in rs[0].split:
+            b, n = rs[0].split["base"], rs[0].split["new"]
+            split_rows.append(
+                [name]
+                + [
+                    f"{1000 * b.get(k, 0):.1f} → {1000 * n.get(k, 0):.1f} (×{b.get(k, 0) / max(n.get(k, 0), 1e-9):.1f})"
+                    for k in n
+                ]
+            )
+    if BASE is None:
+        print("\n(no --baseline: no before/after table)")
+    else:
+        table(
+            "1b. BEFORE/AFTER: extract_regions median ms, baseline (--baseline) vs this checkout, interleaved",
+            ["map", "base (surf)", "new (surf)", "ratio", "base (map)", "new (map)", "ratio", "same regions"],
+            rows,
+            note="same regions = frontier sets equal to the last bit (JSON, seconds aside); seeds rows pool every call.",
+        )
+        keys = list(next((r.split["new"] for r in maps if r.split), {}))
+        table(
+            "1c. STAGE SPLIT before → after (median ms of the timed calls with the surface passed; ratio)",
+            ["map", *keys],
+            split_rows,
+            note="surf(ace) = the 1 cm voxel filter (+ the map's extraction in the map way, not in this split); "
+            "split = hollow clusters split into parts; regions = shadows and Gaussians.",
+        )
+    sample_maps = [r for r in maps if r.ms]
+    for way, label in (("surf", "surface passed"), ("map", "map extracts its surface")):
+        worst = max(sample_maps, key=lambda r: med(r.ms[f"new/{way}"]), default=None)
+        if worst is None:
+            continue
+        w = med(worst.ms[f"new/{way}"])
+        extra = ""
+        if BASE is not None:
+            ratios = [med(r.ms[f"base/{way}"]) / med(r.ms[f"new/{way}"]) for r in sample_maps]
+            extra = f"; ratio to baseline {min(ratios):.2f}–{max(ratios):.2f}"
+        targets.add(
+            f"speed (issue 17): median ms, every sample map ({len(sample_maps)}), {label} (worst)",
+            f"{w:.0f} ms ({worst.name}){extra}",
+            f"≤ {TARGET17_MS:.0f} ms",
+            w <= TARGET17_MS,
+        )
+    if BASE is not None:
+        same = [r.identical for r in maps + recorded if r.identical is not None]
+        targets.add(
+            "before/after: frontier sets identical to the baseline's",
+            rate(sum(same), len(same)),
+            "100 %",
+            all(same),
+        )
+
+
+def report_accuracy_before_after(
+    samples: list[TrialResult], recorded: list[TrialResult], targets: Targets
+) -> None:
+    """Section 2–3's summary rows for the baseline (computed on the same maps, tables not printed)
+    beside this checkout's."""
+    if BASE is None:
+        return
+    before = Targets()
+    bs = [r.base for r in samples if r.base is not None]
+    br = [r.base for r in recorded if r.base is not None]
+    with contextlib.redirect_stdout(io.StringIO()):
+        report_handles(bs, br, before)
+        report_faces(bs, br, before)
+        report_tables(bs, br, before)
+        report_boxes(bs, br, before)
+    after = {n: v for n, v, *_ in targets.rows}
+    rows = []
+    for name, value, *_ in before.rows:
+        if name.startswith(("accuracy", "boxes")):
+            rows.append(
+                [name, value, after.get(name, "-"), "same" if after.get(name) == value else "CHANGED"]
+            )
+    table(
+        "2e. ACCURACY before/after (the baseline judged on the same maps)",
+        ["row", "baseline", "this checkout", ""],
+        rows,
+    )
+    targets.add(
+        "before/after: accuracy rows unchanged",
+        rate(sum(r[3] == "same" for r in rows), len(rows)),
+        "100 %",
+        all(r[3] == "same" for r in rows),
+    )
 
 
 def report_handles(samples: list[TrialResult], recorded: list[TrialResult], targets: Targets) -> None:
@@ -1098,7 +1383,8 @@ def bench_growth(args: argparse.Namespace, targets: Targets) -> None:
         camera = fused.T_world_camera[-1, :3, 3]
         surface = m.surface_points()
         fs = extract_regions(m, camera, surface_points=surface)
-        ms_s, ms_m = time_extraction(m, camera, surface, args.repeats)
+        ms, _ = time_extraction(m, camera, surface, args.repeats)
+        ms_s, ms_m = ms["new/surf"], ms["new/map"]
         n_vox = int(np.prod(m.shape))
         d_m = [
             min((r.mahalanobis(np.asarray(h["centre"])) for r in fs.regions), default=math.inf)
@@ -1182,24 +1468,37 @@ def main() -> None:
     parser.add_argument(
         "--skip", action="append", default=[], choices=["samples", "seeds", "growth"], help="skip a part"
     )
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        help="a checkout of the code before (e.g. a git worktree of an earlier commit): its frontiers package is "
+        "timed interleaved with this one's on the same maps, and judged beside it",
+    )
     args = parser.parse_args()
     args.seeds = args.seeds if args.seeds is not None else (3 if args.quick else 10)
     args.repeats = args.repeats or (5 if args.quick else 7)
     if args.seeds < 0 or args.repeats < 1:
         parser.error("--seeds must be ≥ 0 and --repeats ≥ 1")
 
+    global BASE
+    if args.baseline is not None:
+        BASE = load_baseline(args.baseline.resolve())
     t_all = time.perf_counter()
     print(
         f"bench_frontiers: occlugrasp {occlugrasp_cli.__version__}, open3d {o3d.__version__}, {os.cpu_count()} CPUs, "
         f"load {os.getloadavg()[0]:.2f}; FrontierOptions() = {FrontierOptions()}; "
-        f"{args.seeds} seeds per scene, {args.repeats} timed calls per map{' (--quick)' if args.quick else ''}"
+        f"{args.seeds} seeds per scene, {args.repeats} timed calls per map{' (--quick)' if args.quick else ''}; "
+        f"baseline {args.baseline or 'none'}"
     )
     targets = Targets()
     samples: list[TrialResult] = []
+    others: list[TrialResult] = []
     recorded: list[TrialResult] = []
     if "samples" not in args.skip:
         print("\nsample sessions ...", flush=True)
         samples = sample_trials(args.repeats)
+        others = other_samples(args.repeats)
     if "seeds" not in args.skip and args.seeds > 0:
         print(f"\nrecording {len(SCENES)} scenes × {args.seeds} seeds (sweep) ...", flush=True)
         if args.cache is not None:
@@ -1220,11 +1519,13 @@ def main() -> None:
                     f"  {s.scene}: recorded seed {s.seed} {'reproduces' if same else 'DIFFERS FROM'} the sample session's regions"
                 )
     if samples or recorded:
-        report_speed(samples, recorded, targets)
+        report_speed(samples + others, recorded, targets)
+        report_before_after(samples + others, recorded, targets)
         report_handles(samples, recorded, targets)
         report_faces(samples, recorded, targets)
         report_tables(samples, recorded, targets)
         report_boxes(samples, recorded, targets)
+        report_accuracy_before_after(samples, recorded, targets)
     if "growth" not in args.skip:
         bench_growth(args, targets)
 
