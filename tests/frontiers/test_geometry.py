@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from occlugrasp_cli.frontiers.geometry import OrientedBox, Plane, fit_box, project, table_basis, upright_box
+from occlugrasp_cli.frontiers.geometry import (
+    OrientedBox,
+    Plane,
+    fit_box,
+    front_face,
+    project,
+    table_basis,
+    upright_box,
+)
 from occlugrasp_cli.geometry import voxel_filter
 
 
@@ -73,3 +81,19 @@ def test_upright_box_from_a_known_hull_is_the_fitted_box() -> None:
             np.testing.assert_allclose(box.axes, ref.axes, atol=1e-12)
             np.testing.assert_allclose(box.extent, ref.extent, atol=1e-12)
             assert np.all(box.contains(pts, 1e-9))
+
+
+def test_front_face_is_the_first_best_of_all_faces() -> None:
+    rng = np.random.default_rng(9)
+    for _ in range(50):
+        box = random_box(rng)
+        camera = box.centre + rng.normal(size=3)
+        ray = box.centre - camera
+        ray = ray / np.linalg.norm(ray)
+        ref = max(box.faces(), key=lambda f: float(-(f[1] @ ray)))
+        got = front_face(box, camera)
+        for a, b in zip(got, ref, strict=True):
+            np.testing.assert_array_equal(a, b)
+    axis_box = OrientedBox(np.zeros(3), np.eye(3), np.ones(3), "pca")  # ties: the first in faces()' order
+    camera = np.array([-1.0, -1.0, 0.0])
+    np.testing.assert_array_equal(front_face(axis_box, camera)[1], [-1.0, 0.0, 0.0])

@@ -132,3 +132,21 @@ def test_a_part_is_observed_only_with_its_face_centre_on_its_points() -> None:
     assert whole.observed(0.5) and part.observed(0.5)
     assert not Occluder(pts, box, 0.0, 0.4, split=True).observed(0.5)
     assert not Occluder(pts, box, 0.9, 0.6, split=True, centred=False).observed(0.5)
+
+
+def test_free_fraction_without_the_grid_reads_the_map_at_the_lattice_points() -> None:
+    m = small_map()
+    rng = np.random.default_rng(8)
+    store = m._mirror  # the dense mirror, filled directly (a map with random observations)
+    nx, ny, nz = m.shape
+    store["weight"][:nx, :ny, :nz] = (rng.random(m.shape) < 0.7).astype(np.float32)
+    store["tsdf"][:nx, :ny, :nz] = rng.uniform(-1, 1, m.shape).astype(np.float32)
+    m._views.clear()
+    free = m.free
+    assert 0 < free.mean() < 1
+    for box in (
+        upright([0.5, 0.0, 0.15], [0.2, 0.1, 0.3], 0.4),
+        upright([0.95, 0.35, 0.1], [0.3, 0.3, 0.2], 1.0),
+        upright([0.5, 0.0, 0.1], [0.03, 0.04, 0.05], 0.0),
+    ):
+        assert free_fraction(m, None, box) == free_fraction(m, free, box)
