@@ -211,8 +211,10 @@ def _min_area_rectangle(
             hull = xy[ConvexHull(xy).vertices]
         except (QhullError, ValueError):
             hull = xy
-    edges = np.diff(np.vstack([hull, hull[:1]]), axis=0)
-    angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2))
+    edges = np.concatenate([hull[1:], hull[:1]]) - hull  # each vertex to the next
+    # Sorted (equal angles stay: they give equal areas, and the first smallest is the same angle).
+    angles = np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2)
+    angles.sort()
     if len(angles) == 0:
         angles = np.zeros(1)
     # Every caliper angle at once: the hull in each rectangle frame, (A, H) per coordinate.
