@@ -106,15 +106,21 @@ def blocks_in_view(
     # First on bounding spheres (cheap, the most blocks), then on the corners of the rest.
     c = centres @ R.T + t
     cand = np.flatnonzero(sphere_in_view(c, r, i) & (c[:, 2] - r < table.top + truncation))
-    p = c[cand, None, :] + (corners @ R.T)[None]  # (K, 8, 3)
-    z = p[..., 2]
-    near = z.min(axis=1)
+    # Corner by corner, (8, K): numpy reduces over a leading axis fast, over a small inner one slowly.
+    off = corners @ R.T  # (8, 3)
+    cc = c[cand].T  # (3, K)
+    x, y, z = (cc[a][None, :] + off[:, a, None] for a in range(3))
+    near = z.min(axis=0)
     ahead = near > _AHEAD
-    zs = np.where(ahead[:, None], z, 1.0)
-    u, v = i.fx * p[..., 0] / zs + i.cx, i.fy * p[..., 1] / zs + i.cy
+    zs = np.where(ahead[None, :], z, 1.0)
+    u, v = i.fx * x, i.fy * y
+    u /= zs
+    u += i.cx
+    v /= zs
+    v += i.cy
     # A voxel reads the pixel nearest its projection: one pixel of slack on either side.
-    x0, x1 = np.floor(u.min(axis=1)) - 1, np.ceil(u.max(axis=1)) + 1
-    y0, y1 = np.floor(v.min(axis=1)) - 1, np.ceil(v.max(axis=1)) + 1
+    x0, x1 = np.floor(u.min(axis=0)) - 1, np.ceil(u.max(axis=0)) + 1
+    y0, y1 = np.floor(v.min(axis=0)) - 1, np.ceil(v.max(axis=0)) + 1
     # Across the camera's plane the corners' images mean nothing: the sphere test stands.
     seen = ~ahead | ((x1 >= 0) & (x0 <= i.width - 1) & (y1 >= 0) & (y0 <= i.height - 1))
     far = np.full(len(cand), table.top)

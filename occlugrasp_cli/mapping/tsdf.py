@@ -174,6 +174,8 @@ class TsdfMap:
         zero = np.zeros(self._padded, dtype=np.float32)
         self._mirror = _derived(zero, zero.copy())
         self._dirty = np.zeros(n_blocks, dtype=bool)
+        # Each block's buffer in the volume (-1: not allocated; open3d allocates on a first update).
+        self._buf = np.full(n_blocks, -1, dtype=np.int64)
         self._views: dict[str, NDArray[Any]] = {}  # read-only views handed out since the last change
 
     # -- building ----------------------------------------------------------------------
@@ -194,8 +196,9 @@ class TsdfMap:
             return
         i = intrinsics
         K = np.array([[i.fx, 0.0, i.cx], [0.0, i.fy, i.cy], [0.0, 0.0, 1.0]])
+        flat = np.flatnonzero(view)
         self._volume.integrate(
-            _tensor(self._keys[view]),
+            _tensor(self._keys[flat]),
             o3d.t.geometry.Image(_tensor(depth)),
             _tensor(K),
             _tensor(T_camera_grid),
@@ -203,6 +206,10 @@ class TsdfMap:
             _DEPTH_MAX,
             self.truncation / self.voxel_size,
         )
+        new = flat[self._buf[flat] < 0]  # allocated by this frame: look their buffers up once
+        if len(new):
+            buf, found = self._volume.hashmap().find(_tensor(self._keys[new]))
+            self._buf[new] = np.where(found.numpy(), buf.numpy(), -1)
         self._dirty |= view
 
     def _in_view(
@@ -267,9 +274,9 @@ class TsdfMap:
 
     def _allocated(self, flat: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """The volume's buffer indices (K,) and keys (K, 3) of those blocks ``flat`` that it holds."""
-        buf, found = self._volume.hashmap().find(_tensor(self._keys[flat]))
-        found = found.numpy()
-        return buf.numpy()[found].astype(np.int64), self._keys[flat[found]].astype(np.int64)
+        buf = self._buf[flat]
+        found = buf >= 0
+        return buf[found], self._keys[flat[found]].astype(np.int64)
 
     def _write_blocks(self, buf: NDArray[np.int64], keys: NDArray[np.int64]) -> None:
         """The mirror's blocks ``keys`` (K, 3) into the volume's buffers ``buf`` (K,)."""
@@ -453,7 +460,8 @@ class TsdfMap:
             buf, ok = m._volume.hashmap().activate(_tensor(m._keys[seen]))
             if not ok.numpy().all():
                 raise InternalError(f"{path}: the map's blocks could not be allocated")
-            m._write_blocks(buf.numpy().astype(np.int64), m._keys[seen].astype(np.int64))
+            m._buf[seen] = buf.numpy()
+            m._write_blocks(m._buf[seen], m._keys[seen].astype(np.int64))
         return m
 
 
