@@ -37,8 +37,10 @@ class RangeMax:
     def __init__(self, depth: NDArray[np.float32]) -> None:
         h, w = depth.shape
         ny, nx = -(-h // TILE), -(-w // TILE)
-        padded = np.zeros((ny * TILE, nx * TILE), dtype=np.float32)
-        padded[:h, :w] = depth
+        padded = depth
+        if (h, w) != (ny * TILE, nx * TILE):
+            padded = np.zeros((ny * TILE, nx * TILE), dtype=np.float32)
+            padded[:h, :w] = depth
         # Max over strided slices: numpy reduces small inner axes slowly (0.4 vs 1.8 ms at VGA).
         cols = padded[:, 0::TILE].copy()
         for k in range(1, TILE):
@@ -48,21 +50,20 @@ class RangeMax:
             np.maximum(tiles, cols[k::TILE], out=tiles)
         self.top = float(tiles.max())
         self.shape = (ny, nx)
+        n_a, n_b = max(1, (ny - 1).bit_length()) + 1, max(1, (nx - 1).bit_length()) + 1
+        # (A, B, ny, nx), level by level on whole slabs (the windows 2^b wide first, then 2^a tall).
         # Windows past the last tile keep what they cover; a query never reads one.
-        rows = [tiles]
-        for a in range(1, max(1, (ny - 1).bit_length()) + 1):
-            step, row = 1 << (a - 1), rows[-1].copy()
-            row[:-step] = np.maximum(row[:-step], rows[-1][step:])
-            rows.append(row)
-        table = []
-        for row in rows:
-            cols = [row]
-            for b in range(1, max(1, (nx - 1).bit_length()) + 1):
-                step, col = 1 << (b - 1), cols[-1].copy()
-                col[:, :-step] = np.maximum(col[:, :-step], cols[-1][:, step:])
-                cols.append(col)
-            table.append(np.stack(cols))
-        self._table = np.stack(table)  # (A, B, ny, nx)
+        table = np.empty((n_a, n_b, ny, nx), dtype=np.float32)
+        table[0, 0] = tiles
+        for b in range(1, n_b):
+            step, prev, cur = 1 << (b - 1), table[0, b - 1], table[0, b]
+            cur[:] = prev
+            np.maximum(prev[:, :-step], prev[:, step:], out=cur[:, :-step])
+        for a in range(1, n_a):
+            step, prev, cur = 1 << (a - 1), table[a - 1], table[a]
+            cur[:] = prev
+            np.maximum(prev[:, :-step], prev[:, step:], out=cur[:, :-step])
+        self._table = table
 
     def query(
         self,
