@@ -71,8 +71,9 @@ SAMPLES = ROOT / "sample_sessions"
 REAL = Path("/work/shared/data/real/3dmatch-studyroom")
 SCENES = ("bathroom", "kitchen", "shelf")
 
-# Targets (the issue text).
-TARGET_FPS = 30.0
+# Targets (the issue text; issue 17: the frame loop ≥ 60 frames/s, the whole stage ≥ 30).
+TARGET_FPS = 60.0
+TARGET_STAGE_FPS = 30.0
 TARGET_RATIO = 1.25
 TARGET_MEDIAN_VOX = 0.5
 TARGET_P95_VOX = 2.0
@@ -305,8 +306,36 @@ def bench_speed(args: argparse.Namespace, tmp: Path, targets: Targets) -> tuple[
         col("fps") >= TARGET_FPS,
     )
     targets.add(
-        "speed: whole stage frames/s (open+bounds+loop+extract)", f"{col('stage_fps'):.1f}", "info", None
+        "speed: open + fuse_session frames/s (open+bounds+loop+extract)",
+        f"{col('stage_fps'):.1f}",
+        "info",
+        None,
     )
+    if args.baseline is not None:
+        from fuse_ab import bench_before_after
+
+        ab = bench_before_after(path, tmp, args.baseline, args.ab_repeats, args.rounds)
+        for key, label, target in (
+            ("loop_fps", "frame loop frames/s", TARGET_FPS),
+            ("whole_fps", "whole stage frames/s (open+bounds+loop+extract+writing)", TARGET_STAGE_FPS),
+        ):
+            a, b = ab[f"after_{key}"], ab[f"before_{key}"]
+            targets.add(
+                f"before/after: {label}", f"{b:.1f} -> {a:.1f} (×{a / b:.2f})", f"≥ {target:g}", a >= target
+            )
+        a, b = ab["after_integrate_ms"], ab["before_integrate_ms"]
+        targets.add(
+            "before/after: integrate ms/frame (pre-decoded)",
+            f"{b:.2f} -> {a:.2f} (×{a / b:.2f})",
+            "info",
+            None,
+        )
+        targets.add(
+            "before/after: grids bit-identical",
+            "yes" if ab["identical"] else "no",
+            "yes",
+            bool(ab["identical"]),
+        )
 
     # Raw open3d vs ours on the same pre-decoded frames.
     frames = list(open_session(path).frames())
@@ -875,6 +904,15 @@ def main() -> None:
         "--growth-frames", type=int, default=None, help="frames per resolution (default 30, quick 10)"
     )
     parser.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        help="a checkout of occlugrasp before the change: its fuse stage is timed against this tree's (section 1c)",
+    )
+    parser.add_argument(
+        "--ab-repeats", type=int, default=None, help="runs per tree in 1c (default 4, quick 2)"
+    )
+    parser.add_argument(
         "--skip",
         action="append",
         default=[],
@@ -885,6 +923,7 @@ def main() -> None:
     args.repeats = args.repeats or (2 if args.quick else 5)
     args.rounds = args.rounds or (1 if args.quick else 3)
     args.cli_repeats = 1 if args.quick else 2
+    args.ab_repeats = args.ab_repeats or (2 if args.quick else 4)
     args.growth_frames = args.growth_frames or (10 if args.quick else 30)
     if args.repeats < 1 or args.rounds < 1 or args.min_frames < 1 or args.growth_frames < 1:
         parser.error("counts must be ≥ 1")

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import math
 import sys
+import zipfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 import open3d as o3d
@@ -174,8 +175,6 @@ class TsdfMap:
         zero = np.zeros(self._padded, dtype=np.float32)
         self._mirror = _derived(zero, zero.copy())
         self._dirty = np.zeros(n_blocks, dtype=bool)
-        # Each block's buffer in the volume (-1: not allocated; open3d allocates on a first update).
-        self._buf = np.full(n_blocks, -1, dtype=np.int64)
         self._views: dict[str, NDArray[Any]] = {}  # read-only views handed out since the last change
 
     # -- building ----------------------------------------------------------------------
@@ -196,9 +195,8 @@ class TsdfMap:
             return
         i = intrinsics
         K = np.array([[i.fx, 0.0, i.cx], [0.0, i.fy, i.cy], [0.0, 0.0, 1.0]])
-        flat = np.flatnonzero(view)
         self._volume.integrate(
-            _tensor(self._keys[flat]),
+            _tensor(self._keys[view]),
             o3d.t.geometry.Image(_tensor(depth)),
             _tensor(K),
             _tensor(T_camera_grid),
@@ -206,10 +204,6 @@ class TsdfMap:
             _DEPTH_MAX,
             self.truncation / self.voxel_size,
         )
-        new = flat[self._buf[flat] < 0]  # allocated by this frame: look their buffers up once
-        if len(new):
-            buf, found = self._volume.hashmap().find(_tensor(self._keys[new]))
-            self._buf[new] = np.where(found.numpy(), buf.numpy(), -1)
         self._dirty |= view
 
     def _in_view(
@@ -274,9 +268,9 @@ class TsdfMap:
 
     def _allocated(self, flat: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """The volume's buffer indices (K,) and keys (K, 3) of those blocks ``flat`` that it holds."""
-        buf = self._buf[flat]
-        found = buf >= 0
-        return buf[found], self._keys[flat[found]].astype(np.int64)
+        buf, found = self._volume.hashmap().find(_tensor(self._keys[flat]))
+        found = found.numpy()
+        return buf.numpy()[found].astype(np.int64), self._keys[flat[found]].astype(np.int64)
 
     def _write_blocks(self, buf: NDArray[np.int64], keys: NDArray[np.int64]) -> None:
         """The mirror's blocks ``keys`` (K, 3) into the volume's buffers ``buf`` (K,)."""
@@ -420,18 +414,17 @@ class TsdfMap:
 
     def save(self, path: str | Path) -> None:
         """Write ``tsdf``, ``weight``, ``origin``, ``voxel_size``, ``truncation``, ``bounds``, ``frames`` (npz)."""
-        tsdf, weight = self.tsdf, self.weight
+        arrays = {
+            "tsdf": self.tsdf,
+            "weight": self.weight,
+            "origin": self.origin,
+            "voxel_size": np.float64(self.voxel_size),
+            "truncation": np.float64(self.truncation),
+            "bounds": np.asarray(self.bounds.to_list()),
+            "frames": np.int64(self.frames),
+        }
         with open(path, "wb") as f:
-            np.savez_compressed(
-                f,
-                tsdf=tsdf,
-                weight=weight,
-                origin=self.origin,
-                voxel_size=np.float64(self.voxel_size),
-                truncation=np.float64(self.truncation),
-                bounds=np.asarray(self.bounds.to_list()),
-                frames=np.int64(self.frames),
-            )
+            _savez(f, arrays)
 
     @classmethod
     def load(cls, path: str | Path, *, max_bytes: int | None = None) -> TsdfMap:
@@ -460,9 +453,19 @@ class TsdfMap:
             buf, ok = m._volume.hashmap().activate(_tensor(m._keys[seen]))
             if not ok.numpy().all():
                 raise InternalError(f"{path}: the map's blocks could not be allocated")
-            m._buf[seen] = buf.numpy()
-            m._write_blocks(m._buf[seen], m._keys[seen].astype(np.int64))
+            m._write_blocks(buf.numpy().astype(np.int64), m._keys[seen].astype(np.int64))
         return m
+
+
+_NPZ_LEVEL = 1  # zlib level of tsdf.npz: 3x faster to write than numpy's default (6), 1.3x larger
+
+
+def _savez(f: IO[bytes], arrays: dict[str, Any]) -> None:
+    """What ``np.savez_compressed`` writes (read back by ``np.load``), at zlib level :data:`_NPZ_LEVEL`."""
+    with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=_NPZ_LEVEL) as zf:
+        for name, value in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
 
 
 def _tensor(array: NDArray[Any]) -> o3c.Tensor:
