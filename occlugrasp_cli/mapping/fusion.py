@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import queue
+import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -211,7 +214,7 @@ def _integrate(
     """Fuse the first ``total`` posed frames with a depth return; count the others in ``skipped``."""
     out = _Integrated()
     t0 = time.perf_counter()
-    for frame in session.frames(max_frames=total):
+    for frame in _prefetched(session.frames(max_frames=total)):
         if not np.any(frame.depth > 0):
             out.invalid += 1
             skipped["no valid depth pixel"] += 1
@@ -227,6 +230,46 @@ def _integrate(
             progress(out.used + out.invalid, total)
     out.loop_seconds = time.perf_counter() - t0
     return out
+
+
+_PREFETCH = 2  # frames read and decoded ahead of the one being fused
+_DONE = object()
+
+
+def _prefetched(frames: Iterator[DepthFrame]) -> Iterator[DepthFrame]:
+    """``frames``, read and decoded by a thread of their own while the caller fuses the previous
+    ones (open3d's integration releases the GIL); the reader's errors are raised here, in order."""
+    q: queue.Queue[Any] = queue.Queue(maxsize=_PREFETCH)
+    stop = threading.Event()
+
+    def read() -> None:
+        try:
+            for frame in frames:
+                while not stop.is_set():
+                    try:
+                        q.put(frame, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(_DONE)
+        except BaseException as err:  # handed to the caller, who raises it
+            q.put(err)
+
+    thread = threading.Thread(target=read, name="fuse-reader", daemon=True)
+    thread.start()
+    try:
+        while (item := q.get()) is not _DONE:
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        while thread.is_alive():  # let it see the stop (it may be waiting on a full queue)
+            with contextlib.suppress(queue.Empty):
+                q.get_nowait()
+            thread.join(timeout=0.05)
 
 
 def fuse_session(

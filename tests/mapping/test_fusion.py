@@ -97,3 +97,27 @@ def test_no_usable_frame_is_an_error(make_session) -> None:
 def test_bad_options(kw: dict, needle: str) -> None:
     with pytest.raises(FusionError, match=needle):
         FuseOptions(**kw)
+
+
+def test_frames_read_ahead_come_in_order_and_the_readers_error_is_raised() -> None:
+    import threading
+
+    from occlugrasp_cli.errors import SessionError
+    from occlugrasp_cli.mapping.fusion import _prefetched
+
+    def frames(n: int, fail: bool):
+        yield from range(n)
+        if fail:
+            raise SessionError("a depth message is malformed")
+
+    assert list(_prefetched(frames(7, False))) == list(range(7))
+    got = []
+    with pytest.raises(SessionError, match="malformed"):
+        for f in _prefetched(frames(5, True)):
+            got.append(f)
+    assert got == list(range(5))  # what was read before the error is fused first
+    before = threading.active_count()
+    for f in _prefetched(frames(1000, False)):
+        if f == 3:
+            break  # a caller that stops early leaves no reader behind
+    assert threading.active_count() == before
