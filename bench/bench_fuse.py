@@ -13,6 +13,9 @@ shared and noisy; times are medians):
    open3d ``UniformTSDFVolume.integrate`` (same length, resolution, truncation and origin as our map;
    RGBD image and extrinsic built beforehand from the same depth) against ``TsdfMap.integrate`` on the
    same pre-decoded frames, interleaved frame by frame, order alternating; ratio ours / raw.
+   With ``--baseline DIR`` (a checkout of the code before a change, e.g. a git worktree), section 1c
+   times that tree against this one in the same run (whole stage, frame loop and integrate,
+   interleaved) and checks that both fuse bit-identical grids.
 2. **Growth** over the same bounds at several resolutions (voxels along the longest side):
    integrate ms/frame (ours and raw, interleaved), class-count extraction, surface points and mesh
    extraction, volume memory (``TsdfMap.nbytes`` and measured RSS growth from ``/proc/self/statm``),

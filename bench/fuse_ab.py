@@ -53,7 +53,7 @@ class Variant:
         self.plyio = importlib.import_module(f"{package}.plyio")
 
     def stage(self, path: Path, out: Path) -> tuple[dict[str, float], Any]:
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         session = self.session.open_session(path)
         t1 = time.perf_counter()
         res = self.mapping.fuse_session(session)
@@ -62,7 +62,7 @@ class Variant:
         m.save(out / f"{self.name}_tsdf.npz")
         self.plyio.write_cloud(out / f"{self.name}_surface.ply", m.surface_cloud())
         self.plyio.write_mesh(out / f"{self.name}_mesh.ply", m.mesh())
-        t3 = time.perf_counter()
+        t3, c3 = time.perf_counter(), time.process_time()
         s = res.summary
         sec = s["seconds"]
         used = s["frames"]["used"]
@@ -80,6 +80,7 @@ class Variant:
             "loop_fps": used / loop,
             "stage_fps": used / (t2 - t0),
             "whole_fps": used / (t3 - t0),
+            "cpu": c3 - c0,
         }
         return row, m
 
@@ -97,6 +98,7 @@ ROWS = [
     ("frame loop frames/s", "loop_fps"),
     ("open + fuse_session frames/s", "stage_fps"),
     ("whole stage frames/s", "whole_fps"),
+    ("whole stage CPU time, all threads [s]", "cpu"),
 ]
 
 

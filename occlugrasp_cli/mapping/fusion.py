@@ -139,8 +139,9 @@ def session_bounds(session: Session, truncation_hint: float = _BOUNDS_TRUNCATION
     allp = np.concatenate(pts)
     if len(allp) <= len(centres):
         raise FusionError("no depth returns in the session's posed frames: nothing to fuse")
-    lo = np.minimum(np.percentile(allp, _BOUNDS_OUTLIERS, axis=0), centres.min(axis=0))
-    hi = np.maximum(np.percentile(allp, 100 - _BOUNDS_OUTLIERS, axis=0), centres.max(axis=0))
+    p_lo, p_hi = np.percentile(allp, [_BOUNDS_OUTLIERS, 100 - _BOUNDS_OUTLIERS], axis=0)  # one pass
+    lo = np.minimum(p_lo, centres.min(axis=0))
+    hi = np.maximum(p_hi, centres.max(axis=0))
     pad = 2 * truncation_hint
     if len(chosen) < len(posed):
         # Frames between the samples saw a little more: pad by the largest camera step between samples.
