@@ -130,7 +130,7 @@ def session_bounds(session: Session, truncation_hint: float = _BOUNDS_TRUNCATION
     centres = poses.T_world_camera[posed, :3, 3]
     pts = [centres]
     index = -1
-    for frame in session.frames():
+    for frame in _prefetched(session.frames()):
         index += 1
         k = int(posed[index])
         if k not in chosen:

@@ -197,7 +197,7 @@ class TsdfMap:
         K = np.array([[i.fx, 0.0, i.cx], [0.0, i.fy, i.cy], [0.0, 0.0, 1.0]])
         self._volume.integrate(
             _tensor(self._keys[view]),
-            o3d.t.geometry.Image(_tensor(depth)),
+            o3d.t.geometry.Image(o3c.Tensor.from_numpy(depth)),  # shares the array: no copy
             _tensor(K),
             _tensor(T_camera_grid),
             1.0,
