@@ -215,6 +215,34 @@ def record(scene: str, out: Path, seed: int, motion: str) -> tuple[Path, int, fl
 # -- 1. speed ---------------------------------------------------------------------------------------
 
 
+def bench_baseline(args: argparse.Namespace, path: Path, tmp: Path, targets: Targets) -> None:
+    """Section 1c: this tree against the checkout ``args.baseline``, and the issue's targets on it."""
+    from fuse_ab import bench_before_after
+
+    ab = bench_before_after(path, tmp, args.baseline, args.ab_repeats, args.rounds)
+    for key, label, target in (
+        ("loop_fps", "frame loop frames/s", TARGET_FPS),
+        ("whole_fps", "whole stage frames/s (open+bounds+loop+extract+writing)", TARGET_STAGE_FPS),
+    ):
+        a, b = ab[f"after_{key}"], ab[f"before_{key}"]
+        targets.add(
+            f"before/after: {label}", f"{b:.1f} -> {a:.1f} (×{a / b:.2f})", f"≥ {target:g}", a >= target
+        )
+    a, b = ab["after_integrate_ms"], ab["before_integrate_ms"]
+    targets.add(
+        "before/after: integrate ms/frame (pre-decoded)",
+        f"{b:.2f} -> {a:.2f} (×{a / b:.2f})",
+        "info",
+        None,
+    )
+    targets.add(
+        "before/after: grids bit-identical",
+        "yes" if ab["identical"] else "no",
+        "yes",
+        bool(ab["identical"]),
+    )
+
+
 def bench_speed(args: argparse.Namespace, tmp: Path, targets: Targets) -> tuple[FuseResult, list[DepthFrame]]:
     if args.quick:
         path, n, dt = record("kitchen", tmp / "speed_kitchen", 0, "sweep")
@@ -315,30 +343,7 @@ def bench_speed(args: argparse.Namespace, tmp: Path, targets: Targets) -> tuple[
         None,
     )
     if args.baseline is not None:
-        from fuse_ab import bench_before_after
-
-        ab = bench_before_after(path, tmp, args.baseline, args.ab_repeats, args.rounds)
-        for key, label, target in (
-            ("loop_fps", "frame loop frames/s", TARGET_FPS),
-            ("whole_fps", "whole stage frames/s (open+bounds+loop+extract+writing)", TARGET_STAGE_FPS),
-        ):
-            a, b = ab[f"after_{key}"], ab[f"before_{key}"]
-            targets.add(
-                f"before/after: {label}", f"{b:.1f} -> {a:.1f} (×{a / b:.2f})", f"≥ {target:g}", a >= target
-            )
-        a, b = ab["after_integrate_ms"], ab["before_integrate_ms"]
-        targets.add(
-            "before/after: integrate ms/frame (pre-decoded)",
-            f"{b:.2f} -> {a:.2f} (×{a / b:.2f})",
-            "info",
-            None,
-        )
-        targets.add(
-            "before/after: grids bit-identical",
-            "yes" if ab["identical"] else "no",
-            "yes",
-            bool(ab["identical"]),
-        )
+        bench_baseline(args, path, tmp, targets)
 
     # Raw open3d vs ours on the same pre-decoded frames.
     frames = list(open_session(path).frames())
