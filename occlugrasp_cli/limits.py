@@ -19,6 +19,7 @@ __all__ = [
     "CAMERA_PIXELS",
     "FRAMES",
     "HORIZON",
+    "JOBS",
     "LIMITS",
     "MAP_GIB",
     "MOTION_S",
@@ -106,6 +107,8 @@ SCENE_OBJECTS = Limit("scene objects", "OCCLUGRASP_MAX_SCENE_OBJECTS", 200)
 SCENE_PARTS = Limit("scene parts (boxes, cylinders, meshes)", "OCCLUGRASP_MAX_SCENE_PARTS", 1000)
 # 20,000 frames of 640×480 16-bit depth are 12 GB uncompressed: a real session fits with room.
 SESSION_GIB = Limit("of session files", "OCCLUGRASP_MAX_SESSION_GIB", 16, "GiB")
+# Each job is a process (or a Dask worker) holding a map and a renderer, ~0.5-1 GiB.
+JOBS = Limit("trials at a time", "OCCLUGRASP_MAX_JOBS", 64)
 
 LIMITS = (
     MAP_GIB,
@@ -115,9 +118,11 @@ LIMITS = (
     CAMERA_PIXELS,
     CAMERA_HZ,
     FRAMES,
+    RECORD_PIXELS,
     MOTION_S,
     MOTION_WAYPOINTS,
     SCENE_OBJECTS,
     SCENE_PARTS,
     SESSION_GIB,
+    JOBS,
 )

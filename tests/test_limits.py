@@ -32,6 +32,15 @@ def test_every_limit_names_its_variable_and_a_positive_default() -> None:
     )
 
 
+def test_every_limit_is_listed_and_documented() -> None:
+    from occlugrasp_cli import limits
+
+    defined = {v.env for v in vars(limits).values() if isinstance(v, Limit)}
+    assert defined == {lim.env for lim in LIMITS}
+    doc = (Path(__file__).parents[1] / "docs" / "limits.md").read_text()
+    assert all(f"`{env}`" in doc for env in defined), sorted(e for e in defined if f"`{e}`" not in doc)
+
+
 def test_a_limit_is_raised_by_its_variable_and_a_bad_value_is_refused(monkeypatch) -> None:
     lim = Limit("widgets", "OCCLUGRASP_MAX_TEST_WIDGETS", 10)
     lim.check(10, "ten widgets")

@@ -19,6 +19,7 @@ from typing import Any
 from .. import __version__, checks
 from ..cache import write_json_atomic
 from ..errors import OcclugraspError
+from ..limits import JOBS
 from ..report.table import TABLE_FILES
 from .scene import BUILTIN_SCENES, Scene, builtin_text, load_scene, parse_scene
 
@@ -283,6 +284,7 @@ class TrialOptions:
             raise TrialsError(f"--methods names {', '.join(dup)} twice")
         for name in ("trials", "max_plans", "jobs"):
             checks.integer(getattr(self, name), f"--{name.replace('_', '-')}", TrialsError, ge=1)
+        JOBS.check(self.jobs, f"--jobs {self.jobs}", option="--jobs")
         checks.number(self.budget, "--budget", TrialsError, gt=0, unit="s")
         if self.voxel_size is not None:
             checks.number(self.voxel_size, "--voxel-size", TrialsError, gt=0, unit="m")

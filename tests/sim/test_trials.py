@@ -293,6 +293,7 @@ def test_methods_and_executors_parse() -> None:
         (["--executor", "dask://nohost"], ["'dask://nohost'", "local, dask, dask://HOST:PORT"]),
         (["--trials", "0"], ["--trials must be an integer >= 1"]),
         (["--jobs", "0"], ["--jobs must be an integer >= 1"]),
+        (["--jobs", "1000000"], ["--jobs 1000000", "over the limit of 64", "OCCLUGRASP_MAX_JOBS"]),
         (["--budget", "-1"], ["--budget must be a finite number > 0"]),
     ],
 )
