@@ -50,7 +50,17 @@ from occlugrasp_cli.session import Intrinsics, open_session
 from occlugrasp_cli.sim import SimWorld, load_scene, record_session
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENES = ("bathroom", "kitchen", "shelf")
+SAMPLE_SCENES = ("bathroom", "kitchen", "shelf")  # the scenes with a committed sample session
+# Built-in scenes, then the hand-written ones under bench/scenes/ (unlike the built-in ones: the
+# camera on the robot's right or above its base, two regions behind occluders of different heights,
+# one camera starting close to a tall occluder).
+SCENES: tuple[str, ...] = (
+    "bathroom",
+    "kitchen",
+    "shelf",
+    "pantry",
+    *(str(p) for p in sorted((ROOT / "bench" / "scenes").glob("*.json"))),
+)
 SAMPLES = (10, 50, 100, 200, 1000)
 HORIZON = 5
 REGIONS = 2
@@ -86,10 +96,11 @@ def make_cases(cache: Path, seeds: int) -> tuple[list[Case], list[str]]:
         with open(store, "rb") as f:
             cases = [Case(**d) for d in pickle.load(f)]
     have = {c.name for c in cases}
-    wanted = [(f"{scene}-sample", scene, 0, ROOT / "sample_sessions" / scene) for scene in SCENES]
+    wanted = [(f"{scene}-sample", scene, 0, ROOT / "sample_sessions" / scene) for scene in SAMPLE_SCENES]
     for seed in range(1, seeds + 1):
         for scene in SCENES:
-            wanted.append((f"{scene}-{seed}", scene, seed, cache / "sessions" / f"{scene}_{seed}"))
+            label = Path(scene).stem
+            wanted.append((f"{label}-{seed}", scene, seed, cache / "sessions" / f"{label}_{seed}"))
     t0 = time.perf_counter()
     for name, scene, seed, path in wanted:
         if name in have:

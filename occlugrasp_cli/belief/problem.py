@@ -305,24 +305,67 @@ class ExplorationProblem:
         )
 
     def cost_and_gradient(
-        self, U: ArrayLike, slope: float | None = None, step: float = FD_STEP
+        self, U: ArrayLike, slope: float | None = None, step: float = FD_STEP, *, per_step: bool = True
     ) -> tuple[float, NDArray[np.float64]]:
         """Cost and its central-difference gradient (T, n) at one control sequence U (T, n) [rad].
 
-        All 2·T·n perturbed copies and U itself are evaluated in one batched call
+        ``per_step`` (default): the cost is a sum of per-pose terms (the information each camera
+        pose adds, its clearance penalties) chained through the running information sums, so the
+        differences are taken in the joints x₁ … x_T — each perturbed joint vector changes one
+        pose: 2·T·n + T poses instead of (2·T·n + 1)·T — and carried to the controls by the chain
+        rule (x_t = x₀ + Σ_{s<t} u_s: ∂c/∂u_s = Σ_{t>s} ∂c/∂x_t); the control term's gradient is
+        exact. This agrees with the plain central differences to O(h²) (:mod:`.differences`).
+        Otherwise all 2·T·n perturbed copies and U itself are evaluated in one batched call
         (:func:`central_difference`).
         """
         u = self._controls(U)
         if len(u) != 1:
             raise BeliefError("cost_and_gradient takes one control sequence (T, n)")
+        slope = self.options.final_slope if slope is None else slope
+        if per_step and self.n_regions:
+            return self._per_step_gradient(u[0], slope, step)
         f0, grad = central_difference(lambda Z: self.cost(Z.reshape(-1, *self.shape), slope), u.ravel(), step)
         return f0, grad.reshape(self.shape)
 
     def gradient(
-        self, U: ArrayLike, slope: float | None = None, step: float = FD_STEP
+        self, U: ArrayLike, slope: float | None = None, step: float = FD_STEP, *, per_step: bool = True
     ) -> NDArray[np.float64]:
         """Central-difference gradient (T, n) of the cost at U (T, n) [rad]; see :meth:`cost_and_gradient`."""
-        return self.cost_and_gradient(U, slope, step)[1]
+        return self.cost_and_gradient(U, slope, step, per_step=per_step)[1]
+
+    def _per_step_gradient(
+        self, u: NDArray[np.float64], slope: float, h: float
+    ) -> tuple[float, NDArray[np.float64]]:
+        """Cost and gradient (T, n) at controls u (T, n), differencing each pose's terms (see
+        :meth:`cost_and_gradient`)."""
+        T, n = self.shape
+        x = rollout(self.start, u[None])[0, 1:]  # (T, n) x₁ … x_T
+        idx = np.arange(n)
+        moved = np.repeat(x[:, None], 2 * n, axis=1)  # (T, 2n, n): +h·e_j, then −h·e_j
+        moved[:, idx, idx] += h
+        moved[:, n + idx, idx] -= h
+        q = np.concatenate([x, moved.reshape(-1, n)])
+        poses = camera_poses(self.robot, q)
+        R, o = poses[:, :3, :3], poses[:, :3, 3]
+        increment = self._increments(R[None], o[None], slope)[3][0]  # each pose's information (P, M, 3, 3)
+        height, box_distance = self._clearances(o[None])
+        penalty = self._penalty_per_pose(len(q), height, box_distance)[0]  # (P,)
+        base, other = increment[:T], increment[T:].reshape(T, 2 * n, *increment.shape[1:])
+        running = self._information0 + np.cumsum(base, axis=0)  # (T, M, 3, 3)
+        trace = trace_of_inverse(running)  # (T, M)
+        opts = self.options
+        f0 = float(opts.control_weight * np.sum(u * u) + opts.trace_weight * trace.sum() + penalty[:T].sum())
+        # Perturbing x_s changes the running information at t ≥ s by (new − old increment at s).
+        later = np.tril(np.ones((T, T), dtype=bool))[:, :, None, None]  # (t, s, ·, ·): t ≥ s
+        changed = running[:, None, None] + (other - base[:, None])[None]  # (t, s, 2n, M, 3, 3)
+        delta = trace_of_inverse(changed) - trace[:, None, None]  # (t, s, 2n, M)
+        delta = np.where(later, delta, 0.0)
+        change = opts.trace_weight * delta.sum(axis=(0, 3)) + (
+            penalty[T:].reshape(T, 2 * n) - penalty[:T, None]
+        )
+        gx = (change[:, :n] - change[:, n:]) / (2 * h)  # (T, n) ∂c/∂x_{s+1}
+        gu = np.cumsum(gx[::-1], axis=0)[::-1] + 2.0 * opts.control_weight * u
+        return f0, gu
 
     def _evaluate(
         self, u: NDArray[np.float64], slope: float, detail: bool, costs_only: bool = False
@@ -368,10 +411,20 @@ class ExplorationProblem:
     ) -> tuple[NDArray[np.float64], ...]:
         """What the cameras at R (N, T, 3, 3), o (N, T, 3) [m] see of the regions at slope α:
         sd, ρ, δ (N, T, M), the information Σᵐₜ₊₁⁻¹ (N, T, M, 3, 3) and its traces tr(Σᵐₜ₊₁) (N, T, M)."""
-        N, T, M = len(R), self.horizon, self.n_regions
+        sd, rho, delta, info = self._increments(R, o, slope)
+        if not self.n_regions:
+            return sd, rho, delta, info, sd
+        info = self._information0 + np.cumsum(info, axis=1)
+        return sd, rho, delta, info, trace_of_inverse(info)
+
+    def _increments(
+        self, R: NDArray[np.float64], o: NDArray[np.float64], slope: float
+    ) -> tuple[NDArray[np.float64], ...]:
+        """sd, ρ, δ (N, T, M) and the information each pose adds (N, T, M, 3, 3) (see :meth:`_belief`)."""
+        N, T, M = R.shape[0], R.shape[1], self.n_regions
         if not M:
             nothing = np.zeros((N, T, 0))
-            return nothing, nothing, nothing, np.zeros((N, T, 0, 3, 3)), nothing
+            return nothing, nothing, nothing, np.zeros((N, T, 0, 3, 3))
         opts = self.options
         rel = self.means[None, None] - o[:, :, None]  # (N, T, M, 3)
         pc = np.einsum("ntji,ntmj->ntmi", R, rel)  # region means in the camera frames
@@ -385,9 +438,7 @@ class ExplorationProblem:
         delta = visibility(sd, rho, slope)
         i = self.camera.intrinsics
         var = self.camera.noise.variances(pc[..., 2], i.fx, i.fy)
-        info = information_increment(R[:, :, None], var, delta)  # (N, T, M, 3, 3)
-        info = self._information0 + np.cumsum(info, axis=1)
-        return sd, rho, delta, info, trace_of_inverse(info)
+        return sd, rho, delta, information_increment(R[:, :, None], var, delta)  # (N, T, M, 3, 3)
 
     def _penalty(
         self, N: int, height: NDArray[np.float64] | None, box_distance: NDArray[np.float64] | None
@@ -402,6 +453,19 @@ class ExplorationProblem:
             penalty += np.sum(np.maximum(opts.box_clearance + reach - box_distance, 0.0) ** 2, axis=(1, 2))
         penalty *= opts.penalty_weight
         return penalty
+
+    def _penalty_per_pose(
+        self, P: int, height: NDArray[np.float64] | None, box_distance: NDArray[np.float64] | None
+    ) -> NDArray[np.float64]:
+        """(1, P) the clearance penalty of each pose: heights (1, P), box distances (1, P, K) [m]."""
+        opts = self.options
+        reach = opts.clearance_buffer
+        penalty = np.zeros((1, P))
+        if height is not None:
+            penalty += np.maximum(opts.table_clearance + reach - height, 0.0) ** 2
+        if box_distance is not None:
+            penalty += np.sum(np.maximum(opts.box_clearance + reach - box_distance, 0.0) ** 2, axis=2)
+        return opts.penalty_weight * penalty
 
     def _covariances(self, info: NDArray[np.float64]) -> NDArray[np.float64]:
         """Σᵐₜ (N, T + 1, M, 3, 3) [m²] from Σ₀ and the information (N, T, M, 3, 3) after each step."""

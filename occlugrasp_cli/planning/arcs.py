@@ -58,47 +58,45 @@ def _targets(problem: ExplorationProblem) -> NDArray[np.float64]:
 def _camera_waypoints(
     problem: ExplorationProblem, step_fraction: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Camera positions and viewing axes (K, T, 3) of every arc."""
+    """Camera positions and viewing axes (K, T, 3) of every arc (every target × direction, all
+    arcs stepped together)."""
     T = problem.horizon
     p0 = problem.start_pose[:3, 3]
-    positions, axes = [], []
-    for target in _targets(problem):
-        r0 = p0 - target
-        distance = float(np.linalg.norm(r0))
-        if distance < 1e-6:
-            continue
-        side = np.cross(r0, _UP)
-        if np.linalg.norm(side) < 1e-9:
-            side = np.array([1.0, 0.0, 0.0])
-        side /= np.linalg.norm(side)
-        step = step_fraction * problem.step_length  # [m] of camera travel per step
-        closest = problem.camera.min_range + _APPROACH_MARGIN  # approach no closer than this [m]
-        for w_el, w_az, w_in in ARC_DIRECTIONS:
-            r = r0.copy()
-            path, view = [], []
-            norm_w = float(np.linalg.norm((w_el, w_az, w_in)))
-            for _ in range(T):
-                distance = float(np.linalg.norm(r))
-                axis_el = np.cross(r, _UP)
-                axis_el = axis_el / np.linalg.norm(axis_el) if np.linalg.norm(axis_el) > 1e-9 else side
-                # Rotating r about r × up turns it toward (r × up) × r = |r|²·up − (r·up)·r: up.
-                elevation = np.arcsin(np.clip(r[2] / distance, -1.0, 1.0))
-                el = w_el if elevation < _MAX_ELEVATION else 0.0
-                omega = el * axis_el + w_az * _UP
-                turn = float(np.linalg.norm(omega))
-                if turn > 0:
-                    angle = step * turn / norm_w / distance
-                    r = _rotate(r[None], (omega / turn)[None], np.array([angle]))[0]
-                if w_in > 0:
-                    shorter = max(distance - step * w_in / norm_w, min(closest, distance))
-                    r *= shorter / distance
-                path.append(target + r)
-                view.append(-r / np.linalg.norm(r))
-            positions.append(path)
-            axes.append(view)
-    return np.asarray(positions, dtype=float).reshape(-1, T, 3), np.asarray(axes, dtype=float).reshape(
-        -1, T, 3
-    )
+    targets = _targets(problem)
+    targets = targets[np.linalg.norm(p0 - targets, axis=1) >= 1e-6]
+    D = len(ARC_DIRECTIONS)
+    if not len(targets):
+        return np.zeros((0, T, 3)), np.zeros((0, T, 3))
+    weights = np.tile(np.asarray(ARC_DIRECTIONS, dtype=float), (len(targets), 1))  # (K, 3)
+    w_el, w_az, w_in = weights.T
+    norm_w = np.linalg.norm(weights, axis=1)
+    centre = np.repeat(targets, D, axis=0)  # (K, 3)
+    r = p0 - centre
+    side = np.cross(r, _UP)
+    length = np.linalg.norm(side, axis=1, keepdims=True)
+    side = np.where(length < 1e-9, np.array([1.0, 0.0, 0.0]), side / np.maximum(length, 1e-300))
+    step = step_fraction * problem.step_length  # [m] of camera travel per step
+    closest = problem.camera.min_range + _APPROACH_MARGIN  # approach no closer than this [m]
+    positions, axes = np.empty((len(r), T, 3)), np.empty((len(r), T, 3))
+    for t in range(T):
+        distance = np.linalg.norm(r, axis=1)
+        axis_el = np.cross(r, _UP)
+        norm_el = np.linalg.norm(axis_el, axis=1, keepdims=True)
+        axis_el = np.where(norm_el > 1e-9, axis_el / np.maximum(norm_el, 1e-300), side)
+        # Rotating r about r × up turns it toward (r × up) × r = |r|²·up − (r·up)·r: up.
+        elevation = np.arcsin(np.clip(r[:, 2] / distance, -1.0, 1.0))
+        el = np.where(elevation < _MAX_ELEVATION, w_el, 0.0)
+        omega = el[:, None] * axis_el + w_az[:, None] * _UP
+        turn = np.linalg.norm(omega, axis=1)
+        turning = turn > 0
+        if np.any(turning):
+            angle = step * turn[turning] / norm_w[turning] / distance[turning]
+            r[turning] = _rotate(r[turning], omega[turning] / turn[turning, None], angle)
+        shorter = np.maximum(distance - step * w_in / norm_w, np.minimum(closest, distance))
+        r = np.where((w_in > 0)[:, None], r * (shorter / distance)[:, None], r)
+        positions[:, t] = centre + r
+        axes[:, t] = -r / np.linalg.norm(r, axis=1, keepdims=True)
+    return positions, axes
 
 
 def look_at_arcs(

@@ -7,22 +7,33 @@ For controls z (k = T·n, flattened) and a step d::
                 jl ≤ C d ≤ ju                       joint limits ∩ trust box on the joints (C: cumulative sums)
                 ‖G_t d + h_t‖ ≤ ℓ,  t = 0 … T − 1   camera step, linearized (optional)
 
-Every number that changes between solves is a cvxpy ``Parameter`` and enters affinely (``Lᵀ``
-as a Parameter times the variable, inside ``sum_squares``: ``quad_form`` with a Parameter matrix
-is not DPP), so cvxpy compiles the problem once and each solve only re-applies the parameters.
-Compiled problems are cached by (T, n, with camera step) for the life of the process.
+Two backends solve the same QP with the same solver. ``"clarabel"`` (the default) hands Clarabel
+the matrices directly: P = B (upper triangle), the box and joint rows as one nonnegative cone
+(their sparse pattern built once per shape) and one 4-dimensional second-order cone per camera
+step; a solve builds only the numbers. ``"cvxpy"`` is the cvxpy (DPP) formulation it replaced,
+kept as the reference the tests compare against: every number that changes between solves is a
+``Parameter`` entering affinely (``Lᵀ`` times the variable inside ``sum_squares``: ``quad_form``
+with a Parameter matrix is not DPP), compiled once. Measured in bench/bench_plan.py: cvxpy's
+parameter re-application cost ~10 ms per solve on the loaded 2-core machine, Clarabel directly
+~1 ms, same steps within the solver tolerance.
+Compiled problems are cached by (T, n, with camera step, backend) for the life of the process.
 """
 
 from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from typing import Any
 
+import clarabel  # type: ignore[import-untyped]
 import cvxpy as cp
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
 
-__all__ = ["CLARABEL_SETTINGS", "QPResult", "TrustRegionQP", "qp_bytes"]
+__all__ = ["CLARABEL_SETTINGS", "QP_BACKENDS", "QPResult", "TrustRegionQP", "qp_bytes"]
+
+QP_BACKENDS = ("clarabel", "cvxpy")
 
 # Clarabel's defaults are 1e-8; a trust-region step needs far less (the step is re-evaluated and
 # accepted on the true cost), and 1e-6 saves about a quarter of the solve time.
@@ -33,7 +44,7 @@ CLARABEL_SETTINGS: dict[str, float] = {
     "tol_ktratio": 1e-5,
 }
 
-_CACHE: dict[tuple[int, int, bool], TrustRegionQP] = {}
+_CACHE: dict[tuple[int, int, bool, str], TrustRegionQP] = {}
 _LOCK = threading.Lock()
 
 
@@ -56,20 +67,47 @@ def qp_bytes(k: int) -> float:
 class TrustRegionQP:
     """The parametrized QP of one problem shape; use :meth:`get` to share compiled instances."""
 
-    def __init__(self, horizon: int, n_joints: int, camera_step: bool) -> None:
+    def __init__(self, horizon: int, n_joints: int, camera_step: bool, backend: str = "clarabel") -> None:
+        if backend not in QP_BACKENDS:
+            raise ValueError(f"unknown QP backend {backend!r}; valid: {', '.join(QP_BACKENDS)}")
         T, n = horizon, n_joints
         k = T * n
         from occlugrasp_cli.limits import PLAN_GIB
 
         # cvxpy's canonicalization of the k×k Parameter grows like k⁴ (measured: 0.15 GB at
         # k = 84, 1.4 GB at k = 140; > 8 GB at T = 50 on 7 joints): refuse before compiling.
+        # (The direct backend needs far less; the same conservative limit is kept for both.)
         PLAN_GIB.check(
             qp_bytes(k) / 2**30,
             f"the optimizer for {T} steps of {n} joints",
             hint="lower --horizon (or use --method sample)",
         )
-        self.horizon, self.n_joints, self.camera_step = T, n, camera_step
+        self.horizon, self.n_joints, self.camera_step, self.backend = T, n, camera_step, backend
         self.cumulative = np.kron(np.tril(np.ones((T, T))), np.eye(n))  # x_{1..T} = x0 + C z
+        self.solves = 0
+        if backend == "clarabel":
+            self._build_direct(k)
+        else:
+            self._build_cvxpy(k)
+
+    def _build_direct(self, k: int) -> None:
+        """The fixed parts of Clarabel's A d + s = b, s ∈ K: rows [I; −I; C; −C] (nonnegative
+        cone), then per camera step [0; −G_t] (second-order cone of dimension 4)."""
+        T = self.horizon
+        eye = np.eye(k)
+        linear = np.vstack([eye, -eye, self.cumulative, -self.cumulative])  # (4k, k)
+        self._linear = linear
+        self._cones: list[Any] = [clarabel.NonnegativeConeT(4 * k)]
+        if self.camera_step:
+            self._cones += [clarabel.SecondOrderConeT(4) for _ in range(T)]
+        self._upper = np.triu_indices(k)
+        self._settings = clarabel.DefaultSettings()
+        self._settings.verbose = False
+        for name, value in CLARABEL_SETTINGS.items():
+            setattr(self._settings, name, value)
+
+    def _build_cvxpy(self, k: int) -> None:
+        T = self.horizon
         d = cp.Variable(k)
         self._d = d
         self.Lt = cp.Parameter((k, k))
@@ -84,18 +122,17 @@ class TrustRegionQP:
         self.G = cp.Parameter((3 * T, k))
         self.h = cp.Parameter(3 * T)
         self.step_length = cp.Parameter(nonneg=True)
-        if camera_step:
+        if self.camera_step:
             moved = self.G @ d + self.h
             constraints += [cp.norm(moved[3 * t : 3 * t + 3]) <= self.step_length for t in range(T)]
         objective = cp.Minimize(self.g @ d + 0.5 * cp.sum_squares(self.Lt @ d))
         self.problem = cp.Problem(objective, constraints)
         assert self.problem.is_dpp()
-        self.solves = 0
 
     @classmethod
-    def get(cls, horizon: int, n_joints: int, camera_step: bool) -> TrustRegionQP:
+    def get(cls, horizon: int, n_joints: int, camera_step: bool, backend: str = "clarabel") -> TrustRegionQP:
         """The compiled QP for this shape (built on first use, then shared; not thread-safe to solve)."""
-        key = (int(horizon), int(n_joints), bool(camera_step))
+        key = (int(horizon), int(n_joints), bool(camera_step), str(backend))
         with _LOCK:
             qp = _CACHE.get(key)
             if qp is None:
@@ -119,6 +156,9 @@ class TrustRegionQP:
             joint_bounds: (jl, ju), each (k,), on the joint change C d [rad].
             camera_step: (G (T, 3, k), h (T, 3), ℓ [m]) when built with ``camera_step``.
         """
+        self.solves += 1
+        if self.backend == "clarabel":
+            return self._solve_direct(gradient, hessian_factor_t, bounds, joint_bounds, camera_step)
         self.g.value = gradient
         self.Lt.value = hessian_factor_t
         self.lb.value, self.ub.value = bounds
@@ -129,15 +169,69 @@ class TrustRegionQP:
             self.G.value = G.reshape(3 * self.horizon, -1)
             self.h.value = h.reshape(-1)
             self.step_length.value = float(length)
-        self.solves += 1
         try:
             self.problem.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
         except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
             return QPResult(False, np.zeros(len(gradient)), f"solver error: {exc}", 0.0)
         status = str(self.problem.status)
-        step = self._d.value
-        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or step is None or not np.all(np.isfinite(step)):
-            return QPResult(False, np.zeros(len(gradient)), status, 0.0)
-        step = np.clip(np.asarray(step, dtype=float), bounds[0], bounds[1])
-        model = gradient @ step + 0.5 * float(np.sum((hessian_factor_t @ step) ** 2))
-        return QPResult(True, step, status, -model)
+        ok = status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+        return _result(ok, self._d.value, status, gradient, hessian_factor_t, bounds)
+
+    def _solve_direct(
+        self,
+        gradient: NDArray[np.float64],
+        hessian_factor_t: NDArray[np.float64],
+        bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
+        joint_bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
+        camera_step: tuple[NDArray[np.float64], NDArray[np.float64], float] | None,
+    ) -> QPResult:
+        k = len(gradient)
+        Lt = np.asarray(hessian_factor_t, dtype=float)
+        B = Lt.T @ Lt
+        rows, cols = self._upper
+        P = sp.csc_matrix((B[rows, cols], (rows, cols)), shape=(k, k))
+        (lb, ub), (jl, ju) = bounds, joint_bounds
+        b = [ub, -lb, ju, -jl]
+        A = self._linear
+        if self.camera_step:
+            assert camera_step is not None
+            G, h, length = camera_step
+            G = np.asarray(G, dtype=float).reshape(self.horizon, 3, k)
+            blocks = np.zeros((self.horizon, 4, k))
+            blocks[:, 1:] = -G
+            A = np.vstack([A, blocks.reshape(-1, k)])
+            tail = np.empty((self.horizon, 4))
+            tail[:, 0] = float(length)
+            tail[:, 1:] = np.asarray(h, dtype=float).reshape(self.horizon, 3)
+            b.append(tail.ravel())
+        try:
+            solver = clarabel.DefaultSolver(
+                P,
+                np.asarray(gradient, dtype=float),
+                sp.csc_matrix(A),
+                np.concatenate(b),
+                self._cones,
+                self._settings,
+            )
+            solution = solver.solve()
+        except (ArithmeticError, ValueError, RuntimeError) as exc:
+            return QPResult(False, np.zeros(k), f"solver error: {exc}", 0.0)
+        status = str(solution.status)
+        ok = solution.status in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
+        return _result(ok, np.asarray(solution.x, dtype=float), status, gradient, Lt, bounds)
+
+
+def _result(
+    ok: bool,
+    step: NDArray[np.float64] | None,
+    status: str,
+    gradient: NDArray[np.float64],
+    hessian_factor_t: NDArray[np.float64],
+    bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
+) -> QPResult:
+    """The QPResult of a solve: the step clipped to the box, and the model's predicted decrease."""
+    if not ok or step is None or not np.all(np.isfinite(step)):
+        return QPResult(False, np.zeros(len(gradient)), status, 0.0)
+    step = np.clip(np.asarray(step, dtype=float), bounds[0], bounds[1])
+    model = gradient @ step + 0.5 * float(np.sum((hessian_factor_t @ step) ** 2))
+    return QPResult(True, step, status, -model)

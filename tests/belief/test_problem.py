@@ -46,7 +46,7 @@ def test_batched_gradient_equals_one_evaluation_per_variable() -> None:
     problem = occluded_problem(horizon=3)
     U = problem.project(np.random.default_rng(1).uniform(-0.1, 0.1, (1, *problem.shape)))[0]
     for slope in (3.0, 81.0):
-        f0, g = problem.cost_and_gradient(U, slope)
+        f0, g = problem.cost_and_gradient(U, slope, per_step=False)
         assert f0 == pytest.approx(float(problem.cost(U[None], slope)[0]))
         h = FD_STEP
         loop = np.empty(problem.shape)
@@ -58,6 +58,20 @@ def test_batched_gradient_equals_one_evaluation_per_variable() -> None:
                 loop[t, j] = (problem.cost(up[None], slope)[0] - problem.cost(down[None], slope)[0]) / (2 * h)
         assert np.allclose(g, loop, rtol=1e-9, atol=1e-9)
         assert np.abs(g).max() > 0
+
+
+def test_the_per_step_gradient_agrees_with_plain_central_differences() -> None:
+    # Differencing each pose's terms in the joints (chain rule to the controls) is the same
+    # gradient to O(h²); the cost it returns is the evaluator's.
+    for problem in (occluded_problem(horizon=3), occluded_problem(horizon=4, region_offset=(0.12, 0.0))):
+        rng = np.random.default_rng(3)
+        for _ in range(3):
+            U = problem.project(rng.uniform(-0.1, 0.1, (1, *problem.shape)))[0]
+            for slope in (1.0, 9.0, 81.0):
+                f0, g = problem.cost_and_gradient(U, slope)
+                f1, reference = problem.cost_and_gradient(U, slope, per_step=False)
+                assert f0 == pytest.approx(f1, rel=1e-12)
+                assert np.allclose(g, reference, rtol=1e-5, atol=1e-6 * np.abs(reference).max())
 
 
 def test_the_fd_gradient_of_the_cost_agrees_with_a_richardson_reference() -> None:

@@ -137,7 +137,9 @@ def test_a_failing_qp_keeps_the_best_trajectory(monkeypatch: pytest.MonkeyPatch)
 def test_a_qp_exception_becomes_a_failed_solve(monkeypatch: pytest.MonkeyPatch) -> None:
     import cvxpy as cp
 
-    qp = TrustRegionQP(2, 3, False)
+    from occlugrasp_cli.planning import qp as qp_module
+
+    qp = TrustRegionQP(2, 3, False, "cvxpy")
 
     def boom(*args: object, **kwargs: object) -> None:
         raise cp.error.SolverError("Clarabel gave up")
@@ -147,12 +149,47 @@ def test_a_qp_exception_becomes_a_failed_solve(monkeypatch: pytest.MonkeyPatch) 
     out = qp.solve(np.ones(k), np.eye(k), (-np.ones(k), np.ones(k)), (-np.ones(k), np.ones(k)))
     assert not out.ok and "Clarabel gave up" in out.status and not out.step.any()
 
+    def direct_boom(*args: object, **kwargs: object) -> None:
+        raise ValueError("Clarabel gave up directly")
+
+    monkeypatch.setattr(qp_module.clarabel, "DefaultSolver", direct_boom)
+    out = TrustRegionQP(2, 3, False).solve(
+        np.ones(k), np.eye(k), (-np.ones(k), np.ones(k)), (-np.ones(k), np.ones(k))
+    )
+    assert not out.ok and "gave up directly" in out.status and not out.step.any()
+
+
+def test_an_unknown_qp_backend_is_refused() -> None:
+    with pytest.raises(ValueError, match="clarabel, cvxpy"):
+        TrustRegionQP(2, 3, False, "osqp")
+
+
+def test_the_direct_and_cvxpy_qps_give_the_same_step() -> None:
+    T, n = 3, 4
+    k = T * n
+    rng = np.random.default_rng(5)
+    direct, reference = TrustRegionQP(T, n, True), TrustRegionQP(T, n, True, "cvxpy")
+    for _ in range(5):
+        g = rng.normal(0.0, 5.0, k)
+        A = rng.normal(size=(k, k))
+        Lt = np.linalg.cholesky(A @ A.T / k + np.eye(k)).T
+        box = (-rng.uniform(0.05, 0.3, k), rng.uniform(0.05, 0.3, k))
+        joints = (-rng.uniform(0.05, 0.3, k), rng.uniform(0.05, 0.3, k))
+        step = (rng.normal(0.0, 0.3, (T, 3, k)), rng.normal(0.0, 0.03, (T, 3)), 0.1)
+        a = direct.solve(g, Lt, box, joints, step)
+        b = reference.solve(g, Lt, box, joints, step)
+        assert a.ok and b.ok
+        assert np.allclose(a.step, b.step, atol=1e-4)
+        assert a.predicted == pytest.approx(b.predicted, rel=1e-4)
+        moved = np.linalg.norm(np.einsum("tik,k->ti", step[0], a.step) + step[1], axis=1)
+        assert np.all(moved <= 0.1 + 1e-5)
+
 
 def test_the_qp_is_compiled_once_per_shape_and_solves_the_box_case_exactly() -> None:
     a = TrustRegionQP.get(3, 7, True)
     assert TrustRegionQP.get(3, 7, True) is a
     assert TrustRegionQP.get(3, 7, False) is not a
-    assert a.problem.is_dpp()
+    assert TrustRegionQP.get(3, 7, True, "cvxpy").problem.is_dpp()
     qp = TrustRegionQP.get(3, 7, False)
     rng = np.random.default_rng(0)
     k = 21
