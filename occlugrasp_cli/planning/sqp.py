@@ -289,11 +289,15 @@ class OptimizingPlanner:
             predicted = -(g.ravel() @ s + 0.5 * s @ B @ s)
             accepted = False
             if predicted > 0:
+                # The cost and the constraints first (one evaluation); the gradient only for a
+                # step that is accepted (most rejected steps would have wasted 2·T·n copies).
+                ev = problem.evaluate(z_new[None], slope, detail=False)
+                evaluations += 1
+                ok = bool(ev.violation[0] <= FEASIBLE)
+                accepted = ok and (f - float(ev.cost[0])) >= opts.accept_ratio * predicted
+            if accepted:
                 f_new, g_new = problem.cost_and_gradient(z_new, slope, opts.fd_step)
                 evaluations += 2 * k + 1
-                ok = bool(problem.feasible(z_new[None], FEASIBLE)[0])
-                accepted = ok and (f - f_new) >= opts.accept_ratio * predicted
-            if accepted:
                 diagonal = False
                 y = (g_new - g).ravel()
                 if scale_pending and float(s @ y) > 0:
@@ -344,7 +348,7 @@ class OptimizingPlanner:
             )
         initial_cost = float(costs[first])
         best, best_cost = candidates[first], initial_cost
-        z = best
+        z, final = best, initial_cost
         qp = TrustRegionQP.get(*problem.shape, opts.camera_step_constraint)
         final_slope = problem.options.final_slope
         stages: list[dict[str, Any]] = []
@@ -355,10 +359,13 @@ class OptimizingPlanner:
             stage = self._stage(problem, qp, z, slope, B if opts.hessian == "bfgs-carry" else None)
             B = stage.hessian
             iterations += stage.iterations
-            evaluations += stage.evaluations + 1
+            evaluations += stage.evaluations
+            moved = not np.array_equal(stage.controls, z)
             z = stage.controls
-            final = float(problem.cost(z[None], final_slope)[0])
-            if final < best_cost and bool(problem.feasible(z[None], FEASIBLE)[0]):
+            if moved:  # a stage that took no step leaves the trajectory and its final cost as they were
+                final = float(problem.cost(z[None], final_slope)[0])
+                evaluations += 1
+            if moved and final < best_cost and bool(problem.feasible(z[None], FEASIBLE)[0]):
                 best, best_cost = z, final
             stages.append(
                 {
