@@ -17,17 +17,20 @@ model's; then Δ grows by ``expand``, else it shrinks by ``shrink``. A stage end
 predicts a decrease < ``min_improvement``, Δ falls below ``min_trust_box``, or after
 ``max_iterations`` QP solves.
 
-Gradient: central differences (step 2⁻¹⁴) of the whole cost, all 2·T·n copies in one batched
-evaluator call, computed together with the candidate's cost (so an accepted step already has its
-gradient). Hessian: damped BFGS (Powell, θ = 1 if sᵀy ≥ 0.2 sᵀBs else 0.8 sᵀBs/(sᵀBs − sᵀy)),
+Gradient: central differences (step 2⁻¹⁴), taken per camera pose in the joints and chained to
+the controls (:meth:`ExplorationProblem.cost_and_gradient`), computed only for accepted steps (a
+candidate's cost and constraints come first, in one evaluation). Hessian: damped BFGS (Powell, θ = 1 if sᵀy ≥ 0.2 sᵀBs else 0.8 sᵀBs/(sᵀBs − sᵀy)),
 B₀ = b₀·I, reset every stage. Measured on the benchmark (36 problems, T = 5): b₀ = 1, 3, 10, 30,
 100 gave the same median cost within 0.5 % and median QP solves 8.5, 4.5, 6, 4, 3; b₀ = 30 is
 the default. Rescaling B₀ by yᵀy/sᵀy (Shanno–Phua) or carrying B across stages did not help
 (more solves, same costs); both remain as options (``hessian``).
 
 Stopping: the original's "predicted improvement < 0.05" was absolute, for its cost scale; here
-a stage has converged when the predicted decrease is below 1e-3 + 1 % of the cost (tighter
-tolerances took twice the solves for < 0.5 % lower costs). Before solving a QP its largest
+a stage has converged when the predicted decrease is below 3e-4 + 1 % of the cost (tighter
+relative tolerances took twice the solves for < 0.5 % lower costs). The absolute part was 1e-3
+until issue 17: on problems whose whole cost is ~0.01 (pantry, two small regions in view) that
+stopped at the initialization, above sampling N = 200; 3e-4 fixed it on the 39 problems of
+bench_plan.py --seeds 6 for 6 % more QP solves (1e-4: 22 % more, no better). Before solving a QP its largest
 possible decrease is bounded cheaply (:func:`_decrease_bound`); when even that is below the
 threshold the QP is skipped — so the gentle stages, where every trajectory sees the regions,
 cost no QP at all.
@@ -109,7 +112,7 @@ class SQPOptions:
     shrink: float = 0.75
     expand: float = 1.25
     accept_ratio: float = 0.1
-    min_improvement: float = 1e-3
+    min_improvement: float = 3e-4
     relative_improvement: float = 1e-2
     max_iterations: int = 100
     initial_hessian: float = 30.0
