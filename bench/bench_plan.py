@@ -267,7 +267,7 @@ class Worker:
         for line in self.proc.stdout:
             if line.startswith("@@"):
                 return dict(json.loads(line[2:]))
-        raise RuntimeError(f"worker {self.proc.args} ended")
+        raise RuntimeError(f"worker {self.proc.args!r} ended")
 
     def close(self) -> None:
         if self.proc.stdin is not None:
@@ -384,8 +384,8 @@ def _print_split(
         )
     for k in ("base", "ours"):
         per_stage: dict[int, list[int]] = defaultdict(list)
-        for o in opt[k]:
-            for j, its in enumerate(o["stages"]):
+        for plan in opt[k]:
+            for j, its in enumerate(plan["stages"]):
                 per_stage[j].append(its)
         shown = ", ".join(f"stage {j + 1}: {sum(v)} in {len(v)} plans" for j, v in sorted(per_stage.items()))
         print(f"QP solves per continuation stage, {k}: {shown}")
@@ -490,21 +490,10 @@ def effects(cases: list[Case], worlds: list[SimWorld], results: dict[str, list[P
         "| regions' unknown left: opt / N=10 | trace before | re-extracted: opt / N=10 |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|")
-    more_pixels = more_trace = more_explored = 0
-    left: dict[str, list[float]] = {"opt": [], "s10": []}
-    sums = {"opt_px": 0, "s10_px": 0, "opt_new": 0, "s10_new": 0}
+    pairs = []
     for i, c in enumerate(cases):
-        e_opt = effect(c, worlds[i], opt[i])
-        e_s10 = effect(c, worlds[i], results["sample N=10"][i])
-        more_pixels += e_opt["pixels"] > e_s10["pixels"]
-        more_trace += e_opt["trace_after"] < e_s10["trace_after"]
-        more_explored += e_opt["unknown_left"] < e_s10["unknown_left"]
-        left["opt"].append(e_opt["unknown_left"])
-        left["s10"].append(e_s10["unknown_left"])
-        sums["opt_px"] += e_opt["pixels"]
-        sums["s10_px"] += e_s10["pixels"]
-        sums["opt_new"] += e_opt["newly_seen"]
-        sums["s10_new"] += e_s10["newly_seen"]
+        e_opt, e_s10 = effect(c, worlds[i], opt[i]), effect(c, worlds[i], results["sample N=10"][i])
+        pairs.append((e_opt, e_s10))
         print(
             f"| {c.name} | {e_opt['hidden']} | {e_opt['newly_seen']} / {e_s10['newly_seen']} | "
             f"{e_opt['pixels']} / {e_s10['pixels']} | "
@@ -512,13 +501,20 @@ def effects(cases: list[Case], worlds: list[SimWorld], results: dict[str, list[P
             f"{e_opt['trace_after']:.4f} / {e_s10['trace_after']:.4f} |"
         )
     n = len(cases)
+
+    def count(key: str, sign: int) -> int:
+        return sum(sign * (a[key] - b[key]) > 0 for a, b in pairs)
+
+    def total(key: str, which: int) -> int:
+        return sum(p[which][key] for p in pairs)
+
     print(
-        f"\noptimize saw more handle pixels than N=10 on {more_pixels}/{n} problems "
-        f"({sums['opt_px']} vs {sums['s10_px']} in all; handles newly seen {sums['opt_new']} vs {sums['s10_new']}); "
-        f"left less of the regions' unknown space on {more_explored}/{n} (median "
-        f"{100 * _median(left['opt']):.0f} % vs {100 * _median(left['s10']):.0f} % still unknown); "
-        f"left a smaller re-extracted trace on {more_trace}/{n} (new geometry makes new regions, "
-        "so this one compares poorly)."
+        f"\noptimize saw more handle pixels than N=10 on {count('pixels', 1)}/{n} problems "
+        f"({total('pixels', 0)} vs {total('pixels', 1)} in all; handles newly seen {total('newly_seen', 0)} vs "
+        f"{total('newly_seen', 1)}); left less of the regions' unknown space on {count('unknown_left', -1)}/{n} "
+        f"(median {100 * _median([a['unknown_left'] for a, _ in pairs]):.0f} % vs "
+        f"{100 * _median([b['unknown_left'] for _, b in pairs]):.0f} % still unknown); left a smaller re-extracted "
+        f"trace on {count('trace_after', -1)}/{n} (new geometry makes new regions, so this one compares poorly)."
     )
 
 
