@@ -205,7 +205,7 @@ SPLIT = (  # (what is timed, owner, attribute) for the time split of the optimiz
     ("feasibility", "belief.problem:ExplorationProblem", "feasible"),
     ("init: arcs", "planning.sqp", "look_at_arcs"),
     ("init: random samples", "planning.sqp", "sample_controls"),
-    ("init: evaluate candidates", "belief.problem:ExplorationProblem", "evaluate"),
+    ("evaluate (init; ours: each step too)", "belief.problem:ExplorationProblem", "evaluate"),
 )
 
 

@@ -26,11 +26,11 @@ the default. Rescaling B₀ by yᵀy/sᵀy (Shanno–Phua) or carrying B across 
 (more solves, same costs); both remain as options (``hessian``).
 
 Stopping: the original's "predicted improvement < 0.05" was absolute, for its cost scale; here
-a stage has converged when the predicted decrease is below 3e-4 + 1 % of the cost (tighter
-relative tolerances took twice the solves for < 0.5 % lower costs). The absolute part was 1e-3
-until issue 17: on problems whose whole cost is ~0.01 (pantry, two small regions in view) that
-stopped at the initialization, above sampling N = 200; 3e-4 fixed it on the 39 problems of
-bench_plan.py --seeds 6 for 6 % more QP solves (1e-4: 22 % more, no better). Before solving a QP its largest
+a stage has converged when the predicted decrease is below min(1e-3, 2 % of the cost) + 1 % of
+the cost (tighter relative tolerances took twice the solves for < 0.5 % lower costs). Until
+issue 17 the absolute part was 1e-3 at any cost: on problems whose whole cost is ~0.01 (pantry,
+two small regions in view) that stopped at the initialization, above sampling N = 200 (an
+absolute 3e-4 everywhere fixed it too, for 6 % more QP solves over all problems). Before solving a QP its largest
 possible decrease is bounded cheaply (:func:`_decrease_bound`); when even that is below the
 threshold the QP is skipped — so the gentle stages, where every trajectory sees the regions,
 cost no QP at all.
@@ -86,7 +86,8 @@ class SQPOptions:
         expand: Δ factor after an accepted step.
         accept_ratio: least actual / predicted decrease of an accepted step.
         min_improvement: a stage has converged when the QP predicts a decrease below
-            ``min_improvement + relative_improvement·|c|`` (c: the current cost).
+            ``min(min_improvement, 2·relative_improvement·|c|) + relative_improvement·|c|`` (c:
+            the current cost).
         relative_improvement: see ``min_improvement``.
         max_iterations: most QP solves per stage.
         initial_hessian: b₀ of B₀ = b₀·I [cost/rad²]. The original used 1; on the benchmark's 36
@@ -112,7 +113,7 @@ class SQPOptions:
     shrink: float = 0.75
     expand: float = 1.25
     accept_ratio: float = 0.1
-    min_improvement: float = 3e-4
+    min_improvement: float = 1e-3
     relative_improvement: float = 1e-2
     max_iterations: int = 100
     initial_hessian: float = 30.0
@@ -189,6 +190,14 @@ def _decrease_bound(
         d = np.clip(-g / b, lb, ub)
         return float(-(g @ d) - 0.5 * b * (d @ d))
     return float(np.abs(g) @ np.maximum(-lb, ub))
+
+
+def _threshold(opts: SQPOptions, cost: float) -> float:
+    """The predicted decrease below which a stage has converged: min(a, 2·r·|c|) + r·|c| (a =
+    ``min_improvement``, r = ``relative_improvement``): the original's absolute part, but for a
+    cost so small that it would be most of the cost, twice the relative part."""
+    relative = opts.relative_improvement * abs(cost)
+    return min(opts.min_improvement, 2.0 * relative) + relative
 
 
 def _camera_step_model(
@@ -274,7 +283,7 @@ class OptimizingPlanner:
             # Skip the QP when an upper bound on its predicted decrease is below the threshold: the
             # QP over the control box alone (a relaxation), solved in closed form while B = b·I
             # (separable), else bounded by Σ|gᵢ|·wᵢ (wᵢ the box half-width; ½dᵀBd ≥ 0).
-            threshold = opts.min_improvement + opts.relative_improvement * abs(f)
+            threshold = _threshold(opts, f)
             if _decrease_bound(g.ravel(), bounds, B, diagonal) < threshold:
                 ended = "converged"
                 break

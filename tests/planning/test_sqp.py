@@ -240,3 +240,12 @@ def test_the_upward_look_at_arc_rises_and_keeps_the_region_in_view() -> None:
     for T in up[1:]:
         view = (target - T[:3, 3]) / np.linalg.norm(target - T[:3, 3])
         assert float(view @ T[:3, 2]) > np.cos(np.radians(2.0))
+
+
+def test_the_stopping_threshold_is_absolute_for_large_costs_and_relative_for_tiny_ones() -> None:
+    from occlugrasp_cli.planning.sqp import _threshold
+
+    opts = SQPOptions()
+    assert _threshold(opts, 50.0) == pytest.approx(1e-3 + 0.5)
+    assert _threshold(opts, -50.0) == pytest.approx(1e-3 + 0.5)
+    assert _threshold(opts, 0.01) == pytest.approx(2e-4 + 1e-4)  # not 1e-3: that is 10 % of the cost
