@@ -97,6 +97,8 @@ class SQPOptions:
             rescaled by yᵀy/sᵀy at the first accepted step of each stage, Shanno–Phua) or
             ``"bfgs-carry"`` (B carried from one stage to the next).
         candidates: random sequences tried for the initialization (0: arcs and staying put only).
+            16 until issue 17; on bathroom-11 of bench_plan.py the arcs' best start led to a
+            plateau (cost 17.3, sampling N = 200: 4.7) that 64 random starts avoid (1.4–1.5).
         arcs: try the look-at arcs for the initialization.
         camera_step_constraint: give the QP the linearized camera-step constraint (SOC);
             without it only the projection keeps the camera's step length.
@@ -118,7 +120,7 @@ class SQPOptions:
     max_iterations: int = 100
     initial_hessian: float = 30.0
     hessian: str = "bfgs"
-    candidates: int = 16
+    candidates: int = 64
     arcs: bool = True
     camera_step_constraint: bool = True
     fd_step: float = FD_STEP
