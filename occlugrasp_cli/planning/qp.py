@@ -13,9 +13,9 @@ the matrices directly: P = B (upper triangle), the box and joint rows as one non
 step; a solve builds only the numbers. ``"cvxpy"`` is the cvxpy (DPP) formulation it replaced,
 kept as the reference the tests compare against: every number that changes between solves is a
 ``Parameter`` entering affinely (``Lᵀ`` times the variable inside ``sum_squares``: ``quad_form``
-with a Parameter matrix is not DPP), compiled once. Measured in bench/bench_plan.py: cvxpy's
-parameter re-application cost ~10 ms per solve on the loaded 2-core machine, Clarabel directly
-~1 ms, same steps within the solver tolerance.
+with a Parameter matrix is not DPP), compiled once. Measured by bench/bench_plan.py --baseline
+(69 problems, the 2-core machine under load): 8.7 ms per solve through cvxpy, 2.8 ms directly
+(most of it Clarabel's own solve), the same steps within the solver tolerance.
 Compiled problems are cached by (T, n, with camera step, backend) for the life of the process.
 """
 
