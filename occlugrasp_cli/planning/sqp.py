@@ -17,17 +17,20 @@ model's; then Δ grows by ``expand``, else it shrinks by ``shrink``. A stage end
 predicts a decrease < ``min_improvement``, Δ falls below ``min_trust_box``, or after
 ``max_iterations`` QP solves.
 
-Gradient: central differences (step 2⁻¹⁴) of the whole cost, all 2·T·n copies in one batched
-evaluator call, computed together with the candidate's cost (so an accepted step already has its
-gradient). Hessian: damped BFGS (Powell, θ = 1 if sᵀy ≥ 0.2 sᵀBs else 0.8 sᵀBs/(sᵀBs − sᵀy)),
+Gradient: central differences (step 2⁻¹⁴), taken per camera pose in the joints and chained to
+the controls (:meth:`ExplorationProblem.cost_and_gradient`), computed only for accepted steps (a
+candidate's cost and constraints come first, in one evaluation). Hessian: damped BFGS (Powell, θ = 1 if sᵀy ≥ 0.2 sᵀBs else 0.8 sᵀBs/(sᵀBs − sᵀy)),
 B₀ = b₀·I, reset every stage. Measured on the benchmark (36 problems, T = 5): b₀ = 1, 3, 10, 30,
 100 gave the same median cost within 0.5 % and median QP solves 8.5, 4.5, 6, 4, 3; b₀ = 30 is
 the default. Rescaling B₀ by yᵀy/sᵀy (Shanno–Phua) or carrying B across stages did not help
 (more solves, same costs); both remain as options (``hessian``).
 
 Stopping: the original's "predicted improvement < 0.05" was absolute, for its cost scale; here
-a stage has converged when the predicted decrease is below 1e-3 + 1 % of the cost (tighter
-tolerances took twice the solves for < 0.5 % lower costs). Before solving a QP its largest
+a stage has converged when the predicted decrease is below min(1e-3, 2 % of the cost) + 1 % of
+the cost (tighter relative tolerances took twice the solves for < 0.5 % lower costs). Until
+issue 17 the absolute part was 1e-3 at any cost: on problems whose whole cost is ~0.01 (pantry,
+two small regions in view) that stopped at the initialization, above sampling N = 200 (an
+absolute 3e-4 everywhere fixed it too, for 6 % more QP solves over all problems). Before solving a QP its largest
 possible decrease is bounded cheaply (:func:`_decrease_bound`); when even that is below the
 threshold the QP is skipped — so the gentle stages, where every trajectory sees the regions,
 cost no QP at all.
@@ -83,7 +86,8 @@ class SQPOptions:
         expand: Δ factor after an accepted step.
         accept_ratio: least actual / predicted decrease of an accepted step.
         min_improvement: a stage has converged when the QP predicts a decrease below
-            ``min_improvement + relative_improvement·|c|`` (c: the current cost).
+            ``min(min_improvement, 2·relative_improvement·|c|) + relative_improvement·|c|`` (c:
+            the current cost).
         relative_improvement: see ``min_improvement``.
         max_iterations: most QP solves per stage.
         initial_hessian: b₀ of B₀ = b₀·I [cost/rad²]. The original used 1; on the benchmark's 36
@@ -93,6 +97,8 @@ class SQPOptions:
             rescaled by yᵀy/sᵀy at the first accepted step of each stage, Shanno–Phua) or
             ``"bfgs-carry"`` (B carried from one stage to the next).
         candidates: random sequences tried for the initialization (0: arcs and staying put only).
+            16 until issue 17; on bathroom-11 of bench_plan.py the arcs' best start led to a
+            plateau (cost 17.3, sampling N = 200: 4.7) that 64 random starts avoid (1.4–1.5).
         arcs: try the look-at arcs for the initialization.
         camera_step_constraint: give the QP the linearized camera-step constraint (SOC);
             without it only the projection keeps the camera's step length.
@@ -114,7 +120,7 @@ class SQPOptions:
     max_iterations: int = 100
     initial_hessian: float = 30.0
     hessian: str = "bfgs"
-    candidates: int = 16
+    candidates: int = 64
     arcs: bool = True
     camera_step_constraint: bool = True
     fd_step: float = FD_STEP
@@ -186,6 +192,14 @@ def _decrease_bound(
         d = np.clip(-g / b, lb, ub)
         return float(-(g @ d) - 0.5 * b * (d @ d))
     return float(np.abs(g) @ np.maximum(-lb, ub))
+
+
+def _threshold(opts: SQPOptions, cost: float) -> float:
+    """The predicted decrease below which a stage has converged: min(a, 2·r·|c|) + r·|c| (a =
+    ``min_improvement``, r = ``relative_improvement``): the original's absolute part, but for a
+    cost so small that it would be most of the cost, twice the relative part."""
+    relative = opts.relative_improvement * abs(cost)
+    return min(opts.min_improvement, 2.0 * relative) + relative
 
 
 def _camera_step_model(
@@ -271,7 +285,7 @@ class OptimizingPlanner:
             # Skip the QP when an upper bound on its predicted decrease is below the threshold: the
             # QP over the control box alone (a relaxation), solved in closed form while B = b·I
             # (separable), else bounded by Σ|gᵢ|·wᵢ (wᵢ the box half-width; ½dᵀBd ≥ 0).
-            threshold = opts.min_improvement + opts.relative_improvement * abs(f)
+            threshold = _threshold(opts, f)
             if _decrease_bound(g.ravel(), bounds, B, diagonal) < threshold:
                 ended = "converged"
                 break
@@ -289,11 +303,15 @@ class OptimizingPlanner:
             predicted = -(g.ravel() @ s + 0.5 * s @ B @ s)
             accepted = False
             if predicted > 0:
+                # The cost and the constraints first (one evaluation); the gradient only for a
+                # step that is accepted (most rejected steps would have wasted 2·T·n copies).
+                ev = problem.evaluate(z_new[None], slope, detail=False)
+                evaluations += 1
+                ok = bool(ev.violation[0] <= FEASIBLE)
+                accepted = ok and (f - float(ev.cost[0])) >= opts.accept_ratio * predicted
+            if accepted:
                 f_new, g_new = problem.cost_and_gradient(z_new, slope, opts.fd_step)
                 evaluations += 2 * k + 1
-                ok = bool(problem.feasible(z_new[None], FEASIBLE)[0])
-                accepted = ok and (f - f_new) >= opts.accept_ratio * predicted
-            if accepted:
                 diagonal = False
                 y = (g_new - g).ravel()
                 if scale_pending and float(s @ y) > 0:
@@ -344,7 +362,7 @@ class OptimizingPlanner:
             )
         initial_cost = float(costs[first])
         best, best_cost = candidates[first], initial_cost
-        z = best
+        z, final = best, initial_cost
         qp = TrustRegionQP.get(*problem.shape, opts.camera_step_constraint)
         final_slope = problem.options.final_slope
         stages: list[dict[str, Any]] = []
@@ -355,10 +373,13 @@ class OptimizingPlanner:
             stage = self._stage(problem, qp, z, slope, B if opts.hessian == "bfgs-carry" else None)
             B = stage.hessian
             iterations += stage.iterations
-            evaluations += stage.evaluations + 1
+            evaluations += stage.evaluations
+            moved = not np.array_equal(stage.controls, z)
             z = stage.controls
-            final = float(problem.cost(z[None], final_slope)[0])
-            if final < best_cost and bool(problem.feasible(z[None], FEASIBLE)[0]):
+            if moved:  # a stage that took no step leaves the trajectory and its final cost as they were
+                final = float(problem.cost(z[None], final_slope)[0])
+                evaluations += 1
+            if moved and final < best_cost and bool(problem.feasible(z[None], FEASIBLE)[0]):
                 best, best_cost = z, final
             stages.append(
                 {
