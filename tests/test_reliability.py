@@ -188,6 +188,31 @@ def test_a_flipped_byte_in_a_chunk_is_found_and_the_rest_read(
     assert 0 < len(list(session.frames())) <= 8
 
 
+@pytest.mark.parametrize(
+    ("change", "named"),
+    [
+        ({"version": "eight"}, "version"),
+        ({"duration": "long", "starting_time": {"nanoseconds_since_epoch": "x"}}, "starting_time, duration"),
+        ({"message_count": -3}, "message_count"),
+        ({"files": "s_0.mcap"}, "files"),
+        ({"topics_with_message_count": [{"topic_metadata": 5}, "x"]}, "entries of topics_with_message_count"),
+    ],
+)
+def test_malformed_metadata_fields_are_ignored_with_a_warning(
+    make_session, tmp_path: Path, change: dict, named: str
+) -> None:
+    truth = make_session(frames=3)
+    meta_path = truth.path / "metadata.yaml"
+    meta = yaml.safe_load(meta_path.read_text())
+    meta["rosbag2_bagfile_information"].update(change)
+    meta_path.write_text(yaml.safe_dump(meta))
+    session = open_session(truth.path)
+    assert len(session.frame_stamps) == 3  # the recording is read as it is
+    assert [w for w in session.warnings if w.startswith(f"metadata.yaml: malformed {named} ignored")]
+    result = run(["info", str(truth.path)], tmp_path)
+    assert result.exit_code == 0 and f"malformed {named} ignored" in result.output, result.output
+
+
 def test_a_file_listed_twice_is_read_once(make_session, tmp_path: Path) -> None:
     truth = make_session(frames=5)
     meta_path = truth.path / "metadata.yaml"

@@ -39,8 +39,9 @@ def _is_count(value: Any) -> bool:
     return checks.is_integer(value) and value >= 0
 
 
-def _check_metadata(info: dict[str, Any], meta_path: Path) -> dict[str, Any]:
-    """The fields of ``rosbag2_bagfile_information`` occlugrasp uses, checked for type.
+def _check_metadata(info: dict[str, Any], meta_path: Path) -> tuple[dict[str, Any], list[str]]:
+    """The fields of ``rosbag2_bagfile_information`` occlugrasp uses, checked for type, and the
+    names of those dropped.
 
     A field of the wrong type is an error naming it when occlugrasp needs it (the file list,
     the storage) and dropped when it is only reported (times, counts, QoS), so that a hand-edited
@@ -60,19 +61,26 @@ def _check_metadata(info: dict[str, Any], meta_path: Path) -> dict[str, Any]:
             f"got {str(files)[:60]!r}"
         )
     out = dict(info)
+    dropped: list[str] = []
     for key, sub in (("starting_time", "nanoseconds_since_epoch"), ("duration", "nanoseconds")):
         v = info.get(key)
         if not (isinstance(v, dict) and _is_count(v.get(sub))):
             out.pop(key, None)
-    if not _is_count(info.get("message_count")):
-        out.pop("message_count", None)
+            dropped += [key] if key in info else []
+    for key in ("message_count", "version"):
+        if key in info and not _is_count(info[key]):
+            out.pop(key)
+            dropped.append(key)
     for key in ("files", "topics_with_message_count"):
         v = info.get(key)
         out[key] = [e for e in v if isinstance(e, dict)] if isinstance(v, list) else []
     out["topics_with_message_count"] = [
         e for e in out["topics_with_message_count"] if isinstance(e.get("topic_metadata"), dict)
     ]
-    return out
+    for key in ("files", "topics_with_message_count"):
+        if key in info and out[key] != info[key]:
+            dropped.append(f"entries of {key}" if isinstance(info[key], list) else key)
+    return out, dropped
 
 
 def session_files(path: str | Path) -> tuple[list[Path], dict[str, Any] | None, list[str]]:
@@ -98,7 +106,7 @@ def session_files(path: str | Path) -> tuple[list[Path], dict[str, Any] | None, 
     else:
         meta_path = path / "metadata.yaml"
         if meta_path.exists() or meta_path.is_symlink():
-            metadata = _read_metadata(meta_path, path)
+            metadata = _read_metadata(meta_path, path, warnings)
             files = _listed_files(path, metadata, warnings)
         else:
             files = sorted(p for p in path.glob("*.mcap") if p.is_file())
@@ -109,8 +117,9 @@ def session_files(path: str | Path) -> tuple[list[Path], dict[str, Any] | None, 
     return files, metadata, warnings
 
 
-def _read_metadata(meta_path: Path, path: Path) -> dict[str, Any]:
-    """The checked ``rosbag2_bagfile_information`` of a session folder's ``metadata.yaml``."""
+def _read_metadata(meta_path: Path, path: Path, warnings: list[str]) -> dict[str, Any]:
+    """The checked ``rosbag2_bagfile_information`` of a session folder's ``metadata.yaml``; what
+    was dropped as malformed is added to ``warnings``."""
     from ..files import require_regular
 
     st = require_regular(meta_path, "session file", SessionError)
@@ -125,7 +134,11 @@ def _read_metadata(meta_path: Path, path: Path) -> dict[str, Any]:
     info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
     if not isinstance(info, dict):
         raise SessionError(f"{meta_path} lacks rosbag2_bagfile_information")
-    metadata = _check_metadata(info, meta_path)
+    metadata, dropped = _check_metadata(info, meta_path)
+    if dropped:
+        warnings.append(
+            f"metadata.yaml: malformed {', '.join(dropped)} ignored (the recording itself is read, not these)"
+        )
     storage = metadata.get("storage_identifier", "mcap")
     if storage != "mcap":
         raise SessionError(
