@@ -75,30 +75,22 @@ class CameraViews:
         """Which points (K, 3) [m] some camera looked toward and saw a surface in front of (by
         more than ``margin`` [m]): occlusion shadows and the insides of objects. Points on rays
         that returned nothing (beyond the range, into the open) and points outside every view
-        are not hidden: nothing was seen in front of them."""
+        are not hidden: nothing was seen in front of them.
+
+        Repeated camera poses are looked through once, and each camera's view test runs only on
+        the points in cubes that straddle its frustum's sides (:func:`_near_views`); the result
+        is the same as testing every point against every camera."""
         import open3d as o3d
 
         p = np.asarray(points, dtype=np.float32).reshape(-1, 3)
         hidden = np.zeros(len(p), dtype=bool)
         intr = self.intrinsics
-        for T in np.asarray(self.T_world_camera, dtype=np.float32).reshape(-1, 4, 4):
-            # Camera-frame coordinates of every point (float32: the cells number up to a million).
-            # (p - t) @ R written out: a BLAS product this skinny pays for its thread pool.
-            d = p - T[:3, 3]
-            c = d[:, :1] * T[0, :3] + d[:, 1:2] * T[1, :3] + d[:, 2:3] * T[2, :3]
-            z = c[:, 2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                u = c[:, 0] / z * intr.fx + intr.cx
-                v = c[:, 1] / z * intr.fy + intr.cy
-            ok = (
-                (z > self.near)
-                & (u >= -0.5)
-                & (u <= intr.width - 0.5)
-                & (v >= -0.5)
-                & (v <= intr.height - 0.5)
-            )
-            ok &= ~hidden
-            idx = np.flatnonzero(ok)
+        T_all = np.asarray(self.T_world_camera, dtype=np.float32).reshape(-1, 4, 4)
+        _, first = np.unique(T_all.reshape(len(T_all), -1), axis=0, return_index=True)
+        T_all = T_all[np.sort(first)]  # a camera that held still sees the same again
+        for T, (inside, edge) in zip(T_all, _near_views(p, T_all, intr, self.near), strict=True):
+            inside, edge = inside[~hidden[inside]], edge[~hidden[edge]]
+            idx = np.concatenate([inside, edge[self._sees(T, p[edge])]])
             if not len(idx):
                 continue
             d = p[idx] - T[:3, 3]
@@ -109,3 +101,85 @@ class CameraViews:
             t_hit = self._scene.cast_rays(tensor)["t_hit"].numpy()
             hidden[idx[t_hit < dist - margin]] = True
         return hidden
+
+    def _sees(self, T: NDArray[np.float32], p: NDArray[np.float32]) -> NDArray[np.bool_]:
+        """Whether the camera at ``T`` (4, 4) has the points (K, 3) [m] in its image and beyond
+        :attr:`near` (float32: the cells number up to a million)."""
+        intr = self.intrinsics
+        # (p - t) @ R written out: a BLAS product this skinny pays for its thread pool.
+        d = p - T[:3, 3]
+        c = d[:, :1] * T[0, :3] + d[:, 1:2] * T[1, :3] + d[:, 2:3] * T[2, :3]
+        z = c[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = c[:, 0] / z * intr.fx + intr.cx
+            v = c[:, 1] / z * intr.fy + intr.cy
+        ok: NDArray[np.bool_] = (
+            (z > self.near) & (u >= -0.5) & (u <= intr.width - 0.5) & (v >= -0.5) & (v <= intr.height - 0.5)
+        )
+        return ok
+
+
+_SLACK_PIXELS = 1.0  # [px] a cube is in or out of a frustum when it is this far inside or outside its sides
+_SLACK_NEAR = 1e-3  # [m] ... and this far beyond or before its near plane
+_BLOCK = 0.08  # [m] side of the cubes :func:`_near_views` sorts the points into
+
+
+def _near_views(
+    p: NDArray[np.float32], T_all: NDArray[np.float32], intr: Intrinsics, near: float
+) -> list[tuple[NDArray[np.intp], NDArray[np.intp]]]:
+    """Per camera, the indices of the points (K, 3) [m] it certainly sees and of those it may see,
+    from the world-aligned cubes of side ``_BLOCK`` they lie in: cubes inside the frustum by
+    ``_SLACK_PIXELS`` and ``_SLACK_NEAR`` and cubes across its sides (:meth:`CameraViews._sees`
+    decides those points; its float32 division is off by far less than a pixel).
+
+    For depth z > 0, ``u ≥ -0.5`` is ``x·fx + (cx + 0.5)·z ≥ 0`` in camera coordinates (x, y, z),
+    linear in the world point: a frustum is 5 half-spaces, and a cube lies inside one when its
+    corner least along the normal does, outside when its corner farthest along it does."""
+    if len(p) == 0:
+        return [(np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)) for _ in T_all]
+    key = np.floor(p.astype(float) / _BLOCK).astype(np.int64)
+    key_lo = key.min(axis=0)
+    key -= key_lo
+    dims = key.max(axis=0) + 1
+    flat = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+    if int(np.prod(dims)) <= np.iinfo(np.int16).max:
+        flat = flat.astype(np.int16)  # numpy's stable sort of 16-bit keys is a radix sort
+    order = np.argsort(flat, kind="stable")
+    ranked = flat[order]
+    first = np.flatnonzero(np.r_[True, ranked[1:] != ranked[:-1]])
+    count = np.diff(np.r_[first, len(ranked)])
+    cubes = ranked[first].astype(np.int64)
+    centre = (np.stack(np.unravel_index(cubes, tuple(dims)), axis=1) + key_lo + 0.5) * _BLOCK  # (B, 3) [m]
+    # Each row: coefficients of (x, y, z) in camera coordinates, and a constant: the sides.
+    rows = np.array(
+        [
+            [0.0, 0.0, 1.0, -near],
+            [intr.fx, 0.0, intr.cx + 0.5, 0.0],
+            [-intr.fx, 0.0, intr.width - 0.5 - intr.cx, 0.0],
+            [0.0, intr.fy, intr.cy + 0.5, 0.0],
+            [0.0, -intr.fy, intr.height - 0.5 - intr.cy, 0.0],
+        ]
+    )
+    # The near plane moved by _SLACK_NEAR [m]; a side by _SLACK_PIXELS [px] (its z coefficient).
+    slack = np.array([[0.0, 0.0, 0.0, _SLACK_NEAR]] + [[0.0, 0.0, _SLACK_PIXELS, 0.0]] * 4)
+    R = T_all[:, :3, :3].astype(float)  # (F, 3, 3): camera coordinates c = Rᵀ (p - t)
+    t = T_all[:, :3, 3].astype(float)
+    out: list[NDArray[np.bool_]] = []
+    for a in (rows - slack, rows + slack):  # narrowed: certainly seen; widened: maybe seen
+        A = np.einsum("kj,fij->fki", a[:, :3], R)  # (F, 5, 3): world coefficients
+        b = a[None, :, 3] - np.einsum("fki,fi->fk", A, t)  # (F, 5)
+        level = np.einsum("bi,fki->fbk", centre, A) + b[:, None, :]
+        spread = 0.5 * _BLOCK * np.abs(A).sum(axis=2)[:, None, :]
+        out.append(np.all(level - spread >= 0, axis=2) if not out else np.all(level + spread >= 0, axis=2))
+    return [
+        (_ranges(order, first, count, inside), _ranges(order, first, count, reach & ~inside))
+        for inside, reach in zip(*out, strict=True)
+    ]
+
+
+def _ranges(
+    order: NDArray[np.intp], first: NDArray[np.intp], count: NDArray[np.intp], keep: NDArray[np.bool_]
+) -> NDArray[np.intp]:
+    """``order[first[i] : first[i] + count[i]]`` for the cubes i kept, concatenated."""
+    f, n = first[keep], count[keep]
+    return order[np.repeat(f - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
