@@ -10,6 +10,7 @@ is); :func:`occupied_cells` decides which unknown space counts (see
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any
 
@@ -211,10 +212,12 @@ def occupied_cells(
     voxel: float,
     cell: float,
     views: HiddenSpace | None,
+    *,
+    clock: dict[str, float] | None = None,
 ) -> tuple[NDArray[np.bool_], NDArray[np.int64], int]:
     """(occupied cells, the grid's first cell index, occupied fine voxels): solid ∪ unknown
     (disjoint fine masks), the unknown only where hidden when ``views`` are given (see
-    :func:`.obstacles.map_obstacles`)."""
+    :func:`.obstacles.map_obstacles`). ``clock["hidden"]`` gets the time [s] the views took."""
     fine_count = int(np.count_nonzero(solid)) + int(np.count_nonzero(unknown))
     if views is None:
         grid, k_lo = coarsen(solid | unknown, origin, voxel, cell)
@@ -226,7 +229,10 @@ def occupied_cells(
     surface_cells, k_lo = coarsen(solid, origin, voxel, cell)
     unknown_cells = _shares(unknown, origin, voxel, cell, surface_cells.shape) >= 0.5
     ijk = np.argwhere(unknown_cells & ~surface_cells)
+    t0 = time.perf_counter()
     open_ = ijk[~views.hidden((ijk + k_lo + 0.5) * cell, margin=0.5 * cell)]
+    if clock is not None:
+        clock["hidden"] = clock.get("hidden", 0.0) + time.perf_counter() - t0
     unknown_cells[open_[:, 0], open_[:, 1], open_[:, 2]] = False
     return surface_cells | unknown_cells, k_lo, fine_count
 

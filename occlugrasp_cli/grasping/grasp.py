@@ -13,9 +13,10 @@ tried when the first can't be planned.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -33,7 +34,7 @@ from .obstacles import Obstacles, map_obstacles
 from .paths import plan_path, time_path
 from .plan import GraspOptions, GraspPlan
 from .poses import GraspError, GraspPose, Gripper, between_fingers, grasp_candidates, gripper_for
-from .reach import Reach, approach_ik
+from .reach import Reach, approach_ik, hand_clear
 from .score import HandleScore, free_space_lookup, handle_score
 from .table import table_plane
 from .views import CameraViews, HiddenSpace
@@ -44,7 +45,6 @@ if TYPE_CHECKING:
 __all__ = ["GraspOptions", "GraspPlan", "find_and_plan_grasp", "plan_grasp", "table_plane"]
 
 _SPHERE_SPACING = 0.5  # spheres along the handle's neighbourhood this many radii apart: they overlap
-_HAND_CHECKED_AT = (0.0, 0.5, 1.0)  # where on the approach (grasp 0 → pre-grasp 1) the open hand is checked
 _LEAST_PATH_BUDGET = 0.05  # [s] OMPL time a pre-grasp gets even when the grasp's budget is almost spent
 
 
@@ -59,6 +59,16 @@ class _Search:
     rng: np.random.Generator
     t0: float  # when the run started [s, perf_counter]: the time budget counts from it
     attempts: list[str] = field(default_factory=list)
+    clock: dict[str, float] = field(default_factory=dict)  # [s] per step (GraspPlan.seconds)
+
+    @contextlib.contextmanager
+    def timed(self, step: str) -> Iterator[None]:
+        """Add the time the block takes to ``clock[step]``."""
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.clock[step] = self.clock.get(step, 0.0) + time.perf_counter() - t
 
     def spent(self) -> bool:
         """Whether the run is over its time budget."""
@@ -151,8 +161,8 @@ def plan_grasp(
     )
     if not detection.found:
         return GraspPlan.empty(f"no handle: {detection.reason}", q_start, robot.n_joints)
-    candidates, reachable, scores = _score_handles(search, tsdf_map, detection, surface_points, viewpoint)
-    seconds = {"score": time.perf_counter() - search.t0}
+    with search.timed("score"):
+        candidates, reachable, scores = _score_handles(search, tsdf_map, detection, surface_points, viewpoint)
     by_id = {h.id: h for h in detection.handles}
     order = [options.handle] if options.handle is not None else sorted(by_id, key=lambda i: -scores[i].total)
 
@@ -167,21 +177,23 @@ def plan_grasp(
             table=table,
             views=views,
             region=region,
+            octree=False,  # made by Obstacles.split with the first handle's carving
         )
 
-    t1 = time.perf_counter()
-    found = _plan_first(search, [by_id[i] for i in order], candidates, reachable, whole_map, geometry)
-    seconds["plan"] = time.perf_counter() - t1
+    with search.timed("plan"):
+        found = _plan_first(search, [by_id[i] for i in order], candidates, reachable, whole_map, geometry)
     if found is None:
-        return _not_planned(search, order, scores, seconds)
-    return _planned(search, found, scores, seconds)
+        return _not_planned(search, order, scores)
+    return _planned(search, found, scores)
 
 
-def _not_planned(
-    search: _Search, order: list[str], scores: dict[str, HandleScore], seconds: dict[str, float]
-) -> GraspPlan:
+def _seconds(search: _Search) -> dict[str, float]:
+    """The time per step of the run so far [s] (:attr:`GraspPlan.seconds`), the total last."""
+    return {**search.clock, "total": time.perf_counter() - search.t0}
+
+
+def _not_planned(search: _Search, order: list[str], scores: dict[str, HandleScore]) -> GraspPlan:
     """The plan when no handle in ``order`` could be grasped: why, handle by handle."""
-    seconds["total"] = time.perf_counter() - search.t0
     why = "; ".join(search.attempts) if search.attempts else "nothing to try"
     return GraspPlan.empty(
         f"no grasp: {why}",
@@ -190,17 +202,15 @@ def _not_planned(
         handle=order[0] if order else None,
         scores=scores,
         attempts=search.attempts,
-        seconds=seconds,
+        seconds=_seconds(search),
     )
 
 
-def _planned(
-    search: _Search, found: _Found, scores: dict[str, HandleScore], seconds: dict[str, float]
-) -> GraspPlan:
+def _planned(search: _Search, found: _Found, scores: dict[str, HandleScore]) -> GraspPlan:
     """The plan of a handle grasped, checked (:func:`_verified`) and timed."""
-    t_s, checks = _verified(search, found)
+    with search.timed("verify"):
+        t_s, checks = _verified(search, found)
     search.attempts.append(f"{found.handle.id}: {found.status}")
-    seconds["total"] = time.perf_counter() - search.t0
     return GraspPlan(
         found=True,
         status="planned",
@@ -213,7 +223,7 @@ def _planned(
         t_s=t_s,
         checks=checks,
         attempts=search.attempts,
-        seconds=seconds,
+        seconds=_seconds(search),
         obstacles=found.obstacles,
     )
 
@@ -306,18 +316,25 @@ def _plan_first(
             break
         # The path to the pre-grasp avoids the whole map, the handle included; only the straight
         # approach may enter the handle's neighbourhood (its unseen back, where the fingers go).
+        spheres = _handle_neighbourhood(h, options.handle_margin)
         if transit is None:
-            obstacles = whole_map()
-            transit = CollisionChecker(robot, geometry, obstacles, padding=options.padding)
+            with search.timed("obstacles"):
+                obstacles, near = whole_map().split(spheres)
+                transit = CollisionChecker(robot, geometry, obstacles, padding=options.padding)
+            for step, took in obstacles.steps.items():
+                search.clock[f"obstacles.{step}"] = search.clock.get(f"obstacles.{step}", 0.0) + took
             geometry = transit.geometry
             if not transit.is_free(search.q_start):
                 contact = transit.first_contact(search.q_start)
                 search.attempts.append(f"the start configuration is in collision ({contact})")
                 break
-        near = obstacles.carved(_handle_neighbourhood(h, options.handle_margin))
+        else:
+            with search.timed("carve"):
+                near = obstacles.carved(spheres)
         approach = CollisionChecker(robot, geometry, near, padding=options.padding)
         # Poses where the hand itself would be in the map are dropped before any IK.
-        clear = [g for g in candidates[h.id] if _hand_clear(obstacles, near, search.gripper, g)]
+        with search.timed("hand"):
+            clear = [g for g in candidates[h.id] if hand_clear(obstacles, near, search.gripper, g)]
         if not clear:
             search.attempts.append(
                 f"{h.id}: the hand meets the map at every one of {len(candidates[h.id])} grasp poses"
@@ -328,21 +345,6 @@ def _plan_first(
             path, reach, status = planned
             return _Found(h, path, reach, status, transit, approach, obstacles)
     return None
-
-
-def _hand_clear(obstacles: Obstacles, near: Obstacles, gripper: Gripper, pose: GraspPose) -> bool:
-    """Whether the open hand's body stays out of the occupied cells at the grasp, the pre-grasp and
-    halfway between: the fingers out of ``near`` (the handle's neighbourhood carved), the palm out
-    of ``obstacles`` (the whole map). The carve is for the fingers: what is unseen beyond the
-    handle's ends (a spray can's cap above the part detected) is where a palm coming down lands."""
-    T = pose.T_world_tcp.copy()
-    for s in _HAND_CHECKED_AT:
-        T[:3, 3] = (1 - s) * pose.T_world_tcp[:3, 3] + s * pose.T_world_pregrasp[:3, 3]
-        if obstacles.occupied(gripper.body_points(T, parts=slice(0, 1))).any():
-            return False
-        if near.occupied(gripper.body_points(T, parts=slice(1, None))).any():
-            return False
-    return True
 
 
 def _approach_is_free(checker: CollisionChecker, reach: Reach, resolution: float) -> str | None:
@@ -380,20 +382,23 @@ def _plan_handle(
                     f"{h.id}: no collision-free grasp: " + "; ".join(dict.fromkeys(reasons))
                 )
                 return None
-            reach = search.reach(pose, seed)
+            with search.timed("ik"):
+                reach = search.reach(pose, seed)
             if reach is None:
                 if seed is q_start:
                     break  # IK already restarted from random joints inside solve_ik
                 continue
-            why = _approach_is_free(approach, reach, options.path.resolution)
+            with search.timed("approach"):
+                why = _approach_is_free(approach, reach, options.path.resolution)
             if why is not None:
                 reasons.append(why)
                 continue
             left = options.time_budget - (time.perf_counter() - search.t0)
             budget = max(_LEAST_PATH_BUDGET, min(options.path.time_budget, left))
-            result = plan_path(
-                transit, q_start, reach.approach[0], replace(options.path, time_budget=budget), rng
-            )
+            with search.timed("path"):
+                result = plan_path(
+                    transit, q_start, reach.approach[0], replace(options.path, time_budget=budget), rng
+                )
             if result.found:
                 return result.path, reach, result.status
             reasons.append(result.status)

@@ -75,6 +75,8 @@ class Obstacles:
         counts: numbers of the build: ``fine_occupied`` voxels, ``cells`` occupied after
             coarsening, ``carved_spheres``, ``carved_robot``, ``occupied`` at the end.
         seconds: time to build [s].
+        steps: where that time went [s]: ``cells`` (coarsening), ``hidden`` (which unknown space
+            the views saw hidden), ``carve`` and ``octree``; empty when not built from a map.
     """
 
     parts: tuple[Obstacle, ...]
@@ -83,6 +85,7 @@ class Obstacles:
     grid_origin: NDArray[np.int64] = field(default_factory=lambda: np.zeros(3, dtype=np.int64))
     counts: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
+    steps: dict[str, float] = field(default_factory=dict)
 
     def __add__(self, other: Obstacles) -> Obstacles:
         """Both sets of parts (the map grid of ``self``, else of ``other``)."""
@@ -119,6 +122,20 @@ class Obstacles:
         counts["occupied"] = int(np.count_nonzero(grid))
         return replace(self, parts=((tree,) if tree else ()) + parts, grid=grid, counts=counts)
 
+    def split(self, free_spheres: Iterable[tuple[ArrayLike, float]]) -> tuple[Obstacles, Obstacles]:
+        """(the whole map, the map with the cells in ``free_spheres`` cleared, as :meth:`carved`),
+        with one octree per part: the whole map's cells are the carved map's octree and a small
+        one of the cleared cells (both named "the map"), so a map built with ``octree=False``
+        (:func:`map_obstacles`) gets its large octree once."""
+        if self.grid is None:
+            return self, self
+        near = self.carved(free_spheres)
+        assert near.grid is not None
+        cleared = _octree(self.grid & ~near.grid, self.grid_origin, self.cell)
+        others = tuple(p for p in self.parts if p.name != "the map")
+        trees = tuple(p for p in near.parts if p.name == "the map") + ((cleared,) if cleared else ())
+        return replace(self, parts=trees + others), near
+
     def cell_centres(self) -> NDArray[np.float64]:
         """(M, 3) centres of the occupied map cells [m] (empty without a map)."""
         if self.grid is None:
@@ -147,6 +164,7 @@ def map_obstacles(
     table_thickness: float = 0.05,
     views: HiddenSpace | None = None,
     region: tuple[ArrayLike, ArrayLike] | None = None,
+    octree: bool = True,
 ) -> Obstacles:
     """The fused map as obstacles: solid (on or behind a measured surface) ∪ unknown, coarsened,
     carved, plus the table.
@@ -172,6 +190,8 @@ def map_obstacles(
         region: (lo (3,), hi (3,)) [m]: only map cells overlapping this box count (the rest is
             left free), for checks of motions known to stay inside it; the hidden-space test,
             the costly part, then runs on those cells only.
+        octree: False leaves the map's cells out of ``parts`` (``grid`` only), for a caller that
+            goes on with :meth:`Obstacles.split`, which makes the octrees.
     Raises:
         GraspError: a bad cell size, clearance, sphere or configuration array.
     """
@@ -189,7 +209,9 @@ def map_obstacles(
             table_only = tuple(_table_parts(tsdf_map, table, table_thickness))
             return Obstacles(table_only, cell=cell, seconds=time.perf_counter() - t0)
         (solid, unknown), origin = cropped
-    grid, k_lo, fine_count = occupied_cells(solid, unknown, origin, voxel, cell, views)
+    steps: dict[str, float] = {}
+    grid, k_lo, fine_count = occupied_cells(solid, unknown, origin, voxel, cell, views, clock=steps)
+    steps["cells"] = time.perf_counter() - t0 - steps.get("hidden", 0.0)
     if region is not None:
         grid &= region_mask(grid.shape, k_lo, cell, region)  # the cells the crop cut through
     counts = {"fine_occupied": fine_count, "cells": int(np.count_nonzero(grid))}
@@ -200,11 +222,20 @@ def map_obstacles(
         else carve_configurations(grid, k_lo, cell, robot, free_configurations, clearance)
     )
     counts["occupied"] = int(np.count_nonzero(grid))
-    tree = _octree(grid, k_lo, cell)
+    t1 = time.perf_counter()
+    tree = _octree(grid, k_lo, cell) if octree else None
+    steps["carve"] = t1 - t0 - steps["cells"] - steps.get("hidden", 0.0)
+    steps["octree"] = time.perf_counter() - t1
     parts = ([] if tree is None else [tree]) + _table_parts(tsdf_map, table, table_thickness)
     grid.setflags(write=False)
     return Obstacles(
-        tuple(parts), cell=cell, grid=grid, grid_origin=k_lo, counts=counts, seconds=time.perf_counter() - t0
+        tuple(parts),
+        cell=cell,
+        grid=grid,
+        grid_origin=k_lo,
+        counts=counts,
+        seconds=time.perf_counter() - t0,
+        steps=steps,
     )
 
 

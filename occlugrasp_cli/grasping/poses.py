@@ -9,6 +9,7 @@ along −z.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -96,17 +97,24 @@ class Gripper:
     ) -> NDArray[np.float64]:
         """(K, 3) world points [m] filling :attr:`body` (its boxes ``parts``: ``slice(0, 1)`` the
         palm, ``slice(1, None)`` the fingers) at the tool pose, ``step`` apart."""
-        pts = []
-        for lo, hi in self.body[parts]:
-            axes = [
-                np.linspace(a, b, max(2, int(np.ceil((b - a) / step)) + 1))
-                for a, b in zip(lo, hi, strict=True)
-            ]
-            pts.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3))
-        if not pts:
-            return np.zeros((0, 3))
-        local = np.vstack(pts)
+        local = _body_grid(self.body[parts], step)
         return local @ T_world_tcp[:3, :3].T + T_world_tcp[:3, 3]
+
+
+@functools.lru_cache(maxsize=64)
+def _body_grid(
+    boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...], step: float
+) -> NDArray[np.float64]:
+    """(K, 3) points [m] filling the boxes (lo, hi) ``step`` apart (read-only: it is cached)."""
+    pts = []
+    for lo, hi in boxes:
+        axes = [
+            np.linspace(a, b, max(2, int(np.ceil((b - a) / step)) + 1)) for a, b in zip(lo, hi, strict=True)
+        ]
+        pts.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3))
+    local = np.vstack(pts) if pts else np.zeros((0, 3))
+    local.setflags(write=False)
+    return local
 
 
 # PR2's gripper opens ~9 cm; its tool point is 18 cm in front of the palm (r_gripper_tool_frame,

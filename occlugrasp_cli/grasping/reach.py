@@ -1,4 +1,5 @@
-"""Whether the arm reaches a grasp pose: IK for the pre-grasp, then along the straight approach.
+"""Whether the arm reaches a grasp pose: IK for the pre-grasp, then along the straight approach;
+whether the open hand clears the map there (:func:`hand_clear`, before any IK).
 
 :func:`approach_ik` solves the pre-grasp from a seed (with restarts from random joints), then each
 point of the straight line to the grasp from the previous solution, so the hand moves straight in;
@@ -13,14 +14,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..robot import IKOptions, RobotModel, solve_ik
+from .obstacles import Obstacles
 from .poses import GraspPose, Gripper
 
-__all__ = ["PREGRASP_IK", "STEP_IK", "Reach", "approach_ik"]
+__all__ = ["PREGRASP_IK", "STEP_IK", "Reach", "approach_ik", "hand_clear"]
 
 # IK for the pre-grasp: 2 mm / 0.01 rad; restarts from random joints when the seed's basin has no solution.
 PREGRASP_IK = IKOptions(position_tolerance=2e-3, rotation_tolerance=1e-2, restarts=4, max_iterations=150)
 # A step of the approach starts next to its solution: no restarts, tighter, fewer iterations.
 STEP_IK = IKOptions(position_tolerance=1e-3, rotation_tolerance=5e-3, restarts=0, max_iterations=60)
+_HAND_CHECKED_AT = (0.0, 0.5, 1.0)  # where on the approach (grasp 0 → pre-grasp 1) the open hand is checked
 _BRANCH_JUMP = 0.5  # [rad] a larger change of a joint between approach points means IK switched branches
 
 
@@ -77,3 +80,17 @@ def approach_ik(
             return None
         qs.append(step.q)
     return np.asarray(qs)
+
+
+def hand_clear(obstacles: Obstacles, near: Obstacles, gripper: Gripper, pose: GraspPose) -> bool:
+    """Whether the open hand's body stays out of the occupied cells at the grasp, the pre-grasp and
+    halfway between: the fingers out of ``near`` (the handle's neighbourhood carved), the palm out
+    of ``obstacles`` (the whole map). The carve is for the fingers: what is unseen beyond the
+    handle's ends (a spray can's cap above the part detected) is where a palm coming down lands."""
+    T = pose.T_world_tcp.copy()
+    palm, fingers = [], []
+    for s in _HAND_CHECKED_AT:
+        T[:3, 3] = (1 - s) * pose.T_world_tcp[:3, 3] + s * pose.T_world_pregrasp[:3, 3]
+        palm.append(gripper.body_points(T, parts=slice(0, 1)))
+        fingers.append(gripper.body_points(T, parts=slice(1, None)))
+    return not obstacles.occupied(np.vstack(palm)).any() and not near.occupied(np.vstack(fingers)).any()
