@@ -36,6 +36,7 @@ __all__ = [
     "region_mask",
 ]
 
+_SPARSE = 0.25  # a fine grid with fewer set voxels than this share of them is coarsened voxel by voxel
 EPS = 1e-9  # [cells] slack of floor(x / cell): a point on a cell boundary stays in its cell despite rounding
 
 
@@ -51,20 +52,69 @@ def _range_sums(
     return np.take(s, hi, axis=axis) - np.take(s, lo, axis=axis)
 
 
+def _counts(
+    fine: NDArray[np.bool_], indices: list[NDArray[np.int64]], grid_shape: tuple[int, ...]
+) -> NDArray[np.int64]:
+    """How many set voxels of ``fine`` lie in each cell, the cell of voxel (i, j, k) being
+    ``(indices[0][i], indices[1][j], indices[2][k])`` (voxels mapped outside the grid skipped)."""
+    size = int(np.prod(grid_shape))
+    # Flat cell index = a part from i plus a part from (j, k); an index outside the grid adds
+    # ``size`` or more, a bin cut off below.
+    parts = []
+    for axis, index in enumerate(indices):
+        stride = int(np.prod(grid_shape[axis + 1 :]))
+        parts.append(np.where((index >= 0) & (index < grid_shape[axis]), index * stride, size))
+    jk = (parts[1][:, None] + parts[2][None, :]).ravel()
+    i, rest = np.divmod(np.flatnonzero(np.ravel(fine)), fine.shape[1] * fine.shape[2])
+    flat = parts[0][i] + jk[rest]
+    return np.bincount(flat, minlength=size)[:size].reshape(grid_shape)
+
+
+def _set_voxels(fine: NDArray[np.bool_]) -> tuple[NDArray[np.intp], ...]:
+    """``np.nonzero(fine)`` (3-D), faster on the map's strided views: through a C-ordered copy."""
+    return np.unravel_index(np.flatnonzero(np.ravel(fine)), fine.shape)
+
+
+def _touched(
+    shape: tuple[int, ...], origin: NDArray[np.float64], voxel: float, cell: float
+) -> tuple[NDArray[np.int64], list[tuple[NDArray[np.int64], NDArray[np.int64]]], tuple[int, ...]]:
+    """The cell grid of :func:`coarsen`: its first cell index k_lo (3,), per axis the first and
+    last cell (grid index) each fine voxel touches, and the grid's shape."""
+    k_lo = np.floor(origin / cell + EPS).astype(np.int64)
+    hi = origin + np.asarray(shape) * voxel
+    k_hi = np.floor(hi / cell - EPS).astype(np.int64)
+    spans = []
+    for axis in range(3):
+        i = np.arange(shape[axis])
+        first = np.floor((origin[axis] + i * voxel) / cell + EPS).astype(np.int64) - k_lo[axis]
+        last = np.floor((origin[axis] + (i + 1) * voxel) / cell - EPS).astype(np.int64) - k_lo[axis]
+        spans.append((first, np.maximum(first, last)))
+    return k_lo, spans, tuple(int(n) for n in k_hi - k_lo + 1)
+
+
 def coarsen(
     fine: NDArray[np.bool_], origin: NDArray[np.float64], voxel: float, cell: float
 ) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
-    """Cells of size ``cell`` on the world grid, occupied where any overlapping fine voxel is."""
-    k_lo = np.floor(origin / cell + EPS).astype(np.int64)
-    hi = origin + np.asarray(fine.shape) * voxel
-    k_hi = np.floor(hi / cell - EPS).astype(np.int64)
+    """Cells of size ``cell`` on the world grid, occupied where any overlapping fine voxel is.
+
+    A sparse ``fine`` (under ``_SPARSE`` of its voxels set) marks the cells of its set voxels
+    directly when no voxel touches more than 2 cells per axis (the cell at least the voxel's size);
+    otherwise range sums along each axis. Both give the same cells."""
+    k_lo, spans, shape = _touched(fine.shape, origin, voxel, cell)
+    if all(int(np.max(b - a, initial=0)) <= 1 for a, b in spans) and (
+        np.count_nonzero(fine) < _SPARSE * fine.size
+    ):
+        out = np.zeros(shape, dtype=bool)
+        i, j, k = _set_voxels(fine)
+        for x in spans[0]:
+            for y in spans[1]:
+                for z in spans[2]:
+                    out[x[i], y[j], z[k]] = True
+        return out, k_lo
     grid: NDArray[Any] = fine
     for axis in range(3):
-        i = np.arange(fine.shape[axis])
-        first = np.floor((origin[axis] + i * voxel) / cell + EPS).astype(np.int64) - k_lo[axis]
-        last = np.floor((origin[axis] + (i + 1) * voxel) / cell - EPS).astype(np.int64) - k_lo[axis]
-        last = np.maximum(first, last)
-        c = np.arange(int(k_hi[axis] - k_lo[axis] + 1))
+        first, last = spans[axis]
+        c = np.arange(shape[axis])
         # Voxel i touches cells first[i] … last[i]; both rise with i, so a cell's voxels are a range.
         lo, end = np.searchsorted(last, c, side="left"), np.searchsorted(first, c, side="right")
         # 0/1 along an axis of < 32768 voxels: int16 sums, half the memory traffic.
@@ -79,18 +129,32 @@ def _shares(
     cell: float,
     grid_shape: tuple[int, ...],
 ) -> NDArray[np.float64]:
-    """Share of the fine voxels whose centre lies in each cell (same cells as :func:`coarsen`)."""
+    """Share of the fine voxels whose centre lies in each cell (same cells as :func:`coarsen`).
+
+    The voxels counted per cell are the set ones, or the unset ones subtracted from all when
+    most are set; under ``_SPARSE`` of them counted one by one (``bincount``), else by range
+    sums along each axis. The counts, and so the shares, are the same either way."""
     k_lo = np.floor(origin / cell + EPS).astype(np.int64)
-    out: NDArray[Any] = fine
-    per_axis = []
+    per_axis, indices = [], []
     for axis in range(3):
         centres = origin[axis] + (np.arange(fine.shape[axis]) + 0.5) * voxel
         index = np.floor(centres / cell).astype(np.int64) - k_lo[axis]
         c = np.arange(grid_shape[axis])
         lo, end = np.searchsorted(index, c, side="left"), np.searchsorted(index, c, side="right")
-        out = _range_sums(out, lo, end, axis)
-        per_axis.append(end - lo)
-    count = per_axis[0][:, None, None] * per_axis[1][None, :, None] * per_axis[2][None, None, :]
+        per_axis.append((lo, end))
+        indices.append(index)
+    count = np.ones(grid_shape, dtype=np.int64)
+    for axis, (lo, end) in enumerate(per_axis):
+        count *= (end - lo).reshape([-1 if a == axis else 1 for a in range(3)])
+    n_set = int(np.count_nonzero(fine))
+    few = min(n_set, fine.size - n_set)
+    if few < _SPARSE * fine.size:
+        counted = _counts(fine if n_set == few else ~fine, indices, grid_shape)
+        out: NDArray[Any] = counted if n_set == few else count - counted
+    else:
+        out = fine
+        for axis, (lo, end) in enumerate(per_axis):
+            out = _range_sums(out, lo, end, axis)
     return np.divide(out, count, out=np.zeros(out.shape), where=count > 0)
 
 
