@@ -169,7 +169,8 @@ def test_the_palm_is_checked_against_the_map_the_fingers_against_the_carved_one(
     # An end grasp of an upright handle: the carve around the handle reaches past its upper end,
     # where a cap the camera never saw may sit; the palm coming down must not land on it.
     from occlugrasp_cli.grasping.collision import Obstacles
-    from occlugrasp_cli.grasping.grasp import _hand_clear, _handle_neighbourhood
+    from occlugrasp_cli.grasping.grasp import _handle_neighbourhood
+    from occlugrasp_cli.grasping.reach import hand_clear
     from occlugrasp_cli.grasping.poses import GraspPose
 
     h = Handle("h0", np.array([0.5, 0.0, 0.1]), UP, 0.03, 0.12, ())
@@ -196,6 +197,6 @@ def test_the_palm_is_checked_against_the_map_the_fingers_against_the_carved_one(
         whole = grid_with(point + 0.005)
         near = whole.carved(spheres)
         assert near.counts["occupied"] == 0  # the carve frees both
-        assert _hand_clear(whole, near, PANDA, pose) is clear
-        assert not _hand_clear(whole, whole, PANDA, pose)  # the hand does pass there
-    assert _hand_clear(grid_with(), grid_with(), PANDA, pose)
+        assert hand_clear(whole, near, PANDA, pose) is clear
+        assert not hand_clear(whole, whole, PANDA, pose)  # the hand does pass there
+    assert hand_clear(grid_with(), grid_with(), PANDA, pose)
