@@ -234,6 +234,10 @@ def trajectory_contacts(
         steps = joint_steps(q[k], q[k + 1], resolution)
         samples += [(k, i / steps, q[k] + (i / steps) * (q[k + 1] - q[k])) for i in range(1, steps + 1)]
     for segment, s, config in samples:
+        # is_free stops at the first colliding pair; only a contact asks what it is.
+        if checker.is_free(config):
+            continue
+        checker.checks -= 1  # first_contact counts this sample again
         what = checker.first_contact(config)
         if what is not None:
             out.append(PathContact(segment, s, config.copy(), what))

@@ -319,10 +319,12 @@ def _plan_first(
         spheres = _handle_neighbourhood(h, options.handle_margin)
         if transit is None:
             with search.timed("obstacles"):
-                obstacles, near = whole_map().split(spheres)
+                bare = whole_map()
+                for step, took in bare.steps.items():
+                    search.clock[f"obstacles.{step}"] = took
+                with search.timed("obstacles.octree"):  # the whole map's and the carved one's
+                    obstacles, near = bare.split(spheres)
                 transit = CollisionChecker(robot, geometry, obstacles, padding=options.padding)
-            for step, took in obstacles.steps.items():
-                search.clock[f"obstacles.{step}"] = search.clock.get(f"obstacles.{step}", 0.0) + took
             geometry = transit.geometry
             if not transit.is_free(search.q_start):
                 contact = transit.first_contact(search.q_start)

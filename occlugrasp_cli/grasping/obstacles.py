@@ -76,7 +76,8 @@ class Obstacles:
             coarsening, ``carved_spheres``, ``carved_robot``, ``occupied`` at the end.
         seconds: time to build [s].
         steps: where that time went [s]: ``cells`` (coarsening), ``hidden`` (which unknown space
-            the views saw hidden), ``carve`` and ``octree``; empty when not built from a map.
+            the views saw hidden), ``carve`` and ``octree`` (when built); empty when not built
+            from a map.
     """
 
     parts: tuple[Obstacle, ...]
@@ -225,7 +226,8 @@ def map_obstacles(
     t1 = time.perf_counter()
     tree = _octree(grid, k_lo, cell) if octree else None
     steps["carve"] = t1 - t0 - steps["cells"] - steps.get("hidden", 0.0)
-    steps["octree"] = time.perf_counter() - t1
+    if octree:
+        steps["octree"] = time.perf_counter() - t1
     parts = ([] if tree is None else [tree]) + _table_parts(tsdf_map, table, table_thickness)
     grid.setflags(write=False)
     return Obstacles(

@@ -121,7 +121,7 @@ class CameraViews:
 
 _SLACK_PIXELS = 1.0  # [px] a cube is in or out of a frustum when it is this far inside or outside its sides
 _SLACK_NEAR = 1e-3  # [m] ... and this far beyond or before its near plane
-_BLOCK = 0.08  # [m] side of the cubes :func:`_near_views` sorts the points into
+_BLOCK = 0.03  # [m] side of the cubes :func:`_near_views` sorts the points into
 
 
 def _near_views(

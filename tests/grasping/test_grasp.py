@@ -109,6 +109,10 @@ def test_plans_a_collision_free_grasp_with_the_handle_between_the_fingers(scene)
     assert np.sum(moved) / p.t_s[-1] <= PANDA.speed + 1e-9
     doc = p.to_dict()
     assert doc["found"] and len(doc["trajectory"]["q"]) == len(doc["trajectory"]["t_s"])
+    # The time per step: every step that ran, the map's build split, the total last.
+    steps = ["score", "obstacles", "obstacles.cells", "obstacles.carve", "ik", "path", "plan", "verify"]
+    assert set(steps) <= set(p.seconds) and list(p.seconds)[-1] == "total"
+    assert all(t >= 0 for t in p.seconds.values()) and p.seconds["plan"] <= p.seconds["total"]
 
 
 def test_unknown_handle_id_names_the_valid_ones(scene) -> None:
@@ -170,8 +174,8 @@ def test_the_palm_is_checked_against_the_map_the_fingers_against_the_carved_one(
     # where a cap the camera never saw may sit; the palm coming down must not land on it.
     from occlugrasp_cli.grasping.collision import Obstacles
     from occlugrasp_cli.grasping.grasp import _handle_neighbourhood
-    from occlugrasp_cli.grasping.reach import hand_clear
     from occlugrasp_cli.grasping.poses import GraspPose
+    from occlugrasp_cli.grasping.reach import hand_clear
 
     h = Handle("h0", np.array([0.5, 0.0, 0.1]), UP, 0.03, 0.12, ())
     tip = h.centre + (0.5 * h.length - PANDA.pad_half_depth - 0.005) * UP

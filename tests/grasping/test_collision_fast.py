@@ -1,0 +1,140 @@
+"""The fast paths of the map obstacles give what the plain ones give: the views' hidden test,
+sparse coarsening and counting, one large octree split in two."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from occlugrasp_cli.grasping import cells
+from occlugrasp_cli.grasping.collision import CameraViews, CollisionChecker, box_obstacles, map_obstacles
+from occlugrasp_cli.mapping import Bounds, TsdfMap
+from occlugrasp_cli.robot import ArmGeometry, builtin_robot
+from occlugrasp_cli.session import Intrinsics
+from occlugrasp_cli.transforms import make_transform
+
+INTR = Intrinsics(48, 36, 40.0, 40.0, 23.5, 17.5)
+
+
+def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(4, 4) camera pose at ``eye``, optical axis (+z) toward ``target``, +y roughly down."""
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    T[:3, 3] = eye
+    return T
+
+
+def hidden_every_point_every_camera(views: CameraViews, points: np.ndarray, margin: float) -> np.ndarray:
+    """The plain test: every point projected into every camera, a ray cast where it is in view."""
+    p = np.asarray(points, dtype=np.float32)
+    hidden = np.zeros(len(p), dtype=bool)
+    intr = views.intrinsics
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(views.surface))
+    for T in np.asarray(views.T_world_camera, dtype=np.float32):
+        d = p - T[:3, 3]
+        c = d[:, :1] * T[0, :3] + d[:, 1:2] * T[1, :3] + d[:, 2:3] * T[2, :3]
+        z = c[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = c[:, 0] / z * intr.fx + intr.cx
+            v = c[:, 1] / z * intr.fy + intr.cy
+        ok = (z > views.near) & (u >= -0.5) & (u <= intr.width - 0.5) & (v >= -0.5) & (v <= intr.height - 0.5)
+        idx = np.flatnonzero(ok)
+        if not len(idx):
+            continue
+        dist = np.linalg.norm(d[idx], axis=1)
+        rays = np.hstack([np.broadcast_to(T[:3, 3], (len(idx), 3)), d[idx] / dist[:, None]])
+        t_hit = scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)))[
+            "t_hit"
+        ].numpy()
+        hidden[idx[t_hit < dist - margin]] = True
+    return hidden
+
+
+def test_hidden_is_the_plain_test_of_every_point_against_every_camera() -> None:
+    rng = np.random.default_rng(3)
+    boxes = o3d.geometry.TriangleMesh()
+    for x, y in ((-0.15, 0.0), (0.1, 0.12), (0.05, -0.2)):
+        b = o3d.geometry.TriangleMesh.create_box(0.1, 0.08, 0.15)
+        b.translate([x, y, 0.0])
+        boxes += b
+    eyes = [(0.6, 0.1, 0.5), (-0.5, 0.4, 0.6), (0.0, -0.7, 0.4), (0.6, 0.1, 0.5)]  # one pose twice
+    T = np.stack([look_at(np.array(e), np.zeros(3)) for e in eyes])
+    views = CameraViews(T, INTR, boxes)
+    # Random points and a grid of cell centres, many near the frustums' sides.
+    grid = np.stack(np.meshgrid(*[np.arange(-0.4, 0.4, 0.013)] * 2, np.arange(0.0, 0.3, 0.013)), -1)
+    points = np.vstack([rng.uniform([-0.5, -0.5, -0.1], [0.5, 0.5, 0.5], (4000, 3)), grid.reshape(-1, 3)])
+    for margin in (0.0, 0.01):
+        expected = hidden_every_point_every_camera(views, points, margin)
+        assert expected.any() and not expected.all()
+        assert np.array_equal(views.hidden(points, margin=margin), expected)
+    assert views.hidden(np.zeros((0, 3))).shape == (0,)
+
+
+@pytest.mark.parametrize("share", [0.01, 0.2, 0.5, 0.8, 0.99])
+def test_sparse_and_dense_coarsening_agree(share: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(int(share * 100))
+    for _ in range(5):
+        shape = tuple(int(n) for n in rng.integers(3, 25, 3))
+        voxel = float(rng.uniform(0.004, 0.02))
+        cell = voxel * float(rng.choice([1.0, 1.6, 2.0, 3.3]))
+        origin = rng.uniform(-1, 1, 3)
+        fine = rng.random(shape) < share
+        grid, k_lo = cells.coarsen(fine, origin, voxel, cell)
+        shares = cells._shares(fine, origin, voxel, cell, grid.shape)
+        monkeypatch.setattr(cells, "_SPARSE", 0.0)  # the range sums only
+        dense, k_dense = cells.coarsen(fine, origin, voxel, cell)
+        assert np.array_equal(grid, dense) and np.array_equal(k_lo, k_dense)
+        assert np.array_equal(shares, cells._shares(fine, origin, voxel, cell, grid.shape))
+        monkeypatch.undo()
+
+
+def wall_and_box_depth(T_world_camera: np.ndarray) -> np.ndarray:
+    """Depth of a wall at z = 1.2 and a box face z = 0.6 over [-0.1, 0.1]², camera looking along +z."""
+    u, v = np.meshgrid(np.arange(INTR.width), np.arange(INTR.height))
+    d = (
+        np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones(u.shape)], -1)
+        @ T_world_camera[:3, :3].T
+    )
+    p = T_world_camera[:3, 3]
+    t_wall = (1.2 - p[2]) / d[..., 2]
+    t_box = (0.6 - p[2]) / d[..., 2]
+    on_box = np.all(np.abs(p[:2] + t_box[..., None] * d[..., :2]) <= 0.1, axis=-1)
+    return np.where(on_box, t_box, t_wall).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def tsdf_map() -> TsdfMap:
+    m = TsdfMap(Bounds((-0.3, -0.3, 0.0), (0.3, 0.3, 1.4)), 0.02)
+    for x in (-0.02, 0.0, 0.02):
+        T = make_transform([x, 0.0, 0.0])
+        m.integrate_depth(wall_and_box_depth(T), INTR, T)
+    return m
+
+
+def test_a_split_map_is_the_whole_map_and_the_carved_one(tsdf_map: TsdfMap) -> None:
+    panda = builtin_robot("panda")
+    geometry = ArmGeometry.from_robot(panda)
+    views = CameraViews(make_transform([0.0, 0.0, 0.0])[None], INTR, tsdf_map.mesh())
+    spheres = [(np.array([0.0, 0.0, 0.62]), 0.06)]
+    bare = map_obstacles(tsdf_map, views=views, octree=False)
+    assert [p.name for p in bare.parts] == []
+    whole, near = bare.split(spheres)
+    built = map_obstacles(tsdf_map, views=views)
+    assert np.array_equal(whole.grid, built.grid)
+    assert np.array_equal(near.grid, built.carved(spheres).grid)
+    assert [p.name for p in whole.parts] == ["the map", "the map"]
+    # The arm meets the split map where it meets the map built whole.
+    split_checker = CollisionChecker(panda, geometry, whole, padding=0.0)
+    whole_checker = CollisionChecker(panda, geometry, built, padding=0.0)
+    rng = np.random.default_rng(0)
+    qs = [panda.limits.sample(rng) for _ in range(200)]
+    free = [whole_checker.is_free(q) for q in qs]
+    assert any(free) and not all(free)
+    assert [split_checker.is_free(q) for q in qs] == free
+    boxes = box_obstacles([((0.5, 0.0, 0.3), (0.1, 0.1, 0.1))])
+    assert boxes.split(spheres) == (boxes, boxes)  # no map: nothing to split
