@@ -283,12 +283,13 @@ def plan_trial(
         reach = oracle_reachable(t, c, np.random.default_rng(0))
         if not p.found and reach:
             tally.notes.append(f"{t.name} {c.object}: {p.status[:160]}")
-        before_s = None
+        before_s = before_success = None
         if "before" in results:
             bp, before_s = results["before"]
             tally.before.append(before_s)
             b_free, b_between = judged(t, truth, c, bp)
-            tally.before_ok.append((reach, bool(bp.found and b_free and b_between)))
+            before_success = bool(bp.found and b_free and b_between)
+            tally.before_ok.append((reach, before_success))
         rows.append(
             [
                 f"{t.name} {c.object}",
@@ -301,6 +302,7 @@ def plan_trial(
                 secs,
                 results["rrt"][1],
                 before_s,
+                before_success,
             ]
         )
     return rows
@@ -405,6 +407,7 @@ def main() -> int:
             "ours s",
             "rrt s",
             "before s",
+            "before ok",
         ],
         rows,
         note=note,

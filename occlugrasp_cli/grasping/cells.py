@@ -317,4 +317,8 @@ def carve_configurations(
     n = geometry.robot.n_joints
     if q.ndim != 2 or q.shape[1] != n or not np.all(np.isfinite(q)):
         raise GraspError(f"free_configurations must be finite joint angles of shape (K, {n}), got {q.shape}")
-    return _carve_arm(grid, k_lo, cell, geometry, q, clearance) if len(q) else 0
+    if not len(q):
+        return 0
+    # An arm that held still carves the same cells again: each configuration once.
+    _, first = np.unique(q, axis=0, return_index=True)
+    return _carve_arm(grid, k_lo, cell, geometry, q[np.sort(first)], clearance)

@@ -121,7 +121,7 @@ class CameraViews:
 
 _SLACK_PIXELS = 1.0  # [px] a cube is in or out of a frustum when it is this far inside or outside its sides
 _SLACK_NEAR = 1e-3  # [m] ... and this far beyond or before its near plane
-_BLOCK = 0.03  # [m] side of the cubes :func:`_near_views` sorts the points into
+_BLOCK = 0.08  # [m] side of the cubes :func:`_near_views` sorts the points into
 
 
 def _near_views(
@@ -168,7 +168,7 @@ def _near_views(
     for a in (rows - slack, rows + slack):  # narrowed: certainly seen; widened: maybe seen
         A = np.einsum("kj,fij->fki", a[:, :3], R)  # (F, 5, 3): world coefficients
         b = a[None, :, 3] - np.einsum("fki,fi->fk", A, t)  # (F, 5)
-        level = np.einsum("bi,fki->fbk", centre, A) + b[:, None, :]
+        level = (centre @ A.reshape(-1, 3).T).reshape(len(centre), -1, 5).transpose(1, 0, 2) + b[:, None, :]
         spread = 0.5 * _BLOCK * np.abs(A).sum(axis=2)[:, None, :]
         out.append(np.all(level - spread >= 0, axis=2) if not out else np.all(level + spread >= 0, axis=2))
     return [
