@@ -34,7 +34,7 @@ from .obstacles import Obstacles, map_obstacles
 from .paths import plan_path, time_path
 from .plan import GraspOptions, GraspPlan
 from .poses import GraspError, GraspPose, Gripper, between_fingers, grasp_candidates, gripper_for
-from .reach import Reach, approach_ik, hand_clear
+from .reach import Reach, approach_ik, hand_clear, handle_neighbourhood
 from .score import HandleScore, free_space_lookup, handle_score
 from .table import table_plane
 from .views import CameraViews, HiddenSpace
@@ -44,7 +44,7 @@ if TYPE_CHECKING:
 
 __all__ = ["GraspOptions", "GraspPlan", "find_and_plan_grasp", "plan_grasp", "table_plane"]
 
-_SPHERE_SPACING = 0.5  # spheres along the handle's neighbourhood this many radii apart: they overlap
+_handle_neighbourhood = handle_neighbourhood  # the name live/loop.py imports from here
 _LEAST_PATH_BUDGET = 0.05  # [s] OMPL time a pre-grasp gets even when the grasp's budget is almost spent
 
 
@@ -60,6 +60,8 @@ class _Search:
     t0: float  # when the run started [s, perf_counter]: the time budget counts from it
     attempts: list[str] = field(default_factory=list)
     clock: dict[str, float] = field(default_factory=dict)  # [s] per step (GraspPlan.seconds)
+    # Reaches found with no restart, by (id of the pose, seed bytes): the poses live as long as the run.
+    known: dict[tuple[int, bytes], Reach | None] = field(default_factory=dict)
 
     @contextlib.contextmanager
     def timed(self, step: str) -> Iterator[None]:
@@ -75,8 +77,15 @@ class _Search:
         return time.perf_counter() - self.t0 > self.options.time_budget
 
     def reach(self, pose: GraspPose, q_seed: NDArray[np.float64]) -> Reach | None:
-        """IK for ``pose``'s pre-grasp from ``q_seed`` and along its approach, or None."""
+        """IK for ``pose``'s pre-grasp from ``q_seed`` and along its approach, or None.
+
+        An answer found without drawing from ``rng`` (no restart) is what the same call gives
+        again: it is kept, and the planning of a handle reuses what its scoring found."""
+        key = (id(pose), np.asarray(q_seed, dtype=float).tobytes())
+        if key in self.known:
+            return self.known[key]
         o = self.options
+        state = self.rng.bit_generator.state
         qs = approach_ik(
             self.robot,
             self.gripper,
@@ -87,7 +96,10 @@ class _Search:
             pregrasp_ik=o.pregrasp_ik,
             step_ik=o.step_ik,
         )
-        return None if qs is None else Reach.of(self.robot, self.gripper, pose, qs)
+        found = None if qs is None else Reach.of(self.robot, self.gripper, pose, qs)
+        if self.rng.bit_generator.state == state:
+            self.known[key] = found
+        return found
 
 
 class _Found(NamedTuple):
@@ -101,16 +113,6 @@ class _Found(NamedTuple):
     transit: CollisionChecker
     approach: CollisionChecker
     obstacles: Obstacles
-
-
-def _handle_neighbourhood(h: Handle, margin: float) -> list[tuple[NDArray[np.float64], float]]:
-    """Spheres covering the handle and ``margin`` [m] around it, end caps included: where the
-    fingers close, from the side or from above (the handle's hidden back and what lies behind it
-    count as free there)."""
-    radius = h.radius + margin
-    half = 0.5 * h.length
-    n = max(2, int(np.ceil(2 * half / (_SPHERE_SPACING * radius))) + 1)
-    return [(h.centre + s * h.axis, radius) for s in np.linspace(-half, half, n)]
 
 
 def plan_grasp(
@@ -316,7 +318,7 @@ def _plan_first(
             break
         # The path to the pre-grasp avoids the whole map, the handle included; only the straight
         # approach may enter the handle's neighbourhood (its unseen back, where the fingers go).
-        spheres = _handle_neighbourhood(h, options.handle_margin)
+        spheres = handle_neighbourhood(h, options.handle_margin)
         if transit is None:
             with search.timed("obstacles"):
                 bare = whole_map()

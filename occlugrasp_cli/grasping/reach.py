@@ -14,16 +14,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..robot import IKOptions, RobotModel, solve_ik
+from .handles import Handle
 from .obstacles import Obstacles
 from .poses import GraspPose, Gripper
 
-__all__ = ["PREGRASP_IK", "STEP_IK", "Reach", "approach_ik", "hand_clear"]
+__all__ = ["PREGRASP_IK", "STEP_IK", "Reach", "approach_ik", "hand_clear", "handle_neighbourhood"]
 
 # IK for the pre-grasp: 2 mm / 0.01 rad; restarts from random joints when the seed's basin has no solution.
 PREGRASP_IK = IKOptions(position_tolerance=2e-3, rotation_tolerance=1e-2, restarts=4, max_iterations=150)
 # A step of the approach starts next to its solution: no restarts, tighter, fewer iterations.
 STEP_IK = IKOptions(position_tolerance=1e-3, rotation_tolerance=5e-3, restarts=0, max_iterations=60)
 _HAND_CHECKED_AT = (0.0, 0.5, 1.0)  # where on the approach (grasp 0 → pre-grasp 1) the open hand is checked
+_SPHERE_SPACING = 0.5  # spheres along the handle's neighbourhood this many radii apart: they overlap
 _BRANCH_JUMP = 0.5  # [rad] a larger change of a joint between approach points means IK switched branches
 
 
@@ -94,3 +96,13 @@ def hand_clear(obstacles: Obstacles, near: Obstacles, gripper: Gripper, pose: Gr
         palm.append(gripper.body_points(T, parts=slice(0, 1)))
         fingers.append(gripper.body_points(T, parts=slice(1, None)))
     return not obstacles.occupied(np.vstack(palm)).any() and not near.occupied(np.vstack(fingers)).any()
+
+
+def handle_neighbourhood(h: Handle, margin: float) -> list[tuple[NDArray[np.float64], float]]:
+    """Spheres covering the handle and ``margin`` [m] around it, end caps included: where the
+    fingers close, from the side or from above (the handle's hidden back and what lies behind it
+    count as free there)."""
+    radius = h.radius + margin
+    half = 0.5 * h.length
+    n = max(2, int(np.ceil(2 * half / (_SPHERE_SPACING * radius))) + 1)
+    return [(h.centre + s * h.axis, radius) for s in np.linspace(-half, half, n)]

@@ -95,9 +95,11 @@ class CameraViews:
                 continue
             d = p[idx] - T[:3, 3]
             dist = np.linalg.norm(d, axis=1)
-            rays = np.hstack([np.broadcast_to(T[:3, 3], d.shape), d / dist[:, None]])
+            rays = np.empty((len(idx), 6), dtype=np.float32)  # origin, unit direction
+            rays[:, :3] = T[:3, 3]
+            np.divide(d, dist[:, None], out=rays[:, 3:])
             # open3d's stubs list Tensor(ndarray) only with a dtype and a device; both are inferred.
-            tensor = o3d.core.Tensor(np.ascontiguousarray(rays))  # type: ignore[call-overload]
+            tensor = o3d.core.Tensor(rays)  # type: ignore[call-overload]
             t_hit = self._scene.cast_rays(tensor)["t_hit"].numpy()
             hidden[idx[t_hit < dist - margin]] = True
         return hidden

@@ -173,9 +173,8 @@ def test_the_palm_is_checked_against_the_map_the_fingers_against_the_carved_one(
     # An end grasp of an upright handle: the carve around the handle reaches past its upper end,
     # where a cap the camera never saw may sit; the palm coming down must not land on it.
     from occlugrasp_cli.grasping.collision import Obstacles
-    from occlugrasp_cli.grasping.grasp import _handle_neighbourhood
     from occlugrasp_cli.grasping.poses import GraspPose
-    from occlugrasp_cli.grasping.reach import hand_clear
+    from occlugrasp_cli.grasping.reach import hand_clear, handle_neighbourhood
 
     h = Handle("h0", np.array([0.5, 0.0, 0.1]), UP, 0.03, 0.12, ())
     tip = h.centre + (0.5 * h.length - PANDA.pad_half_depth - 0.005) * UP
@@ -196,7 +195,7 @@ def test_the_palm_is_checked_against_the_map_the_fingers_against_the_carved_one(
 
     cap = tip + 0.07 * UP  # under the palm, inside the carve's end sphere
     beside = tip + np.array([0.0, 0.05, 0.02])  # where a finger comes down
-    spheres = _handle_neighbourhood(h, 0.045)
+    spheres = handle_neighbourhood(h, 0.045)
     for point, clear in ((cap, False), (beside, True)):
         whole = grid_with(point + 0.005)
         near = whole.carved(spheres)
