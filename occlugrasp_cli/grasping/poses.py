@@ -229,27 +229,31 @@ def grasp_candidates(
     # low in front of the handle, often unseen); the fingers still close across the axis.
     tilts = (0.0, SIDE_TILT) if up[2] >= UPRIGHT_Z else (0.0,)
     out: list[GraspPose] = []
-    for phi in np.arange(n_approaches) * (2 * np.pi / n_approaches):
+    phis = np.arange(n_approaches) * (2 * np.pi / n_approaches)
+    ways = [(phi, tilt) for phi in phis for tilt in tilts]
+    zs = [np.cos(t) * (np.cos(f) * u + np.sin(f) * v) - np.sin(t) * up for f, t in ways]
+    # Every corridor's probes in one lookup: (approaches, probes) whether each is free.
+    probes = [corridor_points(c, z, a, radius, gripper) for z in zs]
+    frees = np.asarray(is_free(np.vstack(probes))).reshape(len(ways), -1).mean(axis=1)
+    for (phi, tilt), z, free_share in zip(ways, zs, frees, strict=True):
         d = np.cos(phi) * u + np.sin(phi) * v
         closing = unit(np.cross(d, up))
-        for tilt in tilts:
-            z = np.cos(tilt) * d - np.sin(tilt) * up
-            free = float(np.mean(is_free(corridor_points(c, z, a, radius, gripper))))
-            if free < min_free:
-                continue
-            score = (
-                free
-                + _BASE_WEIGHT * float(d @ toward)
-                + (_VIEW_WEIGHT * float(d @ seen_from) if seen_from is not None else 0.0)
-            )
-            # A hand coming from below has the arm under the table: prefer approaches from above.
-            score -= _BELOW_PENALTY * max(0.0, float(z[2])) + _TILT_PENALTY * (tilt > 0)
-            for y in (closing, -closing):
-                T = np.eye(4)
-                T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, c
-                P = T.copy()
-                P[:3, 3] = c - gripper.pregrasp_distance * z
-                out.append(GraspPose(T, P, z, free, score))
+        free = float(free_share)
+        if free < min_free:
+            continue
+        score = (
+            free
+            + _BASE_WEIGHT * float(d @ toward)
+            + (_VIEW_WEIGHT * float(d @ seen_from) if seen_from is not None else 0.0)
+        )
+        # A hand coming from below has the arm under the table: prefer approaches from above.
+        score -= _BELOW_PENALTY * max(0.0, float(z[2])) + _TILT_PENALTY * (tilt > 0)
+        for y in (closing, -closing):
+            T = np.eye(4)
+            T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, c
+            P = T.copy()
+            P[:3, 3] = c - gripper.pregrasp_distance * z
+            out.append(GraspPose(T, P, z, free, score))
     out += _end_grasps(c, a, length, gripper, is_free, min_free, n_approaches // 2)
     out.sort(key=lambda g: -g.score)
     return out
