@@ -329,48 +329,16 @@ def split_table(tally: Tally) -> None:
     )
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=4, help="seeds per built-in scene (0..N-1)")
-    ap.add_argument("--cache", type=Path, help="folder for the recorded sessions (default: a temp dir)")
-    ap.add_argument("--min-pixels", type=int, default=400)
-    ap.add_argument("--quick", action="store_true", help="one seed, pantry and bathroom")
-    ap.add_argument("--before", type=Path, help="a checkout of the code before, timed against ours")
-    ap.add_argument("--repeats", type=int, default=3, help="interleaved runs per problem with --before")
-    args = ap.parse_args()
-    cache = args.cache or Path(tempfile.mkdtemp(prefix="occlugrasp-bench-grasp-"))
-    scenes = ("pantry", "bathroom") if args.quick else BUILTIN_SCENES
-    seeds = range(1) if args.quick else range(args.seeds)
-    before = load_before(args.before.resolve()) if args.before else None
-    print(f"sessions in {cache}", file=sys.stderr)
-    sessions = reveal_sessions(cache, scenes, seeds)
+def summary(
+    rows: list[list],
+    tally: Tally,
+    default_s: list[float],
+    n_seen: int,
+    n_matched: int,
+    args: argparse.Namespace,
+) -> int:
+    """Print the tables (problems, time split, targets); the exit code (1 if a target fails)."""
     targets: list[tuple[str, str, str, bool]] = []
-
-    # Grasp planning per matched handle, the RRT baseline and the code before. One session at a
-    # time: a fused map holds hundreds of MB.
-    rows = []
-    default_s = []
-    n_seen = n_matched = 0
-    geometry: dict[str, ArmGeometry] = {}
-    tally = Tally()
-    for path in sessions:
-        t = load_trial(path)
-        default_s.append(t.seconds)
-        # Which seen true handle each detection is (the detection benchmark proper is bench_handles.py).
-        seen = [c for c in t.truth if c.handle and t.seen.get(c.object, 0) >= args.min_pixels]
-        n_seen += len(seen)
-        matches = []
-        for c in seen:
-            hit = [h.id for h in t.detection.handles if c.matches(h.centre, h.axis, h.radius)]
-            if hit:
-                matches.append((t, c, hit[0]))
-        n_matched += len(matches)
-        print(
-            f"  {path.name}: {len(t.detection.handles)} handles, {len(matches)} of {len(seen)} seen matched",
-            file=sys.stderr,
-        )
-        rows += plan_trial(matches, geometry, tally, before, args.repeats)
-        del t
     n_reach = sum(bool(r[2]) for r in rows)
     n_ok_reach = sum(bool(r[6] and r[2]) for r in rows)
     n_ok = sum(bool(r[6]) for r in rows)
@@ -439,6 +407,50 @@ def main() -> int:
         [[a, b, c, "PASS" if d else "FAIL"] for a, b, c, d in targets],
     )
     return 0 if all(d for *_, d in targets) else 1
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=4, help="seeds per built-in scene (0..N-1)")
+    ap.add_argument("--cache", type=Path, help="folder for the recorded sessions (default: a temp dir)")
+    ap.add_argument("--min-pixels", type=int, default=400)
+    ap.add_argument("--quick", action="store_true", help="one seed, pantry and bathroom")
+    ap.add_argument("--before", type=Path, help="a checkout of the code before, timed against ours")
+    ap.add_argument("--repeats", type=int, default=3, help="interleaved runs per problem with --before")
+    args = ap.parse_args()
+    cache = args.cache or Path(tempfile.mkdtemp(prefix="occlugrasp-bench-grasp-"))
+    scenes = ("pantry", "bathroom") if args.quick else BUILTIN_SCENES
+    seeds = range(1) if args.quick else range(args.seeds)
+    before = load_before(args.before.resolve()) if args.before else None
+    print(f"sessions in {cache}", file=sys.stderr)
+    sessions = reveal_sessions(cache, scenes, seeds)
+
+    # Grasp planning per matched handle, the RRT baseline and the code before. One session at a
+    # time: a fused map holds hundreds of MB.
+    rows = []
+    default_s = []
+    n_seen = n_matched = 0
+    geometry: dict[str, ArmGeometry] = {}
+    tally = Tally()
+    for path in sessions:
+        t = load_trial(path)
+        default_s.append(t.seconds)
+        # Which seen true handle each detection is (the detection benchmark proper is bench_handles.py).
+        seen = [c for c in t.truth if c.handle and t.seen.get(c.object, 0) >= args.min_pixels]
+        n_seen += len(seen)
+        matches = []
+        for c in seen:
+            hit = [h.id for h in t.detection.handles if c.matches(h.centre, h.axis, h.radius)]
+            if hit:
+                matches.append((t, c, hit[0]))
+        n_matched += len(matches)
+        print(
+            f"  {path.name}: {len(t.detection.handles)} handles, {len(matches)} of {len(seen)} seen matched",
+            file=sys.stderr,
+        )
+        rows += plan_trial(matches, geometry, tally, before, args.repeats)
+        del t
+    return summary(rows, tally, default_s, n_seen, n_matched, args)
 
 
 if __name__ == "__main__":

@@ -215,6 +215,7 @@ def map_obstacles(
     steps["cells"] = time.perf_counter() - t0 - steps.get("hidden", 0.0)
     if region is not None:
         grid &= region_mask(grid.shape, k_lo, cell, region)  # the cells the crop cut through
+    t1 = time.perf_counter()
     counts = {"fine_occupied": fine_count, "cells": int(np.count_nonzero(grid))}
     counts["carved_spheres"] = carve_spheres(grid, k_lo, cell, free_spheres)
     counts["carved_robot"] = (
@@ -223,22 +224,13 @@ def map_obstacles(
         else carve_configurations(grid, k_lo, cell, robot, free_configurations, clearance)
     )
     counts["occupied"] = int(np.count_nonzero(grid))
-    t1 = time.perf_counter()
+    steps["carve"] = time.perf_counter() - t1
     tree = _octree(grid, k_lo, cell) if octree else None
-    steps["carve"] = t1 - t0 - steps["cells"] - steps.get("hidden", 0.0)
-    if octree:
-        steps["octree"] = time.perf_counter() - t1
+    steps.update({"octree": time.perf_counter() - t1 - steps["carve"]} if octree else {})
     parts = ([] if tree is None else [tree]) + _table_parts(tsdf_map, table, table_thickness)
     grid.setflags(write=False)
-    return Obstacles(
-        tuple(parts),
-        cell=cell,
-        grid=grid,
-        grid_origin=k_lo,
-        counts=counts,
-        seconds=time.perf_counter() - t0,
-        steps=steps,
-    )
+    seconds = time.perf_counter() - t0
+    return Obstacles(tuple(parts), cell, grid, k_lo, counts=counts, seconds=seconds, steps=steps)
 
 
 def _table_parts(tsdf_map: TsdfMap, table: Plane | None, thickness: float) -> list[Obstacle]:
