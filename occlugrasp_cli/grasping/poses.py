@@ -9,6 +9,7 @@ along −z.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -96,17 +97,24 @@ class Gripper:
     ) -> NDArray[np.float64]:
         """(K, 3) world points [m] filling :attr:`body` (its boxes ``parts``: ``slice(0, 1)`` the
         palm, ``slice(1, None)`` the fingers) at the tool pose, ``step`` apart."""
-        pts = []
-        for lo, hi in self.body[parts]:
-            axes = [
-                np.linspace(a, b, max(2, int(np.ceil((b - a) / step)) + 1))
-                for a, b in zip(lo, hi, strict=True)
-            ]
-            pts.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3))
-        if not pts:
-            return np.zeros((0, 3))
-        local = np.vstack(pts)
+        local = _body_grid(self.body[parts], step)
         return local @ T_world_tcp[:3, :3].T + T_world_tcp[:3, 3]
+
+
+@functools.lru_cache(maxsize=64)
+def _body_grid(
+    boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...], step: float
+) -> NDArray[np.float64]:
+    """(K, 3) points [m] filling the boxes (lo, hi) ``step`` apart (read-only: it is cached)."""
+    pts = []
+    for lo, hi in boxes:
+        axes = [
+            np.linspace(a, b, max(2, int(np.ceil((b - a) / step)) + 1)) for a, b in zip(lo, hi, strict=True)
+        ]
+        pts.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3))
+    local = np.vstack(pts) if pts else np.zeros((0, 3))
+    local.setflags(write=False)
+    return local
 
 
 # PR2's gripper opens ~9 cm; its tool point is 18 cm in front of the palm (r_gripper_tool_frame,
@@ -221,27 +229,31 @@ def grasp_candidates(
     # low in front of the handle, often unseen); the fingers still close across the axis.
     tilts = (0.0, SIDE_TILT) if up[2] >= UPRIGHT_Z else (0.0,)
     out: list[GraspPose] = []
-    for phi in np.arange(n_approaches) * (2 * np.pi / n_approaches):
+    phis = np.arange(n_approaches) * (2 * np.pi / n_approaches)
+    ways = [(phi, tilt) for phi in phis for tilt in tilts]
+    zs = [np.cos(t) * (np.cos(f) * u + np.sin(f) * v) - np.sin(t) * up for f, t in ways]
+    # Every corridor's probes in one lookup: (approaches, probes) whether each is free.
+    probes = [corridor_points(c, z, a, radius, gripper) for z in zs]
+    frees = np.asarray(is_free(np.vstack(probes))).reshape(len(ways), -1).mean(axis=1)
+    for (phi, tilt), z, free_share in zip(ways, zs, frees, strict=True):
         d = np.cos(phi) * u + np.sin(phi) * v
         closing = unit(np.cross(d, up))
-        for tilt in tilts:
-            z = np.cos(tilt) * d - np.sin(tilt) * up
-            free = float(np.mean(is_free(corridor_points(c, z, a, radius, gripper))))
-            if free < min_free:
-                continue
-            score = (
-                free
-                + _BASE_WEIGHT * float(d @ toward)
-                + (_VIEW_WEIGHT * float(d @ seen_from) if seen_from is not None else 0.0)
-            )
-            # A hand coming from below has the arm under the table: prefer approaches from above.
-            score -= _BELOW_PENALTY * max(0.0, float(z[2])) + _TILT_PENALTY * (tilt > 0)
-            for y in (closing, -closing):
-                T = np.eye(4)
-                T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, c
-                P = T.copy()
-                P[:3, 3] = c - gripper.pregrasp_distance * z
-                out.append(GraspPose(T, P, z, free, score))
+        free = float(free_share)
+        if free < min_free:
+            continue
+        score = (
+            free
+            + _BASE_WEIGHT * float(d @ toward)
+            + (_VIEW_WEIGHT * float(d @ seen_from) if seen_from is not None else 0.0)
+        )
+        # A hand coming from below has the arm under the table: prefer approaches from above.
+        score -= _BELOW_PENALTY * max(0.0, float(z[2])) + _TILT_PENALTY * (tilt > 0)
+        for y in (closing, -closing):
+            T = np.eye(4)
+            T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, c
+            P = T.copy()
+            P[:3, 3] = c - gripper.pregrasp_distance * z
+            out.append(GraspPose(T, P, z, free, score))
     out += _end_grasps(c, a, length, gripper, is_free, min_free, n_approaches // 2)
     out.sort(key=lambda g: -g.score)
     return out

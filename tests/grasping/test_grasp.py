@@ -109,6 +109,10 @@ def test_plans_a_collision_free_grasp_with_the_handle_between_the_fingers(scene)
     assert np.sum(moved) / p.t_s[-1] <= PANDA.speed + 1e-9
     doc = p.to_dict()
     assert doc["found"] and len(doc["trajectory"]["q"]) == len(doc["trajectory"]["t_s"])
+    # The time per step: every step that ran, the map's build split, the total last.
+    steps = ["score", "obstacles", "obstacles.cells", "obstacles.carve", "ik", "path", "plan", "verify"]
+    assert set(steps) <= set(p.seconds) and list(p.seconds)[-1] == "total"
+    assert all(t >= 0 for t in p.seconds.values()) and p.seconds["plan"] <= p.seconds["total"]
 
 
 def test_unknown_handle_id_names_the_valid_ones(scene) -> None:
@@ -169,8 +173,8 @@ def test_the_palm_is_checked_against_the_map_the_fingers_against_the_carved_one(
     # An end grasp of an upright handle: the carve around the handle reaches past its upper end,
     # where a cap the camera never saw may sit; the palm coming down must not land on it.
     from occlugrasp_cli.grasping.collision import Obstacles
-    from occlugrasp_cli.grasping.grasp import _hand_clear, _handle_neighbourhood
     from occlugrasp_cli.grasping.poses import GraspPose
+    from occlugrasp_cli.grasping.reach import hand_clear, handle_neighbourhood
 
     h = Handle("h0", np.array([0.5, 0.0, 0.1]), UP, 0.03, 0.12, ())
     tip = h.centre + (0.5 * h.length - PANDA.pad_half_depth - 0.005) * UP
@@ -191,11 +195,11 @@ def test_the_palm_is_checked_against_the_map_the_fingers_against_the_carved_one(
 
     cap = tip + 0.07 * UP  # under the palm, inside the carve's end sphere
     beside = tip + np.array([0.0, 0.05, 0.02])  # where a finger comes down
-    spheres = _handle_neighbourhood(h, 0.045)
+    spheres = handle_neighbourhood(h, 0.045)
     for point, clear in ((cap, False), (beside, True)):
         whole = grid_with(point + 0.005)
         near = whole.carved(spheres)
         assert near.counts["occupied"] == 0  # the carve frees both
-        assert _hand_clear(whole, near, PANDA, pose) is clear
-        assert not _hand_clear(whole, whole, PANDA, pose)  # the hand does pass there
-    assert _hand_clear(grid_with(), grid_with(), PANDA, pose)
+        assert hand_clear(whole, near, PANDA, pose) is clear
+        assert not hand_clear(whole, whole, PANDA, pose)  # the hand does pass there
+    assert hand_clear(grid_with(), grid_with(), PANDA, pose)
