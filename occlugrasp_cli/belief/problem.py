@@ -36,11 +36,13 @@ from occlugrasp_cli.belief.differences import FD_STEP, central_difference
 from occlugrasp_cli.belief.ekf import information_increment, trace_of_inverse
 from occlugrasp_cli.belief.errors import BeliefError
 from occlugrasp_cli.belief.evaluation import ROW_STEPS, Evaluation, rows_per_chunk
+from occlugrasp_cli.belief.inputs import checked_regions, checked_start_joints
 from occlugrasp_cli.belief.options import BeliefOptions
 from occlugrasp_cli.belief.projection import project_controls, rollout
 from occlugrasp_cli.belief.visibility import (
     Occluders,
     box_arrays,
+    box_signed_distance,
     centring_term,
     shadow_signed_distance,
     smooth_max,
@@ -60,46 +62,6 @@ __all__ = [
 ]
 
 _UNLIMITED_VELOCITY = 1.0  # [rad/s] taken for a joint whose URDF gives no velocity limit
-
-
-def _box_signed_distance(
-    points: NDArray[np.float64], boxes: tuple[NDArray[np.float64], ...]
-) -> NDArray[np.float64]:
-    """Exact signed distance (..., K) [m] of points (..., 3) to K oriented boxes (centres, axes, halves)."""
-    centres, axes, halves = boxes
-    local = np.einsum("kxa,...kx->...ka", axes, points[..., None, :] - centres)
-    q = np.abs(local) - halves
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-    inside = np.minimum(q.max(axis=-1), 0.0)
-    return outside + inside
-
-
-def _start_joints(robot: RobotModel, start_joints: ArrayLike) -> NDArray[np.float64]:
-    """x₀ (n,) [rad], refused unless n finite angles within the joint limits (naming the joints)."""
-    n = robot.n_joints
-    x0 = np.array(start_joints, dtype=float)
-    if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-        raise BeliefError(f"start joints must be {n} finite angles [rad], got shape {x0.shape}")
-    bad = robot.limits.violations(x0)
-    if bad:
-        raise BeliefError("start joints outside the joint limits: " + "; ".join(bad))
-    return x0
-
-
-def _regions(means: ArrayLike, covariances: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Region means (M, 3) [m] and covariances (M, 3, 3) [m²], refused unless finite, as many, and
-    each covariance symmetric positive definite."""
-    mu = np.array(means, dtype=float).reshape(-1, 3)
-    cov = np.array(covariances, dtype=float).reshape(-1, 3, 3)
-    if len(mu) != len(cov):
-        raise BeliefError(f"{len(mu)} region means for {len(cov)} covariances")
-    if not (np.all(np.isfinite(mu)) and np.all(np.isfinite(cov))):
-        raise BeliefError("region means and covariances must be finite")
-    if len(cov) and (
-        not np.allclose(cov, np.swapaxes(cov, 1, 2), atol=1e-12) or np.min(np.linalg.eigvalsh(cov)) <= 0
-    ):
-        raise BeliefError("region covariances must be symmetric positive definite")
-    return mu, cov
 
 
 class ExplorationProblem:
@@ -151,8 +113,8 @@ class ExplorationProblem:
 
         # Memory is bounded by chunking (ROW_STEPS), but time grows with T² per gradient.
         HORIZON.check(int(horizon), f"--horizon {int(horizon)}", option="--horizon")
-        x0 = _start_joints(robot, start_joints)
-        mu, cov = _regions(means, covariances)
+        x0 = checked_start_joints(robot, start_joints)
+        mu, cov = checked_regions(means, covariances)
         self.robot = robot
         self.horizon = int(horizon)
         self.options = options or BeliefOptions()
@@ -481,7 +443,7 @@ class ExplorationProblem:
     ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
         """Camera height above the table (N, T) and distance outside each box (N, T, K) [m]."""
         height = None if self.table is None else o @ self.table.normal + self.table.d
-        box_distance = None if self._boxes is None else _box_signed_distance(o, self._boxes)
+        box_distance = None if self._boxes is None else box_signed_distance(o, self._boxes)
         return height, box_distance
 
     def _violation(

@@ -51,6 +51,7 @@ __all__ = [
     "CentringTerm",
     "Occluders",
     "box_arrays",
+    "box_signed_distance",
     "centring_term",
     "frustum_signed_distance",
     "shadow_signed_distance",
@@ -335,3 +336,15 @@ def visibility(signed_distance: ArrayLike, rho: ArrayLike | float, slope: float)
     if np.isinf(slope):
         return (x < 0).astype(float)
     return expit(-slope * x)
+
+
+def box_signed_distance(
+    points: NDArray[np.float64], boxes: tuple[NDArray[np.float64], ...]
+) -> NDArray[np.float64]:
+    """Exact signed distance (..., K) [m] of points (..., 3) to K oriented boxes (centres, axes, halves)."""
+    centres, axes, halves = boxes
+    local = np.einsum("kxa,...kx->...ka", axes, points[..., None, :] - centres)
+    q = np.abs(local) - halves
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    inside = np.minimum(q.max(axis=-1), 0.0)
+    return outside + inside

@@ -381,16 +381,7 @@ class OptimizingPlanner:
                 evaluations += 1
             if moved and final < best_cost and bool(problem.feasible(z[None], FEASIBLE)[0]):
                 best, best_cost = z, final
-            stages.append(
-                {
-                    "slope": slope,
-                    "iterations": stage.iterations,
-                    "cost": stage.cost,
-                    "final_slope_cost": final,
-                    "trust_box": stage.trust_box,
-                    "ended": stage.ended,
-                }
-            )
+            stages.append(_stage_record(slope, stage, final))
             if stage.failed:
                 status = "solver_failed"
                 reason = f"the QP failed at slope {slope:g} ({stage.ended}); kept the best trajectory so far"
@@ -418,3 +409,15 @@ class OptimizingPlanner:
             stages=tuple(stages),
         )
         return result.with_timing(time.perf_counter() - t0)
+
+
+def _stage_record(slope: float, stage: _Stage, final: float) -> dict[str, Any]:
+    """What :attr:`PlanResult.stages` keeps of one continuation stage (``final``: its cost at the final slope)."""
+    return {
+        "slope": slope,
+        "iterations": stage.iterations,
+        "cost": stage.cost,
+        "final_slope_cost": final,
+        "trust_box": stage.trust_box,
+        "ended": stage.ended,
+    }
