@@ -26,6 +26,7 @@ __all__ = [
     "MOTION_WAYPOINTS",
     "PLAN_GIB",
     "RECORD_PIXELS",
+    "SAMPLED_STEPS",
     "SAMPLES",
     "SCENE_OBJECTS",
     "SCENE_PARTS",
@@ -96,6 +97,8 @@ MAP_GIB = Limit("of map memory", "OCCLUGRASP_MAX_MAP_GIB", 1.0, "GiB")
 PLAN_GIB = Limit("of optimizer memory", "OCCLUGRASP_MAX_PLAN_GIB", 2.5, "GiB")
 HORIZON = Limit("planning steps", "OCCLUGRASP_MAX_HORIZON", 20)
 SAMPLES = Limit("sampled trajectories", "OCCLUGRASP_MAX_SAMPLES", 100_000)
+# Sampling's time grows like N·T: 10⁶ sequence-steps take ~20 s here (N = 10⁵ at T = 20 took 30 s).
+SAMPLED_STEPS = Limit("sampled steps (trajectories × horizon)", "OCCLUGRASP_MAX_SAMPLED_STEPS", 1_000_000)
 CAMERA_PIXELS = Limit("camera pixels per image", "OCCLUGRASP_MAX_CAMERA_PIXELS", 2048 * 2048)
 CAMERA_HZ = Limit("camera frame rate", "OCCLUGRASP_MAX_CAMERA_HZ", 1000, "Hz")
 FRAMES = Limit("frames in one recording", "OCCLUGRASP_MAX_FRAMES", 20_000)
@@ -115,6 +118,7 @@ LIMITS = (
     PLAN_GIB,
     HORIZON,
     SAMPLES,
+    SAMPLED_STEPS,
     CAMERA_PIXELS,
     CAMERA_HZ,
     FRAMES,

@@ -27,13 +27,18 @@ class PlanStageOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from .limits import HORIZON
+        from .limits import HORIZON, SAMPLED_STEPS
         from .planning import PlanningError
 
         self.planner()  # the method and N, checked by the planner they make
         checks.integer(self.horizon, "the horizon T (steps)", PlanningError, ge=1)
         # Refused before any stage runs: the planning problem checks again, but only after fusing.
         HORIZON.check(self.horizon, f"horizon {self.horizon}", option="horizon")
+        if self.method == "sample":
+            steps = self.samples * self.horizon
+            SAMPLED_STEPS.check(
+                steps, f"{self.samples} samples of {self.horizon} steps", hint="sample fewer or shorter"
+            )
         checks.integer(self.regions, "the number of regions M", PlanningError, ge=1)
         checks.integer(self.seed, "seed", PlanningError, ge=0)
 

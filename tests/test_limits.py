@@ -60,6 +60,10 @@ def test_a_limit_is_raised_by_its_variable_and_a_bad_value_is_refused(monkeypatc
     [
         (["--horizon", "1000"], ["--horizon 1000", "limit of 20", "OCCLUGRASP_MAX_HORIZON"]),
         (["--method", "sample", "--samples", "10000000"], ["--samples", "OCCLUGRASP_MAX_SAMPLES"]),
+        (
+            ["--method", "sample", "--samples", "100000", "--horizon", "20"],
+            ["100000 samples of 20 steps", "2,000,000", "limit of 1,000,000", "OCCLUGRASP_MAX_SAMPLED_STEPS"],
+        ),
         (["--seed", "-1"], ["--seed", ">= 0"]),
     ],
 )
@@ -155,3 +159,11 @@ def test_a_recording_with_too_many_frames_is_refused(tmp_path: Path, monkeypatch
 
 def test_limit_error_is_a_user_error() -> None:
     assert issubclass(LimitError, OcclugraspError) and LimitError.exit_code == 2
+
+
+def test_a_run_that_would_sample_too_many_steps_is_refused_up_front() -> None:
+    from occlugrasp_cli.live import RunOptions
+
+    RunOptions(method="sample", samples=50_000, horizon=20)  # at the limit
+    with pytest.raises(LimitError, match=r"--samples 100000 of --horizon 20: 2,000,000 sampled steps"):
+        RunOptions(method="sample", samples=100_000, horizon=20)

@@ -10,7 +10,7 @@ from typing import Any
 from .. import checks
 from ..errors import OcclugraspError
 from ..grasping import GraspOptions, HandleOptions
-from ..limits import HORIZON, SAMPLES
+from ..limits import HORIZON, SAMPLED_STEPS, SAMPLES
 from ..mapping import Bounds
 from ..planning import METHODS
 from .safety import SafetyOptions
@@ -82,6 +82,10 @@ class RunOptions:
         HORIZON.check(self.horizon, f"--horizon {self.horizon}", option="--horizon")
         if self.method == "sample":
             SAMPLES.check(self.samples, f"--samples {self.samples}", option="--samples")
+            steps = self.samples * self.horizon
+            SAMPLED_STEPS.check(
+                steps, f"--samples {self.samples} of --horizon {self.horizon}", hint="lower either"
+            )
 
 
 def _flag(name: str) -> str:
