@@ -382,3 +382,10 @@ def test_a_full_disk_is_one_line_and_keeps_nothing(make_session, tmp_path: Path)
     assert lines[0].startswith("Error: can't write stage fuse") and "File too large" in lines[0]
     assert not (tmp_path / "w" / "fuse").exists()
     assert [p.name for p in (tmp_path / "w").iterdir()] == []
+
+
+def test_status_of_a_folder_that_is_not_a_recording_is_one_line(tmp_path: Path) -> None:
+    (tmp_path / "notes").mkdir()
+    result = run(["status", "notes"], tmp_path)
+    assert_one_line_error(result, "holds no .mcap file")
+    assert not (tmp_path / "occlugrasp-out").exists()

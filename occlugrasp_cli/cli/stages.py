@@ -250,13 +250,10 @@ def status(session: Path, workdir: Path | None, as_json: bool) -> None:
       occlugrasp status sample_sessions/kitchen
     """
     from ..cache import WorkFolder, default_workdir
-    from ..errors import SessionError
-    from ..files import require_regular
     from ..report.text import format_status
+    from ..session.folder import session_files
 
-    if not session.exists():
-        raise SessionError(f"{session} does not exist; give a rosbag2 folder or a .mcap file")
-    require_regular(session, "session", SessionError, folder_ok=True)
+    session_files(session)  # a recording (its files listed, not read), else a one-line error
     work = WorkFolder(workdir or default_workdir(session))
     rows = work.status(session)
     if as_json:
