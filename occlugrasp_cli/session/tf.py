@@ -31,6 +31,9 @@ class _Edge:
     _sorted: bool = True
 
 
+_UNIT_TOLERANCE = 1e-3  # |‖q‖ − 1| beyond rounding in a float32/float64 writer
+
+
 class TransformBuffer:
     """Frames and the transforms between them. ``T_parent_child`` per edge, times in ns."""
 
@@ -39,6 +42,7 @@ class TransformBuffer:
         self.conflicts: list[str] = []  # children seen with more than one parent (later ones ignored)
         # Edges that would close a loop (ignored): each as the frames of the loop, child first.
         self.cycles: list[tuple[str, ...]] = []
+        self._not_unit: set[str] = set()  # edges already noted for a quaternion that is not of unit norm
 
     def add(
         self, parent: str, child: str, stamp_ns: int, T_parent_child: NDArray[np.float64], static: bool
@@ -85,6 +89,15 @@ class TransformBuffer:
                 if msg_ not in self.conflicts:
                     self.conflicts.append(msg_)
                 continue
+            if (
+                abs(norm - 1.0) > _UNIT_TOLERANCE
+            ):  # used normalized, but a writer that gets this wrong may get more wrong
+                edge_name = f"{ts.header.frame_id} → {ts.child_frame_id}"
+                if edge_name not in self._not_unit:  # once per edge
+                    self._not_unit.add(edge_name)
+                    self.conflicts.append(
+                        f"{edge_name}: a quaternion of norm {norm:.4g} (not a unit quaternion), used normalized"
+                    )
             T = make_transform(t, quat)
             self.add(ts.header.frame_id, ts.child_frame_id, stamp, T, static)
 

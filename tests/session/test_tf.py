@@ -49,3 +49,24 @@ def test_out_of_order_samples_and_conflicting_parents() -> None:
     tf.add("other", "cam", 100, np.eye(4), static=False)
     assert tf.conflicts == ["cam has parents world and other"]
     assert tf.parent("cam") == "world"
+
+
+def _tf_message(parent: str, child: str, quat_xyzw: list[float], sec: int = 0):
+    from types import SimpleNamespace as NS
+
+    q = NS(x=quat_xyzw[0], y=quat_xyzw[1], z=quat_xyzw[2], w=quat_xyzw[3])
+    ts = NS(
+        header=NS(frame_id=parent, stamp=NS(sec=sec, nanosec=0)),
+        child_frame_id=child,
+        transform=NS(translation=NS(x=0.1, y=0.0, z=0.0), rotation=q),
+    )
+    return NS(transforms=[ts])
+
+
+def test_a_quaternion_not_of_unit_norm_is_used_normalized_and_said_once() -> None:
+    buf = TransformBuffer()
+    for k, scale in enumerate((2.0, 2.5)):
+        buf.add_message(_tf_message("base", "cam", [0.0, 0.0, 0.0, scale], sec=k), static=False)
+    buf.add_message(_tf_message("base", "arm", [0.0, 0.0, 0.0, 1.0000001]), static=True)  # rounding: fine
+    assert buf.conflicts == ["base → cam: a quaternion of norm 2 (not a unit quaternion), used normalized"]
+    np.testing.assert_allclose(buf.lookup("base", "cam", 0)[:3, :3], np.eye(3), atol=1e-12)
