@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -52,15 +54,13 @@ def test_out_of_order_samples_and_conflicting_parents() -> None:
 
 
 def _tf_message(parent: str, child: str, quat_xyzw: list[float], sec: int = 0):
-    from types import SimpleNamespace as NS
-
-    q = NS(x=quat_xyzw[0], y=quat_xyzw[1], z=quat_xyzw[2], w=quat_xyzw[3])
-    ts = NS(
-        header=NS(frame_id=parent, stamp=NS(sec=sec, nanosec=0)),
+    q = SimpleNamespace(x=quat_xyzw[0], y=quat_xyzw[1], z=quat_xyzw[2], w=quat_xyzw[3])
+    ts = SimpleNamespace(
+        header=SimpleNamespace(frame_id=parent, stamp=SimpleNamespace(sec=sec, nanosec=0)),
         child_frame_id=child,
-        transform=NS(translation=NS(x=0.1, y=0.0, z=0.0), rotation=q),
+        transform=SimpleNamespace(translation=SimpleNamespace(x=0.1, y=0.0, z=0.0), rotation=q),
     )
-    return NS(transforms=[ts])
+    return SimpleNamespace(transforms=[ts])
 
 
 def test_a_quaternion_not_of_unit_norm_is_used_normalized_and_said_once() -> None:
