@@ -184,13 +184,18 @@ def scene_depth(T_world_camera: np.ndarray) -> np.ndarray:
     return np.where(on_box, t_box, t_wall).astype(np.float32)
 
 
-@pytest.fixture(scope="module")
-def tsdf_map() -> TsdfMap:
+def wall_and_box_map() -> TsdfMap:
+    """The wall and the box seen from three cameras 2 cm apart."""
     m = TsdfMap(BOUNDS, 0.02)
     for x in (-0.02, 0.0, 0.02):
         T = make_transform([x, 0.0, 0.0])
         m.integrate_depth(scene_depth(T), INTR, T)
     return m
+
+
+@pytest.fixture(scope="module")
+def tsdf_map() -> TsdfMap:
+    return wall_and_box_map()
 
 
 def test_map_classes_become_cells(tsdf_map: TsdfMap) -> None:

@@ -9,12 +9,11 @@ import pytest
 
 from occlugrasp_cli.grasping import cells
 from occlugrasp_cli.grasping.collision import CameraViews, CollisionChecker, box_obstacles, map_obstacles
-from occlugrasp_cli.mapping import Bounds, TsdfMap
+from occlugrasp_cli.mapping import TsdfMap
 from occlugrasp_cli.robot import ArmGeometry, builtin_robot
-from occlugrasp_cli.session import Intrinsics
 from occlugrasp_cli.transforms import make_transform
 
-INTR = Intrinsics(48, 36, 40.0, 40.0, 23.5, 17.5)
+from .test_collision import INTR, wall_and_box_map
 
 
 def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -93,27 +92,9 @@ def test_sparse_and_dense_coarsening_agree(share: float, monkeypatch: pytest.Mon
         monkeypatch.undo()
 
 
-def wall_and_box_depth(T_world_camera: np.ndarray) -> np.ndarray:
-    """Depth of a wall at z = 1.2 and a box face z = 0.6 over [-0.1, 0.1]², camera looking along +z."""
-    u, v = np.meshgrid(np.arange(INTR.width), np.arange(INTR.height))
-    d = (
-        np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones(u.shape)], -1)
-        @ T_world_camera[:3, :3].T
-    )
-    p = T_world_camera[:3, 3]
-    t_wall = (1.2 - p[2]) / d[..., 2]
-    t_box = (0.6 - p[2]) / d[..., 2]
-    on_box = np.all(np.abs(p[:2] + t_box[..., None] * d[..., :2]) <= 0.1, axis=-1)
-    return np.where(on_box, t_box, t_wall).astype(np.float32)
-
-
 @pytest.fixture(scope="module")
 def tsdf_map() -> TsdfMap:
-    m = TsdfMap(Bounds((-0.3, -0.3, 0.0), (0.3, 0.3, 1.4)), 0.02)
-    for x in (-0.02, 0.0, 0.02):
-        T = make_transform([x, 0.0, 0.0])
-        m.integrate_depth(wall_and_box_depth(T), INTR, T)
-    return m
+    return wall_and_box_map()
 
 
 def test_a_split_map_is_the_whole_map_and_the_carved_one(tsdf_map: TsdfMap) -> None:
