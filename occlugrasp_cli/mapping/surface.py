@@ -17,14 +17,16 @@ def in_band(tsdf: NDArray[np.float32], weight: NDArray[np.float32]) -> NDArray[n
 
 
 def zero_crossings(
-    tsdf: NDArray[np.float32], band: NDArray[np.bool_]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    tsdf: NDArray[np.float32], band: NDArray[np.bool_], normals: bool = True
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
     """Sub-voxel zero crossings (N, 3) [voxel index units] and unit normals (N, 3) between
-    neighbours in the ``band`` (:func:`in_band`; see :meth:`TsdfMap.surface_cloud`)."""
+    neighbours in the ``band`` (:func:`in_band`; see :meth:`TsdfMap.surface_cloud`).
+
+    With ``normals=False`` the normals (half the work) are skipped and None; the points are the same."""
     t, ok = tsdf.reshape(-1), band.reshape(-1)
     near = np.flatnonzero(ok)  # the few voxels near a surface: the rest is never touched
     strides = np.cumprod((1, *tsdf.shape[:0:-1]))[::-1]  # C order: (ny·nz, nz, 1)
-    points, normals = [], []
+    points, grads = [], []
     for axis in range(3):
         i0 = near[(near // strides[axis]) % tsdf.shape[axis] < tsdf.shape[axis] - 1]
         i1 = i0 + strides[axis]
@@ -36,10 +38,13 @@ def zero_crossings(
         p = np.stack(np.unravel_index(i0, tsdf.shape), axis=1).astype(np.float64)
         p[:, axis] += s
         points.append(p)
-        normals.append(
-            (1 - s)[:, None] * _gradient(t, i0, tsdf.shape) + s[:, None] * _gradient(t, i1, tsdf.shape)
-        )
-    p, n = np.concatenate(points), np.concatenate(normals)
+        if normals:
+            grads.append(
+                (1 - s)[:, None] * _gradient(t, i0, tsdf.shape) + s[:, None] * _gradient(t, i1, tsdf.shape)
+            )
+    if not normals:
+        return np.concatenate(points), None
+    p, n = np.concatenate(points), np.concatenate(grads)
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return p, np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 

@@ -380,14 +380,21 @@ class TsdfMap:
         self._sync()
         # On the padded mirror: its extra voxels are unseen.
         points, normals = zero_crossings(self._mirror["tsdf"], self._mirror["band"])
+        assert normals is not None  # asked for
         cloud = o3d.geometry.PointCloud()
         cloud.points = o3d.utility.Vector3dVector(self.origin + (points + 0.5) * self.voxel_size)
         cloud.normals = o3d.utility.Vector3dVector(normals)
         return cloud.crop(self._box())
 
     def surface_points(self) -> NDArray[np.float64]:
-        """(N, 3) [m] sub-voxel surface points."""
-        return np.asarray(self.surface_cloud().points)
+        """(N, 3) [m] sub-voxel surface points: :meth:`surface_cloud`'s points, in its order,
+        without the normals (half the work)."""
+        self._sync()
+        points, _ = zero_crossings(self._mirror["tsdf"], self._mirror["band"], normals=False)
+        p = self.origin + (points + 0.5) * self.voxel_size
+        # As open3d's crop to the bounds: inclusive on both sides.
+        inside = np.all((p >= np.asarray(self.bounds.lo)) & (p <= np.asarray(self.bounds.hi)), axis=1)
+        return p[inside]
 
     def mesh(self) -> o3d.geometry.TriangleMesh:
         """The marching-cubes mesh of the tsdf zero level, inside the bounds."""

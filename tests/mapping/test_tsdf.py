@@ -84,6 +84,17 @@ def test_surface_points_lie_on_the_true_surfaces() -> None:
     assert np.percentile(err, 95) < 1.0 * m.voxel_size
 
 
+def test_surface_points_are_the_surface_clouds_points_in_its_order() -> None:
+    m = fused()
+    # surface_points skips the normals and crops in numpy: the same points, same order, as the cloud.
+    np.testing.assert_array_equal(m.surface_points(), np.asarray(m.surface_cloud().points))
+    tight = TsdfMap(Bounds((-0.6, -0.6, 0.0), (0.05, 0.6, 1.6)), 0.02)  # bounds that cut the box face
+    for T in views():
+        tight.integrate_depth(box_scene_depth(T), INTR, T)
+    np.testing.assert_array_equal(tight.surface_points(), np.asarray(tight.surface_cloud().points))
+    assert len(tight.surface_points()) > 0
+
+
 def test_incremental_equals_batch_and_reset() -> None:
     a = fused()
     b = TsdfMap(BOUNDS, 0.02)
