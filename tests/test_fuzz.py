@@ -88,10 +88,9 @@ mutations = st.lists(
 )
 
 
-@SETTINGS
-@given(mutations)
-def test_mutated_mcap_bytes_are_read_or_refused(clean_session: Path, tmp_path: Path, muts) -> None:
-    s = _copy(clean_session, tmp_path / "s")
+def _mutated_copy(session: Path, dest: Path, muts) -> Path:
+    """A copy of ``session`` at ``dest`` whose MCAP has the (where, value, how) mutations applied."""
+    s = _copy(session, dest)
     mcap = next(s.glob("*.mcap"))
     data = bytearray(mcap.read_bytes())
     for where, value, how in muts:
@@ -105,7 +104,13 @@ def test_mutated_mcap_bytes_are_read_or_refused(clean_session: Path, tmp_path: P
         else:
             del data[i:]
     mcap.write_bytes(bytes(data))
-    _read_all(s)
+    return s
+
+
+@SETTINGS
+@given(mutations)
+def test_mutated_mcap_bytes_are_read_or_refused(clean_session: Path, tmp_path: Path, muts) -> None:
+    _read_all(_mutated_copy(clean_session, tmp_path / "s", muts))
 
 
 json_values = st.recursive(
@@ -216,18 +221,7 @@ def test_fuse_on_mutated_bytes_is_a_result_or_one_line(clean_session: Path, tmp_
 
     from occlugrasp_cli.cli import cli
 
-    s = _copy(clean_session, tmp_path / "s")
-    mcap = next(s.glob("*.mcap"))
-    data = bytearray(mcap.read_bytes())
-    for where, value, how in muts:
-        if not data:
-            break
-        i = min(int(where * len(data)), len(data) - 1)
-        if how == "cut":
-            del data[i:]
-        else:
-            data[i] = value if how == "set" else data[i] ^ (value or 1)
-    mcap.write_bytes(bytes(data))
+    s = _mutated_copy(clean_session, tmp_path / "s", muts)
     work = tmp_path / "w"
     if work.exists():
         shutil.rmtree(work)
