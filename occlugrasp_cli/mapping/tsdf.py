@@ -377,24 +377,25 @@ class TsdfMap:
         differ in sign; the normal is the tsdf's central-difference gradient (toward free space),
         interpolated the same way.
         """
-        self._sync()
-        # On the padded mirror: its extra voxels are unseen.
-        points, normals = zero_crossings(self._mirror["tsdf"], self._mirror["band"])
-        assert normals is not None  # asked for
+        points, normals = self._crossings(normals=True)
         cloud = o3d.geometry.PointCloud()
-        cloud.points = o3d.utility.Vector3dVector(self.origin + (points + 0.5) * self.voxel_size)
+        cloud.points = o3d.utility.Vector3dVector(points)
         cloud.normals = o3d.utility.Vector3dVector(normals)
-        return cloud.crop(self._box())
+        return cloud
 
     def surface_points(self) -> NDArray[np.float64]:
-        """(N, 3) [m] sub-voxel surface points: :meth:`surface_cloud`'s points, in its order,
-        without the normals (half the work)."""
+        """(N, 3) [m] sub-voxel surface points: :meth:`surface_cloud`'s, without its normals (half the work)."""
+        return self._crossings(normals=False)[0]
+
+    def _crossings(self, normals: bool) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The zero crossings inside the bounds (inclusive, as open3d's crop): points (N, 3) [m] and,
+        with ``normals``, their unit normals (N, 3) (else an empty array)."""
         self._sync()
-        points, _ = zero_crossings(self._mirror["tsdf"], self._mirror["band"], normals=False)
-        p = self.origin + (points + 0.5) * self.voxel_size
-        # As open3d's crop to the bounds: inclusive on both sides.
+        # On the padded mirror: its extra voxels are unseen.
+        ijk, n = zero_crossings(self._mirror["tsdf"], self._mirror["band"], normals=normals)
+        p = self.origin + (ijk + 0.5) * self.voxel_size
         inside = np.all((p >= np.asarray(self.bounds.lo)) & (p <= np.asarray(self.bounds.hi)), axis=1)
-        return p[inside]
+        return p[inside], (n[inside] if n is not None else np.empty((0, 3)))
 
     def mesh(self) -> o3d.geometry.TriangleMesh:
         """The marching-cubes mesh of the tsdf zero level, inside the bounds."""
