@@ -71,15 +71,12 @@ def _check_metadata(info: dict[str, Any], meta_path: Path) -> tuple[dict[str, An
         if key in info and not _is_count(info[key]):
             out.pop(key)
             dropped.append(key)
-    for key in ("files", "topics_with_message_count"):
+    for key, needs in (("files", None), ("topics_with_message_count", "topic_metadata")):
         v = info.get(key)
-        out[key] = [e for e in v if isinstance(e, dict)] if isinstance(v, list) else []
-    out["topics_with_message_count"] = [
-        e for e in out["topics_with_message_count"] if isinstance(e.get("topic_metadata"), dict)
-    ]
-    for key in ("files", "topics_with_message_count"):
-        if key in info and out[key] != info[key]:
-            dropped.append(f"entries of {key}" if isinstance(info[key], list) else key)
+        kept = [e for e in v if isinstance(e, dict)] if isinstance(v, list) else []
+        out[key] = [e for e in kept if needs is None or isinstance(e.get(needs), dict)]
+        if key in info and out[key] != v:
+            dropped.append(f"entries of {key}" if isinstance(v, list) else key)
     return out, dropped
 
 
