@@ -70,10 +70,10 @@ def search_handles(
         off = np.linalg.norm(rel - t[:, None] * line_a, axis=1)
         margin = 0.5 * options.neighbourhood_radius
         alive &= ~((off < r) & (t > t_lo - margin) & (t < t_hi + margin))
-        # Too short to slide a grasp along (a rim, a cap, a stub): consumed, not reported.
-        if t_hi - t_lo + options.neighbourhood_radius >= options.min_length and (
-            accept is None or accept(members)
-        ):
+        # Too short to slide a grasp along (a rim, a cap, a stub), or longer than any object's
+        # handle (a board's edge): consumed, not reported.
+        length = t_hi - t_lo + options.neighbourhood_radius
+        if options.min_length <= length <= options.max_length and (accept is None or accept(members)):
             found.append(members)
     return found
 

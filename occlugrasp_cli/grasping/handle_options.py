@@ -28,6 +28,7 @@ _LENGTHS = (
     "clearance_step",
     "max_circle_rms",
     "min_length",
+    "max_length",
     "min_shell_radius",
     "behind_depth",
 )
@@ -79,6 +80,9 @@ class HandleOptions:
         max_circle_rms: largest RMS distance of a patch to its circle (rejects rounded box edges).
         min_normal_fit: with normals, least mean cosine between normals and radial directions (same).
         min_length: shorter handles (rims, caps, stubs) are consumed, not reported.
+        max_length: longer handles are consumed, not reported: no object a hand lifts by one grip
+            is held by a cylinder so long, but a board's front edge or a rail, rounded by the map,
+            passes every other test (a shelf board's edge between its walls, 46 cm).
         min_shell_radius: smallest shell radius (paper r* − e: coarse voxels fit thin handles small).
         min_arc: least arc of its axis a shell's surface spans (rejects TSDF-rounded silhouette edges).
         mapped_min_arc: ``min_arc`` when a free-space lookup is given (step 6 then rejects those edges).
@@ -111,6 +115,7 @@ class HandleOptions:
     max_circle_rms: float = 0.0015
     min_normal_fit: float = 0.9
     min_length: float = 0.05
+    max_length: float = 0.30
     min_shell_radius: float = 0.0075
     min_arc: float = math.radians(110.0)
     mapped_min_arc: float = 0.0
@@ -147,6 +152,11 @@ class HandleOptions:
             raise HandleError(
                 "handle option max_radius must be above target_radius - radius_error = "
                 f"{self.min_radius:.4g} m, got {self.max_radius!r}"
+            )
+        if self.max_length <= self.min_length:
+            raise HandleError(
+                f"handle option max_length must be above min_length = {self.min_length} m, "
+                f"got {self.max_length!r}"
             )
         if self.min_shell_radius >= self.max_radius:
             raise HandleError(

@@ -31,7 +31,8 @@ of the surface whose outside is free for the fingers. The steps (REFERENCE.md "H
    with ``d``) and radius difference ``< alignment_radius``. The best hypothesis (most inliers,
    first on ties) becomes a handle if it has ``≥ min_inliers``; its inliers are removed and the
    search repeats until ``runs`` handles are found or no hypothesis has ``min_inliers``. A
-   hypothesis shorter than ``min_length`` or failing step 6 is consumed, not reported.
+   hypothesis shorter than ``min_length``, longer than ``max_length`` or failing step 6 is
+   consumed, not reported.
 6. **Free space behind** (only with ``is_free``, a lookup of the map's observed free space): a
    handle is a body that ends a diameter behind its visible surface, so some of the space just
    behind it must have been observed free: of the probes on its far side (over its length, within

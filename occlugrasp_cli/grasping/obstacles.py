@@ -227,7 +227,10 @@ def map_obstacles(
     steps["carve"] = time.perf_counter() - t1
     tree = _octree(grid, k_lo, cell) if octree else None
     steps.update({"octree": time.perf_counter() - t1 - steps["carve"]} if octree else {})
-    parts = ([] if tree is None else [tree]) + _table_parts(tsdf_map, table, table_thickness)
+    slab = _table_parts(tsdf_map, table, table_thickness)
+    if slab and free_configurations is not None:
+        slab = _clear_of_arm(slab, tsdf_map, table, table_thickness, robot, free_configurations)
+    parts = ([] if tree is None else [tree]) + slab
     grid.setflags(write=False)
     seconds = time.perf_counter() - t0
     return Obstacles(tuple(parts), cell, grid, k_lo, counts=counts, seconds=seconds, steps=steps)
@@ -241,20 +244,71 @@ def _table_parts(tsdf_map: TsdfMap, table: Plane | None, thickness: float) -> li
     return [_table_part(table, lo, hi, thickness)]
 
 
-def _table_part(table: Plane, lo: NDArray[np.float64], hi: NDArray[np.float64], thickness: float) -> Obstacle:
-    """A slab ``thickness`` [m] below the plane, wide enough to cover the box [lo, hi]'s footprint."""
+def _clear_of_arm(
+    slab: list[Obstacle],
+    tsdf_map: TsdfMap,
+    table: Plane | None,
+    thickness: float,
+    robot: RobotModel | ArmGeometry | None,
+    configurations: ArrayLike,
+) -> list[Obstacle]:
+    """The slab, or the slab under the table's seen surface only when the arm stood in it.
+
+    The slab under the whole footprint assumes the table goes on under the robot, as a Panda's
+    does; a robot beside the table (a PR2's shoulder hangs below the top's height behind its edge)
+    was in that slab at configurations it really had, which proves the table ends before it. Then
+    the slab covers only where the map saw the table's top (its points within two voxels of the
+    plane, :data:`_TABLE_MARGIN` wider); if the arm still meets that, no slab."""
+    if robot is None or table is None:
+        return slab
+    geometry = robot if isinstance(robot, ArmGeometry) else ArmGeometry.from_robot(robot)
+    q = np.unique(np.asarray(configurations, dtype=float).reshape(-1, geometry.robot.n_joints), axis=0)
+    if not len(q):
+        return slab
+    T_shapes = geometry.placements(q).reshape(-1, len(geometry.geometries), 4, 4)
+
+    def meets(part: Obstacle) -> bool:
+        T_part = coal.Transform3s(part.T_world_obstacle[:3, :3], part.T_world_obstacle[:3, 3])
+        request, result = coal.CollisionRequest(), coal.CollisionResult()
+        for T_k in T_shapes:
+            for g, T in zip(geometry.geometries, T_k, strict=True):
+                result.clear()
+                if coal.collide(
+                    g, coal.Transform3s(T[:3, :3], T[:3, 3]), part.geometry, T_part, request, result
+                ):
+                    return True
+        return False
+
+    if not any(meets(part) for part in slab):
+        return slab
+    points = tsdf_map.surface_points()
+    top = points[np.abs(table.height(points)) <= 2.0 * tsdf_map.voxel_size]
+    if not len(top):
+        return []
+    seen = _table_part(table, top.min(axis=0), top.max(axis=0), thickness, square=False)
+    return [] if meets(seen) else [seen]
+
+
+def _table_part(
+    table: Plane, lo: NDArray[np.float64], hi: NDArray[np.float64], thickness: float, square: bool = True
+) -> Obstacle:
+    """A slab ``thickness`` [m] below the plane, wide enough to cover the box [lo, hi]'s footprint:
+    a square of the box's diagonal, or (``square=False``) the box's own footprint, both
+    :data:`_TABLE_MARGIN` wider (the plane's axes need not be the world's)."""
     n = np.asarray(table.normal, dtype=float)
     n = n / np.linalg.norm(n)
     centre = 0.5 * (lo + hi)
     on_plane = centre - (centre @ n + table.d) * n
-    side = float(np.linalg.norm(hi - lo)) + _TABLE_MARGIN
     helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     x = np.cross(helper, n)
     x /= np.linalg.norm(x)
     T = np.eye(4)
     T[:3, :3] = np.column_stack([x, np.cross(n, x), n])
     T[:3, 3] = on_plane - 0.5 * thickness * n
-    return Obstacle("the table", coal.Box(side, side, thickness), T)
+    # Else the box's extent along the slab's axes (a cover, for a tilted plane).
+    sides = np.full(2, float(np.linalg.norm(hi - lo))) if square else np.abs(T[:3, :2].T) @ (hi - lo)
+    sides = sides + _TABLE_MARGIN
+    return Obstacle("the table", coal.Box(float(sides[0]), float(sides[1]), thickness), T)
 
 
 def box_obstacles(boxes: Iterable[tuple[ArrayLike, ArrayLike]]) -> Obstacles:

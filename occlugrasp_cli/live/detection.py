@@ -35,6 +35,10 @@ _SHELL = 0.006  # [m] beyond a handle's radius: still on its shell
 _RING = (0.012, 0.04)  # [m] beyond its radius: the side ring where a handle has almost no surface
 _RING_MOST = 3  # a side ring with more than 1/_RING_MOST of the shell's points: a surface going on
 _GOES_ON = 0.5  # surface beyond both ends at this share of the shell's density: an edge going on
+# Both signs at once, each weaker: a side ring above this share of the shell's points and surface
+# beyond both ends at this share of its density. A shelf board's front edge, half seen, showed 0.29
+# and 0.44; the soap dispenser standing on the board below its nozzle 0 and 0.31.
+_BOTH = (1 / 6, 0.25)
 
 
 class HandleTracker:
@@ -131,7 +135,8 @@ def isolated(detection: Any, points: NDArray[np.float64]) -> Any:
     along its length), or the same "cylinder" goes on beyond both its ends (a handle ends at
     least on one side: its object's top, a cap narrower than it, the table). A handle is dropped
     when its side ring holds more than a third as many points as its shell, or when the surface
-    within its radius continues over the 10 cm beyond each end at half the shell's density or more.
+    within its radius continues over the 10 cm beyond each end at half the shell's density or more,
+    or when both hold weaker (:data:`_BOTH`: a sixth, a quarter), as for a board edge half seen.
     """
     kept: list[Handle] = []
     dropped: list[Handle] = []
@@ -150,8 +155,10 @@ def isolated(detection: Any, points: NDArray[np.float64]) -> Any:
             for sign in (1.0, -1.0)
         ]
         density = shell / max(h.length, 1e-6)
-        goes_on = min(beyond) / _END >= _GOES_ON * density
-        (dropped if ring > shell / _RING_MOST or goes_on else kept).append(h)
+        going_on = min(beyond) / _END / max(density, 1e-9)
+        edge = ring > shell / _RING_MOST or going_on >= _GOES_ON
+        edge |= ring > shell * _BOTH[0] and going_on >= _BOTH[1]
+        (dropped if edge else kept).append(h)
     if not dropped:
         return detection
     why = f"{len(dropped)} handle(s) continue into a surface or past both ends (an edge, not a handle)"

@@ -22,7 +22,7 @@ planned again only when the tracker searched it anew (its surface changed) or
 
 The run ends ``done`` when every object is grasped (in simulation, where their number is known),
 or when no occluded region of at least ``min_region_volume`` is left and no handle is (a region an earlier extraction found counts as left while half of it is still unknown:
-:data:`_STILL_HIDDEN`), ``budget`` when the robot-time budget or the plan limit is reached, ``interrupted`` on
+:data:`.exploring._STILL_HIDDEN`), ``budget`` when the robot-time budget or the plan limit is reached, ``interrupted`` on
 Ctrl-C (the arm is stopped first), ``fault`` when the robot reports one (a collision in
 simulation). The recording is closed readable in every case.
 """
@@ -35,23 +35,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from ..cache import write_json_atomic
 from ..errors import OcclugraspError
-from ..frontiers import FrontierError, FrontierOptions, extract_regions, frontier_set_to_dict
 from ..grasping import plan_grasp
-from ..grasping.collision import CollisionChecker, map_obstacles
+from ..grasping.collision import CollisionChecker
 from ..grasping.grasp import _handle_neighbourhood, table_plane
 from ..grasping.paths import PathOptions, plan_path, time_path
-from ..planning import controls_to_execute, make_planner, plan_exploration
 from .detection import isolated
+from .exploring import COARSE_CELL, Exploring, write_doc
 from .link import RobotLink, Trajectory
 from .options import OUTCOMES, RUN_SCHEMA, Progress, RunError, RunOptions, RunResult
 from .recording import discard_out, make_out
-from .state import FORGET_MARGIN, SPEED_SHARE, RunState
+from .state import FORGET_MARGIN, SPEED_SHARE
 from .summary import progress_line, write_run
-from .workspace import GRASP_MARGIN, grasp_region, handle_key, inside_map, spread, swept_box, workspace_bounds
+from .workspace import GRASP_MARGIN, grasp_region, handle_key, spread, swept_box, workspace_bounds
 
 __all__ = [
     "FORGET_MARGIN",
@@ -66,69 +63,14 @@ __all__ = [
 ]
 
 TRIED_RADIUS = 0.03  # [m] a missed handle's neighbourhood, not tried again
-_REGION_MARGIN = 0.05  # [m] beyond the arm's shapes along a motion: the map checked against it
-_COARSE_CELL = 0.02  # [m] obstacle cells for exploration and the carry (the grasp's are finer)
-# [m] how close exploration and the carry may pass the map's obstacles: a measured surface's cells
-# sit within a voxel or two of the true surface (a finger grazing a box's top touched it). Below
-# the clearance carved around the arm's recorded configurations (map_obstacles: 1.5 cm).
-_PADDING = 0.01
-_FALLBACK_SAMPLES = 50  # sampled plans tried when a plan's first step can't be executed
 _IDLE_LIMIT = 5  # iterations in a row that move nothing before the run gives up
 _IDLE_WAIT_S = 0.5  # [s] robot time let pass after an iteration that moved nothing (new frames)
 _CARRY_PLAN_S = 2.0  # [s] the path planner's time for the carry to the drop pose
-# A region found before and missing from this extraction is explored still while this share of
-# it is unknown (its occluder seen from too close or askew no longer passes as one, but nothing
-# behind it was seen): a run is done when the hidden space was looked into, not when it stops
-# being recognised as a region.
-_STILL_HIDDEN = 0.5
 _key = handle_key  # the name tests/live/test_run.py uses
 
 
-class _Run(RunState):
+class _Run(Exploring):
     """What one run does next (module docstring); :func:`run` drives it."""
-
-    # -- the world model as obstacles -------------------------------------------------------
-
-    def checker(
-        self,
-        joints: NDArray[np.float64] | None = None,
-        cell: float | None = None,
-        region: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
-        padding: float = _PADDING,
-    ) -> CollisionChecker:
-        """The map as the safety check's obstacles (what the grasp planner treats as occupied):
-        around the arm along ``joints`` (K, n) [rad] or inside ``region`` (lo, hi) [m] when given
-        (cheaper), else everywhere; ``padding`` [m] as the checker's."""
-        assert self.map is not None
-        if joints is not None:
-            region = swept_box(self.geometry, joints, _REGION_MARGIN)
-        with self.clock.timed("checking"):
-            obstacles = map_obstacles(
-                self.map,
-                free_configurations=spread([*self.q_frames, self.q_now]),
-                robot=self.geometry,
-                table=self.table,
-                cell=max(cell or self.options.grasp.cell, self.map.voxel_size),
-                views=self.shadows,
-                region=region,
-            )
-        return CollisionChecker(self.robot, self.geometry, obstacles, padding=padding)
-
-    def covering(
-        self,
-        checker: CollisionChecker,
-        region: tuple[NDArray[np.float64], NDArray[np.float64]],
-        joints: NDArray[np.float64],
-        cell: float | None = None,
-    ) -> CollisionChecker:
-        """A checker for a motion along ``joints`` (K, n) [rad]: ``checker`` (built on ``region``)
-        when the motion's swept box lies inside the region (the same map, built the same way),
-        else the map around the motion, with ``checker``'s padding (a grasp planned at none must
-        not be refused for passing within the exploration's)."""
-        lo, hi = swept_box(self.geometry, joints, _REGION_MARGIN)
-        if np.all(lo >= region[0]) and np.all(hi <= region[1]):
-            return checker
-        return self.checker(joints, cell, padding=checker.padding)
 
     # -- one iteration -----------------------------------------------------------------------
 
@@ -156,7 +98,7 @@ class _Run(RunState):
                 why = "no grasp of these handles was found before, and little more is known around them since"
                 detection = replace(detection, handles=fresh, found=bool(fresh), reason="" if fresh else why)
         if not detection.found:
-            _write(it_dir / "handles.json", {"schema": "occlugrasp/handles/1", **detection.to_dict()})
+            write_doc(it_dir / "handles.json", {"schema": "occlugrasp/handles/1", **detection.to_dict()})
             return None
         with self.clock.timed("grasp_planning"):
             if self.table is None:
@@ -182,7 +124,7 @@ class _Run(RunState):
             assert plan.obstacles is not None  # a found plan was searched against them
             planned = CollisionChecker(self.robot, self.geometry, plan.obstacles, padding=0.0)
             checker = self.covering(planned, region, plan.trajectory)
-        _write(
+        write_doc(
             it_dir / "handles.json",
             {
                 "schema": "occlugrasp/handles/1",
@@ -190,7 +132,7 @@ class _Run(RunState):
                 "scores": {k: s.to_dict() for k, s in plan.scores.items()},
             },
         )
-        _write(
+        write_doc(
             it_dir / "grasp.json",
             {"schema": "occlugrasp/grasp/1", **plan.to_dict(), "joint_names": list(self.robot.joint_names)},
         )
@@ -273,135 +215,24 @@ class _Run(RunState):
         # The map around the straight way there, with room for a detour; the path found is
         # checked against the map around itself when it strays outside.
         region = swept_box(self.geometry, np.stack([self.q_now, drop]), GRASP_MARGIN)
-        checker = self.checker(cell=_COARSE_CELL, region=region)
+        checker = self.checker(cell=COARSE_CELL, region=region)
         found = plan_path(checker, self.q_now, drop, PathOptions(time_budget=_CARRY_PLAN_S), self.rng)
         path = found.path if found.found else np.stack([self.q_now, drop])
-        self.guard.set_world(self.table, self.covering(checker, region, path, _COARSE_CELL), self.near)
+        self.guard.set_world(self.table, self.covering(checker, region, path, COARSE_CELL), self.near)
         t = time_path(self.robot, path, self.gripper.tcp_frame, SPEED_SHARE * self.options.safety.tool_speed)
         self.send(Trajectory(t, path, "carry"), "carry to the drop pose")
 
-    def explore(self, it_dir: Path) -> tuple[str, dict[str, Any]]:
-        """Frontiers → plan → execute the first T − 1 steps. (what happened, line fields)."""
-        assert self.map is not None
-        o = self.options
-        cam = self.robot.T_world_camera(self.q_now)
-        fields: dict[str, Any] = {}
-        with self.clock.timed("frontiers"):
-            try:
-                seen = self._surface
-                fresh = seen is not None and seen[:2] == (self.map.frames, self.map_version)
-                fs = extract_regions(
-                    self.map,
-                    cam[:3, 3],
-                    FrontierOptions(),
-                    np.random.default_rng(self.iteration),
-                    surface_points=seen[2] if fresh and seen is not None else None,
-                    table=self.frontier_table,
-                )
-            except FrontierError as err:
-                return f"no frontiers: {err}", fields
-        self.frontier_table = fs.table  # the table stays: found once, on the first map that shows it
-        if self.table is None and fs.table is not None:
-            self.table = fs.table
-        fs = self._to_explore(fs, cam, fields)
-        big = fs.regions
-        fields["regions"] = len(big)
-        _write(
-            it_dir / "regions.json",
-            {
-                "schema": "occlugrasp/frontiers/1",
-                "T_world_camera": cam.tolist(),
-                **frontier_set_to_dict(fs),
-                "remembered": fields.get("remembered", 0),
-            },
-        )
-        if not big:
-            return "nothing to explore", fields
-        planner = make_planner(o.method, samples=o.samples)
-        with self.clock.timed("planning"):
-            result = plan_exploration(
-                self.robot, fs, self.q_now, planner, self.rng, horizon=o.horizon, regions=o.regions
-            )
-        self.plans += 1
-        fields.update(cost=result.cost, plan_s=result.plan_time)
-        _write(
-            it_dir / "plan.json",
-            {"schema": "occlugrasp/plan/1", **result.to_dict(), "joint_names": list(self.robot.joint_names)},
-        )
-        traj, why = self.to_execute(result, fs)
-        if traj is None:
-            # The planner knows neither obstacles nor the map's bounds: when the plan's first step
-            # already leaves the map or hits it, a sampled plan (this iteration's draw) is tried.
-            with self.clock.timed("planning"):
-                other = plan_exploration(
-                    self.robot,
-                    fs,
-                    self.q_now,
-                    make_planner("sample", samples=_FALLBACK_SAMPLES),
-                    self.rng,
-                    horizon=o.horizon,
-                    regions=o.regions,
-                )
-            traj, why2 = self.to_execute(other, fs)
-            why = f"{why}; sampled instead: {why2}"
-        if traj is None:
-            self.refused.append(f"exploration: {why}")
-            return f"plan {result.status}, nothing to execute: {why}", fields
-        joints = traj.q
-        before = self.distance
-        status = self.send(traj, f"exploration ({len(joints) - 1} steps)")
-        fields["travel"] = self.distance - before
-        if status is None:
-            return f"exploration refused: {self.refused[-1] if self.refused else 'dry run'}", fields
-        if status.state == "fault":
-            return f"fault: {status.reason}", fields
-        return f"explored {len(joints) - 1} of {o.horizon} steps", fields
-
-    def _to_explore(self, fs: Any, cam: NDArray[np.float64], fields: dict[str, Any]) -> Any:
-        """The frontier set with its regions of the least volume, or, when none is left, the last
-        such set's regions still mostly unknown (their count in ``fields["remembered"]``)."""
-        assert self.map is not None
-        big = [r for r in fs.regions if r.voxels * self.map.voxel_size**3 >= self.options.min_region_volume]
-        fs = replace(
-            fs,
-            regions=tuple(big),
-            reason=fs.reason or ("" if big else "every occluded region is below the least volume"),
-        )
-        if big:
-            self.last_regions = fs
-        elif self.last_regions is not None:
-            still = tuple(r for r in self.last_regions.regions if self._hidden_share(r) >= _STILL_HIDDEN)
-            if still:
-                fields["remembered"] = len(still)
-                fs = replace(self.last_regions, camera_position=cam[:3, 3], regions=still, reason="")
-        return fs
-
-    def to_execute(self, result: Any, fs: Any) -> tuple[Trajectory | None, str]:
-        """The longest start of a plan's first T − 1 steps that stays in the map and passes the safety
-        checks, or None and why not."""
-        assert self.map is not None
-        o = self.options
-        ex = controls_to_execute(result, self.robot, fs.table, table_clearance=o.safety.table_clearance)
-        steps = inside_map(self.robot, ex.joints, self.map)
-        joints = ex.joints[: steps + 1]
-        if len(joints) < 2:
-            return None, ex.reason if steps == ex.steps else "the camera would leave the map"
-        self.guard.set_world(self.table, self.checker(joints, _COARSE_CELL), self.near)
-        traj = self.executable(joints)
-        if traj is None:
-            return None, self.guard.check(self.explore_trajectory(joints[:2]), self.q_now).reason
-        return traj, ""
-
-
-def _write(path: Path, doc: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(path, doc)
-
 
 def run(
-    link: RobotLink, options: RunOptions, out: str | Path, *, progress: Progress | None = None
+    link: RobotLink,
+    options: RunOptions,
+    out: str | Path,
+    *,
+    progress: Progress | None = None,
+    figure: bool = True,
 ) -> RunResult:
-    """Explore and grasp until done, out of budget, interrupted or faulted; everything under ``out``.
+    """Explore and grasp until done, out of budget, interrupted or faulted; everything under ``out``
+    (``run.png`` only with ``figure``: a trial whose folder is deleted draws none).
 
     Raises:
         RunError: ``out`` exists and is not empty.
@@ -437,7 +268,7 @@ def run(
         if not r.recorder.closed:
             r.recorder.event(link.now_ns(), event="end", outcome=outcome, reason=reason)
             r.recorder.close()
-    doc = write_run(r, out, outcome, reason, time.perf_counter() - wall0)
+    doc = write_run(r, out, outcome, reason, time.perf_counter() - wall0, figure=figure)
     return RunResult(out, doc)
 
 

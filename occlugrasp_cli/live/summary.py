@@ -112,9 +112,19 @@ def run_summary(r: RunState, outcome: str, reason: str, wall_s: float) -> dict[s
     }
 
 
-def write_run(r: RunState, out: Path, outcome: str, reason: str, wall_s: float) -> dict[str, Any]:
-    """Write ``run.json`` (:func:`run_summary`) and ``run.png`` of a finished run into ``out``; the summary."""
+def write_run(
+    r: RunState, out: Path, outcome: str, reason: str, wall_s: float, *, figure: bool = True
+) -> dict[str, Any]:
+    """Write ``run.json`` (:func:`run_summary`) and, with ``figure``, ``run.png`` of a finished run
+    into ``out``; the summary."""
     doc = run_summary(r, outcome, reason, wall_s)
+    if figure:
+        _figure(r, doc, out)
+    write_json_atomic(out / "run.json", doc)
+    return doc
+
+
+def _figure(r: RunState, doc: dict[str, Any], out: Path) -> None:
     from ..report.figures import run_figure
 
     try:
@@ -123,5 +133,3 @@ def write_run(r: RunState, out: Path, outcome: str, reason: str, wall_s: float) 
         run_figure(doc, surface, cams, out / "run.png")
     except Exception as err:  # a figure must never lose a run's record
         doc["figure_error"] = str(err)
-    write_json_atomic(out / "run.json", doc)
-    return doc

@@ -45,7 +45,7 @@ __all__ = [
 SCHEMA = "occlugrasp/scene/1"
 SHAPES = ("box", "cylinder", "mesh")
 ROLES = ("support", "occluder", "graspable", "clutter")
-BUILTIN_SCENES = ("bathroom", "kitchen", "pantry", "shelf")
+BUILTIN_SCENES = ("bathroom", "kitchen", "kitchen-pr2", "pantry", "shelf")
 NOISE_KINDS = ("kinect", "none")
 
 

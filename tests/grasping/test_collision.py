@@ -299,6 +299,30 @@ def test_table_slab(panda: RobotModel, geometry: ArmGeometry, tsdf_map: TsdfMap)
     assert CollisionChecker(panda, geometry, Obstacles((lower_table,))).is_free(READY)
 
 
+@pytest.mark.parametrize("height", [0.45, 0.6])
+def test_the_table_slab_stops_short_of_where_the_arm_was(
+    panda: RobotModel, geometry: ArmGeometry, tsdf_map: TsdfMap, height: float
+) -> None:
+    # A robot beside its table (a PR2's shoulder hangs below the top's height behind the edge):
+    # the slab under the whole footprint would hold the arm where it really was.
+    plane = Plane(np.array([0.0, 0.0, 1.0]), -height, 0)
+    full = map_obstacles(tsdf_map, table=plane).parts[-1]
+    assert not CollisionChecker(panda, geometry, Obstacles((full,))).is_free(READY)
+    cut = map_obstacles(tsdf_map, table=plane, free_configurations=READY[None], robot=panda)
+    slabs = [p for p in cut.parts if p.name == "the table"]
+    assert CollisionChecker(panda, geometry, Obstacles(tuple(slabs))).is_free(READY)
+    if slabs:  # only under the table's seen top: the box face at z = 0.6 over [-0.1, 0.1]²
+        half = np.asarray(slabs[0].geometry.halfSide)
+        assert height == 0.6 and np.all(2 * half[:2] <= 0.2 + 0.1 + 0.02)
+    # A slab the arm was never in stays as it was.
+    low = Plane(np.array([0.0, 0.0, 1.0]), 0.1, 0)  # z = -0.1
+    kept = map_obstacles(tsdf_map, table=low, free_configurations=READY[None], robot=panda).parts[-1]
+    np.testing.assert_allclose(
+        np.asarray(kept.geometry.halfSide),
+        np.asarray(map_obstacles(tsdf_map, table=low).parts[-1].geometry.halfSide),
+    )
+
+
 def test_bad_input(panda: RobotModel, tsdf_map: TsdfMap) -> None:
     with pytest.raises(GraspError, match="padding"):
         CollisionChecker(panda, None, box_obstacles([BOX]), padding=-0.1)

@@ -224,6 +224,14 @@ def test_two_cylinders_give_two_handles_sorted_by_inliers() -> None:
     assert feet == [(0.0, 0.03), (0.2, 0.01)] or feet == [(0.0, 0.03), (0.2, 0.02)]
 
 
+def test_a_cylinder_longer_than_any_objects_handle_is_no_handle() -> None:
+    # A shelf board's front edge between its walls looks like a 46 cm "handle" in a loop's map.
+    P, N = standing_cylinder(np.random.default_rng(3), 0.02, length=0.46)
+    long = detect_handles(P, N, rng=np.random.default_rng(0))
+    assert not long.found and long.handles == ()
+    assert detect_handles(P, N, HandleOptions(max_length=0.6), rng=np.random.default_rng(0)).found
+
+
 @pytest.mark.parametrize(
     "make",
     [plane, sphere_on_table, box_on_table, lambda rng: standing_cylinder(rng, 0.06)],
@@ -317,6 +325,8 @@ def test_malformed_arrays_raise() -> None:
         ({"min_free_behind": 1.5}, "min_free_behind"),
         ({"min_free_behind": -0.1}, "min_free_behind"),
         ({"behind_depth": 0.0}, "behind_depth"),
+        ({"max_length": 0.05}, "max_length"),  # not above min_length
+        ({"max_length": -1.0}, "max_length"),
     ],
 )
 def test_options_refuse_impossible_values(changes: dict, field: str) -> None:

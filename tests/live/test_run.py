@@ -6,6 +6,7 @@ import itertools
 import json
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -293,17 +294,17 @@ def test_where_the_hand_was_while_it_could_touch_the_object_is_not_known_free(
     # The arm's recorded configurations are carved free of the map; those of an approach may have
     # the hand in contact with (in simulation: inside) the object, and a missed object stays.
     from occlugrasp_cli.grasping import grasp as grasp_module
-    from occlugrasp_cli.live import loop
+    from occlugrasp_cli.live import exploring
 
     carved: list[np.ndarray] = []
-    build = loop.map_obstacles
+    build = exploring.map_obstacles
 
     def noting(*args: Any, **kw: Any) -> Any:
         if kw.get("free_configurations") is not None:
             carved.append(np.asarray(kw["free_configurations"]))
         return build(*args, **kw)
 
-    monkeypatch.setattr(loop, "map_obstacles", noting)
+    monkeypatch.setattr(exploring, "map_obstacles", noting)
     monkeypatch.setattr(grasp_module, "map_obstacles", noting)
     link = Spy(SimLink(tiny_pantry(), 0))
     result = run(link, options(), tmp_path / "out")
@@ -338,17 +339,17 @@ def test_rendering_only_the_frames_the_loop_fuses_changes_nothing_it_decides(
 def test_a_region_that_stops_being_found_is_explored_while_it_is_still_unknown(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, hidden: float
 ) -> None:
-    from occlugrasp_cli.live import loop
+    from occlugrasp_cli.live import exploring, loop
 
     found: list[Any] = []
-    extract = loop.extract_regions
+    extract = exploring.extract_regions
 
     def once(*args: Any, **kw: Any) -> Any:
         fs = extract(*args, **kw)
         found.append(fs)
         return fs if len(found) == 1 else replace(fs, regions=(), reason="no clusters above the table")
 
-    monkeypatch.setattr(loop, "extract_regions", once)
+    monkeypatch.setattr(exploring, "extract_regions", once)
     monkeypatch.setattr(loop._Run, "_hidden_share", lambda self, region: hidden)
 
     class Unknowing(Spy):
@@ -503,6 +504,37 @@ def test_a_cylinder_that_goes_on_past_both_ends_is_not_a_handle() -> None:
     assert _isolated(HandleDetection(True, (_handle(np.zeros(3), 0.02),), (), ""), ends_on_one_side).found
 
 
+def test_a_board_edge_half_seen_is_not_a_handle_but_a_dispenser_on_a_board_is() -> None:
+    # The front edge of a 2 cm shelf board, rounded to a 1.2 cm "cylinder" (axis z here): its front
+    # half seen, the board's faces (y = ±1 cm) sparsely seen beside it (a quarter of the shell's
+    # points in the side ring) and the edge going on past both ends at 40 % of its density. Each
+    # sign alone is too weak; together they are an edge. A dispenser standing on a board with its
+    # nozzle above has surface beyond both ends too, but no side ring.
+    rng = np.random.default_rng(3)
+
+    def half_cylinder(n: int, z0: float, z1: float) -> np.ndarray:
+        a, z = rng.uniform(np.pi / 2, 3 * np.pi / 2, n), rng.uniform(z0, z1, n)
+        return np.stack([0.012 * np.cos(a), 0.012 * np.sin(a), z], axis=1)
+
+    shell = half_cylinder(2000, -0.05, 0.05)
+    beyond = np.vstack([half_cylinder(800, 0.05, 0.15), half_cylinder(800, -0.15, -0.05)])
+    faces = np.stack(
+        [
+            rng.uniform(0.023, 0.05, 500),
+            np.where(rng.random(500) < 0.5, -0.01, 0.01),
+            rng.uniform(-0.05, 0.05, 500),
+        ],
+        axis=1,
+    )
+    handle = Handle("h0", np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.012, 0.1, ())
+    board = _isolated(HandleDetection(True, (handle,), (), ""), np.vstack([shell, beyond, faces]))
+    assert not board.found and "edge" in board.reason
+    dispenser = np.vstack([shell, half_cylinder(800, 0.05, 0.15), half_cylinder(600, -0.15, -0.05)])
+    assert _isolated(HandleDetection(True, (handle,), (), ""), dispenser).found
+    for only in (np.vstack([shell, beyond]), np.vstack([shell, faces])):  # one sign alone: kept
+        assert _isolated(HandleDetection(True, (handle,), (), ""), only).found
+
+
 def test_the_rim_of_a_thin_wall_is_not_a_handle() -> None:
     # The top of a 1 cm wall along z (faces x = ±0.005, top at y = 0.03), fitted as a 3 cm
     # "cylinder" whose axis lies inside the wall 3 cm below its top: the wall’s faces lie within
@@ -571,4 +603,34 @@ def test_a_grasp_the_safety_checks_refuse_is_not_a_miss_and_is_planned_again_whe
     assert r._failed_before(handle)  # not planned again at once ...
     _look_from_the_other_side(r, handle.centre)
     assert not r._failed_before(handle)  # ... but once more is seen around it
+    r.recorder.close()
+
+
+def test_with_no_plan_to_execute_the_camera_backs_off_along_its_view_or_up(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from occlugrasp_cli.live import exploring
+
+    r = _mapped_run(tmp_path)
+    backed = r.back_off()
+    assert backed is not None
+    traj, where = backed
+    assert where in ("8 cm along its view", "8 cm up")
+    before, after = r.robot.T_world_camera(traj.q[0]), r.robot.T_world_camera(traj.q[-1])
+    moved = after[:3, 3] - before[:3, 3]
+    direction = -before[:3, 2] if "view" in where else np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(moved, 0.08 * direction, atol=2e-3)
+    assert before[:3, 2] @ after[:3, 2] > np.cos(np.radians(1.0))  # still looking the same way
+    assert r.guard.check(traj, r.q_now).ok
+    # Where the camera can't back off (no IK), the arm goes part of the way back to its start
+    # (at most 0.3 rad a joint); at the start there is no way back.
+    monkeypatch.setattr(exploring, "solve_ik", lambda *a, **k: SimpleNamespace(found=False))
+    r.q_start = r.q_now.copy()
+    assert r.back_off() is None
+    r.q_start = r.q_now - np.sign(r.q_now) * 0.05  # a little way toward the middle of the range
+    backed = r.back_off()
+    assert backed is not None
+    traj, where = backed
+    assert where == "100% of the way to the start"
+    np.testing.assert_allclose(traj.q[-1], r.q_start, atol=1e-9)
     r.recorder.close()

@@ -112,7 +112,7 @@ def test_cli_record_and_bad_motion(tmp_path: Path) -> None:
     )
     assert bad.exit_code == 2 and "sweep, hold" in bad.stderr and not (tmp_path / "x").exists()
     unknown = CliRunner().invoke(cli, ["sim", "record", "--scene", "garage", "--out", str(tmp_path / "y")])
-    assert unknown.exit_code == 2 and "bathroom, kitchen, pantry, shelf" in unknown.stderr
+    assert unknown.exit_code == 2 and "bathroom, kitchen, kitchen-pr2, pantry, shelf" in unknown.stderr
 
 
 def record_error(tmp_path: Path, *args: str, scene: dict | None = None) -> tuple[str, float]:
