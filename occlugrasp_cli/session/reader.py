@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import struct
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ from ..robot import RobotModel, load_robot
 from . import schemas
 from .bag import Bag, RawMessage, open_bag
 from .depth import Intrinsics, decode_compressed_depth, decode_image
+from .frame_checks import cdr_image_size, frame_warnings
 from .info import describe_session
 from .poses import JointSamples, PoseTable, checked_joints, joint_poses, still_camera, tf_poses
 from .tf import TransformBuffer, TransformLookupError
@@ -128,6 +130,7 @@ class Session:
         wanted = [self.depth_topic, self.camera_info_topic, *joint_topics, *tf_topics, *desc_topics[:1]]
 
         stamps: list[int] = []
+        sizes: Counter[tuple[int, int]] = Counter()
         self.intrinsics_series: list[tuple[int, Intrinsics]] = []
         joint_msgs: dict[str, list[tuple[int, list[str], list[float]]]] = {t: [] for t in joint_topics}
         self.tf = TransformBuffer()
@@ -139,6 +142,8 @@ class Session:
                 except struct.error:
                     stamp = raw.log_time_ns
                 stamps.append(stamp if stamp > 0 else raw.log_time_ns)
+                if self.depth_type == schemas.IMAGE:
+                    sizes[cdr_image_size(raw.data) or (-1, -1)] += 1
                 continue
             try:
                 msg = bag.decode(raw)
@@ -170,6 +175,12 @@ class Session:
             )
         if not self.intrinsics_series:
             raise SessionError(f"{self.camera_info_topic} has no intact CameraInfo message")
+        sizes.pop((-1, -1), None)  # unreadable headers: decoding the frame says what is wrong
+        self.warnings.extend(
+            frame_warnings(
+                self.frame_stamps, sizes, self.intrinsics_series, self.depth_topic, self.camera_info_topic
+            )
+        )
         self.tf_topics = tf_topics
         self.robot_description_topic = desc_topics[0] if desc_topics else None
         self._joint_msgs = joint_msgs
