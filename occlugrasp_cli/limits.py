@@ -31,6 +31,7 @@ __all__ = [
     "SCENE_OBJECTS",
     "SCENE_PARTS",
     "SESSION_GIB",
+    "TRIALS",
     "Limit",
     "LimitError",
 ]
@@ -112,6 +113,8 @@ SCENE_PARTS = Limit("scene parts (boxes, cylinders, meshes)", "OCCLUGRASP_MAX_SC
 SESSION_GIB = Limit("of session files", "OCCLUGRASP_MAX_SESSION_GIB", 16, "GiB")
 # Each job is a process (or a Dask worker) holding a map and a renderer, ~0.5-1 GiB.
 JOBS = Limit("trials at a time", "OCCLUGRASP_MAX_JOBS", 64)
+# Every trial's key, record and table row are held at once; Table I is 150 trials of minutes each.
+TRIALS = Limit("trials in one trial set (scenes × methods × seeds)", "OCCLUGRASP_MAX_TRIALS", 100_000)
 
 LIMITS = (
     MAP_GIB,
@@ -129,4 +132,5 @@ LIMITS = (
     SCENE_PARTS,
     SESSION_GIB,
     JOBS,
+    TRIALS,
 )

@@ -167,3 +167,19 @@ def test_a_run_that_would_sample_too_many_steps_is_refused_up_front() -> None:
     RunOptions(method="sample", samples=50_000, horizon=20)  # at the limit
     with pytest.raises(LimitError, match=r"--samples 100000 of --horizon 20: 2,000,000 sampled steps"):
         RunOptions(method="sample", samples=100_000, horizon=20)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--trials", "1000000000"], "--trials 1000000000 of 1 scene(s) × 1 method(s): 1,000,000,000 trials"),
+        (["--trials", "40000", "--methods", "sample:10,optimize,sample:5"], "120,000 trials"),
+    ],
+)
+def test_a_trial_set_too_large_is_refused_before_it_starts(
+    args: list[str], needle: str, tmp_path: Path
+) -> None:
+    base = ["sim", "trials", "--scenes", "kitchen", "--methods", "sample:10", "--out", str(tmp_path / "t")]
+    line = one_error_line(CliRunner().invoke(cli, [*base, *args]))
+    assert needle in line and "OCCLUGRASP_MAX_TRIALS=N" in line
+    assert not (tmp_path / "t").exists()

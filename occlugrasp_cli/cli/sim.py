@@ -226,6 +226,7 @@ def sim_trials(
       occlugrasp sim trials --scenes pantry,my_scene.json --methods optimize,sample:10 --trials 3 --out t3
       occlugrasp sim trials --executor dask://10.0.0.5:8786 --trials 10 --out trials/table1
     """
+    from ..limits import TRIALS
     from ..report.text import format_trials
     from ..sim.trials import (
         TrialOptions,
@@ -246,6 +247,12 @@ def sim_trials(
         executor=parse_executor(executor),
         keep_runs=keep_runs,
         force=force,
+    )
+    n_scenes, n_methods = len(options.scenes), len(options.methods)
+    TRIALS.check(
+        n_scenes * n_methods * options.trials,
+        f"--trials {options.trials} of {n_scenes} scene(s) × {n_methods} method(s)",
+        hint="lower --trials or name fewer --scenes or --methods",
     )
     result = run_trials(options, out, progress=_trials_progress)
     click.echo(format_trials(result, out))
