@@ -145,7 +145,7 @@ def kind1() -> list[Case]:
     ):
         cs.append(_case(f"k1-run-{'-'.join(extra)[:40]}", 1, [*run, *extra], None, "error", absent=("run",)))
     rec = ["sim", "record", "--scene", "{s}", "--out", "{d}/rec"]
-    for w, h in ((2049, 2048), (4096, 4096), (1, 10**7), (30000, 1)):
+    for w, h in ((2049, 2048), (4096, 4096), (1, 10**7), (100_000, 100)):
         cs.append(
             _case(
                 f"k1-scene-camera-{w}x{h}",
@@ -269,7 +269,7 @@ def kind1() -> list[Case]:
         ["--trials", "1000000000"],
         ["--methods", "sample:1000000000"],
         ["--jobs", "100000"],
-        ["--trials", "5", "--max-plans", "10000000000"],
+        ["--trials", "60000", "--methods", "sample:10,optimize"],
     ):
         cs.append(
             _case(
@@ -304,7 +304,27 @@ def kind1() -> list[Case]:
             "either",
         )
     )
-    cs.append(_case("k1-metadata-alias-bomb", 1, ["info", "{s}"], _alias_bomb, "either"))
+    cs.append(
+        _case(
+            "k1-metadata-alias-bomb",
+            1,
+            ["info", "{s}", "--json"],
+            _alias_bomb,
+            "either",
+            check=_info_frames(6),
+            stated=True,
+        )
+    )
+    cs.append(
+        _case(
+            "k1-metadata-alias-bomb-in-topics",
+            1,
+            ["info", "{s}", "--json"],
+            lambda d: _alias_bomb(d, "topics_with_message_counts"),
+            "either",
+            check=_info_frames(6),
+        )
+    )
     cs.append(_case("k1-metadata-60-mib", 1, ["info", "{s}"], _big_metadata, "either"))
     cs.append(_case("k1-chunk-uncompressed-size-2e60", 1, ["info", "{s}"], _chunk_size_bomb, "either"))
     return cs
@@ -324,7 +344,16 @@ def _mesh_scene_ply_bomb(d: Path) -> Path:
     return ri.scene(d, lambda s: s["objects"].append(mesh))
 
 
-def _alias_bomb(d: Path) -> Path:
+def _info_frames(n: int) -> Any:
+    def check(o: Outcome) -> str | None:
+        doc = o.json()
+        got = doc["depth"]["frames"] if isinstance(doc, dict) else None
+        return None if got == n else f"{got} frames, not {n}"
+
+    return check
+
+
+def _alias_bomb(d: Path, key: str = "custom_data") -> Path:
     path = ri.synth(d)
     text = (path / "metadata.yaml").read_text()
     bomb = "lol0: &a0 [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
@@ -332,7 +361,7 @@ def _alias_bomb(d: Path) -> Path:
         for i in range(1, 12)
     )
     text = text.replace(
-        "rosbag2_bagfile_information:", bomb + "rosbag2_bagfile_information:\n  custom_data: *a11", 1
+        "rosbag2_bagfile_information:", bomb + f"rosbag2_bagfile_information:\n  {key}: *a11", 1
     )
     (path / "metadata.yaml").write_text(text)
     return path
@@ -360,14 +389,31 @@ def _chunk_size_bomb(d: Path) -> Path:
 
 
 def _moving(o: Outcome, workdir: str = "w2") -> str | None:
-    """A fused result whose camera moved, as the session's did."""
+    """A fused result whose camera moved, as the session's did, or whose output says it did not (or
+    that frames were skipped for want of a pose)."""
+    import re
+
+    said = o.err + o.out
+    if re.search(r"warning: .*(still|does not move|not move|static|same pose)", said, re.I):
+        return None
     poses = o.d / workdir / "fuse" / "poses.npz"
     if not poses.is_file():
         return "no poses.npz"
     T = np.load(poses)["T_world_camera"]
+    if len(T) < 2 and re.search(r"\d+ skipped", said):
+        return None
     if len(T) < 2 or np.allclose(T, T[0], atol=1e-6):
-        return f"all {len(T)} poses equal: the camera stood still"
+        return f"all {len(T)} poses equal: the camera stood still, and nothing says so"
     return None
+
+
+def _skipped_said(o: Outcome) -> str | None:
+    """Frames skipped for want of a pose, counted in the output (DESIGN: skipped and counted)."""
+    import re
+
+    if not re.search(r"\d+ skipped: no (joint|tf|pose)", o.err + o.out):
+        return "the skipped frames are not counted in the output"
+    return _moving(o)
 
 
 def kind2() -> list[Case]:
@@ -401,7 +447,8 @@ def kind2() -> list[Case]:
                 fuse,
                 lambda d, off=off: ri.synth(d, joint_offset_s=off),
                 "either",
-                check=_moving,
+                check=_skipped_said,
+                stated=True,
             )
         )
     for parent in ("nonexistent_link", "world", "panda_link0"):
@@ -587,7 +634,7 @@ def kind2() -> list[Case]:
         )
     )
     cs.append(_case("k2-joint-positions-short", 2, fuse, _short_positions, "either", check=_moving))
-    cs.append(_case("k2-tf-only-one-pose", 2, fuse, _tf_one_pose, "either", check=_moving))
+    cs.append(_case("k2-tf-only-one-pose", 2, fuse, _tf_one_pose, "either", check=_skipped_said, stated=True))
     return cs
 
 

@@ -349,19 +349,25 @@ class Session:
                 raise best_err
             raise SessionError(f"joints topic {opt.joints_topic} has no message")
         index: dict[tuple[str, ...], NDArray[np.intp]] = {}
-        stamps, rows = [], []
+        stamps, rows, short = [], [], 0
         for stamp, names, pos in self._joint_msgs[self.joints_topic]:
             key = tuple(names)
             if key not in index:
                 index[key] = robot.joint_index(names)
             idx = index[key]
             if len(pos) <= int(idx.max()):
-                continue  # a malformed message: fewer positions than names
+                short += 1  # a malformed message: fewer positions than names
+                continue
             stamps.append(stamp)
             rows.append(np.asarray(pos, dtype=float)[idx])
         order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
         self.joint_stamps = np.asarray(stamps, dtype=np.int64)[order]
         self.joint_positions = np.asarray(rows, dtype=float).reshape(-1, len(robot.joint_names))[order]
+        if short:
+            self.warnings.append(
+                f"{short} message(s) on {self.joints_topic} have fewer positions than joint names; "
+                "they are not used"
+            )
         self._check_joint_samples(robot)
 
     def _check_joint_samples(self, robot: RobotModel) -> None:

@@ -145,3 +145,16 @@ def test_joint_samples_sharing_a_stamp_are_warned(make_session) -> None:
     text = " | ".join(session.warnings)
     assert "1 joint sample(s) on /joint_states share a stamp with another sample" in text, text
     assert not any("share a stamp" in w for w in open_session(make_session().path).warnings)
+
+
+def test_joint_messages_with_fewer_positions_than_names_are_said(make_session) -> None:
+    names = [f"panda_joint{i}" for i in range(1, 8)]
+
+    def extra(w) -> None:
+        for k in range(4):
+            w.write_joints(names, [0.1] * 5, 1_700_000_000_000_000_000 + k * 10_000_000 + 3_000_000)
+
+    session = open_session(make_session(extra=extra).path)
+    said = [w for w in session.warnings if "fewer positions than joint names" in w]
+    assert said and said[0].startswith("4 message(s) on /joint_states"), session.warnings
+    assert session.poses.valid.all()
