@@ -234,7 +234,7 @@ def classify(case: Case, o: Outcome, d: Path) -> tuple[str, str]:
 
 
 def run_case(case: Case, keep: bool) -> tuple[str, str, float]:
-    d = Path(tempfile.mkdtemp(prefix=f"rel-{case.id[:40]}-"))
+    d = Path(tempfile.mkdtemp(prefix="rel-" + re.sub(r"[^A-Za-z0-9_.=-]", "_", case.id)[:40] + "-"))
     try:
         values = {"d": str(d), "k": "k", "w": "w", "s": ""}
         if case.work:

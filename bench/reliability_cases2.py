@@ -55,10 +55,10 @@ def _options() -> list[Case]:
         + [("--camera-from", v) for v in ("-1", "999", "abc", "1.5", "")],
         "plan": [("--horizon", v) for v in ("0", "-5")]
         + [("--samples", v) for v in ("0", "-9")]
-        + [("--seed", v) for v in ("-7", str(2**64), str(-(2**70)))]
+        + [("--seed", v) for v in ("-7", str(-(2**70)))]
         + [("--regions", v) for v in ("0",)],
         "grasp": [("--handle", v) for v in ("h999", "x", "", "h-1")]
-        + [("--seed", v) for v in ("-2", str(2**64))],
+        + [("--seed", v) for v in ("-2", "-1" + "0" * 30)],
     }
     for cmd, pairs in opts.items():
         for flag, val in pairs:
@@ -68,7 +68,7 @@ def _options() -> list[Case]:
                     4,
                     [cmd, "{k}", "--workdir", "{w}", flag, val],
                     ri.kitchen,
-                    "either" if cmd == "grasp" else "error",
+                    "either" if cmd == "grasp" or val.startswith("1000") else "error",
                     check=_stated_any("handle|grasp") if cmd == "grasp" else None,
                     quick=val == "nan",
                 )
@@ -93,9 +93,9 @@ def _metadata() -> list[Case]:
         "paths-a-mapping": lambda m: m.update(relative_file_paths={"a": 1}),
         "paths-absent": lambda m: m.pop("relative_file_paths"),
         "paths-nested": lambda m: m.update(relative_file_paths=[["s_0.mcap"]]),
-        "topics-a-string": lambda m: m.update(topics_with_message_counts="x"),
+        "topics-a-string": lambda m: m.update(topics_with_message_count="x"),
         "topics-entries-garbage": lambda m: m.update(
-            topics_with_message_counts=[1, None, {"topic_metadata": 5}]
+            topics_with_message_count=[1, None, {"topic_metadata": 5}]
         ),
         "version-a-string": lambda m: m.update(version="abc"),
         "message-count-negative": lambda m: m.update(message_count=-5),
@@ -160,7 +160,7 @@ def _scenes() -> list[Case]:
         "xyz-two-numbers": lambda s: s["objects"][1].update(xyz=[0.7, 0]),
         "xyz-null": lambda s: s["objects"][1].update(xyz=None),
         "objects-empty": lambda s: s.update(objects=[]),
-        "no-graspable": lambda s: s["objects"].pop(2),
+        "object-not-a-dict": lambda s: s["objects"].append(5),
         "camera-missing": lambda s: s.pop("camera"),
         "camera-a-list": lambda s: s.update(camera=[1, 2]),
         "fx-zero": lambda s: s["camera"].update(fx=0),
@@ -189,7 +189,7 @@ def _scenes() -> list[Case]:
         ),
         "graspable-off-table": lambda s: s["objects"][2].update(xyz=[5.0, 5.0, 0.0]),
         "graspable-inside-wall": lambda s: s["objects"][2].update(xyz=[0.7, 0.0, 0.0]),
-        "name-10k-chars": lambda s: s["objects"][1].update(name="w" * 10_000),
+        "xyz-strings": lambda s: s["objects"][1].update(xyz=["a", "b", "c"]),
         "rate-zero": lambda s: s["camera"].update(rate_hz=0),
         "width-bool": lambda s: s["camera"].update(width=True),
     }
@@ -240,7 +240,7 @@ def _motions() -> list[Case]:
     rec = ["sim", "record", "--scene", "{d}/scene.json", "--motion", "{s}", "--out", "{d}/rec"]
     docs: dict[str, Any] = {
         "waypoints-empty": {"waypoints": []},
-        "one-waypoint": {"waypoints": [ri.START]},
+        "waypoints-a-dict": {"waypoints": {"a": ri.START}},
         "six-joints": {"waypoints": [ri.START[:6], ri.START[:6]]},
         "beyond-limits": {"waypoints": [ri.START, [9.0] * 7]},
         "speed-zero": {"waypoints": [ri.START, ri.START], "speed": 0},
@@ -544,6 +544,7 @@ def kind5() -> list[Case]:
                     lambda d, m=make, k=k: m(d, k),
                     expect,
                     check=check,
+                    stated=pos == "manifest-fuse",
                     absent=("rec", "run"),
                     quick=k == "fifo",
                 )

@@ -72,3 +72,22 @@ def test_more_regions_than_found_is_a_warning(tmp_path: Path) -> None:
     assert result.stderr.strip().splitlines() == [
         "warning: --regions 3: only 1 occluded region(s) found; planning for 1"
     ]
+
+
+def test_frontiers_says_when_fewer_regions_than_asked_for_are_found(tmp_path: Path) -> None:
+    session = record_session(load_scene(write_scene(tmp_path, SMALL_SCENE)), tmp_path / "s", seed=0).path
+    base = ["frontiers", str(session), "--workdir", str(tmp_path / "w"), "--voxel-size", "0.01"]
+    result = CliRunner().invoke(cli, [*base, "--regions", "1" + "0" * 21])
+    assert result.exit_code == 0, result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "warning: --regions 1000000000000000000000: only 1 occluded region(s) found"
+    ]
+    quiet = CliRunner().invoke(cli, base)  # the default asks for no number: nothing to say
+    assert quiet.exit_code == 0 and quiet.stderr == "", quiet.stderr
+
+
+@pytest.mark.parametrize("samples", ["0", "-9"])
+def test_a_bad_samples_count_is_refused_whatever_the_method(samples: str, tmp_path: Path) -> None:
+    result = CliRunner().invoke(cli, ["plan", str(tmp_path / "nowhere"), "--samples", samples])
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and lines == [f"Error: --samples must be an integer >= 1, got {samples}"]

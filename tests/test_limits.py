@@ -183,3 +183,12 @@ def test_a_trial_set_too_large_is_refused_before_it_starts(
     line = one_error_line(CliRunner().invoke(cli, [*base, *args]))
     assert needle in line and "OCCLUGRASP_MAX_TRIALS=N" in line
     assert not (tmp_path / "t").exists()
+
+
+def test_a_trial_set_under_a_plain_file_is_refused_before_it_starts(tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("a file\n")
+    args = ["sim", "trials", "--scenes", "kitchen", "--trials", "1", "--out", str(tmp_path / "f" / "t")]
+    line = one_error_line(CliRunner().invoke(cli, args))
+    assert (
+        line == f"Error: --out {tmp_path / 'f' / 't'} can't be made: {tmp_path / 'f'} is a file, not a folder"
+    )

@@ -196,6 +196,7 @@ def test_a_flipped_byte_in_a_chunk_is_found_and_the_rest_read(
         ({"message_count": -3}, "message_count"),
         ({"files": "s_0.mcap"}, "files"),
         ({"topics_with_message_count": [{"topic_metadata": 5}, "x"]}, "entries of topics_with_message_count"),
+        ({"files": [{"path": 3, "message_count": 7}]}, "entries of files"),
     ],
 )
 def test_malformed_metadata_fields_are_ignored_with_a_warning(

@@ -10,6 +10,7 @@ from typing import Any
 import click
 from click.core import ParameterSource
 
+from occlugrasp_cli import checks
 from occlugrasp_cli.choices import BOX_METHODS, METHODS
 
 from .names import flags_named, renamed
@@ -127,11 +128,20 @@ def frontiers(
     from ..report.text import format_frontiers
 
     options = FrontierOptions(regions=n_regions, box_method=box_method)
-    with flags_named(camera_from="--camera-from"):
+    with flags_named(camera_from="--camera-from", regions="--regions"):
         out = run_stage(
             run_frontiers, session, kw, workdir, force, as_json, options=options, camera_from=camera_from
         )
     _echo_stage(out, as_json, format_frontiers)
+    # Fewer regions than asked for is said when --regions was given (the default asks for no number).
+    found = len(out.summary.get("regions") or [])
+    if _given("n_regions") and 0 < found < n_regions:
+        click.echo(f"warning: --regions {n_regions}: only {found} occluded region(s) found", err=True)
+
+
+def _given(param: str) -> bool:
+    """Whether the command line gave ``param`` (not its default)."""
+    return click.get_current_context().get_parameter_source(param) is not ParameterSource.DEFAULT
 
 
 @stage_command(
@@ -179,7 +189,11 @@ def plan(
 
     flags = {"seed": "--seed", "horizon": "--horizon", "camera_from": "--camera-from", "regions": "--regions"}
     # Fewer regions than asked for is said when --regions was given: the default asks for no number.
-    asked = click.get_current_context().get_parameter_source("n_regions") is not ParameterSource.DEFAULT
+    asked = _given("n_regions")
+    from ..planning.errors import PlanningError
+
+    # --samples means nothing to --method optimize, but a bad one is still a mistake to say.
+    checks.integer(samples, "--samples", PlanningError, ge=1)
     with flags_named(**flags):
         options = PlanStageOptions(
             method=method, samples=samples, horizon=horizon, regions=n_regions, seed=seed

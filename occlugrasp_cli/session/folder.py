@@ -71,10 +71,10 @@ def _check_metadata(info: dict[str, Any], meta_path: Path) -> tuple[dict[str, An
         if key in info and not _is_count(info[key]):
             out.pop(key)
             dropped.append(key)
-    for key, needs in (("files", None), ("topics_with_message_count", "topic_metadata")):
+    for key, needs, kind in (("files", "path", str), ("topics_with_message_count", "topic_metadata", dict)):
         v = info.get(key)
         kept = [e for e in v if isinstance(e, dict)] if isinstance(v, list) else []
-        out[key] = [e for e in kept if needs is None or isinstance(e.get(needs), dict)]
+        out[key] = [e for e in kept if isinstance(e.get(needs), kind)]
         if key in info and out[key] != v:
             dropped.append(f"entries of {key}" if isinstance(v, list) else key)
     return out, dropped

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     from .depth import Intrinsics
 
-__all__ = ["cdr_image_size", "frame_warnings"]
+__all__ = ["cdr_image_size", "frame_warnings", "out_of_order"]
 
 
 def cdr_image_size(data: bytes) -> tuple[int, int] | None:
@@ -38,13 +38,24 @@ def frame_warnings(
     camera_info_topic: str,
 ) -> list[str]:
     """What is wrong with the depth frames as a whole, one line each: frames stamped before the
-    frame stored before them, and image sizes that none of the CameraInfo messages describe."""
-    out: list[str] = []
-    back = int(np.count_nonzero(np.diff(stamps_ns) < 0)) if len(stamps_ns) > 1 else 0
-    if back:
+    frame stored before them, lens distortion that is not undone, and image sizes that none of the
+    CameraInfo messages describe."""
+    out = [
+        w
+        for w in (
+            out_of_order(
+                stamps_ns,
+                f"depth frame(s) on {depth_topic}",
+                "posed at its own stamp and fused in storage order",
+            ),
+        )
+        if w
+    ]
+    distorted = sorted({i.distortion_model or "?" for _, i in intrinsics if any(abs(v) > 1e-12 for v in i.d)})
+    if distorted:
         out.append(
-            f"{back} depth frame(s) on {depth_topic} are stamped earlier than the frame stored before "
-            "them (out of order): each is posed at its own stamp and fused in storage order"
+            f"{camera_info_topic} gives lens distortion ({', '.join(distorted)}, nonzero coefficients): "
+            "occlugrasp takes the depth images as rectified and does not undistort them"
         )
     known = {(intr.width, intr.height) for _, intr in intrinsics}
     odd = {size: n for size, n in sizes.items() if size not in known}
@@ -56,3 +67,11 @@ def frame_warnings(
             f"({said}): those frames can't be fused with these intrinsics"
         )
     return out
+
+
+def out_of_order(stamps_ns: NDArray[np.int64], what: str, how: str) -> str | None:
+    """A warning when some of ``stamps_ns`` (in storage order) are earlier than the one before."""
+    back = int(np.count_nonzero(np.diff(stamps_ns) < 0)) if len(stamps_ns) > 1 else 0
+    if not back:
+        return None
+    return f"{back} {what} are stamped earlier than the one stored before them (out of order): each is {how}"

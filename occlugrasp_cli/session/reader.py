@@ -31,7 +31,7 @@ from ..robot import RobotModel, load_robot
 from . import schemas
 from .bag import Bag, RawMessage, open_bag
 from .depth import Intrinsics, decode_compressed_depth, decode_image
-from .frame_checks import cdr_image_size, frame_warnings
+from .frame_checks import cdr_image_size, frame_warnings, out_of_order
 from .info import describe_session
 from .poses import JointSamples, PoseTable, checked_joints, joint_poses, still_camera, tf_poses
 from .tf import TransformBuffer, TransformLookupError
@@ -360,6 +360,10 @@ class Session:
                 continue
             stamps.append(stamp)
             rows.append(np.asarray(pos, dtype=float)[idx])
+        said = out_of_order(
+            np.asarray(stamps, dtype=np.int64), f"sample(s) on {self.joints_topic}", "used at its stamp"
+        )
+        self.warnings.extend([said] if said else [])
         order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
         self.joint_stamps = np.asarray(stamps, dtype=np.int64)[order]
         self.joint_positions = np.asarray(rows, dtype=float).reshape(-1, len(robot.joint_names))[order]

@@ -305,6 +305,10 @@ def _index_of(points: NDArray[np.float64], q: NDArray[np.float64]) -> int:
     return int(hits[0]) if len(hits) else -1
 
 
+# A motion file's fields: write_motion_file writes all four (``views`` is informative).
+MOTION_FILE_FIELDS = ("waypoints", "speed", "hold_s", "views")
+
+
 def load_motion(
     spec: str,
     robot: RobotModel,
@@ -333,6 +337,11 @@ def load_motion(
     from ..files import read_json
 
     doc = read_json(path, "motion file", SimError)
+    unknown = sorted(set(doc) - set(MOTION_FILE_FIELDS)) if isinstance(doc, dict) else []
+    if unknown:  # a misspelt 'speed' or 'hold_s' would be silently the default
+        raise SimError(
+            f"{path}: unknown field(s) {', '.join(map(repr, unknown))}; valid: {', '.join(MOTION_FILE_FIELDS)}"
+        )
     pts = doc.get("waypoints") if isinstance(doc, dict) else None
     n = len(robot.joint_names)
     if not isinstance(pts, list) or not pts or not all(isinstance(p, list) and len(p) == n for p in pts):

@@ -56,3 +56,22 @@ def test_depth_stamps_out_of_order_are_warned(tmp_path: Path) -> None:
 
 def test_image_size_of_a_short_message_is_none() -> None:
     assert cdr_image_size(b"\x00\x01\x00\x00") is None
+
+
+def test_joint_samples_stored_out_of_stamp_order_are_warned(make_session) -> None:
+    names = [f"panda_joint{i}" for i in range(1, 8)]
+
+    def extra(w: SessionWriter) -> None:
+        for t in (0.31, 0.11, 0.21):  # after the regular samples, stamped back in time
+            w.write_joints(names, [0.0] * 7, 1_700_000_000_000_000_000 + int(t * 1e9))
+
+    session = open_session(make_session(extra=extra).path)
+    said = [w for w in session.warnings if "sample(s) on /joint_states are stamped earlier" in w]
+    assert said and said[0].startswith("2 sample(s)"), session.warnings
+
+
+def test_lens_distortion_that_is_not_undone_is_warned(tmp_path: Path) -> None:
+    path = session(tmp_path, intrinsics=_intrinsics(distortion_model="equidistant", d=(0.2, 0.01, 0.0, 0.0)))
+    said = [w for w in open_session(path).warnings if "lens distortion" in w]
+    assert said and "equidistant" in said[0] and "does not undistort" in said[0]
+    assert not [w for w in open_session(session(tmp_path / "z")).warnings if "lens distortion" in w]

@@ -176,3 +176,22 @@ def test_a_999_hz_camera_is_bounded_by_the_frame_limits_before_any_frame(tmp_pat
     line, seconds = record_error(tmp_path, "--motion", str(motion), scene=vga)
     assert "recorded pixels" in line and "OCCLUGRASP_MAX_RECORD_PIXELS" in line, line
     assert seconds < 30, seconds
+
+
+def test_a_motion_file_with_a_misspelt_field_is_refused_not_the_default(tmp_path: Path) -> None:
+    q0 = SMALL_SCENE["start_joints"]
+    motion = tmp_path / "typo.json"
+    motion.write_text(json.dumps({"waypoints": [q0, q0], "sped": 0.01, "hold": 2}))
+    line, _ = record_error(tmp_path, "--motion", str(motion))
+    assert "unknown field(s) 'hold', 'sped'; valid: waypoints, speed, hold_s, views" in line, line
+
+
+def test_a_written_motion_file_is_read_back(tmp_path: Path) -> None:
+    from occlugrasp_cli.robot import builtin_robot
+    from occlugrasp_cli.sim.motion import MotionPlan, load_motion, write_motion_file
+
+    q0 = np.asarray(SMALL_SCENE["start_joints"], dtype=float)
+    plan = MotionPlan(np.vstack([q0, q0]), np.array([0.0, 0.5]), 0.05, ())
+    path = write_motion_file(plan, tmp_path / "m.json")
+    traj = load_motion(str(path), builtin_robot("panda"), q0)
+    assert traj.duration >= 0.5
