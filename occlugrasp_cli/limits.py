@@ -103,7 +103,9 @@ SAMPLED_STEPS = Limit("sampled steps (trajectories × horizon)", "OCCLUGRASP_MAX
 CAMERA_PIXELS = Limit("camera pixels per image", "OCCLUGRASP_MAX_CAMERA_PIXELS", 2048 * 2048)
 CAMERA_HZ = Limit("camera frame rate", "OCCLUGRASP_MAX_CAMERA_HZ", 1000, "Hz")
 FRAMES = Limit("frames in one recording", "OCCLUGRASP_MAX_FRAMES", 20_000)
-RECORD_PIXELS = Limit("recorded pixels (frames × width × height)", "OCCLUGRASP_MAX_RECORD_PIXELS", 2e9)
+# Rendering runs at ~1.1·10⁷ pixels/s here (640×480: 29 ms a frame; 160×120: 1.5 ms): 2·10⁸ pixels
+# are ~20 s. A 1000 Hz sweep of a 640×480 camera (2001 frames) would take a minute.
+RECORD_PIXELS = Limit("recorded pixels (frames × width × height)", "OCCLUGRASP_MAX_RECORD_PIXELS", 2e8)
 MOTION_S = Limit("of motion", "OCCLUGRASP_MAX_MOTION_S", 1800, "s")
 # Each waypoint costs a joint-limit check and a camera path of 41 poses (~0.5 ms): 10,000 take seconds.
 MOTION_WAYPOINTS = Limit("waypoints in one motion file", "OCCLUGRASP_MAX_MOTION_WAYPOINTS", 10_000)

@@ -195,3 +195,13 @@ def test_a_written_motion_file_is_read_back(tmp_path: Path) -> None:
     path = write_motion_file(plan, tmp_path / "m.json")
     traj = load_motion(str(path), builtin_robot("panda"), q0)
     assert traj.duration >= 0.5
+
+
+def test_a_1000_hz_sweep_of_a_vga_camera_is_refused_before_it_renders(tmp_path: Path) -> None:
+    import copy
+
+    vga = copy.deepcopy(SMALL_SCENE)
+    vga["camera"].update(width=640, height=480, fx=525, fy=525, cx=319.5, cy=239.5, rate_hz=1000)
+    line, _ = record_error(tmp_path, scene=vga)  # the default sweep: 2 s, 2001 frames
+    assert "2 s of motion at 1000 Hz of a 640×480 camera: 614,707,200 recorded pixels" in line, line
+    assert "over the limit of 200,000,000" in line and "OCCLUGRASP_MAX_RECORD_PIXELS=N" in line, line
