@@ -320,7 +320,7 @@ def kind1() -> list[Case]:
             "k1-metadata-alias-bomb-in-topics",
             1,
             ["info", "{s}", "--json"],
-            lambda d: _alias_bomb(d, "topics_with_message_counts"),
+            lambda d: _alias_bomb(d, "topics_with_message_count"),
             "either",
             check=_info_frames(6),
         )
@@ -354,16 +354,17 @@ def _info_frames(n: int) -> Any:
 
 
 def _alias_bomb(d: Path, key: str = "custom_data") -> Path:
+    import yaml
+
     path = ri.synth(d)
-    text = (path / "metadata.yaml").read_text()
+    doc = yaml.safe_load((path / "metadata.yaml").read_text())
+    doc["rosbag2_bagfile_information"][key] = "BOMB-HERE"
+    text = yaml.safe_dump(doc).replace("BOMB-HERE", "*a11")
     bomb = "lol0: &a0 [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
         f"lol{i}: &a{i} [*a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}]\n"
         for i in range(1, 12)
     )
-    text = text.replace(
-        "rosbag2_bagfile_information:", bomb + f"rosbag2_bagfile_information:\n  {key}: *a11", 1
-    )
-    (path / "metadata.yaml").write_text(text)
+    (path / "metadata.yaml").write_text(bomb + text)
     return path
 
 
@@ -411,7 +412,7 @@ def _skipped_said(o: Outcome) -> str | None:
     """Frames skipped for want of a pose, counted in the output (DESIGN: skipped and counted)."""
     import re
 
-    if not re.search(r"\d+ skipped: no (joint|tf|pose)", o.err + o.out):
+    if not re.search(r"\d+ skipped: no ", o.err + o.out):
         return "the skipped frames are not counted in the output"
     return _moving(o)
 

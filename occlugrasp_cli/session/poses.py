@@ -5,6 +5,7 @@ A frame whose pose can't be had within the tolerance gets NaN and the reason, ne
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -24,6 +25,9 @@ _STILL_RAD = 1e-3
 _STILL_POSE = 1e-9
 
 
+_NEAREST = re.compile(r"(.*) \(nearest (\d+) ms away\)")
+
+
 @dataclass(frozen=True)
 class PoseTable:
     """Poses of every depth frame, in storage order.
@@ -40,7 +44,29 @@ class PoseTable:
 
     @property
     def skipped(self) -> dict[str, int]:
-        return dict(Counter(r for r in self.reasons if r))
+        """How many frames have no pose, by reason; reasons that differ only in how far the nearest
+        sample was are one, with the range of distances."""
+        counts: Counter[str] = Counter()
+        gaps: dict[str, list[float]] = {}
+        for r in self.reasons:
+            m = _NEAREST.fullmatch(r)
+            key = m.group(1) if m else r
+            if key:
+                counts[key] += 1
+            if m:
+                gaps.setdefault(key, []).append(float(m.group(2)))
+        out = {}
+        for key, n in counts.items():
+            ms = gaps.get(key)
+            if ms:
+                lo, hi = min(ms), max(ms)
+                key = (
+                    f"{key} (nearest {lo:.0f} ms away)"
+                    if lo == hi
+                    else f"{key} (nearest {lo:.0f}–{hi:.0f} ms away)"
+                )
+            out[key] = n
+        return out
 
 
 class JointSamples(NamedTuple):

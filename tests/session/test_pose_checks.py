@@ -158,3 +158,17 @@ def test_joint_messages_with_fewer_positions_than_names_are_said(make_session) -
     said = [w for w in session.warnings if "fewer positions than joint names" in w]
     assert said and said[0].startswith("4 message(s) on /joint_states"), session.warnings
     assert session.poses.valid.all()
+
+
+def test_frames_skipped_for_one_reason_are_counted_together_with_the_range_of_gaps(make_session) -> None:
+    from occlugrasp_cli.session.poses import PoseTable
+
+    gap = "no /tf sample of world → cam within 20 ms"
+    reasons = (
+        "",
+        f"{gap} (nearest 100 ms away)",
+        f"{gap} (nearest 300 ms away)",
+        "no joint sample within 20 ms",
+    )
+    table = PoseTable(np.zeros(4, np.int64), np.zeros((4, 4, 4)), None, np.array([1, 0, 0, 0], bool), reasons)
+    assert table.skipped == {f"{gap} (nearest 100–300 ms away)": 2, "no joint sample within 20 ms": 1}
