@@ -3,12 +3,12 @@ went, and every iteration with a thumbnail and its numbers."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..files import read_json
 from .errors import ReportError
 from .html import Markup, Page, Section, definition_list, figure, link, notice, number, table
 
@@ -42,14 +42,47 @@ class Iteration:
 def read_run(folder: Path) -> dict[str, Any]:
     """``run.json`` of a run folder; :class:`ReportError` when it is not a run's."""
     path = folder / "run.json"
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise ReportError(f"can't read {path}: {e}") from e
+    doc = read_json(path, "run summary", ReportError)  # a FIFO, a huge or deeply nested file: one line
     if not isinstance(doc, dict) or doc.get("schema") != RUN_SCHEMA:
         got = doc.get("schema") if isinstance(doc, dict) else type(doc).__name__
         raise ReportError(f"{path} is not a run summary (schema {got!r}, expected {RUN_SCHEMA!r})")
+    bad = [k for k, kinds in _RUN_FIELDS.items() if not _is(doc.get(k), kinds)]
+    times = doc.get("time_s")
+    if isinstance(times, dict):
+        bad += [f"time_s.{k}" for k in ("total", "robot", "computing") if not _is(times.get(k), (int, float))]
+    outcome = doc.get("outcome")
+    if isinstance(outcome, dict) and not isinstance(outcome.get("outcome"), str):
+        bad.append("outcome.outcome")
+    if bad:
+        raise ReportError(f"{path} is damaged: missing or malformed {', '.join(bad)}")
     return doc
+
+
+# The fields of run.json the page reads, and their JSON types (bool is not a number here).
+_RUN_FIELDS: dict[str, tuple[type, ...]] = {
+    **dict.fromkeys(("robot", "method"), (str,)),
+    **dict.fromkeys(("outcome", "time_s"), (dict,)),
+    **dict.fromkeys(
+        (
+            "horizon",
+            "regions",
+            "seed",
+            "grasped",
+            "missed",
+            "collisions",
+            "plans",
+            "iterations",
+            "frames",
+            "fused_frames",
+        ),
+        (int,),
+    ),
+    "distance_m": (int, float),
+}
+
+
+def _is(value: Any, kinds: tuple[type, ...]) -> bool:
+    return isinstance(value, kinds) and not isinstance(value, bool)
 
 
 def read_iterations(folder: Path) -> list[Iteration]:
@@ -61,9 +94,9 @@ def read_iterations(folder: Path) -> list[Iteration]:
     for sub in sorted(p for p in root.iterdir() if p.is_dir() and p.name.isdigit()):
         docs: dict[str, dict[str, Any] | None] = {}
         for name in _ITERATION_FILES:
-            try:
-                docs[name] = json.loads((sub / name).read_text(encoding="utf-8"))
-            except (OSError, ValueError):
+            try:  # a FIFO or a deeply nested file is as unreadable as a missing one
+                docs[name] = read_json(sub / name, "iteration document", ReportError)
+            except ReportError:
                 docs[name] = None
         out.append(
             Iteration(
