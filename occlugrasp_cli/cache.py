@@ -29,6 +29,7 @@ import contextlib
 import dataclasses
 import datetime as _dt
 import errno
+import logging
 import os
 import re
 import shutil
@@ -56,6 +57,9 @@ from occlugrasp_cli.manifest import (
     read_manifest,
 )
 from occlugrasp_cli.swap import TEMP_NAME, make_temp_dir, recover, swap_in
+
+# What a run repaired in the work folder; the CLI prints each record as a warning line.
+log = logging.getLogger(__name__)
 
 __all__ = [
     "MANIFEST",
@@ -226,8 +230,12 @@ class WorkFolder:
 
     def recover(self, stage: str) -> list[str]:
         """Repair what a killed run of ``stage`` left behind (see :func:`occlugrasp_cli.swap.recover`);
-        returns what was done, one line each."""
-        return recover(self.root, _check_stage_name(stage))
+        returns what was done, one line each, and logs each line as a warning on :data:`log` (the
+        CLI prints them)."""
+        done = recover(self.root, _check_stage_name(stage))
+        for line in done:
+            log.warning("%s (left by an interrupted run in %s)", line, self.root)
+        return done
 
     def status(self, session: Path | None = None) -> list[StageStatus]:
         """:meth:`check` of every stage in :data:`STAGES`, in pipeline order, against what each recorded.

@@ -91,6 +91,11 @@ def test_a_kill_between_the_swap_renames_restores_the_previous_result(make_sessi
     (partial / "tsdf.npz").write_bytes(b"half")
     status = run(["status", str(session), "--workdir", str(work.root)], tmp_path)
     assert re.search(r"fuse +up to date", status.output), status.output
+    said = status.stderr.splitlines()  # the repair is said, not silent
+    assert f"warning: fuse: restored the previous result (.fuse.old-{DEAD_PID}-abc123) " in said[0] + " ", (
+        said
+    )
+    assert f"warning: fuse: removed stale .fuse.tmp-{DEAD_PID}-def456" in status.stderr, said
     assert (work.root / "fuse" / MANIFEST).read_text() == before
     assert sorted(p.name for p in work.root.iterdir() if p.name.startswith(".")) == []
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import logging
 import os
 import sys
 import warnings
@@ -97,11 +98,26 @@ class OneLineErrors(click.Group):
             _quiet_broken_pipe()
 
 
+class _WarningLines(logging.Handler):
+    """Library warnings logged for the user (the cache's repairs) as ``warning: ...`` on stderr."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        click.echo(f"warning: {_one_line(record.getMessage())}", err=True)
+
+
+def _print_library_warnings() -> None:
+    log = logging.getLogger("occlugrasp_cli.cache")
+    if not any(isinstance(h, _WarningLines) for h in log.handlers):
+        log.addHandler(_WarningLines(logging.WARNING))
+        log.propagate = False
+
+
 def handle_errors(fn: F) -> F:
     """Run a command body; an OcclugraspError becomes ``Error: <message>`` and its exit code."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        _print_library_warnings()
         try:
             with warnings.catch_warnings():
                 # numpy's floating-point warnings (NaN in a mean, a division by zero) are about
