@@ -318,7 +318,7 @@ def _wave2() -> list[Case]:
         ("--max-plans", "0"),
         ("--max-plans", "-3"),
         ("--regions", "-1"),
-        ("--horizon", "1"),
+        ("--horizon", "0"),  # (1 was judged valid: a one-step plan is sent whole)
         ("--bounds", "0,0,0,1,1"),
         ("--seed", "-5"),
     ):

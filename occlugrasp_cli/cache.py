@@ -60,6 +60,8 @@ from occlugrasp_cli.swap import TEMP_NAME, make_temp_dir, recover, swap_in
 
 # What a run repaired in the work folder; the CLI prints each record as a warning line.
 log = logging.getLogger(__name__)
+# Reasons of a stale or missing stage that mean its folder was damaged (not that its inputs changed).
+_DAMAGE = re.compile(r"is unreadable|is malformed|artifact .* (is missing|was modified)")
 
 __all__ = [
     "MANIFEST",
@@ -313,6 +315,8 @@ class WorkFolder:
                 summary = status.manifest.get("summary")
                 yield StageRun(stage, self.stage_dir(stage), True, dict(summary) if summary else {})
                 return
+            if _DAMAGE.search(status.reason):  # not a change of inputs or parameters: say it
+                log.warning("%s: %s; running it again", stage, status.reason)
 
         self._ensure_root()
         tmp = self._make_temp_dir(stage)

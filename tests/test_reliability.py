@@ -395,3 +395,21 @@ def test_status_of_a_folder_that_is_not_a_recording_is_one_line(tmp_path: Path) 
     result = run(["status", "notes"], tmp_path)
     assert_one_line_error(result, "holds no .mcap file")
     assert not (tmp_path / "occlugrasp-out").exists()
+
+
+@pytest.mark.parametrize(
+    ("damage", "said"),
+    [
+        (lambda w: (w / "fuse" / MANIFEST).write_text("{"), "fuse: manifest.json is unreadable"),
+        (lambda w: (w / "fuse" / "tsdf.npz").write_bytes(b"x"), "fuse: artifact tsdf.npz was modified"),
+        (lambda w: (w / "fuse" / "poses.npz").unlink(), "fuse: artifact poses.npz is missing"),
+    ],
+)
+def test_a_damaged_stage_is_made_again_and_said(make_session, tmp_path: Path, damage, said: str) -> None:
+    session, work = _fused(tmp_path, make_session)
+    damage(work.root)
+    again = fuse([str(session), "--workdir", str(work.root)], tmp_path)
+    assert again.stderr.startswith(f"warning: {said}") and "running it again" in again.stderr, again.stderr
+    assert {s.stage: s for s in work.status(session)}["fuse"].up_to_date
+    changed = fuse([str(session), "--workdir", str(work.root), "--voxel-size", "0.01"], tmp_path)
+    assert "warning" not in changed.stderr  # other parameters: a plain rerun
