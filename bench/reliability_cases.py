@@ -1,6 +1,7 @@
-"""bench_reliability's cases of kinds 1–3 (exhausting inputs, silently wrong poses, cache and swap);
-:mod:`bench.reliability_cases2` holds kinds 4–7. Each family is a loop over fresh values: none is
-an example of issue 15 or a case of tests/corpus."""
+"""The checks and builders of bench_reliability's kinds 1–3 (exhausting inputs, silently wrong poses,
+cache and swap), whose cases are in :mod:`bench.reliability_k1` to ``_k3``; :mod:`bench.reliability_cases2`
+serves kinds 4–7. Each family is a loop over fresh values: none is an example of issue 15 or a case
+of tests/corpus."""
 
 from __future__ import annotations
 

@@ -1,5 +1,7 @@
-"""bench_reliability's cases of kinds 4–7: user mistakes, special files, exit codes and messages,
-damaged inputs. Fresh values throughout (none is an example of issue 15 or a tests/corpus case)."""
+"""bench_reliability's kinds 4–7 (user mistakes, special files, exit codes and messages, damaged
+inputs): kind 4's option, metadata, scene and motion cases here, the rest in
+:mod:`bench.reliability_k4` to ``_k7`` with the checks and builders of this module. Fresh values
+throughout (none is an example of issue 15 or a tests/corpus case)."""
 
 from __future__ import annotations
 
