@@ -91,6 +91,11 @@ def test_a_kill_between_the_swap_renames_restores_the_previous_result(make_sessi
     (partial / "tsdf.npz").write_bytes(b"half")
     status = run(["status", str(session), "--workdir", str(work.root)], tmp_path)
     assert re.search(r"fuse +up to date", status.output), status.output
+    said = status.stderr.splitlines()  # the repair is said, not silent
+    assert f"warning: fuse: restored the previous result (.fuse.old-{DEAD_PID}-abc123) " in said[0] + " ", (
+        said
+    )
+    assert f"warning: fuse: removed stale .fuse.tmp-{DEAD_PID}-def456" in status.stderr, said
     assert (work.root / "fuse" / MANIFEST).read_text() == before
     assert sorted(p.name for p in work.root.iterdir() if p.name.startswith(".")) == []
 
@@ -196,6 +201,7 @@ def test_a_flipped_byte_in_a_chunk_is_found_and_the_rest_read(
         ({"message_count": -3}, "message_count"),
         ({"files": "s_0.mcap"}, "files"),
         ({"topics_with_message_count": [{"topic_metadata": 5}, "x"]}, "entries of topics_with_message_count"),
+        ({"files": [{"path": 3, "message_count": 7}]}, "entries of files"),
     ],
 )
 def test_malformed_metadata_fields_are_ignored_with_a_warning(
@@ -389,3 +395,21 @@ def test_status_of_a_folder_that_is_not_a_recording_is_one_line(tmp_path: Path) 
     result = run(["status", "notes"], tmp_path)
     assert_one_line_error(result, "holds no .mcap file")
     assert not (tmp_path / "occlugrasp-out").exists()
+
+
+@pytest.mark.parametrize(
+    ("damage", "said"),
+    [
+        (lambda w: (w / "fuse" / MANIFEST).write_text("{"), "fuse: manifest.json is unreadable"),
+        (lambda w: (w / "fuse" / "tsdf.npz").write_bytes(b"x"), "fuse: artifact tsdf.npz was modified"),
+        (lambda w: (w / "fuse" / "poses.npz").unlink(), "fuse: artifact poses.npz is missing"),
+    ],
+)
+def test_a_damaged_stage_is_made_again_and_said(make_session, tmp_path: Path, damage, said: str) -> None:
+    session, work = _fused(tmp_path, make_session)
+    damage(work.root)
+    again = fuse([str(session), "--workdir", str(work.root)], tmp_path)
+    assert again.stderr.startswith(f"warning: {said}") and "running it again" in again.stderr, again.stderr
+    assert {s.stage: s for s in work.status(session)}["fuse"].up_to_date
+    changed = fuse([str(session), "--workdir", str(work.root), "--voxel-size", "0.01"], tmp_path)
+    assert "warning" not in changed.stderr  # other parameters: a plain rerun

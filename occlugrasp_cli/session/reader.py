@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import struct
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ from ..robot import RobotModel, load_robot
 from . import schemas
 from .bag import Bag, RawMessage, open_bag
 from .depth import Intrinsics, decode_compressed_depth, decode_image
+from .frame_checks import cdr_image_size, frame_warnings, out_of_order
 from .info import describe_session
 from .poses import JointSamples, PoseTable, checked_joints, joint_poses, still_camera, tf_poses
 from .tf import TransformBuffer, TransformLookupError
@@ -128,6 +130,7 @@ class Session:
         wanted = [self.depth_topic, self.camera_info_topic, *joint_topics, *tf_topics, *desc_topics[:1]]
 
         stamps: list[int] = []
+        sizes: Counter[tuple[int, int]] = Counter()
         self.intrinsics_series: list[tuple[int, Intrinsics]] = []
         joint_msgs: dict[str, list[tuple[int, list[str], list[float]]]] = {t: [] for t in joint_topics}
         self.tf = TransformBuffer()
@@ -139,6 +142,8 @@ class Session:
                 except struct.error:
                     stamp = raw.log_time_ns
                 stamps.append(stamp if stamp > 0 else raw.log_time_ns)
+                if self.depth_type == schemas.IMAGE:
+                    sizes[cdr_image_size(raw.data) or (-1, -1)] += 1
                 continue
             try:
                 msg = bag.decode(raw)
@@ -170,6 +175,12 @@ class Session:
             )
         if not self.intrinsics_series:
             raise SessionError(f"{self.camera_info_topic} has no intact CameraInfo message")
+        sizes.pop((-1, -1), None)  # unreadable headers: decoding the frame says what is wrong
+        self.warnings.extend(
+            frame_warnings(
+                self.frame_stamps, sizes, self.intrinsics_series, self.depth_topic, self.camera_info_topic
+            )
+        )
         self.tf_topics = tf_topics
         self.robot_description_topic = desc_topics[0] if desc_topics else None
         self._joint_msgs = joint_msgs
@@ -338,19 +349,29 @@ class Session:
                 raise best_err
             raise SessionError(f"joints topic {opt.joints_topic} has no message")
         index: dict[tuple[str, ...], NDArray[np.intp]] = {}
-        stamps, rows = [], []
+        stamps, rows, short = [], [], 0
         for stamp, names, pos in self._joint_msgs[self.joints_topic]:
             key = tuple(names)
             if key not in index:
                 index[key] = robot.joint_index(names)
             idx = index[key]
             if len(pos) <= int(idx.max()):
-                continue  # a malformed message: fewer positions than names
+                short += 1  # a malformed message: fewer positions than names
+                continue
             stamps.append(stamp)
             rows.append(np.asarray(pos, dtype=float)[idx])
+        said = out_of_order(
+            np.asarray(stamps, dtype=np.int64), f"sample(s) on {self.joints_topic}", "used at its stamp"
+        )
+        self.warnings.extend([said] if said else [])
         order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
         self.joint_stamps = np.asarray(stamps, dtype=np.int64)[order]
         self.joint_positions = np.asarray(rows, dtype=float).reshape(-1, len(robot.joint_names))[order]
+        if short:
+            self.warnings.append(
+                f"{short} message(s) on {self.joints_topic} have fewer positions than joint names; "
+                "they are not used"
+            )
         self._check_joint_samples(robot)
 
     def _check_joint_samples(self, robot: RobotModel) -> None:

@@ -176,3 +176,32 @@ def test_a_999_hz_camera_is_bounded_by_the_frame_limits_before_any_frame(tmp_pat
     line, seconds = record_error(tmp_path, "--motion", str(motion), scene=vga)
     assert "recorded pixels" in line and "OCCLUGRASP_MAX_RECORD_PIXELS" in line, line
     assert seconds < 30, seconds
+
+
+def test_a_motion_file_with_a_misspelt_field_is_refused_not_the_default(tmp_path: Path) -> None:
+    q0 = SMALL_SCENE["start_joints"]
+    motion = tmp_path / "typo.json"
+    motion.write_text(json.dumps({"waypoints": [q0, q0], "sped": 0.01, "hold": 2}))
+    line, _ = record_error(tmp_path, "--motion", str(motion))
+    assert "unknown field(s) 'hold', 'sped'; valid: waypoints, speed, hold_s, views" in line, line
+
+
+def test_a_written_motion_file_is_read_back(tmp_path: Path) -> None:
+    from occlugrasp_cli.robot import builtin_robot
+    from occlugrasp_cli.sim.motion import MotionPlan, load_motion, write_motion_file
+
+    q0 = np.asarray(SMALL_SCENE["start_joints"], dtype=float)
+    plan = MotionPlan(np.vstack([q0, q0]), np.array([0.0, 0.5]), 0.05, ())
+    path = write_motion_file(plan, tmp_path / "m.json")
+    traj = load_motion(str(path), builtin_robot("panda"), q0)
+    assert traj.duration >= 0.5
+
+
+def test_a_1000_hz_sweep_of_a_vga_camera_is_refused_before_it_renders(tmp_path: Path) -> None:
+    import copy
+
+    vga = copy.deepcopy(SMALL_SCENE)
+    vga["camera"].update(width=640, height=480, fx=525, fy=525, cx=319.5, cy=239.5, rate_hz=1000)
+    line, _ = record_error(tmp_path, scene=vga)  # the default sweep: 2 s, 2001 frames
+    assert "2 s of motion at 1000 Hz of a 640×480 camera: 614,707,200 recorded pixels" in line, line
+    assert "over the limit of 200,000,000" in line and "OCCLUGRASP_MAX_RECORD_PIXELS=N" in line, line
