@@ -48,7 +48,11 @@ def _drop_joints(text: str | None) -> tuple[float, ...] | None:
 )
 @click.option("--samples", type=int, default=10, show_default=True, help="N sampled plans (--method sample).")
 @click.option(
-    "--horizon", type=int, default=5, show_default=True, help="T steps per plan; T - 1 are executed."
+    "--horizon",
+    type=int,
+    default=5,
+    show_default=True,
+    help="T steps per plan; the first T - 1 (at least one) are executed.",
 )
 @click.option("--regions", type=int, default=2, show_default=True, help="M occluded regions planned for.")
 @click.option("--budget", type=float, default=300.0, show_default=True, help="Most robot time [s].")

@@ -3,6 +3,7 @@ the rosbridge URI, and the arm model of a URDF a robot publishes."""
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, fields
 from urllib.parse import urlsplit
@@ -17,6 +18,20 @@ __all__ = ["GRIPPERS", "TRAJECTORY_MODES", "RobotConfig", "model_from_descriptio
 TRAJECTORY_MODES = ("action", "topic")
 GRIPPERS = ("franka", "gripper_command")
 _CHOICES = {"camera_compression": COMPRESSIONS, "trajectory_mode": TRAJECTORY_MODES, "gripper": GRIPPERS}
+_NAMES = (  # the settings that are ROS 2 topic or action names
+    "robot_description",
+    "joint_states",
+    "depth",
+    "camera_info",
+    "trajectory_action",
+    "trajectory_topic",
+    "grasp_action",
+    "move_action",
+    "gripper_action",
+)
+# A ROS 2 name: tokens of letters, digits and underscores, none starting with a digit, joined by
+# '/', absolute ('/'), private ('~/') or relative; no empty token, no '/' at the end.
+_ROS_NAME = re.compile(r"(~/|/)?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
 
 
 @dataclass(frozen=True)
@@ -86,6 +101,11 @@ class RobotConfig:
                 checks.flag(value, what, LinkError)
             elif value is not None or "None" not in f.type:
                 checks.name(value, what, LinkError)
+                if f.name in _NAMES and not _ROS_NAME.fullmatch(value):
+                    raise LinkError(
+                        f"{what} must be a ROS 2 name (letters, digits, _ and /, e.g. /joint_states), "
+                        f"got {value!r}"
+                    )
 
 
 def parse_rosbridge_uri(uri: str) -> tuple[str, int]:

@@ -56,6 +56,8 @@ def parse_sim_uri(uri: str) -> tuple[Scene, int]:
     unknown = sorted(set(params) - {"seed"})
     if unknown:
         raise LinkError(f"{uri}: unknown URI parameter {', '.join(unknown)}; valid: seed")
+    if len(params.get("seed", [])) > 1:
+        raise LinkError(f"{uri}: seed is given {len(params['seed'])} times; give it once (?seed=N)")
     seed_text = params.get("seed", ["0"])[-1]
     # str.isdigit alone passes '²', which int() refuses
     if not seed_text.isascii() or not seed_text.isdigit():

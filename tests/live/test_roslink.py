@@ -385,6 +385,11 @@ def test_robot_settings_are_checked() -> None:
         RobotConfig(state_timeout_s=0)
     with pytest.raises(LinkError, match="depth must be a non-empty name"):
         RobotConfig(depth="")
+    for bad in ("no spaces allowed", "/a//b", "/joint_states/", "/1st", "/a-b"):
+        with pytest.raises(LinkError, match="must be a ROS 2 name"):
+            RobotConfig(joint_states=bad)
+    for good in ("/joint_states", "joint_states", "~/depth", "/fr3_arm_controller/follow_joint_trajectory"):
+        assert RobotConfig(trajectory_action=good).trajectory_action == good
     assert isinstance(RunOptions(), RunOptions)
 
 

@@ -214,6 +214,7 @@ def test_closing_on_nothing_is_a_miss(link: SimLink) -> None:
         ("sim:pantry?seed=-1", "seed must be an integer >= 0"),
         ("sim:pantry?seed=x", "seed must be an integer >= 0"),
         ("sim:pantry?foo=1", "unknown URI parameter foo"),
+        ("sim:pantry?seed=1&seed=2", "seed is given 2 times"),
         ("sim:nope", "neither a built-in scene"),
     ],
 )
