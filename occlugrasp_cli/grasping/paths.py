@@ -41,7 +41,9 @@ PLANNERS: dict[str, type] = {
 
 _MAX_RESOLUTION = 0.5  # [rad] the coarsest motion-check step accepted
 
-ou.setLogLevel(ou.LOG_ERROR)  # OMPL's info/warning lines are noise on the terminal
+# OMPL's lines are noise on the terminal, its errors too: "Unable to sample any valid states for
+# goal tree" is a plan not found, which the result says (PathResult.found, .status).
+ou.setLogLevel(ou.LOG_NONE)
 
 
 @dataclass(frozen=True)
