@@ -226,9 +226,6 @@ def sim_trials(
       occlugrasp sim trials --scenes pantry,my_scene.json --methods optimize,sample:10 --trials 3 --out t3
       occlugrasp sim trials --executor dask://10.0.0.5:8786 --trials 10 --out trials/table1
     """
-    from ..errors import SimError
-    from ..files import check_output_folder
-    from ..limits import TRIALS
     from ..report.text import format_trials
     from ..sim.trials import (
         TrialOptions,
@@ -249,13 +246,6 @@ def sim_trials(
         executor=parse_executor(executor),
         keep_runs=keep_runs,
         force=force,
-    )
-    check_output_folder(out, "--out", SimError)  # under a file, in /proc: said before any trial
-    n_scenes, n_methods = len(options.scenes), len(options.methods)
-    TRIALS.check(
-        n_scenes * n_methods * options.trials,
-        f"--trials {options.trials} of {n_scenes} scene(s) × {n_methods} method(s)",
-        hint="lower --trials or name fewer --scenes or --methods",
     )
     result = run_trials(options, out, progress=_trials_progress)
     click.echo(format_trials(result, out))

@@ -207,7 +207,7 @@ def map_obstacles(
     if region is not None:  # cut first: the cells of the whole map cost more than the rest
         cropped = crop((solid, unknown), origin, voxel, region)
         if cropped is None:  # the region misses the map: only the table is left
-            table_only = tuple(_table_parts(tsdf_map, table, table_thickness))
+            table_only = tuple(_table_parts(tsdf_map, table, table_thickness, robot, free_configurations))
             return Obstacles(table_only, cell=cell, seconds=time.perf_counter() - t0)
         (solid, unknown), origin = cropped
     steps: dict[str, float] = {}
@@ -227,27 +227,35 @@ def map_obstacles(
     steps["carve"] = time.perf_counter() - t1
     tree = _octree(grid, k_lo, cell) if octree else None
     steps.update({"octree": time.perf_counter() - t1 - steps["carve"]} if octree else {})
-    slab = _table_parts(tsdf_map, table, table_thickness)
-    if slab and free_configurations is not None:
-        slab = _clear_of_arm(slab, tsdf_map, table, table_thickness, robot, free_configurations)
+    slab = _table_parts(tsdf_map, table, table_thickness, robot, free_configurations)
     parts = ([] if tree is None else [tree]) + slab
     grid.setflags(write=False)
     seconds = time.perf_counter() - t0
     return Obstacles(tuple(parts), cell, grid, k_lo, counts=counts, seconds=seconds, steps=steps)
 
 
-def _table_parts(tsdf_map: TsdfMap, table: Plane | None, thickness: float) -> list[Obstacle]:
-    """The table slab under the map's footprint, or nothing without a table."""
+def _table_parts(
+    tsdf_map: TsdfMap,
+    table: Plane | None,
+    thickness: float,
+    robot: RobotModel | ArmGeometry | None = None,
+    configurations: ArrayLike | None = None,
+) -> list[Obstacle]:
+    """The table slab under the map's footprint (cut back where the arm at ``configurations``
+    stood in it: :func:`_clear_of_arm`), or nothing without a table."""
     if table is None:
         return []
     lo, hi = np.asarray(tsdf_map.bounds.lo, float), np.asarray(tsdf_map.bounds.hi, float)
-    return [_table_part(table, lo, hi, thickness)]
+    slab = [_table_part(table, lo, hi, thickness)]
+    if configurations is None:
+        return slab
+    return _clear_of_arm(slab, tsdf_map, table, thickness, robot, configurations)
 
 
 def _clear_of_arm(
     slab: list[Obstacle],
     tsdf_map: TsdfMap,
-    table: Plane | None,
+    table: Plane,
     thickness: float,
     robot: RobotModel | ArmGeometry | None,
     configurations: ArrayLike,
@@ -259,7 +267,7 @@ def _clear_of_arm(
     was in that slab at configurations it really had, which proves the table ends before it. Then
     the slab covers only where the map saw the table's top (its points within two voxels of the
     plane, :data:`_TABLE_MARGIN` wider); if the arm still meets that, no slab."""
-    if robot is None or table is None:
+    if robot is None:
         return slab
     geometry = robot if isinstance(robot, ArmGeometry) else ArmGeometry.from_robot(robot)
     q = np.unique(np.asarray(configurations, dtype=float).reshape(-1, geometry.robot.n_joints), axis=0)

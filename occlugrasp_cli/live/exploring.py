@@ -145,22 +145,7 @@ class Exploring(RunState):
             it_dir / "plan.json",
             {"schema": "occlugrasp/plan/1", **result.to_dict(), "joint_names": list(self.robot.joint_names)},
         )
-        traj, why = self.to_execute(result, fs)
-        if traj is None:
-            # The planner knows neither obstacles nor the map's bounds: when the plan's first step
-            # already leaves the map or hits it, a sampled plan (this iteration's draw) is tried.
-            with self.clock.timed("planning"):
-                other = plan_exploration(
-                    self.robot,
-                    fs,
-                    self.q_now,
-                    make_planner("sample", samples=_FALLBACK_SAMPLES),
-                    self.rng,
-                    horizon=o.horizon,
-                    regions=o.regions,
-                )
-            traj, why2 = self.to_execute(other, fs)
-            why = f"{why}; sampled instead: {why2}"
+        traj, why = self.plan_or_fallback(result, fs)
         backed_off = ""
         if traj is None:
             self.refused.append(f"exploration: {why}")
@@ -180,6 +165,27 @@ class Exploring(RunState):
         if backed_off:
             return backed_off, fields
         return f"explored {len(joints) - 1} of {o.horizon} steps", fields
+
+    def plan_or_fallback(self, result: Any, fs: Any) -> tuple[Trajectory | None, str]:
+        """What of the plan can be executed (:meth:`to_execute`); when nothing, what of a sampled
+        plan can, and why not. The planner knows neither obstacles nor the map's bounds: when the
+        plan's first step already leaves the map or hits it, this iteration's sampled draw is tried."""
+        traj, why = self.to_execute(result, fs)
+        if traj is not None:
+            return traj, why
+        o = self.options
+        with self.clock.timed("planning"):
+            other = plan_exploration(
+                self.robot,
+                fs,
+                self.q_now,
+                make_planner("sample", samples=_FALLBACK_SAMPLES),
+                self.rng,
+                horizon=o.horizon,
+                regions=o.regions,
+            )
+        traj, why2 = self.to_execute(other, fs)
+        return traj, f"{why}; sampled instead: {why2}"
 
     def back_off(self) -> tuple[Trajectory, str] | None:
         """When no plan can be executed: the camera moved :data:`_BACK_OFF` back along its view,

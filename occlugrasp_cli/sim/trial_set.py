@@ -19,7 +19,8 @@ from typing import Any
 from .. import __version__, checks
 from ..cache import write_json_atomic
 from ..errors import OcclugraspError
-from ..limits import JOBS
+from ..files import check_output_folder
+from ..limits import JOBS, TRIALS
 from ..report.table import TABLE_FILES
 from .scene import BUILTIN_SCENES, Scene, builtin_text, load_scene, parse_scene
 
@@ -285,6 +286,11 @@ class TrialOptions:
         for name in ("trials", "max_plans", "jobs"):
             checks.integer(getattr(self, name), f"--{name.replace('_', '-')}", TrialsError, ge=1)
         JOBS.check(self.jobs, f"--jobs {self.jobs}", option="--jobs")
+        TRIALS.check(
+            len(self.scenes) * len(self.methods) * self.trials,
+            f"--trials {self.trials} of {len(self.scenes)} scene(s) × {len(self.methods)} method(s)",
+            hint="lower --trials or name fewer --scenes or --methods",
+        )
         checks.number(self.budget, "--budget", TrialsError, gt=0, unit="s")
         if self.voxel_size is not None:
             checks.number(self.voxel_size, "--voxel-size", TrialsError, gt=0, unit="m")
@@ -411,6 +417,7 @@ def prepare_out(out: Path, options: TrialOptions, *, write: bool = True) -> bool
     """
     if out.exists() and not out.is_dir():
         raise TrialsError(f"--out {out} is a file; give a folder")
+    check_output_folder(out, "--out", TrialsError)  # under a file, in /proc: said before any trial
     new = settings_doc(options)
     settings = out / SETTINGS_FILE
     if settings.exists():
