@@ -143,9 +143,12 @@ def gripper_result(gripper: str, reply: dict[str, Any], close: bool, opening: fl
     if not reply.get("result") or not isinstance(values, dict):
         return GripperResult(False, opening, False, f"the gripper refused: {values}")
     if gripper == "gripper_command":
-        # Closing on something stops the fingers apart: stalled, or short of the goal.
+        # Closing on something stops the fingers apart: stalled, or short of the goal. Short of the
+        # goal counts only for a goal that succeeded: an aborted one (the arm still moving, say)
+        # left the fingers apart where they were, holding nothing unless it says it stalled.
         apart = float(values.get("position") or 0.0) > _APART
-        holding = bool(values.get("stalled")) or (apart and not values.get("reached_goal"))
+        short = apart and not values.get("reached_goal") and reply.get("status") in (None, 4)
+        holding = bool(values.get("stalled")) or short
         if close:
             return GripperResult(
                 True, opening, holding, "holding" if holding else "nothing between the fingers"

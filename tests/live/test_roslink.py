@@ -509,3 +509,15 @@ def shared() -> Iterator[tuple[SimServer, RosbridgeLink]]:
         )
         yield sim, link
         link.close()
+
+
+def test_an_aborted_gripper_command_with_the_fingers_apart_holds_nothing() -> None:
+    from occlugrasp_cli.live.rosgoals import gripper_result
+
+    apart = {"position": 0.04, "effort": 0.0, "stalled": False, "reached_goal": False}
+    succeeded = {"op": "action_result", "result": True, "status": 4, "values": apart}
+    assert gripper_result("gripper_command", succeeded, True, 0.08).holding  # stopped on something
+    aborted = {**succeeded, "status": 6}  # e.g. refused while the arm still moved: the fingers never closed
+    assert not gripper_result("gripper_command", aborted, True, 0.08).holding
+    stalled = {**aborted, "values": {**apart, "stalled": True}}  # a controller that aborts on a stall
+    assert gripper_result("gripper_command", stalled, True, 0.08).holding
