@@ -229,10 +229,12 @@ def run(
     out: str | Path,
     *,
     progress: Progress | None = None,
-    figure: bool = True,
+    keep: bool = True,
 ) -> RunResult:
-    """Explore and grasp until done, out of budget, interrupted or faulted; everything under ``out``
-    (``run.png`` only with ``figure``: a trial whose folder is deleted draws none).
+    """Explore and grasp until done, out of budget, interrupted or faulted; everything under ``out``.
+
+    ``keep=False`` is for a caller that deletes ``out`` after reading ``run.json`` (a trial): no
+    ``run.png`` is drawn and no session recorded.
 
     Raises:
         RunError: ``out`` exists and is not empty.
@@ -244,7 +246,7 @@ def run(
         raise RunError(f"{out} exists and is not empty; choose a new --out folder")
     made = make_out(out)
     try:
-        r = _Run(link, options, out, progress)
+        r = _Run(link, options, out, progress, record=keep)
     except OcclugraspError:
         discard_out(out, made)
         raise
@@ -268,7 +270,7 @@ def run(
         if not r.recorder.closed:
             r.recorder.event(link.now_ns(), event="end", outcome=outcome, reason=reason)
             r.recorder.close()
-    doc = write_run(r, out, outcome, reason, time.perf_counter() - wall0, figure=figure)
+    doc = write_run(r, out, outcome, reason, time.perf_counter() - wall0, figure=keep)
     return RunResult(out, doc)
 
 

@@ -28,10 +28,19 @@ EVENTS_TOPIC = "/occlugrasp/events"
 
 class RunRecorder:
     """Writes ``out`` (a rosbag2 folder) from what :class:`~.loop` passes it; :meth:`close` finishes it
-    readable (also after Ctrl-C); the folder appears only then."""
+    readable (also after Ctrl-C); the folder appears only then. With ``out`` None it only counts the
+    frames (a trial whose run folder is deleted: writing a session nobody reads cost ~8 % of it)."""
 
-    def __init__(self, out: str | Path, info: RobotInfo, start_ns: int, *, overwrite: bool = False) -> None:
+    def __init__(
+        self, out: str | Path | None, info: RobotInfo, start_ns: int, *, overwrite: bool = False
+    ) -> None:
         self.info = info
+        self.frames = 0
+        self.closed = False
+        self._extra = len(info.reported_joints) - info.robot.n_joints
+        self._w: SessionWriter | None = None
+        if out is None:
+            return
         self._w = SessionWriter(out, overwrite=overwrite)
         robot = info.robot
         self._w.write_robot_description(robot.urdf, start_ns)
@@ -39,15 +48,20 @@ class RunRecorder:
         self._w.write_tf_static(
             [(robot.camera_parent, info.camera_frame_id, robot.T_parent_camera)], start_ns
         )
-        self._extra = len(info.reported_joints) - robot.n_joints
-        self.frames = 0
-        self.closed = False
+
+    @property
+    def recording(self) -> bool:
+        """Whether a session is written (else only frames are counted)."""
+        return self._w is not None
 
     def robot_data(self, joints: list[JointState], frames: list[Any], finger: float) -> None:
         """Joint states and depth frames the robot reported, merged in time order.
 
         ``finger`` [m] is each finger's position reported beside the arm joints (half the opening).
         """
+        if self._w is None:
+            self.frames += len(frames)
+            return
         items: list[tuple[int, int, Any]] = [(j.stamp_ns, 0, j) for j in joints]
         items += [(f.stamp_ns, 1, f) for f in frames]
         for stamp, kind, item in sorted(items, key=lambda x: (x[0], x[1])):
@@ -61,19 +75,29 @@ class RunRecorder:
                 self.frames += 1
 
     def trajectory(self, trajectory: Trajectory, stamp_ns: int) -> None:
+        if self._w is None:
+            return
         msg = trajectory.to_message(self.info.robot.joint_names, stamp_ns)
         self._w.write(TRAJECTORY_TOPIC, schemas.JOINT_TRAJECTORY, msg, stamp_ns)
 
     def gripper(self, opening: float, stamp_ns: int) -> None:
+        if self._w is None:
+            return
         self._w.write(
             GRIPPER_TOPIC, schemas.GRIPPER_COMMAND, {"position": float(opening), "max_effort": 0.0}, stamp_ns
         )
 
     def event(self, stamp_ns: int, **fields: Any) -> None:
+        if self._w is None:
+            return
         self._w.write(EVENTS_TOPIC, schemas.STRING, {"data": json.dumps(fields, default=str)}, stamp_ns)
 
-    def close(self) -> Path:
-        """Finish the session (with the backend's truth files beside it) and move it into place."""
+    def close(self) -> Path | None:
+        """Finish the session (with the backend's truth files beside it) and move it into place; its
+        folder (None when nothing is recorded)."""
+        if self._w is None:
+            self.closed = True
+            return None
         if self.closed:
             return self._w.out
         for name, data in self.info.truth_files.items():
@@ -83,7 +107,8 @@ class RunRecorder:
 
     def abort(self) -> None:
         self.closed = True
-        self._w.abort()
+        if self._w is not None:
+            self._w.abort()
 
 
 def make_out(out: Path) -> Path | None:

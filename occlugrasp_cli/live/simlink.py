@@ -89,6 +89,7 @@ class SimLink:
         self._q_checked = self._q.copy()
         self._traj: Trajectory | None = None
         self._traj_t0 = 0
+        self._traj_q = np.empty((0, self._q.size))  # the trajectory at each tick of its execution
         self._status = ExecutionStatus("idle", 0.0, self._q.copy())
         self._joints: list[JointState] = [JointState(self.now_ns(), self._q.copy(), self._qd.copy())]
         self._frames: list[DepthFrame] = []
@@ -167,6 +168,11 @@ class SimLink:
             raise LinkError(f"the arm stopped on a collision ({self.collisions[-1]}); the trial is over")
         self._traj = trajectory
         self._traj_t0 = self._tick
+        # Sampled once at every tick (and its end): the same np.interp values a per-tick call gives.
+        n = int(np.ceil(trajectory.duration * 1e9 / TICK_NS))
+        while n * TICK_NS / 1e9 < trajectory.duration:
+            n += 1
+        self._traj_q = trajectory.at(np.minimum(np.arange(n + 1) * TICK_NS / 1e9, trajectory.duration))
         self._status = ExecutionStatus("running", 0.0, self._q.copy())
         if trajectory.target is not None and self._attempt is None and self._holding is None:
             self._attempt = {"object": self.judge.target_of(trajectory.target), "body": None}
@@ -248,8 +254,9 @@ class SimLink:
         self._tick += 1
         traj = self._traj
         if traj is not None and self._status.state == "running":
-            t = (self._tick - self._traj_t0) * TICK_NS / 1e9
-            q = traj.at(min(t, traj.duration))
+            k = self._tick - self._traj_t0
+            t = k * TICK_NS / 1e9
+            q = self._traj_q[min(k, len(self._traj_q) - 1)]
             contact = self._check(q, traj, final=t >= traj.duration)
             if contact is not None:
                 self.collisions.append(contact)

@@ -43,7 +43,15 @@ _HIDDEN_SAMPLES = 200  # points drawn from a region's Gaussian to tell how much 
 class RunState:
     """The state of one run; :class:`.loop._Run` decides what it does next."""
 
-    def __init__(self, link: RobotLink, options: RunOptions, out: Path, progress: Progress | None) -> None:
+    def __init__(
+        self,
+        link: RobotLink,
+        options: RunOptions,
+        out: Path,
+        progress: Progress | None,
+        *,
+        record: bool = True,
+    ) -> None:
         self.link = link
         self.options = options
         self.out = out
@@ -56,7 +64,7 @@ class RunState:
         self.rng = np.random.default_rng(options.seed)
         self.clock = Clock()
         self.t0_ns = link.now_ns()
-        self.recorder = RunRecorder(out / "session", self.info, self.t0_ns)
+        self.recorder = RunRecorder(out / "session" if record else None, self.info, self.t0_ns)
         self.map: TsdfMap | None = None
         self.shadows: ShadowMap | None = None
         self.pending: list[Any] = []  # frames before the map exists

@@ -108,7 +108,7 @@ def run_summary(r: RunState, outcome: str, reason: str, wall_s: float) -> dict[s
         "refused": r.refused,
         "map": r.map_why,
         "options": {k: v for k, v in asdict(r.options).items() if k not in ("safety", "handles", "grasp")},
-        "session": "session",
+        "session": "session" if r.recorder.recording else None,
     }
 
 

@@ -303,7 +303,7 @@ def _iterations_section(
 
 def _artifacts_section(folder: Path, doc: dict[str, Any], base: Path) -> Section:
     """Links to the run's files: its summary, figure, recording and iterations (and the true scene)."""
-    session = folder / doc.get("session", "session")
+    session = folder / (doc.get("session") or "session")
     art = [
         [link(folder / "run.json", "run.json", base=base), "the run's summary (occlugrasp/run/1)"],
         [link(folder / "run.png", "run.png", base=base), "the figure above"],

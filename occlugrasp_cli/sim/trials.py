@@ -162,7 +162,7 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
                 seed=task.seed,
             )
             try:
-                doc = run(link, options, folder, figure=task.run_dir is not None).doc
+                doc = run(link, options, folder, keep=task.run_dir is not None).doc
             finally:
                 link.close()
         rec.update(_summary(doc, folder))

@@ -320,13 +320,16 @@ def test_where_the_hand_was_while_it_could_touch_the_object_is_not_known_free(
     assert len(tools) and np.min(np.linalg.norm(tools - grasp_point, axis=1)) > 0.05
 
 
-def test_rendering_only_the_frames_the_loop_fuses_changes_nothing_it_decides(
+def test_rendering_only_the_frames_the_loop_fuses_and_recording_nothing_changes_nothing_it_decides(
     grasp_run, tmp_path: Path
 ) -> None:
     eager_link, eager, _ = grasp_run
     link = Spy(SimLink(tiny_pantry(), 0, keyframes=True))
-    lazy = run(link, options(), tmp_path / "out")
+    lazy = run(link, options(), tmp_path / "out", keep=False)  # as a trial whose folder is deleted
     assert link.inner.rendered < eager_link.inner.rendered / 2
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["iterations", "run.json"]
+    assert lazy.doc["session"] is None and eager.doc["session"] == "session"
+    assert lazy.doc["frames"] == link.inner.rendered  # counted though not recorded
     same = ("outcome", "grasped", "missed", "collisions", "plans", "distance_m")
     assert {k: lazy.doc[k] for k in same} == {k: eager.doc[k] for k in same}
     assert [a["joints_at_close"] for a in lazy.doc["attempts"]] == [
