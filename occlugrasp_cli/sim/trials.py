@@ -212,6 +212,20 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _share_cores(jobs: int) -> None:
+    """Let this worker's open3d (rendering, fusing) use its share of the cores. Each worker's own
+    thread pool over all of them, ``jobs`` times over, made a 2-core sweep ~1.3-1.9x slower."""
+    import open3d as o3d
+
+    share = default_jobs() // max(1, jobs)
+    o3d.utility.set_max_threads(max(1, share) if share < default_jobs() else 0)
+
+
+def _local_worker(jobs: int) -> None:
+    _ignore_sigint()
+    _share_cores(jobs)
+
+
 def _error_record(task: TrialTask, error: str) -> dict[str, Any]:
     return {
         "schema": TRIAL_SCHEMA,
@@ -235,7 +249,9 @@ def _run_local(tasks: list[TrialTask], jobs: int) -> Generator[dict[str, Any], N
     complete = False
     try:
         while queue:
-            pool = ProcessPoolExecutor(min(jobs, len(queue)), mp_context=ctx, initializer=_ignore_sigint)
+            pool = ProcessPoolExecutor(
+                min(jobs, len(queue)), mp_context=ctx, initializer=_local_worker, initargs=(jobs,)
+            )
             running: dict[Future[dict[str, Any]], TrialTask] = {}
             broken = False
             while queue or running:
@@ -293,6 +309,7 @@ def _dask_client(executor: Executor, jobs: int) -> Iterator[Any]:
         )
         try:
             with distributed.Client(cluster) as client:
+                client.run(_share_cores, jobs)
                 yield client
         finally:
             with contextlib.suppress(Exception):

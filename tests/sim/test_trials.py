@@ -348,3 +348,20 @@ def test_no_scheduler_at_the_address_is_a_one_line_error(
     )
     assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
     assert "no Dask scheduler answers at dask://127.0.0.1:1" in res.stderr
+
+
+@pytest.mark.parametrize("jobs", [1, 2, 64])
+def test_each_worker_gets_its_share_of_the_cores_for_open3d(jobs: int) -> None:
+    import subprocess
+
+    code = (
+        "import occlugrasp_cli.sim.trials as t, open3d as o3d; "
+        f"t._share_cores({jobs}); print(o3d.utility.get_max_threads(), t.default_jobs())"
+    )
+    got, cores = map(
+        int,
+        subprocess.run(
+            [sys.executable, "-c", code], check=True, capture_output=True, text=True
+        ).stdout.split(),
+    )
+    assert got == max(1, cores // jobs)  # one worker alone keeps open3d's own default: every core
