@@ -74,6 +74,8 @@ class HandleOptions:
         clearance_min_inside: a shell needs more points than this inside the ring (original 40: sparse TSDF clouds).
         clearance_points: nearest points of a shell the clearance test reads (memory bound).
         convex_only: with normals, the axis must lie behind the surface (rejects pipes' insides, corners).
+        flat_normals: with normals, a neighbourhood whose fitted points' unit normals agree so well
+            that 1 − |their mean| is below this is flat and gets no quadric (speed; 0 = fit all).
         thin_voxel: cube side of the mean-per-cube thinning first applied (0 = none): speed, density-free counts.
         max_neighbours: nearest points gathered per neighbourhood (a 4 mm-thinned 2.5 cm disc holds ~120).
         circle_iterations: Gauss-Newton steps after Kåsa's circle fit (Kåsa shrinks short arcs' radii).
@@ -110,6 +112,7 @@ class HandleOptions:
     clearance_points: int = 1024
     convex_only: bool = True
     thin_voxel: float = 0.004
+    flat_normals: float = 0.002
     max_neighbours: int = 128
     circle_iterations: int = 3
     max_circle_rms: float = 0.0015
@@ -127,6 +130,13 @@ class HandleOptions:
             checks.number(getattr(self, name), f"handle option {name}", HandleError, gt=0, unit="m")
         checks.number(
             self.thin_voxel, "handle option thin_voxel (0 = no thinning)", HandleError, ge=0, unit="m"
+        )
+        checks.number(
+            self.flat_normals,
+            "handle option flat_normals (0 = fit every neighbourhood)",
+            HandleError,
+            ge=0,
+            lt=1,
         )
         checks.number(
             self.alignment_orient, "handle option alignment_orient (a sine)", HandleError, gt=0, le=1

@@ -80,6 +80,7 @@ _COUNTS = (
     "thinned",
     "samples",
     "neighbourhoods",
+    "flat",
     "quadric-passed",
     "circle-passed",
     "shells",
@@ -264,6 +265,22 @@ def _sample(
     return _Samples(P, Nrm, tree, np.take_along_axis(nb, order, axis=1))
 
 
+def _skip_flat(samples: _Samples, opt: HandleOptions, counts: dict[str, int]) -> _Samples:
+    """The samples without the flat neighbourhoods (with normals; ``flat_normals``): those whose
+    fitted points' unit normals agree so well that 1 − |their mean| < ``flat_normals``."""
+    if samples.normals is None or opt.flat_normals <= 0:
+        return samples
+    valid = samples.ids >= 0
+    # Normal sums (S, 3) over each neighbourhood's fitted points, one coordinate at a time: the
+    # (S, K, 3) gather of step 3 is only made for the few samples that pass step 2.
+    ids = np.where(valid, samples.ids, 0)
+    total = np.stack([np.where(valid, samples.normals[ids, a], 0.0).sum(axis=1) for a in range(3)], axis=1)
+    spread = 1.0 - np.linalg.norm(total, axis=1) / valid.sum(axis=1)
+    flat = spread < opt.flat_normals
+    counts["flat"] = int(flat.sum())
+    return samples._replace(ids=samples.ids[~flat])
+
+
 def _clear(samples: _Samples, fits: CircleFits, opt: HandleOptions, min_arc: float) -> CircleFits:
     """Step 4: the good fits of step 3 that pass the clearance test: the shells."""
     g = np.flatnonzero(fits.good)
@@ -339,8 +356,9 @@ def _shells(fits: CircleFits) -> tuple[Shell, ...]:
 
 def _nothing_found(counts: dict[str, int], opt: HandleOptions) -> str:
     """Why no handle was found: how many samples passed each step."""
+    flat = f" ({counts['flat']} flat, not fitted)" if counts["flat"] else ""
     return (
-        f"{counts['quadric-passed']} of {counts['samples']} samples passed the quadric test, "
+        f"{counts['quadric-passed']} of {counts['samples']} samples{flat} passed the quadric test, "
         f"{counts['circle-passed']} the circle fit, {counts['shells']} the clearance test; "
         f"no handle with >= {opt.min_inliers} aligned shells"
     )
@@ -408,6 +426,9 @@ def detect_handles(
             f"no sample of {counts['samples']} has {opt.min_neighbours} neighbours within "
             f"{opt.neighbourhood_radius} m (the cloud is too sparse)"
         )
+    samples = _skip_flat(samples, opt, counts)
+    if len(samples.ids) == 0:
+        return failed(_nothing_found(counts, opt))
     quadrics = fit_quadrics(samples.points, samples.ids, opt)
     counts["quadric-passed"] = int(quadrics.passed.sum())
     watch.lap("quadric")
