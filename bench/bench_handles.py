@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python bench/bench_handles.py [--quick] [--seeds N] [--repeats 5] [--voxel 0.005]
 [--reveal-cache DIR] [--reveal-seen side|all] [--no-free-space] [--skip speed|accuracy|reveal]
-[--baseline DIR]``
+[--before DIR]``
 
 Every section detects with ``is_free = free_space_lookup(map)`` of the fused map (the free space
 behind a handle, ``detect_handles`` step 6) unless ``--no-free-space``.
@@ -39,10 +39,12 @@ Sections (times are medians, the machine is shared and noisy):
    on; and it lists the handles only the other seen rule counts. Targets: precision ≥ 0.9,
    recall ≥ 0.9, ≥ 20 seen handles.
 
-``--baseline DIR`` (a checkout of an earlier commit, e.g. ``git worktree add /tmp/base <commit>``)
-runs that code's ``detect_handles`` beside the current one: in section 1 the calls alternate and the
-table adds its split and the speed-up; in sections 2 and 3 it detects on the same clouds, its
-precision and recall are printed, and a target asks them to equal the current code's.
+``--before DIR`` (or ``--baseline DIR``: a checkout of an earlier commit, e.g. ``git worktree add
+/tmp/base <commit>``) runs that code's ``detect_handles`` beside the current one: in section 1 the
+calls alternate and the table adds its split and the speed-up; in sections 2 and 3 it detects on the
+same clouds, its precision, recall and median call are printed with the speed-up, and targets ask
+the precision and recall to equal the current code's and count the trials with the same handles
+(centre, axis and radius to 1 µm, the same inlier count).
 
 ``--seeds N`` sets the trials per scene of sections 2 and 3 (defaults 4 and 6, ``--quick`` 2 and 2).
 
@@ -365,6 +367,8 @@ def baseline_note(args: argparse.Namespace, tallies: tuple[Tally, Tally], trials
         + tallies[0].line("current", trials)
         + "\n"
         + tallies[1].line(f"baseline {args.baseline}", trials)
+        + "\nspeed-up of the median call (baseline / current): "
+        + f"{med(tallies[1].times or [math.nan]) / med(tallies[0].times or [math.nan]):.2f}×"
     )
 
 
@@ -385,6 +389,8 @@ def baseline_targets(
     targets.append((f"{prefix}precision and recall as the baseline's", measured, "equal", same))
     n = len(cur.times or [])
     targets.append((f"{prefix}trials with the baseline's handles", f"{base.same}/{n}", "", None))
+    ratio = med(base.times or [math.nan]) / med(cur.times or [math.nan])
+    targets.append((f"{prefix}median call vs the baseline's", f"{ratio:.2f}× faster", "", None))
 
 
 def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, bool | None]]) -> None:
@@ -734,7 +740,9 @@ def main() -> None:
         help="detect on points and normals alone (no is_free lookup of the fused map)",
     )
     parser.add_argument(
+        "--before",
         "--baseline",
+        dest="baseline",
         type=Path,
         default=None,
         help="a checkout of an earlier commit (e.g. a git worktree): its detect_handles is timed and "

@@ -316,6 +316,8 @@ def test_malformed_arrays_raise() -> None:
         ({"min_neighbours": 2}, "min_neighbours"),
         ({"max_fit_points": 5}, "max_fit_points"),
         ({"thin_voxel": -0.001}, "thin_voxel"),
+        ({"flat_normals": -0.001}, "flat_normals"),
+        ({"flat_normals": 1.0}, "flat_normals"),
         ({"convex_only": 1}, "convex_only"),
         ({"min_shell_radius": 0.04}, "min_shell_radius"),  # not below max_radius
         ({"min_shell_radius": 0.0}, "min_shell_radius"),
@@ -360,3 +362,25 @@ def test_focus_searches_only_near_its_points_at_the_usual_density() -> None:
     assert 0.2 * both.counts["samples"] < one.counts["samples"] < 0.8 * both.counts["samples"]
     none = detect_handles(P, N, rng=np.random.default_rng(0), focus=(np.zeros((0, 3)), 0.1))
     assert not none.found and "focus" in none.reason
+
+
+def test_flat_neighbourhoods_are_skipped_with_the_same_handles() -> None:
+    # The table's normals all agree: its samples get no quadric; the cylinder's are fitted as before.
+    P, N = standing_cylinder(np.random.default_rng(3), 0.02)
+    skip = detect_handles(P, N, rng=np.random.default_rng(0))
+    fit_all = detect_handles(P, N, HandleOptions(flat_normals=0.0), rng=np.random.default_rng(0))
+    assert skip.found and fit_all.found
+    assert 0 < skip.counts["flat"] < skip.counts["neighbourhoods"]
+    assert fit_all.counts["flat"] == 0
+    assert [h.to_dict() for h in skip.handles] == [h.to_dict() for h in fit_all.handles]
+    assert [x.to_dict() for x in skip.shells] == [x.to_dict() for x in fit_all.shells]
+    # Without normals nothing is known to be flat: every neighbourhood is fitted.
+    assert detect_handles(P, None, rng=np.random.default_rng(0)).counts["flat"] == 0
+
+
+def test_a_cloud_of_flat_neighbourhoods_only_says_so() -> None:
+    P, N = plane(np.random.default_rng(4))
+    det = detect_handles(P, N, rng=np.random.default_rng(0))
+    assert not det.found and det.handles == ()
+    assert det.counts["flat"] == det.counts["neighbourhoods"] > 0
+    assert "flat, not fitted" in det.reason and "no handle" in det.reason
