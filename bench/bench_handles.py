@@ -42,7 +42,8 @@ Sections (times are medians, the machine is shared and noisy):
 ``--before DIR`` (or ``--baseline DIR``: a checkout of an earlier commit, e.g. ``git worktree add
 /tmp/base <commit>``) runs that code's ``detect_handles`` beside the current one: in section 1 the
 calls alternate and the table adds its split and the speed-up; in sections 2 and 3 it detects on the
-same clouds, its precision, recall and median call are printed with the speed-up, and targets ask
+same clouds, its precision, recall and median call (both timed ``--repeats`` times in turn on each
+cloud) are printed with the speed-up, and targets ask
 the precision and recall to equal the current code's and count the trials with the same handles
 (centre, axis and radius to 1 µm, the same inlier count).
 
@@ -343,20 +344,29 @@ def compare(
     args: argparse.Namespace,
     tallies: tuple[Tally, Tally],
     det: HandleDetection,
-    inputs: tuple[NDArray[np.float64], NDArray[np.float64], np.random.Generator, Any],
+    inputs: tuple[NDArray[np.float64], NDArray[np.float64], int, Any],
     cyl: list[Cylinder],
     seen: list[Cylinder],
     seconds: float,
 ) -> None:
-    """Tally the current detection and, with ``--baseline``, the baseline's on the same inputs (its
-    default options: the current ``HandleOptions`` is another class there)."""
-    tallies[0].add(det, cyl, seen, seconds, True)
+    """Tally the current detection and, with ``--before``, the before-code's on the same inputs
+    (points, normals, seed, is_free; its default options: the current ``HandleOptions`` is another
+    class there). With it, both are timed again ``--repeats`` times, call by call in turn (the
+    machine's load drifts), and their median calls are tallied."""
     if args.baseline_detect is None:
+        tallies[0].add(det, cyl, seen, seconds, True)
         return
-    P, N, rng, free = inputs
-    t = time.perf_counter()
-    base = args.baseline_detect(P, N, None, rng=rng, is_free=free)
-    tallies[1].add(base, cyl, seen, time.perf_counter() - t, same_handles(det, base))
+    P, N, seed, free = inputs
+    walls: tuple[list[float], list[float]] = ([], [])
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        base = args.baseline_detect(P, N, None, rng=np.random.default_rng(seed), is_free=free)
+        walls[1].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        detect_handles(P, N, rng=np.random.default_rng(seed), is_free=free)
+        walls[0].append(time.perf_counter() - t)
+    tallies[0].add(det, cyl, seen, med(walls[0]), True)
+    tallies[1].add(base, cyl, seen, med(walls[1]), same_handles(det, base))
 
 
 def baseline_note(args: argparse.Namespace, tallies: tuple[Tally, Tally], trials: int) -> str:
@@ -421,7 +431,7 @@ def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, 
             free = free_space_lookup(m) if args.free_space else None
             det = detect_handles(P, N, options, rng=np.random.default_rng(seed), is_free=free)
             times.append(time.perf_counter() - t)
-            compare(args, tallies, det, (P, N, np.random.default_rng(seed), free), cyl, seen, times[-1])
+            compare(args, tallies, det, (P, N, seed, free), cyl, seen, times[-1])
             matched_truth, det_match, unmatched = classify(det, cyl)
             det_other = sum(other is not None for _, other in unmatched)
             for h, other in unmatched:
@@ -600,7 +610,7 @@ def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bo
         frames = list(frame_sightings(path))  # renders every frame: once for all three uses
         pixels = seen_handles(path, side_only=side_only, frames=frames)
         seen = [c for c in true_handles if pixels.get(c.object, 0) >= args.reveal_pixels]
-        compare(args, tallies, det, (P, N, np.random.default_rng(truth["seed"]), free), cyl, seen, times[-1])
+        compare(args, tallies, det, (P, N, truth["seed"], free), cyl, seen, times[-1])
         matched_truth, det_match, unmatched = classify(det, cyl)
         det_other = sum(other is not None for _, other in unmatched)
         for h, other in unmatched:
@@ -712,7 +722,10 @@ def main() -> None:
         "--seeds", type=int, default=None, help="trials per scene (default 4 in section 2, 6 in 3; quick 2)"
     )
     parser.add_argument(
-        "--repeats", type=int, default=None, help="calls timed for speed (default 5, quick 3)"
+        "--repeats",
+        type=int,
+        default=None,
+        help="calls timed for speed, and per cloud with --before (default 5, quick 3)",
     )
     parser.add_argument("--views", type=int, default=3, help="views per handle")
     parser.add_argument("--voxel", type=float, default=0.005, help="TSDF voxel for accuracy [m]")
