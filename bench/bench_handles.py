@@ -271,6 +271,41 @@ def single_threaded(detect: Detect) -> Detect:
     return run
 
 
+class QueryClock:
+    """Times the k-d tree neighbour queries (``knn``) of the handle modules of a package: those of
+    step 1 (the neighbourhoods) and of step 4 (the clearance), seconds per call of the detector."""
+
+    def __init__(self, package: str) -> None:
+        self.modules = (
+            sys.modules[f"{package}.grasping.handles"],
+            sys.modules[f"{package}.grasping.clearance"],
+        )
+        self.spent: dict[str, list[float]] = {"neighbourhoods": [], "clearance": []}
+
+    def run(self, detect: Detect, *args: Any, **kwargs: Any) -> HandleDetection:
+        """``detect(*args, **kwargs)`` with its queries timed."""
+        knn = self.modules[1].knn
+        spent = dict.fromkeys(self.spent, 0.0)
+
+        def timed(step: str) -> Callable[..., Any]:
+            def query(*a: Any, **k: Any) -> Any:
+                t = time.perf_counter()
+                try:
+                    return knn(*a, **k)
+                finally:
+                    spent[step] += time.perf_counter() - t
+
+            return query
+
+        self.modules[0].knn, self.modules[1].knn = timed("neighbourhoods"), timed("clearance")
+        try:
+            return detect(*args, **kwargs)
+        finally:
+            self.modules[0].knn = self.modules[1].knn = knn
+            for step, seconds in spent.items():
+                self.spent[step].append(seconds)
+
+
 def bench_speed(args: argparse.Namespace, targets: list[tuple[str, str, str, bool | None]]) -> None:
     scene = load_scene("kitchen").perturbed(np.random.default_rng(0))
     world = SimWorld(scene)
@@ -298,13 +333,21 @@ def bench_speed(args: argparse.Namespace, targets: list[tuple[str, str, str, boo
         detect(P, N, rng=np.random.default_rng(0), is_free=free)  # warm-up
     runs: dict[str, list[Any]] = {k: [] for k in variants}
     walls: dict[str, list[float]] = {k: [] for k in variants}
+    clocks = {k: QueryClock("occlugrasp_baseline" if k == "baseline" else "occlugrasp_cli") for k in variants}
     for k in range(args.repeats):
         for name, detect in variants.items():
             t = time.perf_counter()
-            runs[name].append(detect(P, N, rng=np.random.default_rng(k), is_free=free))
+            runs[name].append(clocks[name].run(detect, P, N, rng=np.random.default_rng(k), is_free=free))
             walls[name].append(time.perf_counter() - t)
     steps = list(runs["current"][0].seconds)
     rows = [[s, *(med([r.seconds[s] for r in runs[v]]) * 1000 for v in variants)] for s in steps]
+    for q, step in (("neighbourhoods", "sample"), ("clearance", "clearance")):
+        rows.append(
+            [
+                f"  of which k-d tree queries, {q} ({step})",
+                *(med(clocks[v].spent[q]) * 1000 for v in variants),
+            ]
+        )
     rows.append(["wall time of the call", *(med(walls[v]) * 1000 for v in variants)])
     note = "counts (first call): " + ", ".join(f"{k} {fmt(v)}" for k, v in runs["current"][0].counts.items())
     if "baseline" in variants:

@@ -78,8 +78,8 @@ def fit_quadrics(P: NDArray[np.float64], nb: NDArray[np.intp], opt: HandleOption
 
     # Blocks of samples: the (B, 9, K) arrays stay in cache, and numpy's batched linear algebra
     # releases the GIL, so the blocks run on all cores. Each block writes its own rows.
-    n_blocks = _WORKERS * -(-len(nb) // (_WORKERS * _BLOCK))  # a multiple of the workers
-    size = -(-len(nb) // n_blocks)
+    n_blocks = max(_WORKERS * -(-len(nb) // (_WORKERS * _BLOCK)), 1)  # a multiple of the workers
+    size = max(-(-len(nb) // n_blocks), 1)  # no sample: no block
     blocks = [slice(b, b + size) for b in range(0, len(nb), size)]
     if len(blocks) > 1 and _WORKERS > 1:
         with ThreadPoolExecutor(_WORKERS) as pool:

@@ -426,9 +426,7 @@ def detect_handles(
             f"no sample of {counts['samples']} has {opt.min_neighbours} neighbours within "
             f"{opt.neighbourhood_radius} m (the cloud is too sparse)"
         )
-    samples = _skip_flat(samples, opt, counts)
-    if len(samples.ids) == 0:
-        return failed(_nothing_found(counts, opt))
+    samples = _skip_flat(samples, opt, counts)  # may leave none: the steps below take empty arrays
     quadrics = fit_quadrics(samples.points, samples.ids, opt)
     counts["quadric-passed"] = int(quadrics.passed.sum())
     watch.lap("quadric")
