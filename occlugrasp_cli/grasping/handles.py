@@ -9,6 +9,10 @@ of the surface whose outside is free for the fingers. The steps (REFERENCE.md "H
    curvatures at up to ``curvature_points`` neighbourhood points, the point with the median
    largest |curvature| gives the normal and the principal direction; cylinder axis =
    principal direction × normal. Keep if ``1/|κ|`` lies within ``target_radius ± 2·radius_error``.
+   With normals given, a neighbourhood whose fitted points' normals all agree (1 − |their mean|
+   below ``flat_normals``) is flat and gets no fit (speed): most samples of a scene's surface
+   (table, walls, box faces) are, and none becomes a shell (on the bench's clouds every patch that
+   passed step 3 had a spread above 0.011; a few flat ones pass this step's curvature test only).
 3. **Circle**: a Kåsa circle fit of the neighbourhood projected on the plane normal to the axis.
    Keep if the radius lies within [``min_shell_radius``, ``target_radius + radius_error``] and is
    at most ``max_radius``;
@@ -271,8 +275,8 @@ def _skip_flat(samples: _Samples, opt: HandleOptions, counts: dict[str, int]) ->
     if samples.normals is None or opt.flat_normals <= 0:
         return samples
     valid = samples.ids >= 0
-    # Normal sums (S, 3) over each neighbourhood's fitted points, one coordinate at a time: the
-    # (S, K, 3) gather of step 3 is only made for the few samples that pass step 2.
+    # Normal sums (S, 3) over each neighbourhood's fitted points, one coordinate at a time (no
+    # (S, K, 3) array of all the samples' normals).
     ids = np.where(valid, samples.ids, 0)
     total = np.stack([np.where(valid, samples.normals[ids, a], 0.0).sum(axis=1) for a in range(3)], axis=1)
     spread = 1.0 - np.linalg.norm(total, axis=1) / valid.sum(axis=1)
