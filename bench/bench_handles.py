@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python bench/bench_handles.py [--quick] [--seeds N] [--repeats 5] [--voxel 0.005]
 [--reveal-cache DIR] [--reveal-seen side|all] [--no-free-space] [--skip speed|accuracy|reveal]
-[--baseline DIR]``
+[--before DIR]``
 
 Every section detects with ``is_free = free_space_lookup(map)`` of the fused map (the free space
 behind a handle, ``detect_handles`` step 6) unless ``--no-free-space``.
@@ -39,10 +39,13 @@ Sections (times are medians, the machine is shared and noisy):
    on; and it lists the handles only the other seen rule counts. Targets: precision ≥ 0.9,
    recall ≥ 0.9, ≥ 20 seen handles.
 
-``--baseline DIR`` (a checkout of an earlier commit, e.g. ``git worktree add /tmp/base <commit>``)
-runs that code's ``detect_handles`` beside the current one: in section 1 the calls alternate and the
-table adds its split and the speed-up; in sections 2 and 3 it detects on the same clouds, its
-precision and recall are printed, and a target asks them to equal the current code's.
+``--before DIR`` (or ``--baseline DIR``: a checkout of an earlier commit, e.g. ``git worktree add
+/tmp/base <commit>``) runs that code's ``detect_handles`` beside the current one: in section 1 the
+calls alternate and the table adds its split and the speed-up; in sections 2 and 3 it detects on the
+same clouds, its precision, recall and median call (both timed ``--repeats`` times in turn on each
+cloud) are printed with the speed-up, and targets ask
+the precision and recall to equal the current code's and count the trials with the same handles
+(centre, axis and radius to 1 µm, the same inlier count).
 
 ``--seeds N`` sets the trials per scene of sections 2 and 3 (defaults 4 and 6, ``--quick`` 2 and 2).
 
@@ -268,6 +271,41 @@ def single_threaded(detect: Detect) -> Detect:
     return run
 
 
+class QueryClock:
+    """Times the k-d tree neighbour queries (``knn``) of the handle modules of a package: those of
+    step 1 (the neighbourhoods) and of step 4 (the clearance), seconds per call of the detector."""
+
+    def __init__(self, package: str) -> None:
+        self.modules = (
+            sys.modules[f"{package}.grasping.handles"],
+            sys.modules[f"{package}.grasping.clearance"],
+        )
+        self.spent: dict[str, list[float]] = {"neighbourhoods": [], "clearance": []}
+
+    def run(self, detect: Detect, *args: Any, **kwargs: Any) -> HandleDetection:
+        """``detect(*args, **kwargs)`` with its queries timed."""
+        knn = self.modules[1].knn
+        spent = dict.fromkeys(self.spent, 0.0)
+
+        def timed(step: str) -> Callable[..., Any]:
+            def query(*a: Any, **k: Any) -> Any:
+                t = time.perf_counter()
+                try:
+                    return knn(*a, **k)
+                finally:
+                    spent[step] += time.perf_counter() - t
+
+            return query
+
+        self.modules[0].knn, self.modules[1].knn = timed("neighbourhoods"), timed("clearance")
+        try:
+            return detect(*args, **kwargs)
+        finally:
+            self.modules[0].knn = self.modules[1].knn = knn
+            for step, seconds in spent.items():
+                self.spent[step].append(seconds)
+
+
 def bench_speed(args: argparse.Namespace, targets: list[tuple[str, str, str, bool | None]]) -> None:
     scene = load_scene("kitchen").perturbed(np.random.default_rng(0))
     world = SimWorld(scene)
@@ -295,13 +333,21 @@ def bench_speed(args: argparse.Namespace, targets: list[tuple[str, str, str, boo
         detect(P, N, rng=np.random.default_rng(0), is_free=free)  # warm-up
     runs: dict[str, list[Any]] = {k: [] for k in variants}
     walls: dict[str, list[float]] = {k: [] for k in variants}
+    clocks = {k: QueryClock("occlugrasp_baseline" if k == "baseline" else "occlugrasp_cli") for k in variants}
     for k in range(args.repeats):
         for name, detect in variants.items():
             t = time.perf_counter()
-            runs[name].append(detect(P, N, rng=np.random.default_rng(k), is_free=free))
+            runs[name].append(clocks[name].run(detect, P, N, rng=np.random.default_rng(k), is_free=free))
             walls[name].append(time.perf_counter() - t)
     steps = list(runs["current"][0].seconds)
     rows = [[s, *(med([r.seconds[s] for r in runs[v]]) * 1000 for v in variants)] for s in steps]
+    for q, step in (("neighbourhoods", "sample"), ("clearance", "clearance")):
+        rows.append(
+            [
+                f"  of which k-d tree queries, {q} ({step})",
+                *(med(clocks[v].spent[q]) * 1000 for v in variants),
+            ]
+        )
     rows.append(["wall time of the call", *(med(walls[v]) * 1000 for v in variants)])
     note = "counts (first call): " + ", ".join(f"{k} {fmt(v)}" for k, v in runs["current"][0].counts.items())
     if "baseline" in variants:
@@ -341,20 +387,29 @@ def compare(
     args: argparse.Namespace,
     tallies: tuple[Tally, Tally],
     det: HandleDetection,
-    inputs: tuple[NDArray[np.float64], NDArray[np.float64], np.random.Generator, Any],
+    inputs: tuple[NDArray[np.float64], NDArray[np.float64], int, Any],
     cyl: list[Cylinder],
     seen: list[Cylinder],
     seconds: float,
 ) -> None:
-    """Tally the current detection and, with ``--baseline``, the baseline's on the same inputs (its
-    default options: the current ``HandleOptions`` is another class there)."""
-    tallies[0].add(det, cyl, seen, seconds, True)
+    """Tally the current detection and, with ``--before``, the before-code's on the same inputs
+    (points, normals, seed, is_free; its default options: the current ``HandleOptions`` is another
+    class there). With it, both are timed again ``--repeats`` times, call by call in turn (the
+    machine's load drifts), and their median calls are tallied."""
     if args.baseline_detect is None:
+        tallies[0].add(det, cyl, seen, seconds, True)
         return
-    P, N, rng, free = inputs
-    t = time.perf_counter()
-    base = args.baseline_detect(P, N, None, rng=rng, is_free=free)
-    tallies[1].add(base, cyl, seen, time.perf_counter() - t, same_handles(det, base))
+    P, N, seed, free = inputs
+    walls: tuple[list[float], list[float]] = ([], [])
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        base = args.baseline_detect(P, N, None, rng=np.random.default_rng(seed), is_free=free)
+        walls[1].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        detect_handles(P, N, rng=np.random.default_rng(seed), is_free=free)
+        walls[0].append(time.perf_counter() - t)
+    tallies[0].add(det, cyl, seen, med(walls[0]), True)
+    tallies[1].add(base, cyl, seen, med(walls[1]), same_handles(det, base))
 
 
 def baseline_note(args: argparse.Namespace, tallies: tuple[Tally, Tally], trials: int) -> str:
@@ -365,6 +420,8 @@ def baseline_note(args: argparse.Namespace, tallies: tuple[Tally, Tally], trials
         + tallies[0].line("current", trials)
         + "\n"
         + tallies[1].line(f"baseline {args.baseline}", trials)
+        + "\nspeed-up of the median call (baseline / current): "
+        + f"{med(tallies[1].times or [math.nan]) / med(tallies[0].times or [math.nan]):.2f}×"
     )
 
 
@@ -385,6 +442,8 @@ def baseline_targets(
     targets.append((f"{prefix}precision and recall as the baseline's", measured, "equal", same))
     n = len(cur.times or [])
     targets.append((f"{prefix}trials with the baseline's handles", f"{base.same}/{n}", "", None))
+    ratio = med(base.times or [math.nan]) / med(cur.times or [math.nan])
+    targets.append((f"{prefix}median call vs the baseline's", f"{ratio:.2f}× faster", "", None))
 
 
 def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, bool | None]]) -> None:
@@ -415,7 +474,7 @@ def bench_accuracy(args: argparse.Namespace, targets: list[tuple[str, str, str, 
             free = free_space_lookup(m) if args.free_space else None
             det = detect_handles(P, N, options, rng=np.random.default_rng(seed), is_free=free)
             times.append(time.perf_counter() - t)
-            compare(args, tallies, det, (P, N, np.random.default_rng(seed), free), cyl, seen, times[-1])
+            compare(args, tallies, det, (P, N, seed, free), cyl, seen, times[-1])
             matched_truth, det_match, unmatched = classify(det, cyl)
             det_other = sum(other is not None for _, other in unmatched)
             for h, other in unmatched:
@@ -594,7 +653,7 @@ def bench_reveal(args: argparse.Namespace, targets: list[tuple[str, str, str, bo
         frames = list(frame_sightings(path))  # renders every frame: once for all three uses
         pixels = seen_handles(path, side_only=side_only, frames=frames)
         seen = [c for c in true_handles if pixels.get(c.object, 0) >= args.reveal_pixels]
-        compare(args, tallies, det, (P, N, np.random.default_rng(truth["seed"]), free), cyl, seen, times[-1])
+        compare(args, tallies, det, (P, N, truth["seed"], free), cyl, seen, times[-1])
         matched_truth, det_match, unmatched = classify(det, cyl)
         det_other = sum(other is not None for _, other in unmatched)
         for h, other in unmatched:
@@ -706,7 +765,10 @@ def main() -> None:
         "--seeds", type=int, default=None, help="trials per scene (default 4 in section 2, 6 in 3; quick 2)"
     )
     parser.add_argument(
-        "--repeats", type=int, default=None, help="calls timed for speed (default 5, quick 3)"
+        "--repeats",
+        type=int,
+        default=None,
+        help="calls timed for speed, and per cloud with --before (default 5, quick 3)",
     )
     parser.add_argument("--views", type=int, default=3, help="views per handle")
     parser.add_argument("--voxel", type=float, default=0.005, help="TSDF voxel for accuracy [m]")
@@ -734,7 +796,9 @@ def main() -> None:
         help="detect on points and normals alone (no is_free lookup of the fused map)",
     )
     parser.add_argument(
+        "--before",
         "--baseline",
+        dest="baseline",
         type=Path,
         default=None,
         help="a checkout of an earlier commit (e.g. a git worktree): its detect_handles is timed and "

@@ -9,6 +9,10 @@ of the surface whose outside is free for the fingers. The steps (REFERENCE.md "H
    curvatures at up to ``curvature_points`` neighbourhood points, the point with the median
    largest |curvature| gives the normal and the principal direction; cylinder axis =
    principal direction × normal. Keep if ``1/|κ|`` lies within ``target_radius ± 2·radius_error``.
+   With normals given, a neighbourhood whose fitted points' normals all agree (1 − |their mean|
+   below ``flat_normals``) is flat and gets no fit (speed): most samples of a scene's surface
+   (table, walls, box faces) are, and none becomes a shell (on the bench's clouds every patch that
+   passed step 3 had a spread above 0.011; a few flat ones pass this step's curvature test only).
 3. **Circle**: a Kåsa circle fit of the neighbourhood projected on the plane normal to the axis.
    Keep if the radius lies within [``min_shell_radius``, ``target_radius + radius_error``] and is
    at most ``max_radius``;
@@ -80,6 +84,7 @@ _COUNTS = (
     "thinned",
     "samples",
     "neighbourhoods",
+    "flat",
     "quadric-passed",
     "circle-passed",
     "shells",
@@ -264,6 +269,22 @@ def _sample(
     return _Samples(P, Nrm, tree, np.take_along_axis(nb, order, axis=1))
 
 
+def _skip_flat(samples: _Samples, opt: HandleOptions, counts: dict[str, int]) -> _Samples:
+    """The samples without the flat neighbourhoods (with normals; ``flat_normals``): those whose
+    fitted points' unit normals agree so well that 1 − |their mean| < ``flat_normals``."""
+    if samples.normals is None or opt.flat_normals <= 0:
+        return samples
+    valid = samples.ids >= 0
+    # Normal sums (S, 3) over each neighbourhood's fitted points, one coordinate at a time (no
+    # (S, K, 3) array of all the samples' normals).
+    ids = np.where(valid, samples.ids, 0)
+    total = np.stack([np.where(valid, samples.normals[ids, a], 0.0).sum(axis=1) for a in range(3)], axis=1)
+    spread = 1.0 - np.linalg.norm(total, axis=1) / valid.sum(axis=1)
+    flat = spread < opt.flat_normals
+    counts["flat"] = int(flat.sum())
+    return samples._replace(ids=samples.ids[~flat])
+
+
 def _clear(samples: _Samples, fits: CircleFits, opt: HandleOptions, min_arc: float) -> CircleFits:
     """Step 4: the good fits of step 3 that pass the clearance test: the shells."""
     g = np.flatnonzero(fits.good)
@@ -339,8 +360,9 @@ def _shells(fits: CircleFits) -> tuple[Shell, ...]:
 
 def _nothing_found(counts: dict[str, int], opt: HandleOptions) -> str:
     """Why no handle was found: how many samples passed each step."""
+    flat = f" ({counts['flat']} flat, not fitted)" if counts["flat"] else ""
     return (
-        f"{counts['quadric-passed']} of {counts['samples']} samples passed the quadric test, "
+        f"{counts['quadric-passed']} of {counts['samples']} samples{flat} passed the quadric test, "
         f"{counts['circle-passed']} the circle fit, {counts['shells']} the clearance test; "
         f"no handle with >= {opt.min_inliers} aligned shells"
     )
@@ -408,6 +430,7 @@ def detect_handles(
             f"no sample of {counts['samples']} has {opt.min_neighbours} neighbours within "
             f"{opt.neighbourhood_radius} m (the cloud is too sparse)"
         )
+    samples = _skip_flat(samples, opt, counts)  # may leave none: the steps below take empty arrays
     quadrics = fit_quadrics(samples.points, samples.ids, opt)
     counts["quadric-passed"] = int(quadrics.passed.sum())
     watch.lap("quadric")
