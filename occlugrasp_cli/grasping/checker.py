@@ -21,7 +21,8 @@ from numpy.typing import ArrayLike, NDArray
 from .. import checks
 from ..robot import RobotModel
 from ..robot.collision import ArmGeometry
-from .obstacles import Obstacles
+from ..robot.swept import SweptCylinder, swept_cylinders
+from .obstacles import Obstacle, Obstacles
 from .poses import GraspError
 
 __all__ = ["CollisionChecker", "PathContact", "joint_steps", "trajectory_contacts"]
@@ -95,23 +96,25 @@ class CollisionChecker:
         self._data = self._model.createData()
         # The shapes hang on frames of the geometry's robot; a camera frame added later is
         # appended, so link frame ids are the same in ``robot.pin_model``.
-        gmodel = pin.GeometryModel(geometry.geometry_model)
-        n_arm = len(geometry)
-        self._obstacle_names: list[str] = []
-        for part in obstacles.parts:
-            T = part.T_world_obstacle
-            placement = pin.SE3(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
-            gid = gmodel.addGeometryObject(pin.GeometryObject(part.name, 0, 0, placement, part.geometry))
-            self._obstacle_names.append(part.name)
-            for i in range(n_arm):
-                gmodel.addCollisionPair(pin.CollisionPair(i, gid))
-        self._gmodel = gmodel
-        self._gdata = gmodel.createData()
+        # Pairs whose shape can't reach the obstacle at any joints never collide: left out of the
+        # collision queries (every answer stays the same), kept for distances.
+        self._gmodel, self._all_pairs = _geometry_model(geometry, obstacles)
+        swept = _swept(geometry)
+        self.skipped = 0
+        for i, j in self._all_pairs:
+            if not _may_touch(swept[i], obstacles.parts[j - len(geometry)], self.padding):
+                self._gmodel.removeCollisionPair(pin.CollisionPair(i, j))
+                self.skipped += 1
+        self._gdata = self._gmodel.createData()
         for request in self._gdata.collisionRequests:
             request.security_margin = self.padding
             request.num_max_contacts = 1
-        self._pairs = [(int(p.first), int(p.second)) for p in gmodel.collisionPairs]
-        self._static_q = np.zeros(robot.n_joints)
+        self._pairs = [(int(p.first), int(p.second)) for p in self._gmodel.collisionPairs]
+        self._full: tuple[pin.GeometryModel, pin.GeometryData] | None = None  # for distance()
+        # The arm's angles are its pinocchio configuration (no continuous joint): passed as they are.
+        self._plain = robot.pin_model.nq == robot.n_joints and bool(
+            np.array_equal(robot.to_pin_q(np.arange(robot.n_joints, dtype=float)), np.arange(robot.n_joints))
+        )
 
     def __repr__(self) -> str:
         return (
@@ -125,7 +128,7 @@ class CollisionChecker:
             raise GraspError(
                 f"expected joint angles of shape ({self.robot.n_joints},), got shape {angles.shape}"
             )
-        return self.robot.to_pin_q(angles)
+        return angles if self._plain else self.robot.to_pin_q(angles)
 
     def is_free(self, q: ArrayLike) -> bool:
         """True when no arm shape is within ``padding`` of an obstacle at joints q (n,) [rad]."""
@@ -193,10 +196,14 @@ class CollisionChecker:
         Negative (or 0) when touching; padding is not subtracted.
         """
         self.checks += 1
-        if not self._pairs:
+        if not self._all_pairs:
             return math.inf
-        pin.computeDistances(self._model, self._data, self._gmodel, self._gdata, self._pin_q(q))
-        return float(min(r.min_distance for r in self._gdata.distanceResults))
+        if self._full is None:
+            full, _ = _geometry_model(self.geometry, self.obstacles)
+            self._full = (full, full.createData())
+        gmodel, gdata = self._full
+        pin.computeDistances(self._model, self._data, gmodel, gdata, self._pin_q(q))
+        return float(min(r.min_distance for r in gdata.distanceResults))
 
     def segment_is_free(self, q0: ArrayLike, q1: ArrayLike, resolution: float = 0.02) -> bool:
         """Whether the straight joint-space segment q0 → q1 is free, checked every ``resolution`` [rad].
@@ -214,6 +221,52 @@ class CollisionChecker:
     def reset_count(self) -> None:
         """Set :attr:`checks` back to 0."""
         self.checks = 0
+
+
+def _geometry_model(
+    geometry: ArmGeometry, obstacles: Obstacles
+) -> tuple[pin.GeometryModel, list[tuple[int, int]]]:
+    """The arm's shapes and the obstacles in one model (obstacle j after the S arm shapes, on the
+    universe), with every pair (arm shape, obstacle), obstacle by obstacle."""
+    # The shapes hang on frames of the geometry's robot; a camera frame added later is
+    # appended, so link frame ids are the same in ``robot.pin_model``.
+    gmodel = pin.GeometryModel(geometry.geometry_model)
+    for part in obstacles.parts:
+        T = part.T_world_obstacle
+        placement = pin.SE3(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
+        gid = gmodel.addGeometryObject(pin.GeometryObject(part.name, 0, 0, placement, part.geometry))
+        for i in range(len(geometry)):
+            gmodel.addCollisionPair(pin.CollisionPair(i, gid))
+    return gmodel, [(int(p.first), int(p.second)) for p in gmodel.collisionPairs]
+
+
+_SWEPT: dict[int, tuple[ArmGeometry, list[SweptCylinder | None]]] = {}
+_SWEPT_SLACK = 1e-3  # [m] more than coal's tolerances: a pair is left out only this clear of the margin
+
+
+def _swept(geometry: ArmGeometry) -> list[SweptCylinder | None]:
+    """:func:`swept_cylinders` of ``geometry``, computed once per geometry (checkers are many)."""
+    held = _SWEPT.get(id(geometry))
+    if held is None or held[0] is not geometry:
+        held = (geometry, swept_cylinders(geometry))
+        if len(_SWEPT) > 16:
+            _SWEPT.clear()
+        _SWEPT[id(geometry)] = held
+    return held[1]
+
+
+def _may_touch(swept: SweptCylinder | None, part: Obstacle, padding: float) -> bool:
+    """Whether an arm shape swept within ``swept`` may come within ``padding`` [m] of ``part``."""
+    if swept is None:
+        return True
+    cylinder, T = swept.shape(padding + _SWEPT_SLACK)
+    T_part = part.T_world_obstacle
+    request, result = coal.CollisionRequest(), coal.CollisionResult()
+    return bool(
+        coal.collide(
+            cylinder, T, part.geometry, coal.Transform3s(T_part[:3, :3], T_part[:3, 3]), request, result
+        )
+    )
 
 
 def trajectory_contacts(

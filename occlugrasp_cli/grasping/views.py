@@ -80,8 +80,6 @@ class CameraViews:
         Repeated camera poses are looked through once, and each camera's view test runs only on
         the points in cubes that straddle its frustum's sides (:func:`_near_views`); the result
         is the same as testing every point against every camera."""
-        import open3d as o3d
-
         p = np.asarray(points, dtype=np.float32).reshape(-1, 3)
         hidden = np.zeros(len(p), dtype=bool)
         intr = self.intrinsics
@@ -93,16 +91,30 @@ class CameraViews:
             idx = np.concatenate([inside, edge[self._sees(T, p[edge])]])
             if not len(idx):
                 continue
-            d = p[idx] - T[:3, 3]
-            dist = np.linalg.norm(d, axis=1)
-            rays = np.empty((len(idx), 6), dtype=np.float32)  # origin, unit direction
-            rays[:, :3] = T[:3, 3]
-            np.divide(d, dist[:, None], out=rays[:, 3:])
-            # open3d's stubs list Tensor(ndarray) only with a dtype and a device; both are inferred.
-            tensor = o3d.core.Tensor(rays)  # type: ignore[call-overload]
-            t_hit = self._scene.cast_rays(tensor)["t_hit"].numpy()
-            hidden[idx[t_hit < dist - margin]] = True
+            hidden[idx[self._occluded(T[:3, 3], p[idx], margin)]] = True
         return hidden
+
+    def _occluded(
+        self, origin: NDArray[np.float32], p: NDArray[np.float32], margin: float
+    ) -> NDArray[np.bool_]:
+        """Whether the first surface hit on the ray from ``origin`` (3,) through each point (K, 3)
+        [m] is more than ``margin`` [m] before the point.
+
+        Unit directions and the closest hit: Embree's ray-triangle test is not watertight, so a
+        ray grazing a mesh edge can hit or miss with the direction's length; this is the ray the
+        plain test casts (its any-hit query on rays scaled to end at the point differed there)."""
+        import open3d as o3d
+
+        d = p - origin
+        dist = np.sqrt(np.add.reduce(d * d, axis=1))  # np.linalg.norm(d, axis=1), bit for bit
+        rays = np.empty((len(p), 6), dtype=np.float32)  # origin, unit direction
+        rays[:, :3] = origin
+        np.divide(d, dist[:, None], out=rays[:, 3:])
+        # open3d's stubs list Tensor(ndarray) only with a dtype and a device; both are inferred.
+        tensor = o3d.core.Tensor(rays)  # type: ignore[call-overload]
+        t_hit = self._scene.cast_rays(tensor)["t_hit"].numpy()
+        out: NDArray[np.bool_] = t_hit < dist - margin
+        return out
 
     def _sees(self, T: NDArray[np.float32], p: NDArray[np.float32]) -> NDArray[np.bool_]:
         """Whether the camera at ``T`` (4, 4) has the points (K, 3) [m] in its image and beyond
@@ -139,11 +151,7 @@ def _near_views(
     corner least along the normal does, outside when its corner farthest along it does."""
     if len(p) == 0:
         return [(np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)) for _ in T_all]
-    key = np.floor(p.astype(float) / _BLOCK).astype(np.int64)
-    key_lo = key.min(axis=0)
-    key -= key_lo
-    dims = key.max(axis=0) + 1
-    flat = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+    key_lo, dims, flat = _cube_keys(p)
     if int(np.prod(dims)) <= np.iinfo(np.int16).max:
         flat = flat.astype(np.int16)  # numpy's stable sort of 16-bit keys is a radix sort
     order = np.argsort(flat, kind="stable")
@@ -177,6 +185,25 @@ def _near_views(
         (_ranges(order, first, count, inside), _ranges(order, first, count, reach & ~inside))
         for inside, reach in zip(*out, strict=True)
     ]
+
+
+def _cube_keys(p: NDArray[np.float32]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """The cube of side ``_BLOCK`` each point (K, 3) [m] lies in: the first cube's index (3,), the
+    cubes' grid shape (3,) and each point's flat (C-order) cube index (K,).
+
+    Per axis on contiguous float32 columns (the (K, 3) float64 way costs several times more). A
+    float32 product can put a point ~1e-7 m across a cube's face into the next cube; the cube
+    tests' slack (a pixel, a millimetre) is far wider, so both cubes classify it rightly."""
+    columns = p.T.copy()  # (3, K), C order; a copy: scaled in place below
+    np.multiply(columns, np.float32(1.0 / _BLOCK), out=columns)
+    np.floor(columns, out=columns)
+    key_lo = columns.min(axis=1).astype(np.int64)
+    dims = columns.max(axis=1).astype(np.int64) - key_lo + 1
+    flat = np.zeros(len(p), dtype=np.int64)
+    for axis in range(3):
+        flat *= dims[axis]
+        flat += columns[axis].astype(np.int64) - key_lo[axis]
+    return key_lo, dims, flat
 
 
 def _ranges(
