@@ -86,47 +86,54 @@ class CameraViews:
         T_all = np.asarray(self.T_world_camera, dtype=np.float32).reshape(-1, 4, 4)
         _, first = np.unique(T_all.reshape(len(T_all), -1), axis=0, return_index=True)
         T_all = T_all[np.sort(first)]  # a camera that held still sees the same again
-        for T, (inside, edge) in zip(T_all, _near_views(p, T_all, intr, self.near), strict=True):
+        # The points sorted by cube, as coordinate rows (3, K): a camera's points are runs of
+        # neighbours in memory, and the arithmetic runs on contiguous rows.
+        order, views = _near_views(p, T_all, intr, self.near)
+        rows = np.ascontiguousarray(p[order].T)
+        for T, (inside, edge) in zip(T_all, views, strict=True):
             inside, edge = inside[~hidden[inside]], edge[~hidden[edge]]
-            idx = np.concatenate([inside, edge[self._sees(T, p[edge])]])
+            idx = np.concatenate([inside, edge[self._sees(T, rows[:, edge])]])
             if not len(idx):
                 continue
-            hidden[idx[self._occluded(T[:3, 3], p[idx], margin)]] = True
-        return hidden
+            hidden[idx[self._occluded(T[:3, 3], rows[:, idx], margin)]] = True
+        out = np.empty_like(hidden)
+        out[order] = hidden
+        return out
 
     def _occluded(
-        self, origin: NDArray[np.float32], p: NDArray[np.float32], margin: float
+        self, origin: NDArray[np.float32], rows: NDArray[np.float32], margin: float
     ) -> NDArray[np.bool_]:
-        """Whether the first surface hit on the ray from ``origin`` (3,) through each point (K, 3)
-        [m] is more than ``margin`` [m] before the point.
+        """Whether the first surface hit on the ray from ``origin`` (3,) through each point (rows
+        (3, K) [m]) is more than ``margin`` [m] before the point.
 
         Unit directions and the closest hit: Embree's ray-triangle test is not watertight, so a
         ray grazing a mesh edge can hit or miss with the direction's length; this is the ray the
-        plain test casts (its any-hit query on rays scaled to end at the point differed there)."""
+        plain test casts (an any-hit query on rays scaled to end at the point differed there)."""
         import open3d as o3d
 
-        d = p - origin
-        dist = np.sqrt(np.add.reduce(d * d, axis=1))  # np.linalg.norm(d, axis=1), bit for bit
-        rays = np.empty((len(p), 6), dtype=np.float32)  # origin, unit direction
+        d = rows - origin[:, None]
+        # np.linalg.norm(p - origin, axis=1) bit for bit: float32 squares summed x, y, then z.
+        dist = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        rays = np.empty((d.shape[1], 6), dtype=np.float32)  # origin, unit direction
         rays[:, :3] = origin
-        np.divide(d, dist[:, None], out=rays[:, 3:])
+        rays[:, 3:] = (d / dist).T
         # open3d's stubs list Tensor(ndarray) only with a dtype and a device; both are inferred.
         tensor = o3d.core.Tensor(rays)  # type: ignore[call-overload]
         t_hit = self._scene.cast_rays(tensor)["t_hit"].numpy()
         out: NDArray[np.bool_] = t_hit < dist - margin
         return out
 
-    def _sees(self, T: NDArray[np.float32], p: NDArray[np.float32]) -> NDArray[np.bool_]:
-        """Whether the camera at ``T`` (4, 4) has the points (K, 3) [m] in its image and beyond
-        :attr:`near` (float32: the cells number up to a million)."""
+    def _sees(self, T: NDArray[np.float32], rows: NDArray[np.float32]) -> NDArray[np.bool_]:
+        """Whether the camera at ``T`` (4, 4) has the points (rows (3, K) [m]) in its image and
+        beyond :attr:`near` (float32: the cells number up to a million)."""
         intr = self.intrinsics
-        # (p - t) @ R written out: a BLAS product this skinny pays for its thread pool.
-        d = p - T[:3, 3]
-        c = d[:, :1] * T[0, :3] + d[:, 1:2] * T[1, :3] + d[:, 2:3] * T[2, :3]
-        z = c[:, 2]
+        # (p - t) @ R by rows, each coordinate summed x, y, then z as the (K, 3) way did.
+        d = rows - T[:3, 3, None]
+        c = [d[0] * T[0, j] + d[1] * T[1, j] + d[2] * T[2, j] for j in range(3)]
+        z = c[2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            u = c[:, 0] / z * intr.fx + intr.cx
-            v = c[:, 1] / z * intr.fy + intr.cy
+            u = c[0] / z * intr.fx + intr.cx
+            v = c[1] / z * intr.fy + intr.cy
         ok: NDArray[np.bool_] = (
             (z > self.near) & (u >= -0.5) & (u <= intr.width - 0.5) & (v >= -0.5) & (v <= intr.height - 0.5)
         )
@@ -140,17 +147,19 @@ _BLOCK = 0.08  # [m] side of the cubes :func:`_near_views` sorts the points into
 
 def _near_views(
     p: NDArray[np.float32], T_all: NDArray[np.float32], intr: Intrinsics, near: float
-) -> list[tuple[NDArray[np.intp], NDArray[np.intp]]]:
-    """Per camera, the indices of the points (K, 3) [m] it certainly sees and of those it may see,
-    from the world-aligned cubes of side ``_BLOCK`` they lie in: cubes inside the frustum by
-    ``_SLACK_PIXELS`` and ``_SLACK_NEAR`` and cubes across its sides (:meth:`CameraViews._sees`
-    decides those points; its float32 division is off by far less than a pixel).
+) -> tuple[NDArray[np.intp], list[tuple[NDArray[np.intp], NDArray[np.intp]]]]:
+    """The points (K, 3) [m] sorted by the world-aligned cube of side ``_BLOCK`` they lie in (the
+    permutation ``order`` (K,)), and per camera the positions in that order of the points it
+    certainly sees and of those it may see: in cubes inside the frustum by ``_SLACK_PIXELS`` and
+    ``_SLACK_NEAR``, and in cubes across its sides (:meth:`CameraViews._sees` decides those
+    points; its float32 division is off by far less than a pixel).
 
     For depth z > 0, ``u ≥ -0.5`` is ``x·fx + (cx + 0.5)·z ≥ 0`` in camera coordinates (x, y, z),
     linear in the world point: a frustum is 5 half-spaces, and a cube lies inside one when its
     corner least along the normal does, outside when its corner farthest along it does."""
     if len(p) == 0:
-        return [(np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)) for _ in T_all]
+        none = np.zeros(0, dtype=np.intp)
+        return none, [(none, none) for _ in T_all]
     key_lo, dims, flat = _cube_keys(p)
     if int(np.prod(dims)) <= np.iinfo(np.int16).max:
         flat = flat.astype(np.int16)  # numpy's stable sort of 16-bit keys is a radix sort
@@ -181,8 +190,8 @@ def _near_views(
         level = (centre @ A.reshape(-1, 3).T).reshape(len(centre), -1, 5).transpose(1, 0, 2) + b[:, None, :]
         spread = 0.5 * _BLOCK * np.abs(A).sum(axis=2)[:, None, :]
         out.append(np.all(level - spread >= 0, axis=2) if not out else np.all(level + spread >= 0, axis=2))
-    return [
-        (_ranges(order, first, count, inside), _ranges(order, first, count, reach & ~inside))
+    return order, [
+        (_ranges(first, count, inside), _ranges(first, count, reach & ~inside))
         for inside, reach in zip(*out, strict=True)
     ]
 
@@ -206,9 +215,7 @@ def _cube_keys(p: NDArray[np.float32]) -> tuple[NDArray[np.int64], NDArray[np.in
     return key_lo, dims, flat
 
 
-def _ranges(
-    order: NDArray[np.intp], first: NDArray[np.intp], count: NDArray[np.intp], keep: NDArray[np.bool_]
-) -> NDArray[np.intp]:
-    """``order[first[i] : first[i] + count[i]]`` for the cubes i kept, concatenated."""
+def _ranges(first: NDArray[np.intp], count: NDArray[np.intp], keep: NDArray[np.bool_]) -> NDArray[np.intp]:
+    """``first[i] … first[i] + count[i] - 1`` for the cubes i kept, concatenated (ascending)."""
     f, n = first[keep], count[keep]
-    return order[np.repeat(f - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
+    return np.repeat(f - np.cumsum(n) + n, n) + np.arange(int(n.sum()))

@@ -214,6 +214,10 @@ class RobotModel:
         joints = [pin_model.joints[j] for j in range(1, pin_model.njoints)]
         self._continuous = np.array([j.shortname() in CONTINUOUS_TYPES for j in joints], dtype=bool)
         self._idx_q = np.array([j.idx_q for j in joints], dtype=np.intp)
+        # Angles in pinocchio's order and no continuous joint: the configuration is the angles.
+        self._plain_q = pin_model.nq == len(joints) and bool(
+            np.array_equal(self._idx_q, np.arange(len(joints))) and not self._continuous.any()
+        )
 
     # ---------------------------------------------------------------- construction
 
@@ -388,6 +392,8 @@ class RobotModel:
             (..., nq) pinocchio configuration; a continuous joint takes two entries (cos, sin).
         """
         angles = self._angles(q)
+        if self._plain_q:
+            return angles.copy()  # what the general way gives, without its index arithmetic
         out = np.empty((*angles.shape[:-1], self._pin_model.nq))
         plain = ~self._continuous
         out[..., self._idx_q[plain]] = angles[..., plain]
