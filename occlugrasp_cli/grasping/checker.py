@@ -99,10 +99,9 @@ class CollisionChecker:
         # Pairs whose shape can't reach the obstacle at any joints never collide: left out of the
         # collision queries (every answer stays the same), kept for distances.
         self._gmodel, self._all_pairs = _geometry_model(geometry, obstacles)
-        swept = _swept(geometry)
         self.skipped = 0
-        for i, j in self._all_pairs:
-            if not _may_touch(swept[i], obstacles.parts[j - len(geometry)], self.padding):
+        for j, part in enumerate(obstacles.parts, start=len(geometry)):
+            for i in _never_touching(_swept(geometry), part, self.padding):
                 self._gmodel.removeCollisionPair(pin.CollisionPair(i, j))
                 self.skipped += 1
         self._gdata = self._gmodel.createData()
@@ -253,6 +252,24 @@ def _swept(geometry: ArmGeometry) -> list[SweptCylinder | None]:
             _SWEPT.clear()
         _SWEPT[id(geometry)] = held
     return held[1]
+
+
+def _never_touching(swept: list[SweptCylinder | None], part: Obstacle, padding: float) -> list[int]:
+    """The arm shapes (indices) that come within ``padding`` [m] of ``part`` at no joints.
+
+    Shapes moved by fewer joints first; once a shape reaches the part, those moved by more joints
+    are not asked (their cylinders are larger; their pairs are kept, which is always right)."""
+    out: list[int] = []
+    reached = None
+    for i in sorted((i for i, s in enumerate(swept) if s is not None), key=lambda i: swept[i].joints):  # type: ignore[union-attr]
+        joints = swept[i].joints  # type: ignore[union-attr]
+        if reached is not None and joints > reached:
+            break
+        if _may_touch(swept[i], part, padding):
+            reached = joints
+        else:
+            out.append(i)
+    return out
 
 
 def _may_touch(swept: SweptCylinder | None, part: Obstacle, padding: float) -> bool:

@@ -31,13 +31,15 @@ __all__ = ["SweptCylinder", "swept_cylinders"]
 
 class SweptCylinder(NamedTuple):
     """A cylinder [m] about the first joint's axis: its base point ``origin`` (3,), unit ``axis``
-    (3,), ``radius`` and axial range ``[low, high]`` from the origin along the axis."""
+    (3,), ``radius`` and axial range ``[low, high]`` from the origin along the axis; ``joints``:
+    how many joints move the shape (the cylinders grow with them)."""
 
     origin: NDArray[np.float64]
     axis: NDArray[np.float64]
     radius: float
     low: float
     high: float
+    joints: int
 
     def shape(self, grow: float) -> tuple[coal.Cylinder, coal.Transform3s]:
         """The cylinder grown by ``grow`` [m] on every side, as a coal shape and its pose."""
@@ -102,7 +104,7 @@ def swept_cylinders(geometry: ArmGeometry) -> list[SweptCylinder | None]:
             rel = x - o
             h = rel @ a
             r = float(np.max(np.linalg.norm(rel - h[:, None] * a, axis=1)))
-            out.append(SweptCylinder(o, a, r, float(h.min()), float(h.max())))
+            out.append(SweptCylinder(o, a, r, float(h.min()), float(h.max()), 1))
             continue
         origins = [np.array(data.oMi[j].translation, dtype=float) for j in chain]
         R = sum(float(np.linalg.norm(q - p)) for p, q in itertools.pairwise(origins[1:]))
@@ -110,5 +112,5 @@ def swept_cylinders(geometry: ArmGeometry) -> list[SweptCylinder | None]:
         rel = origins[1] - o
         h_c = float(rel @ a)
         rho = float(np.linalg.norm(rel - h_c * a))
-        out.append(SweptCylinder(o, a, rho + R, h_c - R, h_c + R))
+        out.append(SweptCylinder(o, a, rho + R, h_c - R, h_c + R, len(chain)))
     return out

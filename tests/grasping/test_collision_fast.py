@@ -7,7 +7,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from occlugrasp_cli.grasping import cells
+from occlugrasp_cli.grasping import cells, checker
 from occlugrasp_cli.grasping.collision import CameraViews, CollisionChecker, box_obstacles, map_obstacles
 from occlugrasp_cli.mapping import TsdfMap
 from occlugrasp_cli.robot import ArmGeometry, builtin_robot
@@ -119,3 +119,26 @@ def test_a_split_map_is_the_whole_map_and_the_carved_one(tsdf_map: TsdfMap) -> N
     assert [split_checker.is_free(q) for q in qs] == free
     boxes = box_obstacles([((0.5, 0.0, 0.3), (0.1, 0.1, 0.1))])
     assert boxes.split(spheres) == (boxes, boxes)  # no map: nothing to split
+
+
+def test_pairs_left_out_never_change_an_answer() -> None:
+    panda = builtin_robot("panda")
+    geometry = ArmGeometry.from_robot(panda)
+    # A box beside the base (link 1 can't reach it, the hand can) and one far out of reach.
+    obstacles = box_obstacles([((0.0, 0.45, 0.2), (0.1, 0.1, 0.4)), ((3.0, 0.0, 0.3), (0.2, 0.2, 0.2))])
+    pruned = CollisionChecker(panda, geometry, obstacles, padding=0.01)
+    assert pruned.skipped >= len(geometry) + 1  # every shape vs the far box, link 1 vs the near one
+    full = CollisionChecker(panda, geometry, obstacles, padding=0.01)
+    full._gmodel, full._all_pairs = checker._geometry_model(geometry, obstacles)  # every pair
+    full._gdata = full._gmodel.createData()
+    for request in full._gdata.collisionRequests:
+        request.security_margin = full.padding
+        request.num_max_contacts = 1
+    full._pairs = list(full._all_pairs)
+    rng = np.random.default_rng(7)
+    qs = np.array([panda.limits.sample(rng) for _ in range(400)])
+    free = [pruned.is_free(q) for q in qs]
+    assert 0 < sum(free) < len(qs)  # the near box is hit at some joints
+    assert free == [full.is_free(q) for q in qs]
+    assert [pruned.first_contact(q) for q in qs[:80]] == [full.first_contact(q) for q in qs[:80]]
+    assert [pruned.distance(q) for q in qs[:20]] == [full.distance(q) for q in qs[:20]]
