@@ -110,6 +110,7 @@ class CollisionChecker:
             request.num_max_contacts = 1
         self._pairs = [(int(p.first), int(p.second)) for p in self._gmodel.collisionPairs]
         self._full: tuple[pin.GeometryModel, pin.GeometryData] | None = None  # for distance()
+        self._known: dict[bytes, bool] = {}  # is_free by the angles' bytes
         # The arm's angles are its pinocchio configuration (no continuous joint): passed as they are.
         self._plain = robot.pin_model.nq == robot.n_joints and bool(
             np.array_equal(robot.to_pin_q(np.arange(robot.n_joints, dtype=float)), np.arange(robot.n_joints))
@@ -130,21 +131,32 @@ class CollisionChecker:
         return angles if self._plain else self.robot.to_pin_q(angles)
 
     def is_free(self, q: ArrayLike) -> bool:
-        """True when no arm shape is within ``padding`` of an obstacle at joints q (n,) [rad]."""
+        """True when no arm shape is within ``padding`` of an obstacle at joints q (n,) [rad].
+
+        Each configuration is asked of coal once: the dense re-checks of a path (the segments
+        OMPL found, the approach, :func:`trajectory_contacts`) step to the same joints again."""
         self.checks += 1
         if not self._pairs:
             return True
-        hit = pin.computeCollisions(self._model, self._data, self._gmodel, self._gdata, self._pin_q(q), True)
-        return not hit
+        angles = self._pin_q(q)
+        key = angles.tobytes()
+        free = self._known.get(key)
+        if free is None:
+            free = not pin.computeCollisions(self._model, self._data, self._gmodel, self._gdata, angles, True)
+            if len(self._known) >= _KNOWN_MOST:
+                self._known.clear()
+            self._known[key] = free
+        return free
 
     def first_contact(self, q: ArrayLike) -> str | None:
         """What the arm touches at q (n,) [rad], e.g. ``"panda_link5 hits the map at (0.61, 0.02, 0.33)"``; None if free."""
         self.checks += 1
         if not self._pairs:
             return None
-        if not pin.computeCollisions(
-            self._model, self._data, self._gmodel, self._gdata, self._pin_q(q), False
-        ):
+        angles = self._pin_q(q)
+        if self._known.get(angles.tobytes()) is True:  # the same pairs found nothing there
+            return None
+        if not pin.computeCollisions(self._model, self._data, self._gmodel, self._gdata, angles, False):
             return None
         for k, (i, j) in enumerate(self._pairs):
             result = self._gdata.collisionResults[k]
@@ -238,6 +250,8 @@ def _geometry_model(
             gmodel.addCollisionPair(pin.CollisionPair(i, gid))
     return gmodel, [(int(p.first), int(p.second)) for p in gmodel.collisionPairs]
 
+
+_KNOWN_MOST = 50_000  # configurations a checker remembers (~10 MB) before it starts afresh
 
 _SWEPT: dict[int, tuple[ArmGeometry, list[SweptCylinder | None]]] = {}
 _SWEPT_SLACK = 1e-3  # [m] more than coal's tolerances: a pair is left out only this clear of the margin

@@ -142,3 +142,27 @@ def test_pairs_left_out_never_change_an_answer() -> None:
     assert free == [full.is_free(q) for q in qs]
     assert [pruned.first_contact(q) for q in qs[:80]] == [full.first_contact(q) for q in qs[:80]]
     assert [pruned.distance(q) for q in qs[:20]] == [full.distance(q) for q in qs[:20]]
+
+
+def test_a_configuration_asked_again_is_answered_as_before_without_coal(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    panda = builtin_robot("panda")
+    geometry = ArmGeometry.from_robot(panda)
+    obstacles = box_obstacles([((0.5, 0.0, 0.3), (0.2, 0.2, 0.6))])
+    rng = np.random.default_rng(11)
+    qs = np.array([panda.limits.sample(rng) for _ in range(200)])
+    fresh = CollisionChecker(panda, geometry, obstacles, padding=0.01)
+    expected = [fresh.is_free(q) for q in qs]
+    contacts = [fresh.first_contact(q) for q in qs]
+    assert 0 < sum(expected) < len(qs)
+    reused = CollisionChecker(panda, geometry, obstacles, padding=0.01)
+    assert [reused.is_free(q) for q in qs] == expected
+    calls = []
+    real = checker.pin.computeCollisions
+    monkeypatch.setattr(checker.pin, "computeCollisions", lambda *a: calls.append(1) or real(*a))
+    assert [reused.is_free(q.copy()) for q in qs] == expected  # equal angles, other arrays
+    assert not calls
+    assert [reused.first_contact(q) for q in qs] == contacts
+    assert len(calls) == len(qs) - sum(expected)  # only the colliding ones are asked what they hit
+    assert reused.checks == 3 * len(qs)  # every call counts, remembered or not
