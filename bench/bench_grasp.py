@@ -185,7 +185,9 @@ class Tally:
     rrt: list[float] = field(default_factory=list)
     before: list[float] = field(default_factory=list)
     split: list[dict[str, float]] = field(default_factory=list)
+    before_split: list[dict[str, float]] = field(default_factory=list)
     before_ok: list[tuple[bool, bool]] = field(default_factory=list)  # (reachable, success)
+    identical: list[bool] = field(default_factory=list)  # ours' trajectory and checks equal the before code's
     notes: list[str] = field(default_factory=list)
 
 
@@ -287,6 +289,16 @@ def plan_trial(
         if "before" in results:
             bp, before_s = results["before"]
             tally.before.append(before_s)
+            tally.before_split.append(dict(bp.seconds))
+            tally.identical.append(
+                bool(
+                    p.found == bp.found
+                    and all(
+                        np.array_equal(getattr(p, k), getattr(bp, k)) for k in ("path", "approach", "t_s")
+                    )
+                    and p.checks == bp.checks
+                )
+            )
             b_free, b_between = judged(t, truth, c, bp)
             before_success = bool(bp.found and b_free and b_between)
             tally.before_ok.append((reach, before_success))
@@ -309,16 +321,22 @@ def plan_trial(
 
 
 def split_table(tally: Tally) -> None:
-    """Median seconds per step of ours (``GraspPlan.seconds``) and its share of the median total."""
-    steps = list(dict.fromkeys(k for d in tally.split for k in d))
+    """Median seconds per step of ours (``GraspPlan.seconds``) and its share of the median total;
+    with ``--before`` the before code's medians (its last run per problem) and before / ours."""
+    steps = list(dict.fromkeys(k for d in tally.split + tally.before_split for k in d))
     total = med([d.get("total", 0.0) for d in tally.split])
     rows = []
     for k in steps:
         m = med([d.get(k, 0.0) for d in tally.split])
-        rows.append([k, m * 1000, f"{100 * m / total:.0f} %" if total > 0 else "-"])
+        row = [k, m * 1000, f"{100 * m / total:.0f} %" if total > 0 else "-"]
+        if tally.before_split:
+            b = med([d.get(k, 0.0) for d in tally.before_split])
+            row += [b * 1000, fmt(b / m, 2) if m > 0 else "-"]
+        rows.append(row)
+    before_columns = ["before ms", "before / ours"] if tally.before_split else []
     table(
         "time split of ours (GraspPlan.seconds), median per step over the problems",
-        ["step", "ms", "of total"],
+        ["step", "ms", "of total", *before_columns],
         rows,
         note=(
             "score: candidate poses and IK reachability of every handle; obstacles: the map as cells "
@@ -358,7 +376,8 @@ def summary(
         note += (
             f"\nbefore ({args.before}): median {fmt(med(tally.before))} s (p90 {fmt(pct(tally.before, 90))}), "
             f"before / ours {fmt(med(tally.before) / med(ours), 2)} (medians of {args.repeats} interleaved "
-            f"runs per problem); success on reachable handles before {fmt(before_rate, 3)}, ours {fmt(rate, 3)}"
+            f"runs per problem); success on reachable handles before {fmt(before_rate, 3)}, ours {fmt(rate, 3)}; "
+            f"plans identical to before's (trajectory, times, checks): {sum(tally.identical)}/{len(tally.identical)}"
         )
     if tally.notes:
         note += "\nnot planned although reachable: " + "; ".join(tally.notes)

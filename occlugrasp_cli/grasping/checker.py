@@ -6,6 +6,10 @@ The checker puts the arm's shapes and the obstacles in one pinocchio ``GeometryM
 [m] is coal's security margin: closer than that counts as a collision. Self-collision is not
 checked (the arm's own joint limits keep the Panda from folding into itself in most of its range;
 a grasp path is short).
+
+Two shortcuts leave every answer as it was: pairs whose shape can't reach the obstacle at any
+joints (:mod:`..robot.swept`: the Panda's first link beside the base) are not queried, and a
+configuration asked again (the dense re-checks step to the same joints) is answered from memory.
 """
 
 from __future__ import annotations
