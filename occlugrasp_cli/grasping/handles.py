@@ -402,8 +402,7 @@ def detect_handles(
         a search of the part of a map that changed. Neighbourhoods and clearances still see the
         whole cloud.
 
-    Returns a :class:`HandleDetection`; an empty or tiny cloud gives ``found=False`` with the
-    reason. Malformed arrays raise :class:`HandleError`.
+    Returns a :class:`HandleDetection` (not found, with why, for a tiny cloud); bad arrays raise HandleError.
     """
     watch = Stopwatch()
     opt = HandleOptions() if options is None else options
