@@ -26,6 +26,7 @@ __all__ = [
 ]
 
 
+_X, _Y = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
 _STANDING = 0.05  # [m] an upright box whose points start lower than this above the table stands on it
 
 
@@ -234,11 +235,11 @@ def _min_area_rectangle(
 def table_basis(table: Plane) -> NDArray[np.float64]:
     """(3, 3) with two axes along the table and its normal as columns: the frame of upright boxes."""
     n = table.normal
-    e1 = np.cross(n, [1.0, 0.0, 0.0])
+    e1 = _cross(n, _X)
     if np.linalg.norm(e1) < 1e-6:
-        e1 = np.cross(n, [0.0, 1.0, 0.0])
+        e1 = _cross(n, _Y)
     e1 /= np.linalg.norm(e1)
-    return np.stack([e1, np.cross(n, e1), n], axis=1)
+    return np.stack([e1, _cross(n, e1), n], axis=1)
 
 
 def upright_box(

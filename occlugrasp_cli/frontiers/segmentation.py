@@ -99,26 +99,33 @@ def free_fraction(
     if all(len(a) == 1 for a in axes):
         return 0.0
     # The lattice along the box's axes, one world coordinate at a time, broadcast (n0, n1, n2):
-    # no list of points, no reductions over a length-3 axis.
+    # no list of points, no reductions over a length-3 axis; in one buffer, in place (the same
+    # operations in the same order as (centre + offset - origin) / voxel, floored).
     ax, origin, shape = box.axes, m.origin, m.shape
+    buf = np.empty((len(axes[0]), len(axes[1]), len(axes[2])))
     valid: NDArray[np.bool_] | None = None
-    flat: NDArray[np.int64] | None = None
     index = []
     for c in range(3):
-        offset = axes[0][:, None, None] * ax[c, 0] + axes[1][None, :, None] * ax[c, 1]
-        offset = offset + axes[2][None, None, :] * ax[c, 2]
-        i = np.floor((box.centre[c] + offset - origin[c]) / m.voxel_size).astype(np.int64)
-        ok = (i >= 0) & (i < shape[c])
-        valid = ok if valid is None else valid & ok
+        np.add(
+            axes[0][:, None, None] * ax[c, 0] + axes[1][None, :, None] * ax[c, 1],
+            axes[2][None, None, :] * ax[c, 2],
+            out=buf,
+        )
+        buf += box.centre[c]
+        buf -= origin[c]
+        buf /= m.voxel_size
+        i = np.floor(buf, out=buf).astype(np.int64)
+        ok = i.view(np.uint64) < shape[c]  # 0 <= i < shape[c] in one test: a negative i wraps around
+        valid = ok if valid is None else np.logical_and(valid, ok, out=valid)
         index.append(i)
-        flat = i if flat is None else flat * shape[c] + i
-    assert valid is not None and flat is not None
+    assert valid is not None
     n = int(np.count_nonzero(valid))
     if n == 0:
         return 0.0
+    # A box inside the map: every lattice point, no masking.
+    at = tuple(i.reshape(-1) for i in index) if n == valid.size else tuple(i[valid] for i in index)
     if free is not None:
-        return float(np.count_nonzero(free.ravel()[flat[valid]]) / n)
-    at = tuple(i[valid] for i in index)
+        return float(np.count_nonzero(free[at]) / n)
     seen = m.weight[at] > 0
     seen &= m.tsdf[at] > FREE_TSDF
     return float(np.count_nonzero(seen) / n)

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..mapping import TsdfMap
-from .geometry import Frontier, OrientedBox, Plane
+from .geometry import Frontier, OrientedBox, Plane, _cross
 
 __all__ = ["facing_faces", "occluded_voxels", "pyramid_range", "pyramid_slice", "union_outside"]
 
@@ -65,7 +65,7 @@ def occluded_voxels(
         inside = plane(face.normal, w) < float(face.normal @ face.centre)  # behind the face
         c = face.corners
         for i in range(4):
-            n = np.cross(c[i] - camera, c[(i + 1) % 4] - camera)
+            n = _cross(c[i] - camera, c[(i + 1) % 4] - camera)  # np.cross's sums, without its overhead
             if n @ (face.centre - camera) < 0:
                 n = -n
             inside &= plane(n, w) >= float(n @ camera)
