@@ -220,13 +220,14 @@ def _min_area_rectangle(
     angles.sort()
     if len(angles) == 0:
         angles = np.zeros(1)
-    # Every caliper angle at once: the hull in each rectangle frame, (A, H) per coordinate.
-    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
-    u = c * hull[:, 0] + s * hull[:, 1]
-    v = -s * hull[:, 0] + c * hull[:, 1]
-    u_lo, u_hi, v_lo, v_hi = u.min(axis=1), u.max(axis=1), v.min(axis=1), v.max(axis=1)
-    k = int(np.argmin((u_hi - u_lo) * (v_hi - v_lo)))
-    t, lo, hi = float(angles[k]), np.array([u_lo[k], v_lo[k]]), np.array([u_hi[k], v_hi[k]])
+    # Every caliper angle at once: the hull in each rectangle frame, (2, A, H): u = c·x + s·y and
+    # v = (-s)·x + c·y, both coordinates in one product and one sum.
+    c, s = np.cos(angles), np.sin(angles)
+    frame = np.stack([np.stack([c, -s]), np.stack([s, c])])[:, :, :, None]  # (2, 2, A, 1)
+    uv = frame[0] * hull[:, 0] + frame[1] * hull[:, 1]
+    lo_all, hi_all = uv.min(axis=2), uv.max(axis=2)  # (2, A)
+    k = int(np.argmin((hi_all[0] - lo_all[0]) * (hi_all[1] - lo_all[1])))
+    t, lo, hi = float(angles[k]), lo_all[:, k], hi_all[:, k]
     R = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])  # world → rectangle frame
     centre = ((lo + hi) / 2) @ R
     return centre, float(t), hi - lo
@@ -257,8 +258,8 @@ def upright_box(
     basis = table_basis(table) if basis is None else basis
     e1, e2, n = basis[:, 0], basis[:, 1], basis[:, 2]
     centre2, t, size2 = _min_area_rectangle(xy, hull)
-    top = float(np.max(h))
-    bottom = max(0.0, float(np.min(h)))
+    top = float(h.max())
+    bottom = max(0.0, float(h.min()))
     bottom = 0.0 if bottom < _STANDING else bottom  # standing on the table: reach down to it
     a1 = np.cos(t) * e1 + np.sin(t) * e2
     a2 = _cross(n, a1)

@@ -263,7 +263,7 @@ def _skeleton(local: NDArray[np.float64]) -> NDArray[np.intp]:
         hull = ConvexHull(local[:, :2]).vertices
     except (QhullError, ValueError):
         return np.arange(len(local))
-    return np.unique(np.r_[hull, np.argmin(local[:, 2]), np.argmax(local[:, 2])])
+    return np.unique(np.concatenate((hull, [local[:, 2].argmin(), local[:, 2].argmax()])))
 
 
 def _absorb_small(labels: NDArray[np.intp], pairs: NDArray[np.intp], smallest: int) -> NDArray[np.intp]:
@@ -275,7 +275,7 @@ def _absorb_small(labels: NDArray[np.intp], pairs: NDArray[np.intp], smallest: i
         sizes = np.bincount(labels)
         a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
         cross = a != b
-        a, b = np.r_[a[cross], b[cross]], np.r_[b[cross], a[cross]]
+        a, b = np.concatenate((a[cross], b[cross])), np.concatenate((b[cross], a[cross]))
         small = sizes[a] < smallest
         if not small.any():
             break
@@ -361,7 +361,7 @@ class _Parts:
             else:
                 # The skeleton's footprint hull is this one: give it, not computed again.
                 hull = lu[vertices, :2]
-                sk = np.unique(np.r_[vertices, np.argmin(lu[:, 2]), np.argmax(lu[:, 2])])
+                sk = np.unique(np.concatenate((vertices, [lu[:, 2].argmin(), lu[:, 2].argmax()])))
         if len(sk) < 4:
             return None
         return upright_box(lu[sk, :2], lu[sk, 2] + self.table.d, self.table, hull=hull, basis=self.basis)

@@ -8,6 +8,8 @@ from scipy.spatial import ConvexHull
 from occlugrasp_cli.frontiers.geometry import (
     OrientedBox,
     Plane,
+    _cross,
+    _min_area_rectangle,
     fit_box,
     front_face,
     project,
@@ -97,3 +99,39 @@ def test_front_face_is_the_first_best_of_all_faces() -> None:
     axis_box = OrientedBox(np.zeros(3), np.eye(3), np.ones(3), "pca")  # ties: the first in faces()' order
     camera = np.array([-1.0, -1.0, 0.0])
     np.testing.assert_array_equal(front_face(axis_box, camera)[1], [-1.0, 0.0, 0.0])
+
+
+def test_min_area_rectangle_is_the_first_smallest_caliper_rectangle_to_the_bit() -> None:
+    """Against one caliper angle at a time (the plain formulas): the same angle, centre and size."""
+    rng = np.random.default_rng(11)
+    for n in (3, 7, 40, 300):
+        xy = rng.normal(size=(n, 2)) * [0.3, 0.1] + [0.5, -0.2]
+        hull = xy[ConvexHull(xy).vertices]
+        edges = np.roll(hull, -1, axis=0) - hull
+        angles = np.sort(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2))
+        best = None
+        for a in angles:
+            c, s = np.cos(angles), np.sin(angles)  # as the array of every angle gives them
+            i = int(np.flatnonzero(angles == a)[0])
+            u = c[i] * hull[:, 0] + s[i] * hull[:, 1]
+            v = -s[i] * hull[:, 0] + c[i] * hull[:, 1]
+            area = (u.max() - u.min()) * (v.max() - v.min())
+            if best is None or area < best[0]:
+                best = (area, float(a), np.array([u.min(), v.min()]), np.array([u.max(), v.max()]))
+        assert best is not None
+        _, t, lo, hi = best
+        R = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+        centre, angle, size = _min_area_rectangle(xy)
+        assert angle == t
+        np.testing.assert_array_equal(size, hi - lo)
+        np.testing.assert_array_equal(centre, ((lo + hi) / 2) @ R)
+        # Every point inside the rectangle (rounding aside).
+        local = (xy - centre) @ np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+        assert np.all(np.abs(local) <= size / 2 + 1e-9)
+
+
+def test_cross_is_numpys_to_the_bit() -> None:
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        a, b = rng.normal(size=3) * 10.0 ** rng.integers(-3, 3), rng.normal(size=3)
+        np.testing.assert_array_equal(_cross(a, b), np.cross(a, b))

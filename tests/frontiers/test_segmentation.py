@@ -42,6 +42,7 @@ def test_free_fraction_is_the_share_of_free_lattice_points() -> None:
         ref = float(np.mean(free[ijk[:, 0], ijk[:, 1], ijk[:, 2]]))
         assert abs(free_fraction(m, free, box) - ref) < 1e-12
     assert free_fraction(m, free, upright([0.5, 0.0, 0.1], [0.03, 0.04, 0.05], 0.0)) == 0.0  # no inside
+    assert free_fraction(m, free, upright([2.5, 0.0, 0.1], [0.3, 0.3, 0.2], 0.2)) == 0.0  # outside the map
 
 
 def test_components_rank_pieces_largest_first_as_on_the_whole_graph() -> None:
