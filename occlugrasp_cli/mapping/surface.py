@@ -25,23 +25,41 @@ def zero_crossings(
     With ``normals=False`` the normals (half the work) are skipped and None; the points are the same."""
     t, ok = tsdf.reshape(-1), band.reshape(-1)
     near = np.flatnonzero(ok)  # the few voxels near a surface: the rest is never touched
-    strides = np.cumprod((1, *tsdf.shape[:0:-1]))[::-1]  # C order: (ny·nz, nz, 1)
+    t_near = t[near]  # their distances, gathered once for the three axes
+    shape = tsdf.shape
+    strides = np.cumprod((1, *shape[:0:-1]))[::-1]  # C order: (ny·nz, nz, 1)
     points, grads = [], []
     for axis in range(3):
-        i0 = near[(near // strides[axis]) % tsdf.shape[axis] < tsdf.shape[axis] - 1]
+        # Not on the grid's last layer along the axis (the first axis needs no modulo, the last
+        # no division).
+        if axis == 0:
+            inner = near < strides[0] * (shape[0] - 1)
+        elif axis == 2:
+            inner = near % shape[2] < shape[2] - 1
+        else:
+            inner = (near // strides[axis]) % shape[axis] < shape[axis] - 1
+        i0, f0 = near[inner], t_near[inner]
+        if axis == 2:
+            # The neighbour along the last axis is the next voxel: in the band exactly when it is
+            # the next of ``near``, whose distance is already gathered.
+            ok1 = np.zeros(len(near), dtype=bool)
+            ok1[:-1] = near[1:] == near[:-1] + 1
+            t1 = np.zeros_like(t_near)
+            t1[:-1] = t_near[1:]
+            ok1, f1 = ok1[inner], t1[inner]
+        else:
+            i1 = i0 + strides[axis]
+            ok1, f1 = ok[i1], t[i1]
+        cross = ok1 & (f0 * f1 < 0)
+        i0 = i0[cross]
         i1 = i0 + strides[axis]
-        f0, f1 = t[i0], t[i1]
-        cross = ok[i1] & (f0 * f1 < 0)
-        i0, i1 = i0[cross], i1[cross]
         r0, r1 = np.abs(f0[cross]).astype(np.float64), np.abs(f1[cross]).astype(np.float64)
         s = r0 / (r0 + r1)
-        p = np.stack(np.unravel_index(i0, tsdf.shape), axis=1).astype(np.float64)
+        p = np.stack(np.unravel_index(i0, shape), axis=1).astype(np.float64)
         p[:, axis] += s
         points.append(p)
         if normals:
-            grads.append(
-                (1 - s)[:, None] * _gradient(t, i0, tsdf.shape) + s[:, None] * _gradient(t, i1, tsdf.shape)
-            )
+            grads.append((1 - s)[:, None] * _gradient(t, i0, shape) + s[:, None] * _gradient(t, i1, shape))
     if not normals:
         return np.concatenate(points), None
     p, n = np.concatenate(points), np.concatenate(grads)
