@@ -19,9 +19,11 @@ that gives the same upright box as all their points.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import open3d as o3d
+from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
@@ -122,13 +124,48 @@ def free_fraction(
     n = int(np.count_nonzero(valid))
     if n == 0:
         return 0.0
+    weight, tsdf = m.weight, m.tsdf
+    st = (
+        _flat_strides(weight)
+        if free is None and n >= _FLAT_GATHER and weight.strides == tsdf.strides
+        else None
+    )
+    if st is not None:
+        # One flat index into both grids' memory: a gather by one index array, not by three.
+        flat = index[0] * st[0]
+        for c in (1, 2):
+            index[c] *= st[c]
+            flat += index[c]
+        at_flat = flat.reshape(-1) if n == valid.size else flat[valid]
+        seen = _flat_view(weight, st)[at_flat] > 0
+        seen &= _flat_view(tsdf, st)[at_flat] > FREE_TSDF
+        return float(np.count_nonzero(seen) / n)
     # A box inside the map: every lattice point, no masking.
     at = tuple(i.reshape(-1) for i in index) if n == valid.size else tuple(i[valid] for i in index)
     if free is not None:
         return float(np.count_nonzero(free[at]) / n)
-    seen = m.weight[at] > 0
-    seen &= m.tsdf[at] > FREE_TSDF
+    seen = weight[at] > 0
+    seen &= tsdf[at] > FREE_TSDF
     return float(np.count_nonzero(seen) / n)
+
+
+_FLAT_GATHER = 1000  # lattice points from which one flat index pays for its views (fewer: three indices)
+
+
+def _flat_strides(a: NDArray[Any]) -> tuple[int, ...] | None:
+    """The strides of ``a`` in elements, when all are positive whole elements (a view of a C-order
+    block, as the map's grids are); else None."""
+    if any(s <= 0 or s % a.itemsize for s in a.strides):
+        return None
+    return tuple(s // a.itemsize for s in a.strides)
+
+
+def _flat_view(a: NDArray[Any], strides: tuple[int, ...]) -> NDArray[Any]:
+    """A read-only 1-D view of the memory from ``a``'s first element to its last, so that element
+    ``a[i, j, k]`` is at ``i·s₀ + j·s₁ + k·s₂`` for its ``strides`` in elements
+    (:func:`_flat_strides`); the memory between two elements of a view is its buffer's."""
+    span = 1 + sum((n - 1) * s for n, s in zip(a.shape, strides, strict=True))
+    return as_strided(a, shape=(span,), strides=(a.itemsize,), writeable=False)
 
 
 def _face_weights(n: int) -> tuple[NDArray[np.float64], ...]:
