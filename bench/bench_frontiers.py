@@ -70,7 +70,7 @@ import sys
 import tempfile
 import time
 from collections import Counter, defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -92,6 +92,8 @@ from occlugrasp_cli.frontiers import (
 from occlugrasp_cli.frontiers.extract import Frontier, find_occluders, find_table
 from occlugrasp_cli.frontiers.geometry import OrientedBox, Plane, fit_box
 from occlugrasp_cli.mapping import FuseOptions, FuseResult, TsdfMap, fuse_session
+from occlugrasp_cli.mapping import tsdf as tsdf_module
+from occlugrasp_cli.mapping.surface import in_band, zero_crossings
 from occlugrasp_cli.session import open_session
 from occlugrasp_cli.sim import BUILTIN_SCENES, Scene, SimWorld, load_scene, record_session
 
@@ -126,6 +128,7 @@ class Impl:
     find_occluders: Callable[..., Any]
     fit_box: Callable[..., Any]
     to_dict: Callable[..., dict[str, Any]]
+    zero_crossings: Callable[..., Any] | None = None  # its mapping/surface.py's (None: this checkout's)
 
 
 NEW = Impl("new", extract_regions, FrontierOptions, find_table, find_occluders, fit_box, frontier_set_to_dict)
@@ -147,6 +150,12 @@ def load_baseline(root: Path) -> Impl:
     sys.modules[name] = module
     spec.loader.exec_module(module)
     ex, ge = sys.modules[f"{name}.extract"], sys.modules[f"{name}.geometry"]
+    surface = None
+    path = root / "occlugrasp_cli" / "mapping" / "surface.py"
+    spec = importlib.util.spec_from_file_location("occlugrasp_cli._baseline_surface", path)
+    if spec is not None and spec.loader is not None and path.is_file():
+        surface = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(surface)
     return Impl(
         "base",
         ex.extract_regions,
@@ -155,7 +164,23 @@ def load_baseline(root: Path) -> Impl:
         ex.find_occluders,
         ge.fit_box,
         ex.frontier_set_to_dict,
+        None if surface is None else surface.zero_crossings,
     )
+
+
+@contextlib.contextmanager
+def surface_of(impl: Impl) -> Iterator[None]:
+    """The map's surface extraction (``TsdfMap.surface_points``) with ``impl``'s zero crossings while
+    inside: the map way of the baseline times the baseline's surface code too."""
+    if impl.zero_crossings is None:
+        yield
+        return
+    mine = tsdf_module.zero_crossings
+    tsdf_module.zero_crossings = impl.zero_crossings
+    try:
+        yield
+    finally:
+        tsdf_module.zero_crossings = mine
 
 
 def same_result(a: FrontierSet, b: FrontierSet) -> bool:
@@ -490,18 +515,39 @@ def time_extraction(
     """ms per call, keyed ``<impl>/surf`` (``surface_points`` passed) and ``<impl>/map`` (the map
     extracts them), for this checkout and the baseline (when given), all interleaved (the order
     rotating each round), and each implementation's stage split (``FrontierSet.seconds``) of its
-    calls with the surface passed."""
+    calls with the surface passed; with a baseline also the surface extraction alone (``<impl>/zc``,
+    and ``same/zc``: 1.0 when both give the same points and normals to the bit)."""
     impls = [NEW] + ([BASE] if BASE is not None else [])
     runs = [(impl, way) for impl in impls for way in ("surf", "map")]
     ms: dict[str, list[float]] = {f"{i.label}/{w}": [] for i, w in runs}
     split: dict[str, list[dict[str, float]]] = {i.label: [] for i in impls}
     for k in range(repeats):
         for impl, way in runs[k % len(runs) :] + runs[: k % len(runs)]:
-            t = time.perf_counter()
-            fs = impl.extract_regions(m, camera, surface_points=surface if way == "surf" else None)
-            ms[f"{impl.label}/{way}"].append(1000 * (time.perf_counter() - t))
+            with surface_of(impl):
+                t = time.perf_counter()
+                fs = impl.extract_regions(m, camera, surface_points=surface if way == "surf" else None)
+                ms[f"{impl.label}/{way}"].append(1000 * (time.perf_counter() - t))
             if way == "surf":
                 split[impl.label].append(dict(fs.seconds))
+    # The surface extraction alone (zero crossings, normals off, as surface_points), on the map's grids.
+    if BASE is not None and BASE.zero_crossings is not None:
+        tsdf = np.ascontiguousarray(m.tsdf)
+        band = in_band(tsdf, np.ascontiguousarray(m.weight))
+        fns = {"new": zero_crossings, "base": BASE.zero_crossings}
+        ms["new/zc"], ms["base/zc"] = [], []
+        for k in range(repeats):
+            for label in ("new", "base")[:: 1 if k % 2 else -1]:
+                t = time.perf_counter()
+                fns[label](tsdf, band, normals=False)
+                ms[f"{label}/zc"].append(1000 * (time.perf_counter() - t))
+        a, b = zero_crossings(tsdf, band), BASE.zero_crossings(tsdf, band)
+        same = (
+            np.array_equal(a[0], b[0])
+            and a[1] is not None
+            and b[1] is not None
+            and np.array_equal(a[1], b[1])
+        )
+        ms["same/zc"] = [float(same)]
     return ms, split
 
 
@@ -939,6 +985,31 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
             note="surf(ace) = the 1 cm voxel filter (+ the map's extraction in the map way, not in this split); "
             "split = hollow clusters split into parts; regions = shadows and Gaussians.",
         )
+        zc = [r for r in maps if "new/zc" in r.ms]
+        table(
+            "1d. SURFACE before → after: the map's zero crossings (surface_points' part in the map way), median ms",
+            ["map", "base", "new", "ratio", "same points and normals"],
+            [
+                [
+                    r.name,
+                    med(r.ms["base/zc"]),
+                    med(r.ms["new/zc"]),
+                    f"×{med(r.ms['base/zc']) / med(r.ms['new/zc']):.2f}",
+                    "yes" if r.ms["same/zc"][0] else "NO",
+                ]
+                for r in zc
+            ],
+            note="mapping/surface.zero_crossings of each checkout on the map's grids; the map way of 1b times each "
+            "checkout's own (TsdfMap.surface_points with its zero crossings).",
+        )
+        if zc:
+            same_zc = [bool(r.ms["same/zc"][0]) for r in zc]
+            targets.add(
+                "before/after: surface points and normals identical to the baseline's",
+                rate(sum(same_zc), len(same_zc)),
+                "100 %",
+                all(same_zc),
+            )
     sample_maps = [r for r in maps if r.ms]
     for way, label in (("surf", "surface passed"), ("map", "map extracts its surface")):
         worst = max(sample_maps, key=lambda r: med(r.ms[f"new/{way}"]), default=None)
