@@ -515,18 +515,22 @@ def time_extraction(
     """ms per call, keyed ``<impl>/surf`` (``surface_points`` passed) and ``<impl>/map`` (the map
     extracts them), for this checkout and the baseline (when given), all interleaved (the order
     rotating each round), and each implementation's stage split (``FrontierSet.seconds``) of its
-    calls with the surface passed; with a baseline also the surface extraction alone (``<impl>/zc``,
+    calls with the surface passed, also as the process's CPU time (``<key>/cpu``); with a baseline
+    also the surface extraction alone (``<impl>/zc``,
     and ``same/zc``: 1.0 when both give the same points and normals to the bit)."""
     impls = [NEW] + ([BASE] if BASE is not None else [])
     runs = [(impl, way) for impl in impls for way in ("surf", "map")]
-    ms: dict[str, list[float]] = {f"{i.label}/{w}": [] for i, w in runs}
+    ms: dict[str, list[float]] = {f"{i.label}/{w}{c}": [] for i, w in runs for c in ("", "/cpu")}
     split: dict[str, list[dict[str, float]]] = {i.label: [] for i in impls}
     for k in range(repeats):
         for impl, way in runs[k % len(runs) :] + runs[: k % len(runs)]:
             with surface_of(impl):
-                t = time.perf_counter()
+                t, cpu = time.perf_counter(), time.process_time()
                 fs = impl.extract_regions(m, camera, surface_points=surface if way == "surf" else None)
                 ms[f"{impl.label}/{way}"].append(1000 * (time.perf_counter() - t))
+                # CPU time of the process (every thread): what the code costs, less the waiting
+                # for a core on a loaded machine.
+                ms[f"{impl.label}/{way}/cpu"].append(1000 * (time.process_time() - cpu))
             if way == "surf":
                 split[impl.label].append(dict(fs.seconds))
     # The surface extraction alone (zero crossings, normals off, as surface_points), on the map's grids.
@@ -944,7 +948,7 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
     for name, rs in [(r.name, [r]) for r in maps if r.ms] + pooled:
         t = {
             k: med([x for r in rs for x in r.ms.get(k, [])])
-            for k in ("base/surf", "new/surf", "base/map", "new/map")
+            for k in (f"{i}/{w}{c}" for i in ("base", "new") for w in ("surf", "map") for c in ("", "/cpu"))
         }
         same = [r.identical for r in rs if r.identical is not None]
         rows.append(
@@ -956,6 +960,8 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
                 t["base/map"],
                 t["new/map"],
                 f"×{t['base/map'] / t['new/map']:.2f}",
+                f"{t['base/surf/cpu']:.1f} → {t['new/surf/cpu']:.1f} (×{t['base/surf/cpu'] / t['new/surf/cpu']:.2f})",
+                f"{t['base/map/cpu']:.1f} → {t['new/map/cpu']:.1f} (×{t['base/map/cpu'] / t['new/map/cpu']:.2f})",
                 f"{sum(same)}/{len(same)}" if same else "-",
             ]
         )
@@ -973,9 +979,21 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
     else:
         table(
             "1b. BEFORE/AFTER: extract_regions median ms, baseline (--baseline) vs this checkout, interleaved",
-            ["map", "base (surf)", "new (surf)", "ratio", "base (map)", "new (map)", "ratio", "same regions"],
+            [
+                "map",
+                "base (surf)",
+                "new (surf)",
+                "ratio",
+                "base (map)",
+                "new (map)",
+                "ratio",
+                "CPU ms (surf)",
+                "CPU ms (map)",
+                "same regions",
+            ],
             rows,
-            note="same regions = frontier sets equal to the last bit (JSON, seconds aside); seeds rows pool every call.",
+            note="same regions = frontier sets equal to the last bit (JSON, seconds aside); seeds rows pool every call; "
+            "CPU ms = the process's CPU time per call (every thread), base → new: less sensitive to a loaded machine.",
         )
         keys = list(next((r.split["new"] for r in maps if r.split), {}))
         table(
@@ -1019,7 +1037,10 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
         extra = ""
         if BASE is not None:
             ratios = [med(r.ms[f"base/{way}"]) / med(r.ms[f"new/{way}"]) for r in sample_maps]
-            extra = f"; ratio to baseline {min(ratios):.2f}–{max(ratios):.2f}"
+            cpu = [med(r.ms[f"base/{way}/cpu"]) / med(r.ms[f"new/{way}/cpu"]) for r in sample_maps]
+            extra = (
+                f"; ratio to baseline {min(ratios):.2f}–{max(ratios):.2f} (CPU {min(cpu):.2f}–{max(cpu):.2f})"
+            )
         targets.add(
             f"speed (issue 17): median ms, every sample map ({len(sample_maps)}), {label} (worst)",
             f"{w:.0f} ms ({worst.name}){extra}",

@@ -27,6 +27,9 @@ __all__ = [
 
 
 _X, _Y = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+# The corners' signs along the box axes (8, 3), in OrientedBox.corners' order.
+_CORNER_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+_CORNER_SIGNS.flags.writeable = False
 _STANDING = 0.05  # [m] an upright box whose points start lower than this above the table stands on it
 
 
@@ -70,8 +73,7 @@ class OrientedBox:
 
     def corners(self) -> NDArray[np.float64]:
         """The 8 corners (8, 3)."""
-        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-        return self.centre + (signs * 0.5 * self.extent) @ self.axes.T
+        return self.centre + (_CORNER_SIGNS * 0.5 * self.extent) @ self.axes.T
 
     def contains(self, points: NDArray[np.float64], margin: float = 0.0) -> NDArray[np.bool_]:
         """Whether points (N, 3) lie in the box grown by ``margin`` [m] on every side (N,)."""
