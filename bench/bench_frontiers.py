@@ -936,6 +936,27 @@ def report_speed(samples: list[TrialResult], recorded: list[TrialResult], target
         )
 
 
+def before_after_row(name: str, rs: list[TrialResult]) -> list[Any]:
+    """One row of table 1b: the medians over the maps ``rs`` (wall and CPU ms), ratios, sameness."""
+    t = {
+        k: med([x for r in rs for x in r.ms.get(k, [])])
+        for k in (f"{i}/{w}{c}" for i in ("base", "new") for w in ("surf", "map") for c in ("", "/cpu"))
+    }
+    same = [r.identical for r in rs if r.identical is not None]
+    return [
+        name,
+        t["base/surf"],
+        t["new/surf"],
+        f"×{t['base/surf'] / t['new/surf']:.2f}",
+        t["base/map"],
+        t["new/map"],
+        f"×{t['base/map'] / t['new/map']:.2f}",
+        f"{t['base/surf/cpu']:.1f} → {t['new/surf/cpu']:.1f} (×{t['base/surf/cpu'] / t['new/surf/cpu']:.2f})",
+        f"{t['base/map/cpu']:.1f} → {t['new/map/cpu']:.1f} (×{t['base/map/cpu'] / t['new/map/cpu']:.2f})",
+        f"{sum(same)}/{len(same)}" if same else "-",
+    ]
+
+
 def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], targets: Targets) -> None:
     """This checkout against the baseline, timed interleaved on the same maps: medians, ratios and
     the stage split of each (issue 17's target: ≤ 50 ms median on every sample map, both ways)."""
@@ -946,25 +967,7 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
         if (rs := [r for r in recorded if r.scene == sc and r.ms])
     ]
     for name, rs in [(r.name, [r]) for r in maps if r.ms] + pooled:
-        t = {
-            k: med([x for r in rs for x in r.ms.get(k, [])])
-            for k in (f"{i}/{w}{c}" for i in ("base", "new") for w in ("surf", "map") for c in ("", "/cpu"))
-        }
-        same = [r.identical for r in rs if r.identical is not None]
-        rows.append(
-            [
-                name,
-                t["base/surf"],
-                t["new/surf"],
-                f"×{t['base/surf'] / t['new/surf']:.2f}",
-                t["base/map"],
-                t["new/map"],
-                f"×{t['base/map'] / t['new/map']:.2f}",
-                f"{t['base/surf/cpu']:.1f} → {t['new/surf/cpu']:.1f} (×{t['base/surf/cpu'] / t['new/surf/cpu']:.2f})",
-                f"{t['base/map/cpu']:.1f} → {t['new/map/cpu']:.1f} (×{t['base/map/cpu'] / t['new/map/cpu']:.2f})",
-                f"{sum(same)}/{len(same)}" if same else "-",
-            ]
-        )
+        rows.append(before_after_row(name, rs))
         if len(rs) == 1 and "base" in rs[0].split:
             b, n = rs[0].split["base"], rs[0].split["new"]
             split_rows.append(
@@ -1003,31 +1006,6 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
             note="surf(ace) = the 1 cm voxel filter (+ the map's extraction in the map way, not in this split); "
             "split = hollow clusters split into parts; regions = shadows and Gaussians.",
         )
-        zc = [r for r in maps if "new/zc" in r.ms]
-        table(
-            "1d. SURFACE before → after: the map's zero crossings (surface_points' part in the map way), median ms",
-            ["map", "base", "new", "ratio", "same points and normals"],
-            [
-                [
-                    r.name,
-                    med(r.ms["base/zc"]),
-                    med(r.ms["new/zc"]),
-                    f"×{med(r.ms['base/zc']) / med(r.ms['new/zc']):.2f}",
-                    "yes" if r.ms["same/zc"][0] else "NO",
-                ]
-                for r in zc
-            ],
-            note="mapping/surface.zero_crossings of each checkout on the map's grids; the map way of 1b times each "
-            "checkout's own (TsdfMap.surface_points with its zero crossings).",
-        )
-        if zc:
-            same_zc = [bool(r.ms["same/zc"][0]) for r in zc]
-            targets.add(
-                "before/after: surface points and normals identical to the baseline's",
-                rate(sum(same_zc), len(same_zc)),
-                "100 %",
-                all(same_zc),
-            )
     sample_maps = [r for r in maps if r.ms]
     for way, label in (("surf", "surface passed"), ("map", "map extracts its surface")):
         worst = max(sample_maps, key=lambda r: med(r.ms[f"new/{way}"]), default=None)
@@ -1055,6 +1033,37 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
             "100 %",
             all(same),
         )
+    report_surface(maps, targets)
+
+
+def report_surface(maps: list[TrialResult], targets: Targets) -> None:
+    """The map's surface extraction alone, the baseline's against this checkout's (with --baseline)."""
+    zc = [r for r in maps if "new/zc" in r.ms]
+    if not zc:
+        return
+    table(
+        "1d. SURFACE before → after: the map's zero crossings (surface_points' part in the map way), median ms",
+        ["map", "base", "new", "ratio", "same points and normals"],
+        [
+            [
+                r.name,
+                med(r.ms["base/zc"]),
+                med(r.ms["new/zc"]),
+                f"×{med(r.ms['base/zc']) / med(r.ms['new/zc']):.2f}",
+                "yes" if r.ms["same/zc"][0] else "NO",
+            ]
+            for r in zc
+        ],
+        note="mapping/surface.zero_crossings of each checkout on the map's grids; the map way of 1b times each "
+        "checkout's own (TsdfMap.surface_points with its zero crossings).",
+    )
+    same_zc = [bool(r.ms["same/zc"][0]) for r in zc]
+    targets.add(
+        "before/after: surface points and normals identical to the baseline's",
+        rate(sum(same_zc), len(same_zc)),
+        "100 %",
+        all(same_zc),
+    )
 
 
 def report_accuracy_before_after(

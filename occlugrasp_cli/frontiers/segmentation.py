@@ -19,11 +19,9 @@ that gives the same upright box as all their points.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import open3d as o3d
-from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
@@ -31,6 +29,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from ..mapping import FREE_TSDF, TsdfMap
 from .geometry import OrientedBox, Plane, fit_box, front_face, project, table_basis, upright_box
+from .grids import flat_strides, flat_view
 
 __all__ = ["Occluder", "SplitOptions", "face_support", "free_fraction", "split_cluster"]
 
@@ -126,7 +125,7 @@ def free_fraction(
         return 0.0
     weight, tsdf = m.weight, m.tsdf
     st = (
-        _flat_strides(weight)
+        flat_strides(weight)
         if free is None and n >= _FLAT_GATHER and weight.strides == tsdf.strides
         else None
     )
@@ -137,8 +136,8 @@ def free_fraction(
             index[c] *= st[c]
             flat += index[c]
         at_flat = flat.reshape(-1) if n == valid.size else flat[valid]
-        seen = _flat_view(weight, st)[at_flat] > 0
-        seen &= _flat_view(tsdf, st)[at_flat] > FREE_TSDF
+        seen = flat_view(weight, st)[at_flat] > 0
+        seen &= flat_view(tsdf, st)[at_flat] > FREE_TSDF
         return float(np.count_nonzero(seen) / n)
     # A box inside the map: every lattice point, no masking.
     at = tuple(i.reshape(-1) for i in index) if n == valid.size else tuple(i[valid] for i in index)
@@ -150,22 +149,6 @@ def free_fraction(
 
 
 _FLAT_GATHER = 1000  # lattice points from which one flat index pays for its views (fewer: three indices)
-
-
-def _flat_strides(a: NDArray[Any]) -> tuple[int, ...] | None:
-    """The strides of ``a`` in elements, when all are positive whole elements (a view of a C-order
-    block, as the map's grids are); else None."""
-    if any(s <= 0 or s % a.itemsize for s in a.strides):
-        return None
-    return tuple(s // a.itemsize for s in a.strides)
-
-
-def _flat_view(a: NDArray[Any], strides: tuple[int, ...]) -> NDArray[Any]:
-    """A read-only 1-D view of the memory from ``a``'s first element to its last, so that element
-    ``a[i, j, k]`` is at ``i·s₀ + j·s₁ + k·s₂`` for its ``strides`` in elements
-    (:func:`_flat_strides`); the memory between two elements of a view is its buffer's."""
-    span = 1 + sum((n - 1) * s for n, s in zip(a.shape, strides, strict=True))
-    return as_strided(a, shape=(span,), strides=(a.itemsize,), writeable=False)
 
 
 def _face_weights(n: int) -> tuple[NDArray[np.float64], ...]:

@@ -9,11 +9,10 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from occlugrasp_cli.frontiers.geometry import OrientedBox, Plane, fit_box
+from occlugrasp_cli.frontiers.grids import flat_strides, flat_view
 from occlugrasp_cli.frontiers.segmentation import (
     Occluder,
     _components,
-    _flat_strides,
-    _flat_view,
     free_fraction,
 )
 from occlugrasp_cli.frontiers.shadows import facing_faces, occluded_voxels, pyramid_slice, union_outside
@@ -163,10 +162,10 @@ def test_free_fraction_without_the_grid_reads_the_map_at_the_lattice_points() ->
 def test_flat_view_holds_each_element_at_its_strides() -> None:
     block = np.random.default_rng(9).random((9, 8, 7)).astype(np.float32)
     a = block[:6, :5, :4]  # a view as the map's grids are: of a padded C-order block
-    st = _flat_strides(a)
+    st = flat_strides(a)
     assert st == (56, 7, 1)
-    flat = _flat_view(a, st)
+    flat = flat_view(a, st)
     ijk = np.argwhere(np.ones(a.shape, bool))
     np.testing.assert_array_equal(flat[ijk @ np.array(st)], a[ijk[:, 0], ijk[:, 1], ijk[:, 2]])
     assert not flat.flags.writeable
-    assert _flat_strides(block[::-1]) is None
+    assert flat_strides(block[::-1]) is None
