@@ -70,7 +70,7 @@ import sys
 import tempfile
 import time
 from collections import Counter, defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -92,6 +92,8 @@ from occlugrasp_cli.frontiers import (
 from occlugrasp_cli.frontiers.extract import Frontier, find_occluders, find_table
 from occlugrasp_cli.frontiers.geometry import OrientedBox, Plane, fit_box
 from occlugrasp_cli.mapping import FuseOptions, FuseResult, TsdfMap, fuse_session
+from occlugrasp_cli.mapping import tsdf as tsdf_module
+from occlugrasp_cli.mapping.surface import in_band, zero_crossings
 from occlugrasp_cli.session import open_session
 from occlugrasp_cli.sim import BUILTIN_SCENES, Scene, SimWorld, load_scene, record_session
 
@@ -126,6 +128,7 @@ class Impl:
     find_occluders: Callable[..., Any]
     fit_box: Callable[..., Any]
     to_dict: Callable[..., dict[str, Any]]
+    zero_crossings: Callable[..., Any] | None = None  # its mapping/surface.py's (None: this checkout's)
 
 
 NEW = Impl("new", extract_regions, FrontierOptions, find_table, find_occluders, fit_box, frontier_set_to_dict)
@@ -147,6 +150,12 @@ def load_baseline(root: Path) -> Impl:
     sys.modules[name] = module
     spec.loader.exec_module(module)
     ex, ge = sys.modules[f"{name}.extract"], sys.modules[f"{name}.geometry"]
+    surface = None
+    path = root / "occlugrasp_cli" / "mapping" / "surface.py"
+    spec = importlib.util.spec_from_file_location("occlugrasp_cli._baseline_surface", path)
+    if spec is not None and spec.loader is not None and path.is_file():
+        surface = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(surface)
     return Impl(
         "base",
         ex.extract_regions,
@@ -155,7 +164,23 @@ def load_baseline(root: Path) -> Impl:
         ex.find_occluders,
         ge.fit_box,
         ex.frontier_set_to_dict,
+        None if surface is None else surface.zero_crossings,
     )
+
+
+@contextlib.contextmanager
+def surface_of(impl: Impl) -> Iterator[None]:
+    """The map's surface extraction (``TsdfMap.surface_points``) with ``impl``'s zero crossings while
+    inside: the map way of the baseline times the baseline's surface code too."""
+    if impl.zero_crossings is None:
+        yield
+        return
+    mine = tsdf_module.zero_crossings
+    tsdf_module.zero_crossings = impl.zero_crossings
+    try:
+        yield
+    finally:
+        tsdf_module.zero_crossings = mine
 
 
 def same_result(a: FrontierSet, b: FrontierSet) -> bool:
@@ -490,18 +515,43 @@ def time_extraction(
     """ms per call, keyed ``<impl>/surf`` (``surface_points`` passed) and ``<impl>/map`` (the map
     extracts them), for this checkout and the baseline (when given), all interleaved (the order
     rotating each round), and each implementation's stage split (``FrontierSet.seconds``) of its
-    calls with the surface passed."""
+    calls with the surface passed, also as the process's CPU time (``<key>/cpu``); with a baseline
+    also the surface extraction alone (``<impl>/zc``,
+    and ``same/zc``: 1.0 when both give the same points and normals to the bit)."""
     impls = [NEW] + ([BASE] if BASE is not None else [])
     runs = [(impl, way) for impl in impls for way in ("surf", "map")]
-    ms: dict[str, list[float]] = {f"{i.label}/{w}": [] for i, w in runs}
+    ms: dict[str, list[float]] = {f"{i.label}/{w}{c}": [] for i, w in runs for c in ("", "/cpu")}
     split: dict[str, list[dict[str, float]]] = {i.label: [] for i in impls}
     for k in range(repeats):
         for impl, way in runs[k % len(runs) :] + runs[: k % len(runs)]:
-            t = time.perf_counter()
-            fs = impl.extract_regions(m, camera, surface_points=surface if way == "surf" else None)
-            ms[f"{impl.label}/{way}"].append(1000 * (time.perf_counter() - t))
+            with surface_of(impl):
+                t, cpu = time.perf_counter(), time.process_time()
+                fs = impl.extract_regions(m, camera, surface_points=surface if way == "surf" else None)
+                ms[f"{impl.label}/{way}"].append(1000 * (time.perf_counter() - t))
+                # CPU time of the process (every thread): what the code costs, less the waiting
+                # for a core on a loaded machine.
+                ms[f"{impl.label}/{way}/cpu"].append(1000 * (time.process_time() - cpu))
             if way == "surf":
                 split[impl.label].append(dict(fs.seconds))
+    # The surface extraction alone (zero crossings, normals off, as surface_points), on the map's grids.
+    if BASE is not None and BASE.zero_crossings is not None:
+        tsdf = np.ascontiguousarray(m.tsdf)
+        band = in_band(tsdf, np.ascontiguousarray(m.weight))
+        fns = {"new": zero_crossings, "base": BASE.zero_crossings}
+        ms["new/zc"], ms["base/zc"] = [], []
+        for k in range(repeats):
+            for label in ("new", "base")[:: 1 if k % 2 else -1]:
+                t = time.perf_counter()
+                fns[label](tsdf, band, normals=False)
+                ms[f"{label}/zc"].append(1000 * (time.perf_counter() - t))
+        a, b = zero_crossings(tsdf, band), BASE.zero_crossings(tsdf, band)
+        same = (
+            np.array_equal(a[0], b[0])
+            and a[1] is not None
+            and b[1] is not None
+            and np.array_equal(a[1], b[1])
+        )
+        ms["same/zc"] = [float(same)]
     return ms, split
 
 
@@ -886,6 +936,27 @@ def report_speed(samples: list[TrialResult], recorded: list[TrialResult], target
         )
 
 
+def before_after_row(name: str, rs: list[TrialResult]) -> list[Any]:
+    """One row of table 1b: the medians over the maps ``rs`` (wall and CPU ms), ratios, sameness."""
+    t = {
+        k: med([x for r in rs for x in r.ms.get(k, [])])
+        for k in (f"{i}/{w}{c}" for i in ("base", "new") for w in ("surf", "map") for c in ("", "/cpu"))
+    }
+    same = [r.identical for r in rs if r.identical is not None]
+    return [
+        name,
+        t["base/surf"],
+        t["new/surf"],
+        f"×{t['base/surf'] / t['new/surf']:.2f}",
+        t["base/map"],
+        t["new/map"],
+        f"×{t['base/map'] / t['new/map']:.2f}",
+        f"{t['base/surf/cpu']:.1f} → {t['new/surf/cpu']:.1f} (×{t['base/surf/cpu'] / t['new/surf/cpu']:.2f})",
+        f"{t['base/map/cpu']:.1f} → {t['new/map/cpu']:.1f} (×{t['base/map/cpu'] / t['new/map/cpu']:.2f})",
+        f"{sum(same)}/{len(same)}" if same else "-",
+    ]
+
+
 def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], targets: Targets) -> None:
     """This checkout against the baseline, timed interleaved on the same maps: medians, ratios and
     the stage split of each (issue 17's target: ≤ 50 ms median on every sample map, both ways)."""
@@ -896,23 +967,7 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
         if (rs := [r for r in recorded if r.scene == sc and r.ms])
     ]
     for name, rs in [(r.name, [r]) for r in maps if r.ms] + pooled:
-        t = {
-            k: med([x for r in rs for x in r.ms.get(k, [])])
-            for k in ("base/surf", "new/surf", "base/map", "new/map")
-        }
-        same = [r.identical for r in rs if r.identical is not None]
-        rows.append(
-            [
-                name,
-                t["base/surf"],
-                t["new/surf"],
-                f"×{t['base/surf'] / t['new/surf']:.2f}",
-                t["base/map"],
-                t["new/map"],
-                f"×{t['base/map'] / t['new/map']:.2f}",
-                f"{sum(same)}/{len(same)}" if same else "-",
-            ]
-        )
+        rows.append(before_after_row(name, rs))
         if len(rs) == 1 and "base" in rs[0].split:
             b, n = rs[0].split["base"], rs[0].split["new"]
             split_rows.append(
@@ -927,9 +982,21 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
     else:
         table(
             "1b. BEFORE/AFTER: extract_regions median ms, baseline (--baseline) vs this checkout, interleaved",
-            ["map", "base (surf)", "new (surf)", "ratio", "base (map)", "new (map)", "ratio", "same regions"],
+            [
+                "map",
+                "base (surf)",
+                "new (surf)",
+                "ratio",
+                "base (map)",
+                "new (map)",
+                "ratio",
+                "CPU ms (surf)",
+                "CPU ms (map)",
+                "same regions",
+            ],
             rows,
-            note="same regions = frontier sets equal to the last bit (JSON, seconds aside); seeds rows pool every call.",
+            note="same regions = frontier sets equal to the last bit (JSON, seconds aside); seeds rows pool every call; "
+            "CPU ms = the process's CPU time per call (every thread), base → new: less sensitive to a loaded machine.",
         )
         keys = list(next((r.split["new"] for r in maps if r.split), {}))
         table(
@@ -948,7 +1015,10 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
         extra = ""
         if BASE is not None:
             ratios = [med(r.ms[f"base/{way}"]) / med(r.ms[f"new/{way}"]) for r in sample_maps]
-            extra = f"; ratio to baseline {min(ratios):.2f}–{max(ratios):.2f}"
+            cpu = [med(r.ms[f"base/{way}/cpu"]) / med(r.ms[f"new/{way}/cpu"]) for r in sample_maps]
+            extra = (
+                f"; ratio to baseline {min(ratios):.2f}–{max(ratios):.2f} (CPU {min(cpu):.2f}–{max(cpu):.2f})"
+            )
         targets.add(
             f"speed (issue 17): median ms, every sample map ({len(sample_maps)}), {label} (worst)",
             f"{w:.0f} ms ({worst.name}){extra}",
@@ -963,6 +1033,37 @@ def report_before_after(maps: list[TrialResult], recorded: list[TrialResult], ta
             "100 %",
             all(same),
         )
+    report_surface(maps, targets)
+
+
+def report_surface(maps: list[TrialResult], targets: Targets) -> None:
+    """The map's surface extraction alone, the baseline's against this checkout's (with --baseline)."""
+    zc = [r for r in maps if "new/zc" in r.ms]
+    if not zc:
+        return
+    table(
+        "1d. SURFACE before → after: the map's zero crossings (surface_points' part in the map way), median ms",
+        ["map", "base", "new", "ratio", "same points and normals"],
+        [
+            [
+                r.name,
+                med(r.ms["base/zc"]),
+                med(r.ms["new/zc"]),
+                f"×{med(r.ms['base/zc']) / med(r.ms['new/zc']):.2f}",
+                "yes" if r.ms["same/zc"][0] else "NO",
+            ]
+            for r in zc
+        ],
+        note="mapping/surface.zero_crossings of each checkout on the map's grids; the map way of 1b times each "
+        "checkout's own (TsdfMap.surface_points with its zero crossings).",
+    )
+    same_zc = [bool(r.ms["same/zc"][0]) for r in zc]
+    targets.add(
+        "before/after: surface points and normals identical to the baseline's",
+        rate(sum(same_zc), len(same_zc)),
+        "100 %",
+        all(same_zc),
+    )
 
 
 def report_accuracy_before_after(

@@ -29,6 +29,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from ..mapping import FREE_TSDF, TsdfMap
 from .geometry import OrientedBox, Plane, fit_box, front_face, project, table_basis, upright_box
+from .grids import flat_strides, flat_view
 
 __all__ = ["Occluder", "SplitOptions", "face_support", "free_fraction", "split_cluster"]
 
@@ -99,29 +100,55 @@ def free_fraction(
     if all(len(a) == 1 for a in axes):
         return 0.0
     # The lattice along the box's axes, one world coordinate at a time, broadcast (n0, n1, n2):
-    # no list of points, no reductions over a length-3 axis.
+    # no list of points, no reductions over a length-3 axis; in one buffer, in place (the same
+    # operations in the same order as (centre + offset - origin) / voxel, floored).
     ax, origin, shape = box.axes, m.origin, m.shape
+    buf = np.empty((len(axes[0]), len(axes[1]), len(axes[2])))
     valid: NDArray[np.bool_] | None = None
-    flat: NDArray[np.int64] | None = None
     index = []
     for c in range(3):
-        offset = axes[0][:, None, None] * ax[c, 0] + axes[1][None, :, None] * ax[c, 1]
-        offset = offset + axes[2][None, None, :] * ax[c, 2]
-        i = np.floor((box.centre[c] + offset - origin[c]) / m.voxel_size).astype(np.int64)
-        ok = (i >= 0) & (i < shape[c])
-        valid = ok if valid is None else valid & ok
+        np.add(
+            axes[0][:, None, None] * ax[c, 0] + axes[1][None, :, None] * ax[c, 1],
+            axes[2][None, None, :] * ax[c, 2],
+            out=buf,
+        )
+        buf += box.centre[c]
+        buf -= origin[c]
+        buf /= m.voxel_size
+        i = np.floor(buf, out=buf).astype(np.int64)
+        ok = i.view(np.uint64) < shape[c]  # 0 <= i < shape[c] in one test: a negative i wraps around
+        valid = ok if valid is None else np.logical_and(valid, ok, out=valid)
         index.append(i)
-        flat = i if flat is None else flat * shape[c] + i
-    assert valid is not None and flat is not None
+    assert valid is not None
     n = int(np.count_nonzero(valid))
     if n == 0:
         return 0.0
+    weight, tsdf = m.weight, m.tsdf
+    st = (
+        flat_strides(weight)
+        if free is None and n >= _FLAT_GATHER and weight.strides == tsdf.strides
+        else None
+    )
+    if st is not None:
+        # One flat index into both grids' memory: a gather by one index array, not by three.
+        flat = index[0] * st[0]
+        for c in (1, 2):
+            index[c] *= st[c]
+            flat += index[c]
+        at_flat = flat.reshape(-1) if n == valid.size else flat[valid]
+        seen = flat_view(weight, st)[at_flat] > 0
+        seen &= flat_view(tsdf, st)[at_flat] > FREE_TSDF
+        return float(np.count_nonzero(seen) / n)
+    # A box inside the map: every lattice point, no masking.
+    at = tuple(i.reshape(-1) for i in index) if n == valid.size else tuple(i[valid] for i in index)
     if free is not None:
-        return float(np.count_nonzero(free.ravel()[flat[valid]]) / n)
-    at = tuple(i[valid] for i in index)
-    seen = m.weight[at] > 0
-    seen &= m.tsdf[at] > FREE_TSDF
+        return float(np.count_nonzero(free[at]) / n)
+    seen = weight[at] > 0
+    seen &= tsdf[at] > FREE_TSDF
     return float(np.count_nonzero(seen) / n)
+
+
+_FLAT_GATHER = 1000  # lattice points from which one flat index pays for its views (fewer: three indices)
 
 
 def _face_weights(n: int) -> tuple[NDArray[np.float64], ...]:
@@ -256,7 +283,7 @@ def _skeleton(local: NDArray[np.float64]) -> NDArray[np.intp]:
         hull = ConvexHull(local[:, :2]).vertices
     except (QhullError, ValueError):
         return np.arange(len(local))
-    return np.unique(np.r_[hull, np.argmin(local[:, 2]), np.argmax(local[:, 2])])
+    return np.unique(np.concatenate((hull, [local[:, 2].argmin(), local[:, 2].argmax()])))
 
 
 def _absorb_small(labels: NDArray[np.intp], pairs: NDArray[np.intp], smallest: int) -> NDArray[np.intp]:
@@ -268,7 +295,7 @@ def _absorb_small(labels: NDArray[np.intp], pairs: NDArray[np.intp], smallest: i
         sizes = np.bincount(labels)
         a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
         cross = a != b
-        a, b = np.r_[a[cross], b[cross]], np.r_[b[cross], a[cross]]
+        a, b = np.concatenate((a[cross], b[cross])), np.concatenate((b[cross], a[cross]))
         small = sizes[a] < smallest
         if not small.any():
             break
@@ -354,7 +381,7 @@ class _Parts:
             else:
                 # The skeleton's footprint hull is this one: give it, not computed again.
                 hull = lu[vertices, :2]
-                sk = np.unique(np.r_[vertices, np.argmin(lu[:, 2]), np.argmax(lu[:, 2])])
+                sk = np.unique(np.concatenate((vertices, [lu[:, 2].argmin(), lu[:, 2].argmax()])))
         if len(sk) < 4:
             return None
         return upright_box(lu[sk, :2], lu[sk, 2] + self.table.d, self.table, hull=hull, basis=self.basis)
