@@ -41,10 +41,11 @@ from occlugrasp_cli.belief.options import BeliefOptions
 from occlugrasp_cli.belief.projection import project_controls, rollout
 from occlugrasp_cli.belief.visibility import (
     Occluders,
+    ShadowTerms,
     box_arrays,
     box_signed_distance,
     centring_term,
-    shadow_signed_distance,
+    shared_shadow_signed_distance,
     smooth_max,
     visibility,
 )
@@ -121,6 +122,7 @@ class ExplorationProblem:
         self.camera = camera or CameraModel()
         self.occluders = occluders if occluders is not None else Occluders.from_corners(np.zeros((0, 4, 3)))
         self._active = self.occluders.active(mu)  # (M, F) faces that can hide each region
+        self._shadow = ShadowTerms.for_points(mu, self.occluders, self._active)  # camera-independent parts
         self.table = table
         self.boxes = tuple(boxes)
         self.start = x0
@@ -393,7 +395,7 @@ class ExplorationProblem:
         width = opts.smoothing
         sd = smooth_max(pc @ self._normals.T + self._offsets, width)  # (N, T, M)
         if self.occluders.n_faces:
-            shadow = shadow_signed_distance(self.means, o.reshape(-1, 3), self.occluders, self._active, width)
+            shadow = shared_shadow_signed_distance(self._shadow, o.reshape(-1, 3), width)
             hidden = -shadow.reshape(N, T, M, -1)
             sd = smooth_max(np.concatenate([sd[..., None], hidden], axis=-1), width)
         rho = centring_term(self.camera, pc, opts.centring)

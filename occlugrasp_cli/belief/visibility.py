@@ -50,11 +50,13 @@ __all__ = [
     "OCCLUDER_MODES",
     "CentringTerm",
     "Occluders",
+    "ShadowTerms",
     "box_arrays",
     "box_signed_distance",
     "centring_term",
     "frustum_signed_distance",
     "shadow_signed_distance",
+    "shared_shadow_signed_distance",
     "smooth_max",
     "visibility",
     "visible_signed_distance",
@@ -260,6 +262,128 @@ def shadow_signed_distance(
     if active is not None:
         out = np.where(np.asarray(active, dtype=bool), out, np.inf)
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class ShadowTerms:
+    """What :func:`shared_shadow_signed_distance` needs of F faces and P points, independent of
+    the camera (:meth:`for_points`).
+
+    The side plane of face f through the camera centre o and corners c_k, c_{k+1} has the normal
+    n(o) = (c_k − o) × (c_{k+1} − o) = a + e × o (a = c_k × c_{k+1}, e = c_{k+1} − c_k): affine in
+    o. Its sign toward the face centre m is n·(m − o) = a·m + o·(m × e − a), affine too, and the
+    face plane's distance of a point does not depend on o at all; only n and its length are
+    computed per camera.
+
+    Attributes:
+        points: (P, 3) [m].
+        a: (3, F·4) a of every side plane, by component [m²].
+        e: (3, F·4) e of every side plane, by component [m].
+        orient_w, orient_b: (F·4, 3), (F·4,): n·(m − o) = o·orient_w + orient_b [m³].
+        plane: (P, F) signed distance of each point to each face's plane, on its +normal side [m].
+        facing_w, facing_b: (F, 3), (F,): the camera is on a face's +normal side when
+            o·facing_w + facing_b > 0 [m].
+        active: (P, F) the faces that count for each point (others: +inf).
+    """
+
+    points: NDArray[np.float64]
+    a: NDArray[np.float64]
+    e: NDArray[np.float64]
+    orient_w: NDArray[np.float64]
+    orient_b: NDArray[np.float64]
+    plane: NDArray[np.float64]
+    facing_w: NDArray[np.float64]
+    facing_b: NDArray[np.float64]
+    active: NDArray[np.bool_]
+
+    @classmethod
+    def for_points(
+        cls, points: ArrayLike, occluders: Occluders, active: ArrayLike | None = None
+    ) -> ShadowTerms:
+        """The terms of world points (P, 3) [m] and the occluders' faces; ``active`` (P, F) as in
+        :func:`shadow_signed_distance` (default all)."""
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        c = occluders.corners  # (F, 4, 3)
+        c1 = np.roll(c, -1, axis=1)
+        a = np.cross(c, c1)
+        e = c1 - c
+        m = np.broadcast_to(occluders.centres[:, None], c.shape)
+        orient_w = (np.cross(m, e) - a).reshape(-1, 3)
+        orient_b = np.einsum("fkx,fkx->fk", a, m).reshape(-1)
+        normals = occluders.normals
+        plane = p @ normals.T - np.einsum("fx,fx->f", normals, occluders.centres)
+        on = np.ones((len(p), len(c)), dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        return cls(
+            p,
+            np.ascontiguousarray(a.reshape(-1, 3).T),
+            np.ascontiguousarray(e.reshape(-1, 3).T),
+            orient_w,
+            orient_b,
+            plane,
+            normals,
+            -np.einsum("fx,fx->f", normals, occluders.centres),
+            on.reshape(len(p), len(c)),
+        )
+
+
+def shared_shadow_signed_distance(
+    terms: ShadowTerms, camera_positions: ArrayLike, width: float = 0.0
+) -> NDArray[np.float64]:
+    """:func:`shadow_signed_distance` of the same points seen from every camera, from the
+    camera-independent :class:`ShadowTerms` (the same values to rounding, several times faster
+    for the planner's few points and many cameras).
+
+    Args:
+        terms: the points and faces.
+        camera_positions: (B, 3) camera centres [m].
+        width: smoothing [m] (:func:`smooth_max`); 0: exact max-of-planes.
+
+    Returns:
+        (B, P, F) [m], negative inside the shadow of face f seen from camera b.
+    """
+    o = np.asarray(camera_positions, dtype=float).reshape(-1, 3)
+    B, (P, F) = len(o), terms.plane.shape
+    if F == 0:
+        return np.full((B, P, 0), np.inf)
+    # Elementwise products only: a BLAS matrix product with an inner dimension of 3 is slow and,
+    # multithreaded on a loaded machine, slower still (measured 0.6 ms → 11 ms).
+    ox, oy, oz = o[:, 0:1], o[:, 1:2], o[:, 2:3]
+    a, e = terms.a, terms.e
+    nx = a[0] + e[1] * oz - e[2] * oy  # n = a + e × o of every side plane (B, F·4)
+    ny = a[1] + e[2] * ox - e[0] * oz
+    nz = a[2] + e[0] * oy - e[1] * ox
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
+    length += _EPS
+    w, b = terms.orient_w, terms.orient_b
+    sign = np.sign(ox * w[:, 0] + oy * w[:, 1] + oz * w[:, 2] + b)
+    # Outward: the face centre is inside (negative distance).
+    scale = -np.where(sign == 0, 1.0, sign) / length  # (B, F·4)
+    values = np.empty((B, P, F, 5))
+    for i, (px, py, pz) in enumerate(terms.points):  # P is small (the regions)
+        side = nx * (px - ox) + ny * (py - oy) + nz * (pz - oz)
+        side *= scale
+        values[:, i, :, :4] = side.reshape(B, F, 4)
+    w, b = terms.facing_w, terms.facing_b
+    facing = np.sign(ox * w[:, 0] + oy * w[:, 1] + oz * w[:, 2] + b)  # (B, F): +1 on the +normal side
+    facing = np.where(facing == 0, 1.0, facing)
+    values[..., 4] = terms.plane[None] * facing[:, None]  # (B, P, F)
+    out = _smooth_max_finite(values, width)
+    return np.where(terms.active, out, np.inf)
+
+
+def _smooth_max_finite(values: NDArray[np.float64], width: float) -> NDArray[np.float64]:
+    """:func:`smooth_max` along the last axis of finite values (fewer passes and temporaries)."""
+    top = values.max(axis=-1)
+    if width <= 0:
+        return top
+    v = values - top[..., None]
+    v /= width
+    np.exp(v, out=v)
+    total = v.sum(axis=-1)
+    np.log(total, out=total)
+    total *= width
+    total += top
+    return total
 
 
 def visible_signed_distance(

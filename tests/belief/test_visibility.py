@@ -11,10 +11,12 @@ from occlugrasp_cli.belief import (
     CentringTerm,
     DepthNoise,
     Occluders,
+    ShadowTerms,
     camera_poses,
     centring_term,
     frustum_signed_distance,
     shadow_signed_distance,
+    shared_shadow_signed_distance,
     visibility,
     visible_signed_distance,
 )
@@ -247,3 +249,27 @@ def test_camera_model_takes_a_session_s_intrinsics() -> None:
 def test_centring_and_noise_settings_are_checked(make, match: str) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(BeliefError, match=match):
         make()
+
+
+@pytest.mark.parametrize("width", [0.0, 0.01])
+def test_shared_shadow_distance_matches_the_general_one(width: float) -> None:
+    # Boxes (six faces each, a point inside one of them) and random cameras around them: the
+    # camera-independent terms give the same distances as the per-camera construction.
+    rng = np.random.default_rng(3)
+    fs = occluded_scene(face_size=0.3, depth=0.4)
+    occ = Occluders.from_frontiers(fs, "boxes")
+    extra = Occluders.from_corners(rng.normal(0.0, 0.3, (3, 4, 3)) + np.array([0.5, 0.0, 0.4]))
+    T = camera_pose()
+    points = np.vstack([fs.boxes[0].centre, T[:3, 3] + rng.normal(0.0, 0.5, (4, 3))])
+    cameras = T[:3, 3] + rng.normal(0.0, 0.3, (50, 3))
+    for o in (occ, extra):
+        active = o.active(points)
+        expected = shadow_signed_distance(points, cameras, o, active, width)
+        got = shared_shadow_signed_distance(ShadowTerms.for_points(points, o, active), cameras, width)
+        assert got.shape == expected.shape == (50, 5, o.n_faces)
+        assert np.array_equal(np.isinf(got), np.isinf(expected))
+        assert not np.all(active) or o is extra  # the point inside the box leaves some faces out
+        finite = np.isfinite(expected)
+        assert np.allclose(got[finite], expected[finite], rtol=0, atol=1e-11)
+    empty = ShadowTerms.for_points(points, Occluders.from_corners(np.zeros((0, 4, 3))))
+    assert shared_shadow_signed_distance(empty, cameras).shape == (50, 5, 0)
