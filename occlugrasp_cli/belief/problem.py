@@ -487,11 +487,18 @@ class ExplorationProblem:
 
     def camera_position_jacobians(self, X: ArrayLike, step: float = 1e-5) -> NDArray[np.float64]:
         """∂p_camera/∂q (K, 3, n) [m/rad] at joints X (K, n), by central differences in one FK call."""
+        return self.camera_positions_and_jacobians(X, step)[1]
+
+    def camera_positions_and_jacobians(
+        self, X: ArrayLike, step: float = 1e-5
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Camera positions p (K, 3) [m] and ∂p/∂q (K, 3, n) [m/rad] (central differences) at
+        joints X (K, n), in one FK call (the same bits as separate calls: FK is row by row)."""
         q = np.asarray(X, dtype=float).reshape(-1, self.n_joints)
         K, n = q.shape
-        batch = np.repeat(q[:, None], 2 * n, axis=1)
+        batch = np.repeat(q[:, None], 2 * n + 1, axis=1)
         idx = np.arange(n)
         batch[:, idx, idx] += step
         batch[:, n + idx, idx] -= step
-        p = self.robot.T_world_camera(batch.reshape(-1, n))[:, :3, 3].reshape(K, 2 * n, 3)
-        return np.swapaxes((p[:, :n] - p[:, n:]) / (2 * step), 1, 2)
+        p = self.robot.T_world_camera(batch.reshape(-1, n))[:, :3, 3].reshape(K, 2 * n + 1, 3)
+        return p[:, 2 * n], np.swapaxes((p[:, :n] - p[:, n : 2 * n]) / (2 * step), 1, 2)

@@ -100,7 +100,11 @@ class TrustRegionQP:
         self._cones: list[Any] = [clarabel.NonnegativeConeT(4 * k)]
         if self.camera_step:
             self._cones += [clarabel.SecondOrderConeT(4) for _ in range(T)]
-        self._upper = np.triu_indices(k)
+        # P's upper triangle in CSC order (column j: rows 0 … j), every entry kept, as the COO
+        # conversion did: built from these indices without scipy's conversion each solve.
+        cols, rows = np.tril_indices(k)
+        self._upper = (rows, cols)
+        self._upper_ptr = np.concatenate([[0], np.cumsum(np.arange(1, k + 1))])
         self._settings = clarabel.DefaultSettings()
         self._settings.verbose = False
         for name, value in CLARABEL_SETTINGS.items():
@@ -189,7 +193,7 @@ class TrustRegionQP:
         Lt = np.asarray(hessian_factor_t, dtype=float)
         B = Lt.T @ Lt
         rows, cols = self._upper
-        P = sp.csc_matrix((B[rows, cols], (rows, cols)), shape=(k, k))
+        P = sp.csc_matrix((B[rows, cols], rows, self._upper_ptr), shape=(k, k))
         (lb, ub), (jl, ju) = bounds, joint_bounds
         b = [ub, -lb, ju, -jl]
         A = self._linear
@@ -208,7 +212,7 @@ class TrustRegionQP:
             solver = clarabel.DefaultSolver(
                 P,
                 np.asarray(gradient, dtype=float),
-                sp.csc_matrix(A),
+                _dense_to_csc(A),
                 np.concatenate(b),
                 self._cones,
                 self._settings,
@@ -219,6 +223,16 @@ class TrustRegionQP:
         status = str(solution.status)
         ok = solution.status in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
         return _result(ok, np.asarray(solution.x, dtype=float), status, gradient, Lt, bounds)
+
+
+def _dense_to_csc(A: NDArray[np.float64]) -> sp.csc_matrix:
+    """``sp.csc_matrix(A)`` of a dense (m, k) matrix (its nonzeros, column by column, rows in
+    order), without scipy's slower general conversion."""
+    At = A.T
+    cols, rows = np.nonzero(At)
+    ptr = np.zeros(A.shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cols, minlength=A.shape[1]), out=ptr[1:])
+    return sp.csc_matrix((At[cols, rows], rows, ptr), shape=A.shape)
 
 
 def _result(

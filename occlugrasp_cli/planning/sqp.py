@@ -209,8 +209,7 @@ def _camera_step_model(
     ∂(p_{t+1} − p_t)/∂u (T, 3, T·n) [m/rad] through the cumulative map C (T·n, T·n) (x = x₀ + C·u),
     the displacements p_{t+1} − p_t (T, 3) [m] and the step length [m]."""
     T, n = problem.shape
-    J = problem.camera_position_jacobians(X)  # (T + 1, 3, n)
-    p = problem.robot.T_world_camera(X)[:, :3, 3]
+    p, J = problem.camera_positions_and_jacobians(X)  # (T + 1, 3), (T + 1, 3, n)
     JC = np.zeros((T + 1, 3, T * n))
     for t in range(1, T + 1):
         JC[t] = J[t] @ C[(t - 1) * n : t * n]

@@ -14,6 +14,7 @@ from occlugrasp_cli.belief import (
     ExplorationProblem,
     central_difference,
 )
+from occlugrasp_cli.belief.projection import scale_to_step
 from occlugrasp_cli.frontiers import Plane
 from occlugrasp_cli.robot import builtin_robot
 
@@ -99,6 +100,33 @@ def test_camera_position_jacobians_match_pinocchio() -> None:
         q = robot.to_pin_q(x)
         J_pin = pin.computeFrameJacobian(model, data, q, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
         assert np.allclose(J_fd, J_pin, atol=1e-8)
+
+
+def test_camera_positions_and_jacobians_come_from_one_call_with_the_same_values() -> None:
+    problem = occluded_problem()
+    X = Q_START + np.random.default_rng(4).normal(0.0, 0.2, (6, 7))
+    p, J = problem.camera_positions_and_jacobians(X)
+    assert np.array_equal(p, camera_robot().T_world_camera(X)[:, :3, 3])
+    assert np.array_equal(J, problem.camera_position_jacobians(X))
+    assert J.shape == (6, 3, 7)
+
+
+def test_the_scaled_step_positions_are_the_cameras_at_the_scaled_steps() -> None:
+    # scale_to_step's positions are the forward kinematics at x + s·step, to the bit (the
+    # projection uses them instead of another FK call).
+    problem = occluded_problem(horizon=2)
+    robot = camera_robot()
+    rng = np.random.default_rng(5)
+    x = Q_START + rng.normal(0.0, 0.05, (8, 7))
+    step = rng.uniform(-1.0, 1.0, (8, 7)) * problem.control_bound
+    p_prev = robot.T_world_camera(x)[:, :3, 3]
+    length = np.linalg.norm(robot.T_world_camera(x + step)[:, :3, 3] - p_prev, axis=1)
+    limit = 0.5 * float(np.max(length))
+    s, p = scale_to_step(robot, x, step, p_prev, length, limit, positions=True)
+    assert np.array_equal(s, scale_to_step(robot, x, step, p_prev, length, limit))
+    assert np.array_equal(p, robot.T_world_camera(x + s[:, None] * step)[:, :3, 3])
+    assert np.all((s > 0) & (s < 1))
+    assert np.all(np.linalg.norm(p - p_prev, axis=1) <= limit + 1e-12)
 
 
 def test_the_cost_is_vectorized_and_adds_up() -> None:

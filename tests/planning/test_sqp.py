@@ -249,3 +249,27 @@ def test_the_stopping_threshold_is_absolute_for_large_costs_and_relative_for_tin
     assert _threshold(opts, 50.0) == pytest.approx(1e-3 + 0.5)
     assert _threshold(opts, -50.0) == pytest.approx(1e-3 + 0.5)
     assert _threshold(opts, 0.01) == pytest.approx(2e-4 + 1e-4)  # not 1e-3: that is 10 % of the cost
+
+
+def test_the_qp_matrices_are_those_of_scipys_conversion() -> None:
+    # The direct backend builds Clarabel's CSC arrays itself; they must be scipy's, entry for entry.
+    import scipy.sparse as sp
+
+    from occlugrasp_cli.planning.qp import _dense_to_csc
+
+    rng = np.random.default_rng(6)
+    for shape in ((1, 1), (7, 3), (40, 35), (160, 35)):
+        A = rng.normal(size=shape)
+        A[rng.random(shape) < 0.6] = 0.0
+        ours, theirs = _dense_to_csc(A), sp.csc_matrix(A)
+        for name in ("indptr", "indices", "data"):
+            assert np.array_equal(getattr(ours, name), getattr(theirs, name))
+    qp = TrustRegionQP(2, 3, True)
+    B = rng.normal(size=(6, 6))
+    B[0, 1] = 0.0  # an explicit zero stays in the pattern, as with the COO conversion
+    r, c = np.triu_indices(6)
+    theirs = sp.csc_matrix((B[r, c], (r, c)), shape=(6, 6))
+    rows, cols = qp._upper
+    ours = sp.csc_matrix((B[rows, cols], rows, qp._upper_ptr), shape=(6, 6))
+    for name in ("indptr", "indices", "data"):
+        assert np.array_equal(getattr(ours, name), getattr(theirs, name))
