@@ -275,6 +275,8 @@ class OptimizingPlanner:
         lower, upper = np.tile(problem.joint_lower, T), np.tile(problem.joint_upper, T)
         iterations = 0
         ended = "iteration limit"
+        model: tuple[Any, Any] = (None, None)  # (z, its camera-step model)
+        factor: tuple[Any, Any] = (None, None)  # (B, its Cholesky factor)
         while iterations < opts.max_iterations:
             zf = z.ravel()
             X = problem.rollout(z)[0]  # (T + 1, n)
@@ -288,9 +290,13 @@ class OptimizingPlanner:
             if _decrease_bound(g.ravel(), bounds, B, diagonal) < threshold:
                 ended = "converged"
                 break
-            step_model = _camera_step_model(problem, qp.cumulative, X) if qp.camera_step else None
-            B, L = self._factor(B)
-            res = qp.solve(g.ravel(), L.T, bounds, joint_bounds, step_model)
+            # After a rejected step z and B are the same objects: their step model and factor too.
+            if model[0] is not z:
+                model = (z, _camera_step_model(problem, qp.cumulative, X) if qp.camera_step else None)
+            if factor[0] is not B:
+                factor = self._factor(B)
+            B, L = factor
+            res = qp.solve(g.ravel(), L.T, bounds, joint_bounds, model[1])
             iterations += 1
             if not res.ok:
                 return _Stage(z, iterations, evaluations, f, trust, f"solver failed: {res.status}", True, B)
