@@ -122,7 +122,7 @@ class ExplorationProblem:
         self.camera = camera or CameraModel()
         self.occluders = occluders if occluders is not None else Occluders.from_corners(np.zeros((0, 4, 3)))
         self._active = self.occluders.active(mu)  # (M, F) faces that can hide each region
-        self._shadow = ShadowTerms.for_points(mu, self.occluders, self._active)  # camera-independent parts
+        self._shadow = ShadowTerms.for_points(mu, self.occluders, self._active)  # camera-free parts
         self.table = table
         self.boxes = tuple(boxes)
         self.start = x0
@@ -485,19 +485,14 @@ class ExplorationProblem:
         """(N,) whether each control sequence meets every hard constraint (within ``tolerance``)."""
         return self.violation(U) <= tolerance
 
-    def camera_position_jacobians(self, X: ArrayLike, step: float = 1e-5) -> NDArray[np.float64]:
-        """∂p_camera/∂q (K, 3, n) [m/rad] at joints X (K, n), by central differences in one FK call."""
-        return self.camera_positions_and_jacobians(X, step)[1]
-
     def camera_positions_and_jacobians(
         self, X: ArrayLike, step: float = 1e-5
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Camera positions p (K, 3) [m] and ∂p/∂q (K, 3, n) [m/rad] (central differences) at
+    ) -> tuple[NDArray[np.float64], ...]:
+        """Camera positions (K, 3) [m] and ∂p_camera/∂q (K, 3, n) [m/rad] (central differences) at
         joints X (K, n), in one FK call (the same bits as separate calls: FK is row by row)."""
         q = np.asarray(X, dtype=float).reshape(-1, self.n_joints)
-        K, n = q.shape
+        (K, n), idx = q.shape, np.arange(q.shape[1])
         batch = np.repeat(q[:, None], 2 * n + 1, axis=1)
-        idx = np.arange(n)
         batch[:, idx, idx] += step
         batch[:, n + idx, idx] -= step
         p = self.robot.T_world_camera(batch.reshape(-1, n))[:, :3, 3].reshape(K, 2 * n + 1, 3)

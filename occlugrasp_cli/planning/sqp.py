@@ -175,6 +175,25 @@ def damped_bfgs(
     return 0.5 * (out + out.T)
 
 
+def _updated_hessian(
+    B: NDArray[np.float64], s: NDArray[np.float64], y: NDArray[np.float64], scale_pending: bool
+) -> tuple[NDArray[np.float64], bool]:
+    """B (k, k) after an accepted step s (k,) with gradient change y (k,): rescaled first to
+    (yᵀy / sᵀy)·I while ``scale_pending`` (``"bfgs-scaled"``), then :func:`damped_bfgs`; and
+    whether the rescaling is still pending."""
+    if scale_pending and float(s @ y) > 0:
+        B = (float(y @ y) / float(s @ y)) * np.eye(len(s))
+        scale_pending = False
+    return damped_bfgs(B, s, y), scale_pending
+
+
+def _reach(qp: TrustRegionQP, step: NDArray[np.float64]) -> float:
+    """The smallest trust-box half-width [rad] that holds a QP step (k,): its largest control and
+    joint change. A QP with a smaller box (nothing else changed) can only return the same step
+    while its box is at least this."""
+    return max(float(np.abs(step).max()), float(np.abs(qp.cumulative @ step).max()))
+
+
 def _decrease_bound(
     g: NDArray[np.float64],
     bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
@@ -270,11 +289,10 @@ class OptimizingPlanner:
         B = opts.initial_hessian * np.eye(k) if B0 is None else B0.copy()
         scale_pending = opts.hessian == "bfgs-scaled"
         diagonal = B0 is None  # B = b₀·I until the first update
-        trust = opts.trust_box
+        trust, iterations, ended = opts.trust_box, 0, "iteration limit"
         bound = np.tile(problem.control_bound, T)
         lower, upper = np.tile(problem.joint_lower, T), np.tile(problem.joint_upper, T)
-        iterations = 0
-        ended = "iteration limit"
+        held = math.inf  # how far the last rejected step reached (∞: none held)
         model: tuple[Any, Any] = (None, None)  # (z, its camera-step model)
         factor: tuple[Any, Any] = (None, None)  # (B, its Cholesky factor)
         while iterations < opts.max_iterations:
@@ -283,13 +301,18 @@ class OptimizingPlanner:
             x = X[1:].ravel()
             bounds = (np.maximum(-trust, -bound - zf), np.minimum(trust, bound - zf))
             joint_bounds = (np.maximum(-trust, lower - x), np.minimum(trust, upper - x))
-            # Skip the QP when an upper bound on its predicted decrease is below the threshold: the
-            # QP over the control box alone (a relaxation), solved in closed form while B = b·I
-            # (separable), else bounded by Σ|gᵢ|·wᵢ (wᵢ the box half-width; ½dᵀBd ≥ 0).
+            # Skip the QP when an upper bound on its predicted decrease is below the threshold (the
+            # box-only QP: closed form while B = b·I, else Σ|gᵢ|·wᵢ; ½dᵀBd ≥ 0).
             threshold = _threshold(opts, f)
             if _decrease_bound(g.ravel(), bounds, B, diagonal) < threshold:
                 ended = "converged"
                 break
+            if trust >= held:  # the QP would return the rejected step again: reject it again
+                trust *= opts.shrink
+                if trust < opts.min_trust_box:
+                    ended = "trust box collapsed"
+                    break
+                continue
             # After a rejected step z and B are the same objects: their step model and factor too.
             if model[0] is not z:
                 model = (z, _camera_step_model(problem, qp.cumulative, X) if qp.camera_step else None)
@@ -308,8 +331,7 @@ class OptimizingPlanner:
             predicted = -(g.ravel() @ s + 0.5 * s @ B @ s)
             accepted = False
             if predicted > 0:
-                # The cost and the constraints first (one evaluation); the gradient only for a
-                # step that is accepted (most rejected steps would have wasted 2·T·n copies).
+                # The cost and the constraints first; the gradient only for an accepted step.
                 ev = problem.evaluate(z_new[None], slope, detail=False)
                 evaluations += 1
                 ok = bool(ev.violation[0] <= FEASIBLE)
@@ -318,14 +340,13 @@ class OptimizingPlanner:
                 f_new, g_new = problem.cost_and_gradient(z_new, slope, opts.fd_step)
                 evaluations += 2 * k + 1
                 diagonal = False
-                y = (g_new - g).ravel()
-                if scale_pending and float(s @ y) > 0:
-                    B = (float(y @ y) / float(s @ y)) * np.eye(k)
-                    scale_pending = False
-                B = damped_bfgs(B, s, y)
+                B, scale_pending = _updated_hessian(B, s, (g_new - g).ravel(), scale_pending)
                 z, f, g = z_new, f_new, g_new
-                trust = min(trust * opts.expand, opts.max_trust_box)
+                trust, held = min(trust * opts.expand, opts.max_trust_box), math.inf
             else:
+                # A step inside the trust box (controls and joints) stays the QP's solution in every
+                # smaller box that still holds it: those QPs are skipped (same Δ sequence, fewer solves).
+                held = _reach(qp, res.step)
                 trust *= opts.shrink
                 if trust < opts.min_trust_box:
                     ended = "trust box collapsed"

@@ -89,11 +89,11 @@ def test_the_fd_gradient_of_the_cost_agrees_with_a_richardson_reference() -> Non
     assert np.allclose(g, reference, rtol=1e-4, atol=1e-6 * np.abs(reference).max())
 
 
-def test_camera_position_jacobians_match_pinocchio() -> None:
+def test_camera_positions_and_jacobians_match_pinocchio() -> None:
     problem = occluded_problem()
     robot = camera_robot()
     X = Q_START + np.random.default_rng(2).normal(0.0, 0.2, (4, 7))
-    J = problem.camera_position_jacobians(X)
+    J = problem.camera_positions_and_jacobians(X)[1]
     model, data = robot.pin_model, robot.pin_model.createData()
     frame = model.getFrameId("camera")
     for x, J_fd in zip(X, J, strict=True):
@@ -107,7 +107,7 @@ def test_camera_positions_and_jacobians_come_from_one_call_with_the_same_values(
     X = Q_START + np.random.default_rng(4).normal(0.0, 0.2, (6, 7))
     p, J = problem.camera_positions_and_jacobians(X)
     assert np.array_equal(p, camera_robot().T_world_camera(X)[:, :3, 3])
-    assert np.array_equal(J, problem.camera_position_jacobians(X))
+    assert np.array_equal(J[2], problem.camera_positions_and_jacobians(X[2:3])[1][0])
     assert J.shape == (6, 3, 7)
 
 

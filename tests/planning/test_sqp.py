@@ -273,3 +273,32 @@ def test_the_qp_matrices_are_those_of_scipys_conversion() -> None:
     ours = sp.csc_matrix((B[rows, cols], rows, qp._upper_ptr), shape=(6, 6))
     for name in ("indptr", "indices", "data"):
         assert np.array_equal(getattr(ours, name), getattr(theirs, name))
+
+
+def test_a_rejected_step_inside_the_box_is_not_solved_for_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Every step is rejected (the projection sends it back to where it started): the trust box
+    # shrinks by the same factors with or without the skip, but QPs whose box still holds the
+    # last rejected step (they would return it again) are not solved.
+    import occlugrasp_cli.planning.sqp as sqp
+
+    problem = occluded_problem(horizon=3)
+    monkeypatch.setattr(ExplorationProblem, "project", lambda self, U: np.zeros_like(np.asarray(U)))
+    solves: list[float] = []
+    real = TrustRegionQP.solve
+
+    def counted(self: TrustRegionQP, g, Lt, bounds, joint_bounds, step_model=None):  # type: ignore[no-untyped-def]
+        out = real(self, g, Lt, bounds, joint_bounds, step_model)
+        solves.append(sqp._reach(self, out.step))
+        return out
+
+    monkeypatch.setattr(TrustRegionQP, "solve", counted)
+    options = SQPOptions(candidates=0, arcs=False, initial_slope=27.0, stages=1, trust_box=1.0)
+    skipped = OptimizingPlanner(options).plan(problem, np.random.default_rng(0))
+    with_skip = list(solves)
+    solves.clear()
+    monkeypatch.setattr(sqp, "_reach", lambda qp, step: np.inf)  # never skip
+    every = OptimizingPlanner(options).plan(problem, np.random.default_rng(0))
+    assert skipped.stages[0]["ended"] == every.stages[0]["ended"] == "trust box collapsed"
+    assert skipped.stages[0]["trust_box"] == every.stages[0]["trust_box"]
+    assert np.array_equal(skipped.joints, every.joints)
+    assert 0 < len(with_skip) < len(solves)  # the first steps lie well inside the box of 1 rad
