@@ -13,7 +13,7 @@ handles newly seen, unknown space left, re-extracted trace).
 
 Usage::
 
-    .venv/bin/python bench/bench_plan.py [--seeds 11] [--cache DIR] [--no-effect] [--baseline TREE]
+    .venv/bin/python bench/bench_plan.py [--seeds 11] [--cache DIR] [--no-effect] [--baseline|--before TREE]
 
 ``--cache DIR`` keeps the recorded sessions and problems between runs (default: a temporary
 folder removed at the end).
@@ -206,6 +206,7 @@ SPLIT = (  # (what is timed, owner, attribute) for the time split of the optimiz
     ("init: arcs", "planning.sqp", "look_at_arcs"),
     ("init: random samples", "planning.sqp", "sample_controls"),
     ("evaluate (init; ours: each step too)", "belief.problem:ExplorationProblem", "evaluate"),
+    ("forward kinematics (every caller)", "robot.model:RobotModel", "T_world_camera"),
 )
 
 
@@ -401,7 +402,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=None, help="keep recorded problems here between runs")
     parser.add_argument("--no-effect", action="store_true", help="skip the execution check in the simulator")
     parser.add_argument(
-        "--baseline", type=Path, default=None, help="a worktree of the code before: time it against ours"
+        "--baseline",
+        "--before",
+        type=Path,
+        default=None,
+        help="a worktree of the code before: time it against ours",
     )
     parser.add_argument("--repeats", type=int, default=3, help="timed optimize runs per problem and tree")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)

@@ -36,6 +36,7 @@ from occlugrasp_cli.belief.differences import FD_STEP, central_difference
 from occlugrasp_cli.belief.ekf import information_increment, trace_of_inverse
 from occlugrasp_cli.belief.errors import BeliefError
 from occlugrasp_cli.belief.evaluation import ROW_STEPS, Evaluation, rows_per_chunk
+from occlugrasp_cli.belief.gradient import per_step_gradient
 from occlugrasp_cli.belief.inputs import checked_regions, checked_start_joints
 from occlugrasp_cli.belief.options import BeliefOptions
 from occlugrasp_cli.belief.projection import project_controls, rollout
@@ -141,6 +142,7 @@ class ExplorationProblem:
         self.control_bound = opts.velocity_fraction * velocity * opts.step_duration
         self._normals, self._offsets = self.camera.frustum_planes
         self._boxes = box_arrays(self.boxes) if self.boxes else None
+        self._pose_cache: tuple[tuple[bytes, float], tuple[NDArray[np.float64], ...]] | None = None
         frozen = (self.start, self.means, self.covariances, self.joint_lower, self.joint_upper)
         for a in (*frozen, self.control_bound, self.start_pose):
             a.setflags(write=False)
@@ -278,7 +280,8 @@ class ExplorationProblem:
         differences are taken in the joints x₁ … x_T — each perturbed joint vector changes one
         pose: 2·T·n + T poses instead of (2·T·n + 1)·T — and carried to the controls by the chain
         rule (x_t = x₀ + Σ_{s<t} u_s: ∂c/∂u_s = Σ_{t>s} ∂c/∂x_t); the control term's gradient is
-        exact. This agrees with the plain central differences to O(h²) (:mod:`.differences`).
+        exact. This agrees with the plain central differences to O(h²) (:mod:`.differences`); the
+        poses' slope-free terms are kept for the last controls (:mod:`.gradient`).
         Otherwise all 2·T·n perturbed copies and U itself are evaluated in one batched call
         (:func:`central_difference`).
         """
@@ -287,7 +290,7 @@ class ExplorationProblem:
             raise BeliefError("cost_and_gradient takes one control sequence (T, n)")
         slope = self.options.final_slope if slope is None else slope
         if per_step and self.n_regions:
-            return self._per_step_gradient(u[0], slope, step)
+            return per_step_gradient(self, u[0], slope, step)
         f0, grad = central_difference(lambda Z: self.cost(Z.reshape(-1, *self.shape), slope), u.ravel(), step)
         return f0, grad.reshape(self.shape)
 
@@ -296,40 +299,6 @@ class ExplorationProblem:
     ) -> NDArray[np.float64]:
         """Central-difference gradient (T, n) of the cost at U (T, n) [rad]; see :meth:`cost_and_gradient`."""
         return self.cost_and_gradient(U, slope, step, per_step=per_step)[1]
-
-    def _per_step_gradient(
-        self, u: NDArray[np.float64], slope: float, h: float
-    ) -> tuple[float, NDArray[np.float64]]:
-        """Cost and gradient (T, n) at controls u (T, n), differencing each pose's terms (see
-        :meth:`cost_and_gradient`)."""
-        T, n = self.shape
-        x = rollout(self.start, u[None])[0, 1:]  # (T, n) x₁ … x_T
-        idx = np.arange(n)
-        moved = np.repeat(x[:, None], 2 * n, axis=1)  # (T, 2n, n): +h·e_j, then −h·e_j
-        moved[:, idx, idx] += h
-        moved[:, n + idx, idx] -= h
-        q = np.concatenate([x, moved.reshape(-1, n)])
-        poses = camera_poses(self.robot, q)
-        R, o = poses[:, :3, :3], poses[:, :3, 3]
-        increment = self._increments(R[None], o[None], slope)[3][0]  # each pose's information (P, M, 3, 3)
-        height, box_distance = self._clearances(o[None])
-        penalty = self._penalty_per_pose(len(q), height, box_distance)[0]  # (P,)
-        base, other = increment[:T], increment[T:].reshape(T, 2 * n, *increment.shape[1:])
-        running = self._information0 + np.cumsum(base, axis=0)  # (T, M, 3, 3)
-        trace = trace_of_inverse(running)  # (T, M)
-        opts = self.options
-        f0 = float(opts.control_weight * np.sum(u * u) + opts.trace_weight * trace.sum() + penalty[:T].sum())
-        # Perturbing x_s changes the running information at t ≥ s by (new − old increment at s).
-        later = np.tril(np.ones((T, T), dtype=bool))[:, :, None, None]  # (t, s, ·, ·): t ≥ s
-        changed = running[:, None, None] + (other - base[:, None])[None]  # (t, s, 2n, M, 3, 3)
-        delta = trace_of_inverse(changed) - trace[:, None, None]  # (t, s, 2n, M)
-        delta = np.where(later, delta, 0.0)
-        change = opts.trace_weight * delta.sum(axis=(0, 3)) + (
-            penalty[T:].reshape(T, 2 * n) - penalty[:T, None]
-        )
-        gx = (change[:, :n] - change[:, n:]) / (2 * h)  # (T, n) ∂c/∂x_{s+1}
-        gu = np.cumsum(gx[::-1], axis=0)[::-1] + 2.0 * opts.control_weight * u
-        return f0, gu
 
     def _evaluate(
         self, u: NDArray[np.float64], slope: float, detail: bool, costs_only: bool = False
@@ -389,20 +358,25 @@ class ExplorationProblem:
         if not M:
             nothing = np.zeros((N, T, 0))
             return nothing, nothing, nothing, np.zeros((N, T, 0, 3, 3))
-        opts = self.options
+        sd, rho, var = self._geometry(R, o)
+        delta = visibility(sd, rho, slope)
+        return sd, rho, delta, information_increment(R[:, :, None], var, delta)  # (N, T, M, 3, 3)
+
+    def _geometry(self, R: NDArray[np.float64], o: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        """What does not depend on the slope: sd, ρ (N, T, M) [m] and the noise variances
+        (N, T, M, 3) [m²] of the regions seen from cameras R (N, T, 3, 3), o (N, T, 3) (M ≥ 1)."""
+        N, T, opts = R.shape[0], R.shape[1], self.options
         rel = self.means[None, None] - o[:, :, None]  # (N, T, M, 3)
         pc = np.einsum("ntji,ntmj->ntmi", R, rel)  # region means in the camera frames
         width = opts.smoothing
         sd = smooth_max(pc @ self._normals.T + self._offsets, width)  # (N, T, M)
         if self.occluders.n_faces:
             shadow = shared_shadow_signed_distance(self._shadow, o.reshape(-1, 3), width)
-            hidden = -shadow.reshape(N, T, M, -1)
+            hidden = -shadow.reshape(N, T, self.n_regions, -1)
             sd = smooth_max(np.concatenate([sd[..., None], hidden], axis=-1), width)
         rho = centring_term(self.camera, pc, opts.centring)
-        delta = visibility(sd, rho, slope)
         i = self.camera.intrinsics
-        var = self.camera.noise.variances(pc[..., 2], i.fx, i.fy)
-        return sd, rho, delta, information_increment(R[:, :, None], var, delta)  # (N, T, M, 3, 3)
+        return sd, rho, self.camera.noise.variances(pc[..., 2], i.fx, i.fy)
 
     def _penalty(
         self, N: int, height: NDArray[np.float64] | None, box_distance: NDArray[np.float64] | None

@@ -265,3 +265,33 @@ def test_a_problem_without_regions_costs_only_the_controls() -> None:
     U = np.full((1, 2, 7), 0.01)
     assert problem.n_regions == 0
     assert problem.cost(U)[0] == pytest.approx(problem.options.control_weight * 14 * 1e-4)
+
+
+def test_a_gradient_at_the_same_controls_reuses_the_poses_and_gives_the_same_bits(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import occlugrasp_cli.belief.gradient as gradient
+
+    problem = occluded_problem(horizon=3)
+    U = np.random.default_rng(7).normal(0.0, 0.02, problem.shape)
+    calls: list[int] = []
+    real = gradient.camera_poses
+
+    def counted(robot, q):  # type: ignore[no-untyped-def]
+        calls.append(len(q))
+        return real(robot, q)
+
+    monkeypatch.setattr(gradient, "camera_poses", counted)
+    first = [problem.cost_and_gradient(U, slope) for slope in (1.0, 9.0, 81.0)]
+    assert len(calls) == 1  # one set of poses for the three slopes
+    for slope, (f, g) in zip((1.0, 9.0, 81.0), first, strict=True):
+        problem._pose_cache = None  # recomputed from scratch: the same bits
+        f2, g2 = problem.cost_and_gradient(U, slope)
+        assert f == f2 and np.array_equal(g, g2)
+    assert len(calls) == 4
+    V = U.copy()
+    V[0, 0] += 1e-3  # other controls, or another step, are not served from the cache
+    problem.cost_and_gradient(V, 9.0)
+    problem.cost_and_gradient(V, 9.0, step=2 * FD_STEP)
+    assert len(calls) == 6
+    assert not np.array_equal(problem.cost_and_gradient(U, 9.0)[1], problem.cost_and_gradient(V, 9.0)[1])
