@@ -36,12 +36,17 @@ __all__ = ["CLARABEL_SETTINGS", "QP_BACKENDS", "QPResult", "TrustRegionQP", "qp_
 QP_BACKENDS = ("clarabel", "cvxpy")
 
 # Clarabel's defaults are 1e-8; a trust-region step needs far less (the step is re-evaluated and
-# accepted on the true cost), and 1e-6 saves about a quarter of the solve time.
-CLARABEL_SETTINGS: dict[str, float] = {
+# accepted on the true cost), and 1e-6 saves about a quarter of the solve time. Without iterative
+# refinement of the KKT solves a QP takes a third less time (issue 17, 53 QPs of three bench
+# problems: 2.4 → 1.6 ms); the steps moved by ≤ 9e-6 rad, inside these tolerances, and on the 39
+# problems of bench_plan.py --seeds 6 every plan made the same QP solves, its joints within
+# 2.4e-5 rad and its cost within 2.3e-7 (relative) of those with refinement.
+CLARABEL_SETTINGS: dict[str, float | bool] = {
     "tol_gap_abs": 1e-6,
     "tol_gap_rel": 1e-6,
     "tol_feas": 1e-6,
     "tol_ktratio": 1e-5,
+    "iterative_refinement_enable": False,
 }
 
 _CACHE: dict[tuple[int, int, bool, str], TrustRegionQP] = {}
