@@ -10,7 +10,7 @@ For controls z (k = T·n, flattened) and a step d::
 Two backends solve the same QP with the same solver. ``"clarabel"`` (the default) hands Clarabel
 the matrices directly: P = B (upper triangle), the box and joint rows as one nonnegative cone
 (their sparse pattern built once per shape) and one 4-dimensional second-order cone per camera
-step; a solve builds only the numbers. ``"cvxpy"`` is the cvxpy (DPP) formulation it replaced,
+step; one Clarabel solver per shape takes each solve's numbers (``update``: no new setup). ``"cvxpy"`` is the cvxpy (DPP) formulation it replaced,
 kept as the reference the tests compare against: every number that changes between solves is a
 ``Parameter`` entering affinely (``Lᵀ`` times the variable inside ``sum_squares``: ``quad_form``
 with a Parameter matrix is not DPP), compiled once. Measured by bench/bench_plan.py --baseline
@@ -110,6 +110,22 @@ class TrustRegionQP:
         cols, rows = np.tril_indices(k)
         self._upper = (rows, cols)
         self._upper_ptr = np.concatenate([[0], np.cumsum(np.arange(1, k + 1))])
+        # A's pattern, fixed for the shape: the linear rows' nonzeros and, per camera step t, rows
+        # 1–3 of its block over the controls u_0 … u_t that move the camera by then. A fixed
+        # pattern lets one Clarabel solver take every solve's numbers (update) instead of a new
+        # solver's setup each time (a quarter of a solve, issue 17).
+        pattern = linear != 0
+        if self.camera_step:
+            steps = np.zeros((T, 4, k), dtype=bool)
+            for t in range(T):
+                steps[t, 1:, : (t + 1) * self.n_joints] = True
+            pattern = np.vstack([pattern, steps.reshape(-1, k)])
+        at_cols, at_rows = np.nonzero(pattern.T)  # column by column, rows in order (CSC)
+        ptr = np.zeros(k + 1, dtype=np.int64)
+        np.cumsum(np.bincount(at_cols, minlength=k), out=ptr[1:])
+        self._pattern = (at_rows, at_cols, ptr, pattern.shape)
+        self._outside = ~pattern[4 * k :].reshape(-1, 4, k)  # camera-step entries the pattern lacks
+        self._solver: Any = None
         self._settings = clarabel.DefaultSettings()
         self._settings.verbose = False
         for name, value in CLARABEL_SETTINGS.items():
@@ -198,7 +214,6 @@ class TrustRegionQP:
         Lt = np.asarray(hessian_factor_t, dtype=float)
         B = Lt.T @ Lt
         rows, cols = self._upper
-        P = sp.csc_matrix((B[rows, cols], rows, self._upper_ptr), shape=(k, k))
         (lb, ub), (jl, ju) = bounds, joint_bounds
         b = [ub, -lb, ju, -jl]
         A = self._linear
@@ -213,31 +228,31 @@ class TrustRegionQP:
             tail[:, 0] = float(length)
             tail[:, 1:] = np.asarray(h, dtype=float).reshape(self.horizon, 3)
             b.append(tail.ravel())
+        a_rows, a_cols, a_ptr, a_shape = self._pattern
+        data = (B[rows, cols], np.asarray(gradient, dtype=float), A[a_rows, a_cols], np.concatenate(b))
+        # A camera-step model beyond the pattern (not the SQP's: a caller's own) gets a solver of its own.
+        general = self.camera_step and bool(np.any(blocks[self._outside]))
         try:
-            solver = clarabel.DefaultSolver(
-                P,
-                np.asarray(gradient, dtype=float),
-                _dense_to_csc(A),
-                np.concatenate(b),
-                self._cones,
-                self._settings,
-            )
+            solver = None if general else self._solver
+            if solver is None:
+                P = sp.csc_matrix((data[0], rows, self._upper_ptr), shape=(k, k))
+                A_csc = (
+                    sp.csc_matrix(A) if general else sp.csc_matrix((data[2], a_rows, a_ptr), shape=a_shape)
+                )
+                solver = clarabel.DefaultSolver(P, data[1], A_csc, data[3], self._cones, self._settings)
+                if not general:
+                    self._solver = solver if solver.is_data_update_allowed() else None
+            else:
+                solver.update(P=data[0], q=data[1], A=data[2], b=data[3])
             solution = solver.solve()
         except (ArithmeticError, ValueError, RuntimeError) as exc:
+            self._solver = None  # the next solve starts a new solver
             return QPResult(False, np.zeros(k), f"solver error: {exc}", 0.0)
         status = str(solution.status)
         ok = solution.status in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
+        if not ok and solver is self._solver:
+            self._solver = None  # a failed solve: the next one sets up (and equilibrates) anew
         return _result(ok, np.asarray(solution.x, dtype=float), status, gradient, Lt, bounds)
-
-
-def _dense_to_csc(A: NDArray[np.float64]) -> sp.csc_matrix:
-    """``sp.csc_matrix(A)`` of a dense (m, k) matrix (its nonzeros, column by column, rows in
-    order), without scipy's slower general conversion."""
-    At = A.T
-    cols, rows = np.nonzero(At)
-    ptr = np.zeros(A.shape[1] + 1, dtype=np.int64)
-    np.cumsum(np.bincount(cols, minlength=A.shape[1]), out=ptr[1:])
-    return sp.csc_matrix((At[cols, rows], rows, ptr), shape=A.shape)
 
 
 def _result(

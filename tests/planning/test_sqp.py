@@ -251,28 +251,40 @@ def test_the_stopping_threshold_is_absolute_for_large_costs_and_relative_for_tin
     assert _threshold(opts, 0.01) == pytest.approx(2e-4 + 1e-4)  # not 1e-3: that is 10 % of the cost
 
 
-def test_the_qp_matrices_are_those_of_scipys_conversion() -> None:
-    # The direct backend builds Clarabel's CSC arrays itself; they must be scipy's, entry for entry.
+def test_one_clarabel_solver_takes_every_solve_of_a_shape() -> None:
+    # The direct backend keeps one solver per shape and updates its numbers: A's fixed pattern must
+    # hold every nonzero a camera-step block can have, and an updated solve must give the step a
+    # new solver gives (within the solver's tolerances), also after a failed solve.
     import scipy.sparse as sp
 
-    from occlugrasp_cli.planning.qp import _dense_to_csc
-
     rng = np.random.default_rng(6)
-    for shape in ((1, 1), (7, 3), (40, 35), (160, 35)):
-        A = rng.normal(size=shape)
-        A[rng.random(shape) < 0.6] = 0.0
-        ours, theirs = _dense_to_csc(A), sp.csc_matrix(A)
-        for name in ("indptr", "indices", "data"):
-            assert np.array_equal(getattr(ours, name), getattr(theirs, name))
-    qp = TrustRegionQP(2, 3, True)
-    B = rng.normal(size=(6, 6))
-    B[0, 1] = 0.0  # an explicit zero stays in the pattern, as with the COO conversion
-    r, c = np.triu_indices(6)
-    theirs = sp.csc_matrix((B[r, c], (r, c)), shape=(6, 6))
-    rows, cols = qp._upper
-    ours = sp.csc_matrix((B[rows, cols], rows, qp._upper_ptr), shape=(6, 6))
-    for name in ("indptr", "indices", "data"):
-        assert np.array_equal(getattr(ours, name), getattr(theirs, name))
+    T, n = 3, 4
+    k = T * n
+    qp = TrustRegionQP(T, n, True)
+    rows, cols, ptr, shape = qp._pattern
+    mask = np.zeros(shape, dtype=bool)
+    mask[rows, cols] = True
+    assert np.array_equal(mask[: 4 * k], qp._linear != 0)
+    assert sp.csc_matrix((np.ones(len(rows)), rows, ptr), shape=shape).nnz == mask.sum()
+
+    def problem_data() -> tuple:
+        L = np.linalg.cholesky(np.eye(k) * 30.0 + 0.1 * (lambda M: M @ M.T)(rng.normal(size=(k, k))))
+        G = np.tril(np.ones((T, T)))[:, None, :, None] * rng.normal(size=(T, 3, T, n))  # u_s, s ≤ t
+        h = rng.normal(0.0, 0.02, (T, 3))
+        trust = float(rng.uniform(0.05, 0.3))
+        box = (-trust * np.ones(k), trust * np.ones(k))
+        return rng.normal(size=k), L.T, box, box, (G.reshape(T, 3, k), h, 0.1)
+
+    cases = [problem_data() for _ in range(6)]
+    steps = [qp.solve(*c).step for c in cases]  # the first builds the solver, the others update it
+    assert qp._solver is not None
+    for case, step in zip(cases, steps, strict=True):
+        fresh = TrustRegionQP(T, n, True).solve(*case)
+        assert fresh.ok and np.allclose(step, fresh.step, atol=1e-4)
+    g, Lt, box, joints, (G, h, length) = cases[0]
+    bad = qp.solve(g * np.nan, Lt, box, joints, (G, h, length))
+    assert not bad.ok and qp._solver is None  # a failed solve drops the solver
+    assert np.allclose(qp.solve(*cases[1]).step, steps[1], atol=1e-4)
 
 
 def test_a_rejected_step_inside_the_box_is_not_solved_for_again(monkeypatch: pytest.MonkeyPatch) -> None:
