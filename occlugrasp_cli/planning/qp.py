@@ -126,6 +126,7 @@ class TrustRegionQP:
         self._pattern = (at_rows, at_cols, ptr, pattern.shape)
         self._outside = ~pattern[4 * k :].reshape(-1, 4, k)  # camera-step entries the pattern lacks
         self._solver: Any = None
+        self._lock = threading.Lock()
         self._settings = clarabel.DefaultSettings()
         self._settings.verbose = False
         for name, value in CLARABEL_SETTINGS.items():
@@ -183,7 +184,8 @@ class TrustRegionQP:
         """
         self.solves += 1
         if self.backend == "clarabel":
-            return self._solve_direct(gradient, hessian_factor_t, bounds, joint_bounds, camera_step)
+            with self._lock:  # the shared solver: one solve at a time
+                return self._solve_direct(gradient, hessian_factor_t, bounds, joint_bounds, camera_step)
         self.g.value = gradient
         self.Lt.value = hessian_factor_t
         self.lb.value, self.ub.value = bounds
