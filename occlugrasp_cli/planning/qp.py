@@ -10,7 +10,7 @@ For controls z (k = T·n, flattened) and a step d::
 Two backends solve the same QP with the same solver. ``"clarabel"`` (the default) hands Clarabel
 the matrices directly: P = B (upper triangle), the box and joint rows as one nonnegative cone
 (their sparse pattern built once per shape) and one 4-dimensional second-order cone per camera
-step; a solve builds only the numbers. ``"cvxpy"`` is the cvxpy (DPP) formulation it replaced,
+step; one Clarabel solver per shape takes each solve's numbers (``update``: no new setup). ``"cvxpy"`` is the cvxpy (DPP) formulation it replaced,
 kept as the reference the tests compare against: every number that changes between solves is a
 ``Parameter`` entering affinely (``Lᵀ`` times the variable inside ``sum_squares``: ``quad_form``
 with a Parameter matrix is not DPP), compiled once. Measured by bench/bench_plan.py --baseline
@@ -36,12 +36,17 @@ __all__ = ["CLARABEL_SETTINGS", "QP_BACKENDS", "QPResult", "TrustRegionQP", "qp_
 QP_BACKENDS = ("clarabel", "cvxpy")
 
 # Clarabel's defaults are 1e-8; a trust-region step needs far less (the step is re-evaluated and
-# accepted on the true cost), and 1e-6 saves about a quarter of the solve time.
-CLARABEL_SETTINGS: dict[str, float] = {
+# accepted on the true cost), and 1e-6 saves about a quarter of the solve time. Without iterative
+# refinement of the KKT solves a QP takes a third less time (issue 17, 53 QPs of three bench
+# problems: 2.4 → 1.6 ms); the steps moved by ≤ 9e-6 rad, inside these tolerances, and on the 39
+# problems of bench_plan.py --seeds 6 every plan made the same QP solves, its joints within
+# 2.4e-5 rad and its cost within 2.3e-7 (relative) of those with refinement.
+CLARABEL_SETTINGS: dict[str, float | bool] = {
     "tol_gap_abs": 1e-6,
     "tol_gap_rel": 1e-6,
     "tol_feas": 1e-6,
     "tol_ktratio": 1e-5,
+    "iterative_refinement_enable": False,
 }
 
 _CACHE: dict[tuple[int, int, bool, str], TrustRegionQP] = {}
@@ -100,7 +105,28 @@ class TrustRegionQP:
         self._cones: list[Any] = [clarabel.NonnegativeConeT(4 * k)]
         if self.camera_step:
             self._cones += [clarabel.SecondOrderConeT(4) for _ in range(T)]
-        self._upper = np.triu_indices(k)
+        # P's upper triangle in CSC order (column j: rows 0 … j), every entry kept, as the COO
+        # conversion did: built from these indices without scipy's conversion each solve.
+        cols, rows = np.tril_indices(k)
+        self._upper = (rows, cols)
+        self._upper_ptr = np.concatenate([[0], np.cumsum(np.arange(1, k + 1))])
+        # A's pattern, fixed for the shape: the linear rows' nonzeros and, per camera step t, rows
+        # 1–3 of its block over the controls u_0 … u_t that move the camera by then. A fixed
+        # pattern lets one Clarabel solver take every solve's numbers (update) instead of a new
+        # solver's setup each time (a quarter of a solve, issue 17).
+        pattern = linear != 0
+        if self.camera_step:
+            steps = np.zeros((T, 4, k), dtype=bool)
+            for t in range(T):
+                steps[t, 1:, : (t + 1) * self.n_joints] = True
+            pattern = np.vstack([pattern, steps.reshape(-1, k)])
+        at_cols, at_rows = np.nonzero(pattern.T)  # column by column, rows in order (CSC)
+        ptr = np.zeros(k + 1, dtype=np.int64)
+        np.cumsum(np.bincount(at_cols, minlength=k), out=ptr[1:])
+        self._pattern = (at_rows, at_cols, ptr, pattern.shape)
+        self._outside = ~pattern[4 * k :].reshape(-1, 4, k)  # camera-step entries the pattern lacks
+        self._solver: Any = None
+        self._lock = threading.Lock()
         self._settings = clarabel.DefaultSettings()
         self._settings.verbose = False
         for name, value in CLARABEL_SETTINGS.items():
@@ -158,7 +184,8 @@ class TrustRegionQP:
         """
         self.solves += 1
         if self.backend == "clarabel":
-            return self._solve_direct(gradient, hessian_factor_t, bounds, joint_bounds, camera_step)
+            with self._lock:  # the shared solver: one solve at a time
+                return self._solve_direct(gradient, hessian_factor_t, bounds, joint_bounds, camera_step)
         self.g.value = gradient
         self.Lt.value = hessian_factor_t
         self.lb.value, self.ub.value = bounds
@@ -189,7 +216,6 @@ class TrustRegionQP:
         Lt = np.asarray(hessian_factor_t, dtype=float)
         B = Lt.T @ Lt
         rows, cols = self._upper
-        P = sp.csc_matrix((B[rows, cols], (rows, cols)), shape=(k, k))
         (lb, ub), (jl, ju) = bounds, joint_bounds
         b = [ub, -lb, ju, -jl]
         A = self._linear
@@ -204,20 +230,30 @@ class TrustRegionQP:
             tail[:, 0] = float(length)
             tail[:, 1:] = np.asarray(h, dtype=float).reshape(self.horizon, 3)
             b.append(tail.ravel())
+        a_rows, a_cols, a_ptr, a_shape = self._pattern
+        data = (B[rows, cols], np.asarray(gradient, dtype=float), A[a_rows, a_cols], np.concatenate(b))
+        # A camera-step model beyond the pattern (not the SQP's: a caller's own) gets a solver of its own.
+        general = self.camera_step and bool(np.any(blocks[self._outside]))
         try:
-            solver = clarabel.DefaultSolver(
-                P,
-                np.asarray(gradient, dtype=float),
-                sp.csc_matrix(A),
-                np.concatenate(b),
-                self._cones,
-                self._settings,
-            )
+            solver = None if general else self._solver
+            if solver is None:
+                P = sp.csc_matrix((data[0], rows, self._upper_ptr), shape=(k, k))
+                A_csc = (
+                    sp.csc_matrix(A) if general else sp.csc_matrix((data[2], a_rows, a_ptr), shape=a_shape)
+                )
+                solver = clarabel.DefaultSolver(P, data[1], A_csc, data[3], self._cones, self._settings)
+                if not general:
+                    self._solver = solver if solver.is_data_update_allowed() else None
+            else:
+                solver.update(P=data[0], q=data[1], A=data[2], b=data[3])
             solution = solver.solve()
         except (ArithmeticError, ValueError, RuntimeError) as exc:
+            self._solver = None  # the next solve starts a new solver
             return QPResult(False, np.zeros(k), f"solver error: {exc}", 0.0)
         status = str(solution.status)
         ok = solution.status in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
+        if not ok and solver is self._solver:
+            self._solver = None  # a failed solve: the next one sets up (and equilibrates) anew
         return _result(ok, np.asarray(solution.x, dtype=float), status, gradient, Lt, bounds)
 
 

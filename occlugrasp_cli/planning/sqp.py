@@ -19,7 +19,10 @@ predicts a decrease < ``min_improvement``, Δ falls below ``min_trust_box``, or 
 
 Gradient: central differences (step 2⁻¹⁴), taken per camera pose in the joints and chained to
 the controls (:meth:`ExplorationProblem.cost_and_gradient`), computed only for accepted steps (a
-candidate's cost and constraints come first, in one evaluation). Hessian: damped BFGS (Powell, θ = 1 if sᵀy ≥ 0.2 sᵀBs else 0.8 sᵀBs/(sᵀBs − sᵀy)),
+candidate's cost and constraints come first, in one evaluation); a stage that took no step hands
+the next one its poses (only the visibility and the information are recomputed at the new slope).
+After a rejected step the camera-step model and B's factor are reused, and the QPs whose shrinking
+trust box still holds the rejected step (they would return it again) are skipped. Hessian: damped BFGS (Powell, θ = 1 if sᵀy ≥ 0.2 sᵀBs else 0.8 sᵀBs/(sᵀBs − sᵀy)),
 B₀ = b₀·I, reset every stage. Measured on the benchmark (36 problems, T = 5): b₀ = 1, 3, 10, 30,
 100 gave the same median cost within 0.5 % and median QP solves 8.5, 4.5, 6, 4, 3; b₀ = 30 is
 the default. Rescaling B₀ by yᵀy/sᵀy (Shanno–Phua) or carrying B across stages did not help
@@ -175,6 +178,25 @@ def damped_bfgs(
     return 0.5 * (out + out.T)
 
 
+def _updated_hessian(
+    B: NDArray[np.float64], s: NDArray[np.float64], y: NDArray[np.float64], scale_pending: bool
+) -> tuple[NDArray[np.float64], bool]:
+    """B (k, k) after an accepted step s (k,) with gradient change y (k,): rescaled first to
+    (yᵀy / sᵀy)·I while ``scale_pending`` (``"bfgs-scaled"``), then :func:`damped_bfgs`; and
+    whether the rescaling is still pending."""
+    if scale_pending and float(s @ y) > 0:
+        B = (float(y @ y) / float(s @ y)) * np.eye(len(s))
+        scale_pending = False
+    return damped_bfgs(B, s, y), scale_pending
+
+
+def _reach(qp: TrustRegionQP, step: NDArray[np.float64]) -> float:
+    """The smallest trust-box half-width [rad] that holds a QP step (k,): its largest control and
+    joint change. A QP with a smaller box (nothing else changed) can only return the same step
+    while its box is at least this."""
+    return max(float(np.abs(step).max()), float(np.abs(qp.cumulative @ step).max()))
+
+
 def _decrease_bound(
     g: NDArray[np.float64],
     bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
@@ -209,8 +231,7 @@ def _camera_step_model(
     ∂(p_{t+1} − p_t)/∂u (T, 3, T·n) [m/rad] through the cumulative map C (T·n, T·n) (x = x₀ + C·u),
     the displacements p_{t+1} − p_t (T, 3) [m] and the step length [m]."""
     T, n = problem.shape
-    J = problem.camera_position_jacobians(X)  # (T + 1, 3, n)
-    p = problem.robot.T_world_camera(X)[:, :3, 3]
+    p, J = problem.camera_positions_and_jacobians(X)  # (T + 1, 3), (T + 1, 3, n)
     JC = np.zeros((T + 1, 3, T * n))
     for t in range(1, T + 1):
         JC[t] = J[t] @ C[(t - 1) * n : t * n]
@@ -271,27 +292,37 @@ class OptimizingPlanner:
         B = opts.initial_hessian * np.eye(k) if B0 is None else B0.copy()
         scale_pending = opts.hessian == "bfgs-scaled"
         diagonal = B0 is None  # B = b₀·I until the first update
-        trust = opts.trust_box
+        trust, iterations, ended = opts.trust_box, 0, "iteration limit"
         bound = np.tile(problem.control_bound, T)
         lower, upper = np.tile(problem.joint_lower, T), np.tile(problem.joint_upper, T)
-        iterations = 0
-        ended = "iteration limit"
+        held = math.inf  # how far the last rejected step reached (∞: none held)
+        model: tuple[Any, Any] = (None, None)  # (z, its camera-step model)
+        factor: tuple[Any, Any] = (None, None)  # (B, its Cholesky factor)
         while iterations < opts.max_iterations:
             zf = z.ravel()
             X = problem.rollout(z)[0]  # (T + 1, n)
             x = X[1:].ravel()
             bounds = (np.maximum(-trust, -bound - zf), np.minimum(trust, bound - zf))
             joint_bounds = (np.maximum(-trust, lower - x), np.minimum(trust, upper - x))
-            # Skip the QP when an upper bound on its predicted decrease is below the threshold: the
-            # QP over the control box alone (a relaxation), solved in closed form while B = b·I
-            # (separable), else bounded by Σ|gᵢ|·wᵢ (wᵢ the box half-width; ½dᵀBd ≥ 0).
+            # Skip the QP when an upper bound on its predicted decrease is below the threshold (the
+            # box-only QP: closed form while B = b·I, else Σ|gᵢ|·wᵢ; ½dᵀBd ≥ 0).
             threshold = _threshold(opts, f)
             if _decrease_bound(g.ravel(), bounds, B, diagonal) < threshold:
                 ended = "converged"
                 break
-            step_model = _camera_step_model(problem, qp.cumulative, X) if qp.camera_step else None
-            B, L = self._factor(B)
-            res = qp.solve(g.ravel(), L.T, bounds, joint_bounds, step_model)
+            if trust >= held:  # the QP would return the rejected step again: reject it again
+                trust *= opts.shrink
+                if trust < opts.min_trust_box:
+                    ended = "trust box collapsed"
+                    break
+                continue
+            # After a rejected step z and B are the same objects: their step model and factor too.
+            if model[0] is not z:
+                model = (z, _camera_step_model(problem, qp.cumulative, X) if qp.camera_step else None)
+            if factor[0] is not B:
+                factor = self._factor(B)
+            B, L = factor
+            res = qp.solve(g.ravel(), L.T, bounds, joint_bounds, model[1])
             iterations += 1
             if not res.ok:
                 return _Stage(z, iterations, evaluations, f, trust, f"solver failed: {res.status}", True, B)
@@ -303,8 +334,7 @@ class OptimizingPlanner:
             predicted = -(g.ravel() @ s + 0.5 * s @ B @ s)
             accepted = False
             if predicted > 0:
-                # The cost and the constraints first (one evaluation); the gradient only for a
-                # step that is accepted (most rejected steps would have wasted 2·T·n copies).
+                # The cost and the constraints first; the gradient only for an accepted step.
                 ev = problem.evaluate(z_new[None], slope, detail=False)
                 evaluations += 1
                 ok = bool(ev.violation[0] <= FEASIBLE)
@@ -313,14 +343,13 @@ class OptimizingPlanner:
                 f_new, g_new = problem.cost_and_gradient(z_new, slope, opts.fd_step)
                 evaluations += 2 * k + 1
                 diagonal = False
-                y = (g_new - g).ravel()
-                if scale_pending and float(s @ y) > 0:
-                    B = (float(y @ y) / float(s @ y)) * np.eye(k)
-                    scale_pending = False
-                B = damped_bfgs(B, s, y)
+                B, scale_pending = _updated_hessian(B, s, (g_new - g).ravel(), scale_pending)
                 z, f, g = z_new, f_new, g_new
-                trust = min(trust * opts.expand, opts.max_trust_box)
+                trust, held = min(trust * opts.expand, opts.max_trust_box), math.inf
             else:
+                # A step inside the trust box (controls and joints) stays the QP's solution in every
+                # smaller box that still holds it: those QPs are skipped (same Δ sequence, fewer solves).
+                held = _reach(qp, res.step)
                 trust *= opts.shrink
                 if trust < opts.min_trust_box:
                     ended = "trust box collapsed"

@@ -14,6 +14,7 @@ from occlugrasp_cli.belief import (
     ExplorationProblem,
     central_difference,
 )
+from occlugrasp_cli.belief.projection import scale_to_step
 from occlugrasp_cli.frontiers import Plane
 from occlugrasp_cli.robot import builtin_robot
 
@@ -88,17 +89,44 @@ def test_the_fd_gradient_of_the_cost_agrees_with_a_richardson_reference() -> Non
     assert np.allclose(g, reference, rtol=1e-4, atol=1e-6 * np.abs(reference).max())
 
 
-def test_camera_position_jacobians_match_pinocchio() -> None:
+def test_camera_positions_and_jacobians_match_pinocchio() -> None:
     problem = occluded_problem()
     robot = camera_robot()
     X = Q_START + np.random.default_rng(2).normal(0.0, 0.2, (4, 7))
-    J = problem.camera_position_jacobians(X)
+    J = problem.camera_positions_and_jacobians(X)[1]
     model, data = robot.pin_model, robot.pin_model.createData()
     frame = model.getFrameId("camera")
     for x, J_fd in zip(X, J, strict=True):
         q = robot.to_pin_q(x)
         J_pin = pin.computeFrameJacobian(model, data, q, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
         assert np.allclose(J_fd, J_pin, atol=1e-8)
+
+
+def test_camera_positions_and_jacobians_come_from_one_call_with_the_same_values() -> None:
+    problem = occluded_problem()
+    X = Q_START + np.random.default_rng(4).normal(0.0, 0.2, (6, 7))
+    p, J = problem.camera_positions_and_jacobians(X)
+    assert np.array_equal(p, camera_robot().T_world_camera(X)[:, :3, 3])
+    assert np.array_equal(J[2], problem.camera_positions_and_jacobians(X[2:3])[1][0])
+    assert J.shape == (6, 3, 7)
+
+
+def test_the_scaled_step_positions_are_the_cameras_at_the_scaled_steps() -> None:
+    # scale_to_step's positions are the forward kinematics at x + s·step, to the bit (the
+    # projection uses them instead of another FK call).
+    problem = occluded_problem(horizon=2)
+    robot = camera_robot()
+    rng = np.random.default_rng(5)
+    x = Q_START + rng.normal(0.0, 0.05, (8, 7))
+    step = rng.uniform(-1.0, 1.0, (8, 7)) * problem.control_bound
+    p_prev = robot.T_world_camera(x)[:, :3, 3]
+    length = np.linalg.norm(robot.T_world_camera(x + step)[:, :3, 3] - p_prev, axis=1)
+    limit = 0.5 * float(np.max(length))
+    s, p = scale_to_step(robot, x, step, p_prev, length, limit, positions=True)
+    assert np.array_equal(s, scale_to_step(robot, x, step, p_prev, length, limit))
+    assert np.array_equal(p, robot.T_world_camera(x + s[:, None] * step)[:, :3, 3])
+    assert np.all((s > 0) & (s < 1))
+    assert np.all(np.linalg.norm(p - p_prev, axis=1) <= limit + 1e-12)
 
 
 def test_the_cost_is_vectorized_and_adds_up() -> None:
@@ -237,3 +265,33 @@ def test_a_problem_without_regions_costs_only_the_controls() -> None:
     U = np.full((1, 2, 7), 0.01)
     assert problem.n_regions == 0
     assert problem.cost(U)[0] == pytest.approx(problem.options.control_weight * 14 * 1e-4)
+
+
+def test_a_gradient_at_the_same_controls_reuses_the_poses_and_gives_the_same_bits(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import occlugrasp_cli.belief.gradient as gradient
+
+    problem = occluded_problem(horizon=3)
+    U = np.random.default_rng(7).normal(0.0, 0.02, problem.shape)
+    calls: list[int] = []
+    real = gradient.camera_poses
+
+    def counted(robot, q):  # type: ignore[no-untyped-def]
+        calls.append(len(q))
+        return real(robot, q)
+
+    monkeypatch.setattr(gradient, "camera_poses", counted)
+    first = [problem.cost_and_gradient(U, slope) for slope in (1.0, 9.0, 81.0)]
+    assert len(calls) == 1  # one set of poses for the three slopes
+    for slope, (f, g) in zip((1.0, 9.0, 81.0), first, strict=True):
+        problem._pose_cache = None  # recomputed from scratch: the same bits
+        f2, g2 = problem.cost_and_gradient(U, slope)
+        assert f == f2 and np.array_equal(g, g2)
+    assert len(calls) == 4
+    V = U.copy()
+    V[0, 0] += 1e-3  # other controls, or another step, are not served from the cache
+    problem.cost_and_gradient(V, 9.0)
+    problem.cost_and_gradient(V, 9.0, step=2 * FD_STEP)
+    assert len(calls) == 6
+    assert not np.array_equal(problem.cost_and_gradient(U, 9.0)[1], problem.cost_and_gradient(V, 9.0)[1])

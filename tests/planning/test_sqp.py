@@ -249,3 +249,68 @@ def test_the_stopping_threshold_is_absolute_for_large_costs_and_relative_for_tin
     assert _threshold(opts, 50.0) == pytest.approx(1e-3 + 0.5)
     assert _threshold(opts, -50.0) == pytest.approx(1e-3 + 0.5)
     assert _threshold(opts, 0.01) == pytest.approx(2e-4 + 1e-4)  # not 1e-3: that is 10 % of the cost
+
+
+def test_one_clarabel_solver_takes_every_solve_of_a_shape() -> None:
+    # The direct backend keeps one solver per shape and updates its numbers: A's fixed pattern must
+    # hold every nonzero a camera-step block can have, and an updated solve must give the step a
+    # new solver gives (within the solver's tolerances), also after a failed solve.
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(6)
+    T, n = 3, 4
+    k = T * n
+    qp = TrustRegionQP(T, n, True)
+    rows, cols, ptr, shape = qp._pattern
+    mask = np.zeros(shape, dtype=bool)
+    mask[rows, cols] = True
+    assert np.array_equal(mask[: 4 * k], qp._linear != 0)
+    assert sp.csc_matrix((np.ones(len(rows)), rows, ptr), shape=shape).nnz == mask.sum()
+
+    def problem_data() -> tuple:
+        L = np.linalg.cholesky(np.eye(k) * 30.0 + 0.1 * (lambda M: M @ M.T)(rng.normal(size=(k, k))))
+        G = np.tril(np.ones((T, T)))[:, None, :, None] * rng.normal(size=(T, 3, T, n))  # u_s, s ≤ t
+        h = rng.normal(0.0, 0.02, (T, 3))
+        trust = float(rng.uniform(0.05, 0.3))
+        box = (-trust * np.ones(k), trust * np.ones(k))
+        return rng.normal(size=k), L.T, box, box, (G.reshape(T, 3, k), h, 0.1)
+
+    cases = [problem_data() for _ in range(6)]
+    steps = [qp.solve(*c).step for c in cases]  # the first builds the solver, the others update it
+    assert qp._solver is not None
+    for case, step in zip(cases, steps, strict=True):
+        fresh = TrustRegionQP(T, n, True).solve(*case)
+        assert fresh.ok and np.allclose(step, fresh.step, atol=1e-4)
+    g, Lt, box, joints, (G, h, length) = cases[0]
+    bad = qp.solve(g * np.nan, Lt, box, joints, (G, h, length))
+    assert not bad.ok and qp._solver is None  # a failed solve drops the solver
+    assert np.allclose(qp.solve(*cases[1]).step, steps[1], atol=1e-4)
+
+
+def test_a_rejected_step_inside_the_box_is_not_solved_for_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Every step is rejected (the projection sends it back to where it started): the trust box
+    # shrinks by the same factors with or without the skip, but QPs whose box still holds the
+    # last rejected step (they would return it again) are not solved.
+    import occlugrasp_cli.planning.sqp as sqp
+
+    problem = occluded_problem(horizon=3)
+    monkeypatch.setattr(ExplorationProblem, "project", lambda self, U: np.zeros_like(np.asarray(U)))
+    solves: list[float] = []
+    real = TrustRegionQP.solve
+
+    def counted(self: TrustRegionQP, g, Lt, bounds, joint_bounds, step_model=None):  # type: ignore[no-untyped-def]
+        out = real(self, g, Lt, bounds, joint_bounds, step_model)
+        solves.append(sqp._reach(self, out.step))
+        return out
+
+    monkeypatch.setattr(TrustRegionQP, "solve", counted)
+    options = SQPOptions(candidates=0, arcs=False, initial_slope=27.0, stages=1, trust_box=1.0)
+    skipped = OptimizingPlanner(options).plan(problem, np.random.default_rng(0))
+    with_skip = list(solves)
+    solves.clear()
+    monkeypatch.setattr(sqp, "_reach", lambda qp, step: np.inf)  # never skip
+    every = OptimizingPlanner(options).plan(problem, np.random.default_rng(0))
+    assert skipped.stages[0]["ended"] == every.stages[0]["ended"] == "trust box collapsed"
+    assert skipped.stages[0]["trust_box"] == every.stages[0]["trust_box"]
+    assert np.array_equal(skipped.joints, every.joints)
+    assert 0 < len(with_skip) < len(solves)  # the first steps lie well inside the box of 1 rad
