@@ -1,4 +1,5 @@
-"""The cost's central-difference gradient taken per camera pose (:meth:`ExplorationProblem.cost_and_gradient`).
+"""The cost's central-difference gradient taken per camera pose
+(:meth:`ExplorationProblem.cost_and_gradient`).
 
 The cost is a sum of per-pose terms (the information each camera pose adds, its clearance
 penalties) chained through the running information sums, so the differences are taken in the

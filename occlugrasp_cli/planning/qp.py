@@ -10,9 +10,9 @@ For controls z (k = T·n, flattened) and a step d::
 Two backends solve the same QP with the same solver. ``"clarabel"`` (the default) hands Clarabel
 the matrices directly: P = B (upper triangle), the box and joint rows as one nonnegative cone
 (their sparse pattern built once per shape) and one 4-dimensional second-order cone per camera
-step; one Clarabel solver per shape takes each solve's numbers (``update``: no new setup). ``"cvxpy"`` is the cvxpy (DPP) formulation it replaced,
-kept as the reference the tests compare against: every number that changes between solves is a
-``Parameter`` entering affinely (``Lᵀ`` times the variable inside ``sum_squares``: ``quad_form``
+step; one Clarabel solver per shape and plan takes each solve's numbers (``update``: no new
+setup). ``"cvxpy"`` is the cvxpy (DPP) formulation it replaced, kept as the reference the tests
+compare against: every number that changes between solves is a ``Parameter`` entering affinely (``Lᵀ`` times the variable inside ``sum_squares``: ``quad_form``
 with a Parameter matrix is not DPP), compiled once. Measured by bench/bench_plan.py --baseline
 (69 problems, the 2-core machine under load): 8.7 ms per solve through cvxpy, 2.8 ms directly
 (most of it Clarabel's own solve), the same steps within the solver tolerance.
@@ -157,12 +157,18 @@ class TrustRegionQP:
 
     @classmethod
     def get(cls, horizon: int, n_joints: int, camera_step: bool, backend: str = "clarabel") -> TrustRegionQP:
-        """The compiled QP for this shape (built on first use, then shared; not thread-safe to solve)."""
+        """The compiled QP for this shape (built on first use, then shared), for one plan: its
+        solver starts anew. A reused Clarabel solver keeps the scaling of the data it was set up
+        with (its answers moved by ~1e-6 with what it solved before), so without this a plan, and
+        a sweep's trial, would depend on the plans its process made earlier."""
         key = (int(horizon), int(n_joints), bool(camera_step), str(backend))
         with _LOCK:
             qp = _CACHE.get(key)
             if qp is None:
                 qp = _CACHE[key] = cls(*key)
+        if qp.backend == "clarabel":
+            with qp._lock:
+                qp._solver = None
         return qp
 
     def solve(

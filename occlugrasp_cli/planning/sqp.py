@@ -22,8 +22,8 @@ the controls (:meth:`ExplorationProblem.cost_and_gradient`), computed only for a
 candidate's cost and constraints come first, in one evaluation); a stage that took no step hands
 the next one its poses (only the visibility and the information are recomputed at the new slope).
 After a rejected step the camera-step model and B's factor are reused, and the QPs whose shrinking
-trust box still holds the rejected step (they would return it again) are skipped. Hessian: damped BFGS (Powell, θ = 1 if sᵀy ≥ 0.2 sᵀBs else 0.8 sᵀBs/(sᵀBs − sᵀy)),
-B₀ = b₀·I, reset every stage. Measured on the benchmark (36 problems, T = 5): b₀ = 1, 3, 10, 30,
+trust box still holds the rejected step (they would return it again) are skipped. Hessian: damped
+BFGS (Powell, θ = 1 if sᵀy ≥ 0.2 sᵀBs else 0.8 sᵀBs/(sᵀBs − sᵀy)), B₀ = b₀·I, reset every stage. Measured on the benchmark (36 problems, T = 5): b₀ = 1, 3, 10, 30,
 100 gave the same median cost within 0.5 % and median QP solves 8.5, 4.5, 6, 4, 3; b₀ = 30 is
 the default. Rescaling B₀ by yᵀy/sᵀy (Shanno–Phua) or carrying B across stages did not help
 (more solves, same costs); both remain as options (``hessian``).

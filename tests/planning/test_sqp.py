@@ -287,6 +287,30 @@ def test_one_clarabel_solver_takes_every_solve_of_a_shape() -> None:
     assert np.allclose(qp.solve(*cases[1]).step, steps[1], atol=1e-4)
 
 
+def test_a_plan_does_not_depend_on_the_plans_solved_before_it_in_the_process() -> None:
+    # A reused solver keeps its first data's scaling: each plan (one get) must start a new one, so
+    # a sweep's trial gives the same steps whatever its worker process planned earlier.
+    rng = np.random.default_rng(11)
+    T, n = 3, 4
+    k = T * n
+
+    def case() -> tuple:
+        L = np.linalg.cholesky(np.eye(k) * 30.0 + 0.1 * (lambda M: M @ M.T)(rng.normal(size=(k, k))))
+        G = np.tril(np.ones((T, T)))[:, None, :, None] * rng.normal(size=(T, 3, T, n))
+        box = (-0.2 * np.ones(k), 0.2 * np.ones(k))
+        return rng.normal(size=k), L.T, box, box, (G.reshape(T, 3, k), rng.normal(0.0, 0.02, (T, 3)), 0.1)
+
+    earlier, plan = [case() for _ in range(3)], [case() for _ in range(3)]
+    first = TrustRegionQP.get(T, n, True)
+    alone = [first.solve(*c).step for c in plan]
+    for c in earlier:  # another plan in between
+        TrustRegionQP.get(T, n, True).solve(*c)
+    qp = TrustRegionQP.get(T, n, True)
+    assert qp is first
+    again = [qp.solve(*c).step for c in plan]
+    assert all(np.array_equal(a, b) for a, b in zip(alone, again, strict=True))
+
+
 def test_a_rejected_step_inside_the_box_is_not_solved_for_again(monkeypatch: pytest.MonkeyPatch) -> None:
     # Every step is rejected (the projection sends it back to where it started): the trust box
     # shrinks by the same factors with or without the skip, but QPs whose box still holds the
