@@ -207,9 +207,13 @@ def map_obstacles(
     if region is not None:  # cut first: the cells of the whole map cost more than the rest
         cropped = crop((solid, unknown), origin, voxel, region)
         if cropped is None:  # the region misses the map: only the table is left
-            table_only = tuple(_table_parts(tsdf_map, table, table_thickness, robot, free_configurations))
-            return Obstacles(table_only, cell=cell, seconds=time.perf_counter() - t0)
+            table_only, _ = _table_parts(tsdf_map, table, table_thickness, robot, free_configurations)
+            return Obstacles(tuple(table_only), cell=cell, seconds=time.perf_counter() - t0)
         (solid, unknown), origin = cropped
+    slab, under_map = _table_parts(tsdf_map, table, table_thickness, robot, free_configurations)
+    if under_map:
+        assert table is not None
+        solid, unknown = _off_slab(table, table_thickness, origin, voxel, solid, unknown)
     steps: dict[str, float] = {}
     grid, k_lo, fine_count = occupied_cells(solid, unknown, origin, voxel, cell, views, clock=steps)
     steps["cells"] = time.perf_counter() - t0 - steps.get("hidden", 0.0)
@@ -227,7 +231,6 @@ def map_obstacles(
     steps["carve"] = time.perf_counter() - t1
     tree = _octree(grid, k_lo, cell) if octree else None
     steps.update({"octree": time.perf_counter() - t1 - steps["carve"]} if octree else {})
-    slab = _table_parts(tsdf_map, table, table_thickness, robot, free_configurations)
     parts = ([] if tree is None else [tree]) + slab
     grid.setflags(write=False)
     seconds = time.perf_counter() - t0
@@ -240,16 +243,40 @@ def _table_parts(
     thickness: float,
     robot: RobotModel | ArmGeometry | None = None,
     configurations: ArrayLike | None = None,
-) -> list[Obstacle]:
+) -> tuple[list[Obstacle], bool]:
     """The table slab under the map's footprint (cut back where the arm at ``configurations``
-    stood in it: :func:`_clear_of_arm`), or nothing without a table."""
+    stood in it: :func:`_clear_of_arm`), or nothing without a table; and whether it lies under
+    the whole map."""
     if table is None:
-        return []
+        return [], False
     lo, hi = np.asarray(tsdf_map.bounds.lo, float), np.asarray(tsdf_map.bounds.hi, float)
     slab = [_table_part(table, lo, hi, thickness)]
     if configurations is None:
-        return slab
-    return _clear_of_arm(slab, tsdf_map, table, thickness, robot, configurations)
+        return slab, True
+    kept = _clear_of_arm(slab, tsdf_map, table, thickness, robot, configurations)
+    return kept, kept is slab
+
+
+def _off_slab(
+    table: Plane,
+    thickness: float,
+    origin: NDArray[np.float64],
+    voxel: float,
+    solid: NDArray[np.bool_],
+    unknown: NDArray[np.bool_],
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """``solid`` and ``unknown`` (nx, ny, nz) without the voxels the slab under the whole map holds
+    (centres below the table plane by less than ``thickness`` [m] less half a voxel). Coarsened
+    with them, the table's own top voxels (centres a millimetre or two below the plane) made the
+    cells above the table occupied up to a cell higher, and a wrist passing 1 cm over the table met
+    "the map" there (most of the kitchen's unplannable grasps of the low soap dispenser)."""
+    n = np.asarray(table.normal, dtype=float)
+    centre = [origin[a] + (np.arange(solid.shape[a]) + 0.5) * voxel for a in range(3)]
+    # n·p + d ≤ 0, a sum of one term per axis
+    xy = n[0] * centre[0][:, None] + n[1] * centre[1][None, :] + table.d
+    z = n[2] * centre[2][None, None, :]
+    inside = (z <= -xy[:, :, None]) & (z >= -xy[:, :, None] - (thickness - 0.5 * voxel))
+    return solid & ~inside, unknown & ~inside
 
 
 def _clear_of_arm(

@@ -352,3 +352,35 @@ def test_a_region_keeps_the_cells_inside_it_and_nothing_else(tsdf_map: TsdfMap, 
     assert np.all((centres >= lo - 0.02) & (centres <= hi + 0.02))
     outside = map_obstacles(tsdf_map, cell=0.02, region=(np.full(3, 5.0), np.full(3, 6.0)))
     assert outside.grid is None and not outside.parts
+
+
+def test_the_tables_own_voxels_are_the_slabs_and_leave_the_space_above_it_free() -> None:
+    # A table top at z = 0.5 mm with a 6 cm box on it, seen from 40 cm above. Coarsened to 1 cm cells,
+    # the table's top voxels (centres just under the plane, across a cell's bottom) made the cell occupied:
+    # a wrist passing 1 cm over the table met "the map". With the slab, only the box stands above.
+    intr = Intrinsics(40, 40, 60.0, 60.0, 19.5, 19.5)
+    m = TsdfMap(Bounds((-0.1, -0.1, -0.0785), (0.1, 0.1, 0.1215)), 0.005)
+    u, v = np.meshgrid(np.arange(intr.width), np.arange(intr.height))
+    for x in (-0.01, 0.0, 0.01):
+        T = make_transform([x, 0.0, 0.4], np.diag([1.0, -1.0, -1.0]))  # looking down
+        rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones(u.shape)], -1)
+        hit = T[:3, 3] + (0.4 - 0.06) * rays @ T[:3, :3].T
+        on_box = np.all(np.abs(hit[..., :2]) <= 0.03, axis=-1)
+        m.integrate_depth(np.where(on_box, 0.4 - 0.06, 0.4 - 0.0005).astype(np.float32), intr, T)
+    plane = Plane(np.array([0.0, 0.0, 1.0]), -0.0005, 0)
+
+    def cells(table: Plane | None) -> tuple[np.ndarray, np.ndarray]:
+        ob = map_obstacles(m, cell=0.01, table=table, table_thickness=0.05)
+        assert ob.grid is not None
+        c = (np.argwhere(ob.grid) + ob.grid_origin + 0.5) * ob.cell
+        on_box = np.all(np.abs(c[:, :2]) <= 0.035, axis=1)
+        return c[~on_box, 2] + 0.5 * ob.cell, c[on_box, 2] + 0.5 * ob.cell  # the cells' tops [m]
+
+    def near_top(tops: np.ndarray) -> np.ndarray:
+        return tops[np.abs(tops - 0.0005) < 0.03]  # (the map's unseen top and bottom stay occupied)
+
+    beside, _ = cells(None)
+    assert near_top(beside).max() > 0.0005 + 0.005  # the table's voxels, coarsened, reached above it
+    beside, box = cells(plane)
+    assert not len(near_top(beside))  # nothing from just under the slab's top to 3 cm above it
+    assert box.max() >= 0.06 - 0.01 and np.any((box > 0.01) & (box < 0.06))  # the box still stands
