@@ -220,14 +220,10 @@ def map_obstacles(
     if region is not None:
         grid &= region_mask(grid.shape, k_lo, cell, region)  # the cells the crop cut through
     t1 = time.perf_counter()
-    counts = {"fine_occupied": fine_count, "cells": int(np.count_nonzero(grid))}
-    counts["carved_spheres"] = carve_spheres(grid, k_lo, cell, free_spheres)
-    counts["carved_robot"] = (
-        0
-        if free_configurations is None
-        else carve_configurations(grid, k_lo, cell, robot, free_configurations, clearance)
-    )
-    counts["occupied"] = int(np.count_nonzero(grid))
+    counts = {
+        "fine_occupied": fine_count,
+        **_carve(grid, k_lo, cell, free_spheres, robot, free_configurations, clearance),
+    }
     steps["carve"] = time.perf_counter() - t1
     tree = _octree(grid, k_lo, cell) if octree else None
     steps.update({"octree": time.perf_counter() - t1 - steps["carve"]} if octree else {})
@@ -235,6 +231,27 @@ def map_obstacles(
     grid.setflags(write=False)
     seconds = time.perf_counter() - t0
     return Obstacles(tuple(parts), cell, grid, k_lo, counts=counts, seconds=seconds, steps=steps)
+
+
+def _carve(
+    grid: NDArray[np.bool_],
+    k_lo: NDArray[np.int64],
+    cell: float,
+    free_spheres: Iterable[tuple[ArrayLike, float]],
+    robot: RobotModel | ArmGeometry | None,
+    free_configurations: ArrayLike | None,
+    clearance: float,
+) -> dict[str, int]:
+    """Carve ``grid`` in place (:func:`map_obstacles`' spheres and configurations); the counts."""
+    counts = {"cells": int(np.count_nonzero(grid))}
+    counts["carved_spheres"] = carve_spheres(grid, k_lo, cell, free_spheres)
+    counts["carved_robot"] = (
+        0
+        if free_configurations is None
+        else carve_configurations(grid, k_lo, cell, robot, free_configurations, clearance)
+    )
+    counts["occupied"] = int(np.count_nonzero(grid))
+    return counts
 
 
 def _table_parts(
